@@ -71,6 +71,8 @@ class FitModel:
         each unit load: B = 1 + n_legendre (Fz = 1 N, then tau = P_j(phi/phi_r) N/m).
     fx_per_coef : (G, n_legendre) ``-R sum(P_j dphi)``: Fx (N) per unit coefficient.
     patch_points : midpoints of the patch discretisation.
+    wrapped : (G, m + 2, B) ``tables`` followed by its first two angle rows (``tables`` is a
+        view of it), so the angle interpolation needs no index wrap-around.
     """
 
     tire: TireParams
@@ -80,6 +82,7 @@ class FitModel:
     tables: np.ndarray
     fx_per_coef: np.ndarray
     patch_points: int
+    wrapped: np.ndarray
 
     @property
     def n_legendre(self) -> int:
@@ -94,45 +97,51 @@ class FitModel:
 
         Returns (n, B) microstrain per unit load; with ``derivatives`` also their
         derivatives with respect to ``phi_r`` and to ``theta`` (both (n, B), per rad).
+        Cubic (Catmull-Rom) in ``phi_r``, linear in angle.
         """
-        g, w, dw = _catmull_rom(self.phi_r_grid, phi_r)
+        g, w = _catmull_rom(self.phi_r_grid, phi_r)
         m = self.m
-        x = np.mod(theta, TWO_PI) * (m / TWO_PI)
+        x = theta * (m / TWO_PI)
+        x %= m  # [0, m]: m itself only by rounding, which the two wrap rows cover
         i0 = x.astype(np.intp)
         f = (x - i0)[:, None]
-        i0 %= m
-        i1 = i0 + 1
-        i1[i1 == m] = 0
         n = len(i0)
-        rows = np.take(self.tables[g : g + 4], np.concatenate([i0, i1]), axis=1)  # (4, 2n, B)
+        rows = self.wrapped[g : g + 4].take(np.concatenate([i0, i0 + 1]), axis=1)  # (4, 2n, B)
         nb = rows.shape[2]
         if not derivatives:
-            a = (w @ rows.reshape(4, -1)).reshape(2 * n, nb)
-            return a[:n] + (a[n:] - a[:n]) * f
-        both = (np.vstack([w, dw]) @ rows.reshape(4, -1)).reshape(2, 2 * n, nb)
-        a0, a1 = both[0, :n], both[0, n:]
-        d0, d1 = both[1, :n], both[1, n:]
-        out = a0 + (a1 - a0) * f
-        d_phi = d0 + (d1 - d0) * f
-        d_theta = (a1 - a0) * (m / TWO_PI)
-        return out, d_phi, d_theta
+            a = (w[0] @ rows.reshape(4, -1)).reshape(2 * n, nb)
+            a0 = a[:n]
+            return a0 + (a[n:] - a0) * f
+        both = (w @ rows.reshape(4, -1)).reshape(2, 2 * n, nb)
+        a0 = both[0, :n]
+        da = both[0, n:] - a0
+        d0 = both[1, :n]
+        return a0 + da * f, d0 + (both[1, n:] - d0) * f, da * (m / TWO_PI)
 
     def fx_coefficients(self, phi_r: float) -> np.ndarray:
-        g, w, _ = _catmull_rom(self.phi_r_grid, phi_r)
-        return w @ self.fx_per_coef[g : g + 4]
+        g, w = _catmull_rom(self.phi_r_grid, phi_r)
+        return w[0] @ self.fx_per_coef[g : g + 4]
 
 
-def _catmull_rom(grid: np.ndarray, x: float) -> tuple[int, np.ndarray, np.ndarray]:
-    """First index, 4 weights and their x-derivatives of the Catmull-Rom cubic at ``x`` (clamped)."""
-    h = grid[1] - grid[0]
-    u = (x - grid[0]) / h
+def _catmull_rom(grid: np.ndarray, x: float) -> tuple[int, np.ndarray]:
+    """First index and (2, 4) weights of the Catmull-Rom cubic at ``x`` (clamped): row 0 the
+    weights, row 1 their derivatives with respect to ``x``."""
+    g0 = float(grid[0])
+    h = float(grid[1]) - g0
+    u = (x - g0) / h
     i = int(math.floor(u))
     i = min(max(i, 1), len(grid) - 3)
     t = min(max(u - i, 0.0), 1.0)
-    t2, t3 = t * t, t * t * t
-    w = 0.5 * np.array([-t3 + 2 * t2 - t, 3 * t3 - 5 * t2 + 2, -3 * t3 + 4 * t2 + t, t3 - t2])
-    dw = 0.5 / h * np.array([-3 * t2 + 4 * t - 1, 9 * t2 - 10 * t, -9 * t2 + 8 * t + 1, 3 * t2 - 2 * t])
-    return i - 1, w, dw
+    t2 = t * t
+    t3 = t2 * t
+    return i - 1, np.array(
+        [
+            [-0.5 * t3 + t2 - 0.5 * t, 1.5 * t3 - 2.5 * t2 + 1.0, -1.5 * t3 + 2.0 * t2 + 0.5 * t,
+             0.5 * t3 - 0.5 * t2],
+            [(-1.5 * t2 + 2.0 * t - 0.5) / h, (4.5 * t2 - 5.0 * t) / h, (-4.5 * t2 + 4.0 * t + 0.5) / h,
+             (1.5 * t2 - t) / h],
+        ]
+    )  # fmt: skip
 
 
 def build_fit_model(
@@ -152,7 +161,8 @@ def build_fit_model(
     grid = np.arange(phi_r_min - phi_r_step, phi_r_max + 2.5 * phi_r_step, phi_r_step)
     grid = grid[grid > 1e-3]
     B = 1 + n_legendre
-    tables = np.empty((len(grid), m, B))
+    wrapped = np.empty((len(grid), m + 2, B))
+    tables = wrapped[:, :m]
     fx_per = np.empty((len(grid), n_legendre))
     R = tire.R
     for gi, phi_r in enumerate(grid):
@@ -169,7 +179,8 @@ def build_fit_model(
         for b, (Qv, Qw) in enumerate(loads):
             alpha, beta = frtm.strain_fourier(table, phi0, Qv, Qw, strain_model)
             tables[gi, :, b] = frtm.grid_from_fourier(alpha, beta, m) * 1e6
-    return FitModel(tire, strain_model, n_modes, grid, tables, fx_per, patch_points)
+    wrapped[:, m:] = tables[:, :2]
+    return FitModel(tire, strain_model, n_modes, grid, tables, fx_per, patch_points, wrapped)
 
 
 @lru_cache(maxsize=8)
@@ -209,11 +220,13 @@ class FitResult:
     n_eval: int
 
 
-def _solve(A: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Linear least squares by column-scaled normal equations (A is n x k, k small)."""
-    s = 1.0 / np.sqrt(np.einsum("ij,ij->j", A, A) + 1e-300)
-    As = A * s
-    return np.linalg.solve(As.T @ As, As.T @ y) * s
+def _solve(A: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Linear least squares by column-scaled normal equations (A is n x k, k small).
+
+    Returns the solution and ``A.T @ A`` (the search reuses it)."""
+    M = A.T @ A
+    s = 1.0 / np.sqrt(M.diagonal() + 1e-300)
+    return np.linalg.solve(M * s * s[:, None], (A.T @ y) * s) * s, M
 
 
 def fit_revolution(
@@ -248,19 +261,20 @@ def fit_revolution(
     theta = np.asarray(theta, float)
     y = np.asarray(strain_ue, float)
     n = len(y)
+    nb = model.tables.shape[2]
     lo, hi = float(model.phi_r_grid[1]), float(model.phi_r_grid[-3])
     n_eval = 0
-    ones = np.ones((n, 1))
 
     def evaluate(p: np.ndarray, derivatives: bool):
         nonlocal n_eval
         n_eval += 1
         res = model.basis(float(p[0]), theta - float(p[1]), derivatives)
-        B = res[0] if derivatives else res
-        A = np.hstack([B, ones])
-        coef = _solve(A, y)
+        A = np.empty((n, nb + 1))
+        A[:, :nb] = res[0] if derivatives else res
+        A[:, nb] = 1.0  # the DC offset
+        coef, AtA = _solve(A, y)
         r = y - A @ coef
-        return float(r @ r), r, coef, A, res
+        return float(r @ r), r, coef, A, AtA, res
 
     def clip(p: np.ndarray) -> np.ndarray:
         return np.array([min(max(p[0], lo), hi), min(max(p[1], -theta_c_bound), theta_c_bound)])
@@ -271,18 +285,20 @@ def fit_revolution(
         p = np.array([cands[int(np.argmin(costs))], 0.0])
     else:
         p = clip(np.asarray(start, float))
-    cost, r, coef, A, (_, dphi, dth) = evaluate(p, True)
+    cost, r, coef, A, AtA, (_, dphi, dth) = evaluate(p, True)
     lam = 1e-3
     converged = False
+    ridge = 1e-12 * np.eye(nb + 1)
+    rhs = np.zeros((nb + 1, 4))
     for _ in range(max_iter):
         cb = coef[:-1]
         # Golub-Pereyra: J_k = -[(I - A A+) dA_k c + (A+)^T dA_k^T r]; dA/dtheta_c = -dB/dtheta
         V = np.column_stack([dphi @ cb, -(dth @ cb)])
-        W = np.column_stack([dphi.T @ r, -(dth.T @ r)])  # (B, 2): dA_k^T r (DC column: 0)
-        W = np.vstack([W, np.zeros((1, 2))])
-        AtA = A.T @ A + 1e-12 * np.eye(A.shape[1])
-        G = np.linalg.solve(AtA, np.hstack([A.T @ V, W]))
-        J = -(V - A @ G[:, :2]) - A @ G[:, 2:]
+        rhs[:, :2] = A.T @ V
+        rhs[:nb, 2] = dphi.T @ r  # dA_k^T r (the DC column's derivative is 0)
+        rhs[:nb, 3] = -(dth.T @ r)
+        G = np.linalg.solve(AtA + ridge, rhs)
+        J = A @ (G[:, :2] - G[:, 2:]) - V
         g = J.T @ r
         H = J.T @ J
         improved = False
@@ -293,11 +309,11 @@ def fit_revolution(
                 lam *= 10.0
                 continue
             q = clip(p + delta)
-            c_new, r_new, coef_new, A_new, res_new = evaluate(q, True)
+            c_new, r_new, coef_new, A_new, AtA_new, res_new = evaluate(q, True)
             if c_new <= cost:
                 step = np.abs(q - p)
                 rel = (cost - c_new) / max(cost, 1e-30)
-                p, cost, r, coef, A = q, c_new, r_new, coef_new, A_new
+                p, cost, r, coef, A, AtA = q, c_new, r_new, coef_new, A_new, AtA_new
                 _, dphi, dth = res_new
                 lam = max(lam / 4.0, 1e-9)
                 improved = True
