@@ -310,6 +310,7 @@ class LoggerService:
         self.blocks_dropped = 0
         self.events_dropped = 0
         self.results = 0
+        self._rows_waiting = False  # rows submitted since the last writer wake-up (estimation output thread)
         self.alerts_raised = 0
         self.alerts_cleared = 0
         self.stale_aborted: list[int] = []
@@ -457,8 +458,16 @@ class LoggerService:
 
     def _handle(self, kind: str, obj) -> None:
         """One output of the estimation backend (one thread: the worker, or the process reader)."""
-        if kind == "result":
+        if kind == "estimate":  # a sensor's estimate, stored at once (fusion follows with the group)
+            self.writer.submit(obj)
+            self._rows_waiting = True
+        elif kind == "result":
             self._publish(obj)
+            self._rows_waiting = True
+        elif kind == "batch_end":  # the outputs of one block are in: commit their rows now
+            if self._rows_waiting:
+                self._rows_waiting = False
+                self.writer.wake()  # not after the writer's flush interval
         elif kind == "event":
             self.writer.submit(obj)
             for a in self.alerts.process_event(obj):
@@ -468,10 +477,13 @@ class LoggerService:
                 self.writer.submit(a)
 
     def _publish(self, res: RevolutionResult) -> None:
-        self.writer.submit_many(res.estimates())
-        if self.storage_settings.raw_strain:
-            from storage.writer import RawStrainItem
+        from storage.writer import FlagUpdate, RawStrainItem
 
+        # the sensors' rows went in as "estimate"; fusion's verdict on them follows as flag updates
+        self.writer.submit_many(res.derived())
+        updates = res.flag_updates
+        self.writer.submit_many(FlagUpdate(e.wheel, e.channel, e.revolution, e.flags) for e in updates)
+        if self.storage_settings.raw_strain:
             rate = self._rates[res.wheel]
             self.writer.submit_many(
                 RawStrainItem(r.wheel, r.channel, r.index, r.t_start_s, rate, r.strain_ue)
@@ -479,7 +491,6 @@ class LoggerService:
             )
         for a in self.alerts.process_revolution(res.alert_group()):
             self._alert(a)
-        self.writer.wake()  # a revolution's rows are committed now, not after the writer's flush interval
         self.results += 1
         best = res.smoothed or res.fused
         with self._lock:

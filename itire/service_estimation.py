@@ -17,6 +17,13 @@ worker; never the CAN receive thread). Per wheel it keeps
   Fz and Fx per wheel that restarts on load steps), channel ``smoothed`` with ``FLAG_SMOOTHED``
   (its row fills the ``*_smooth_n`` columns).
 
+Each sensor estimate is handed on as soon as it is fitted (output ``"estimate"``), so its row is
+stored without waiting for the revolution's other sensors: the rosette 123.75 deg away ends
+its revolution up to a third of a turn later. The revolution's group (output ``"result"``,
+:class:`RevolutionResult`) follows when complete, with the fused and smoothed estimates and
+``flag_updates``: the sensors whose flags fusion changed (``FLAG_OUTLIER``) after they were
+handed on.
+
 The ``estimator:`` section of the configuration (validated by :func:`parse_estimator_settings`)::
 
     estimator:
@@ -131,14 +138,15 @@ class RevolutionResult:
     fused: Estimate | None
     smoothed: Estimate | None
     revolutions: tuple[Revolution, ...] = ()  # the sensors' raw windows (for raw-strain storage)
+    flag_updates: tuple[Estimate, ...] = ()  # sensors whose flags fusion changed after they were handed on
 
     def estimates(self) -> list[Estimate]:
-        out = list(self.sensors)
-        if self.fused is not None:
-            out.append(self.fused)
-        if self.smoothed is not None:
-            out.append(self.smoothed)
-        return out
+        """The sensors (with fusion's flags), the fused and the smoothed estimate."""
+        return list(self.sensors) + self.derived()
+
+    def derived(self) -> list[Estimate]:
+        """The fused and the smoothed estimate (those that exist)."""
+        return [e for e in (self.fused, self.smoothed) if e is not None]
 
     def alert_group(self) -> list[Estimate]:
         """The group the alert engine evaluates (sensors and ``fused``; not the smoothed one)."""
@@ -182,11 +190,17 @@ class EstimationStage:
         self.keep_windows = keep_windows  # hand the raw windows on (for raw-strain storage)
         self.wheels = {w.name: _Wheel(w, self.settings) for w in config.wheels}
         self.revolutions = 0  # sensor revolutions estimated
+        self.fresh: list[Estimate] = []  # sensor estimates not yet handed on (drained by take_fresh)
         self.estimate_errors = 0
         self.last_error: str | None = None
 
     def channels(self, wheel: str) -> tuple[str, ...]:
         return self.wheels[wheel].channels
+
+    def take_fresh(self) -> list[Estimate]:
+        """The sensor estimates fitted since the last call, in order (each exactly once)."""
+        out, self.fresh = self.fresh, []
+        return out
 
     @staticmethod
     def channels_for(wcfg, settings: EstimatorSettings) -> tuple[str, ...]:
@@ -243,6 +257,7 @@ class EstimationStage:
         for rev in revs:
             est = self._estimate_one(w, rev)
             self.revolutions += 1
+            self.fresh.append(est)
             w.pending.setdefault(rev.index, {})[rev.channel] = est
             if self.keep_windows:
                 w.windows.setdefault(rev.index, []).append(rev)
@@ -260,14 +275,17 @@ class EstimationStage:
     def _finish(self, w: _Wheel, k: int, sensors: list[Estimate]) -> RevolutionResult:
         from estimator.fusion import fuse_revolution
 
-        fused, sensors = fuse_revolution(sensors, w.fusion, w.layout)
+        fused, after = fuse_revolution(sensors, w.fusion, w.layout)
+        changed = tuple(a for a, b in zip(after, sensors, strict=True) if a.flags != b.flags)
+        sensors = after
         smoothed = None
         if fused is not None and not math.isfinite(fused.fz_n):
             fused = None  # no valid sensor: nothing to fuse (the sensors' rows say why)
         if fused is not None:
             fz, fx, _restarted = w.smoother.step(fused.fz_n, fused.fx_n)
             smoothed = replace(fused, channel=SMOOTHED, fz_n=fz, fx_n=fx, flags=fused.flags | FLAG_SMOOTHED)
-        return RevolutionResult(w.name, k, tuple(sensors), fused, smoothed, tuple(w.windows.pop(k, ())))
+        windows = tuple(w.windows.pop(k, ()))
+        return RevolutionResult(w.name, k, tuple(sensors), fused, smoothed, windows, changed)
 
 
 # --------------------------------------------------------------------------- backends
@@ -281,16 +299,24 @@ class _WheelsOnly:
 
 
 def _dispatch(stage: EstimationStage, kind: str, obj) -> list[tuple[str, object]]:
-    """One command -> the ordered outputs ("result", RevolutionResult), ("event", DaqEvent), ("done", _)."""
+    """One command -> the ordered outputs: ("estimate", Estimate) for each sensor estimate fitted,
+    then ("result", RevolutionResult) for each complete revolution, ("event", DaqEvent),
+    ("done", None) after the final flush."""
     if kind == "block":
-        return [("result", r) for r in stage.process_block(obj)]
-    if kind == "flush_pending":
-        return [("result", r) for r in stage.flush_pending(obj)]
-    if kind == "event":
+        results = stage.process_block(obj)
+    elif kind == "flush_pending":
+        results = stage.flush_pending(obj)
+    elif kind == "event":
         return [("event", obj)]
+    elif kind == "flush":
+        results = stage.flush()
+    else:
+        raise ValueError(f"unknown stage command {kind!r}")
+    out: list[tuple[str, object]] = [("estimate", e) for e in stage.take_fresh()]
+    out += [("result", r) for r in results]
     if kind == "flush":
-        return [("result", r) for r in stage.flush()] + [("done", None)]
-    raise ValueError(f"unknown stage command {kind!r}")
+        out.append(("done", None))
+    return out
 
 
 class InlineBackend:
@@ -317,8 +343,11 @@ class InlineBackend:
         pass
 
     def send(self, kind: str, obj=None) -> None:
-        for out in _dispatch(self.stage, kind, obj):
+        outs = _dispatch(self.stage, kind, obj)
+        for out in outs:
             self.handle(*out)
+        if outs:
+            self.handle("batch_end", None)
 
     def alive(self) -> bool:
         return True
@@ -355,7 +384,8 @@ class ProcessBackend:
     """The stage in a child process (``spawn``), so FRTM fits run on another core than CAN reception.
 
     Commands go down one pipe in order; a reader thread (``itire-estimation-out``) receives the
-    outputs in the same order and calls ``handle`` (so the alert engine and the writer are fed
+    outputs in the same order and calls ``handle`` (then ``handle("batch_end", None)`` after the
+    outputs of each command, as :class:`InlineBackend` does) (so the alert engine and the writer are fed
     from one thread). The child's death (EOF on the pipe) is a failure of that thread.
     """
 
@@ -420,6 +450,8 @@ class ProcessBackend:
                     self.handle(*out)
                     if out[0] == "done":
                         return
+                if outs:
+                    self.handle("batch_end", None)
         except BaseException as exc:
             self.exception = exc
             raise

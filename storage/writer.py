@@ -7,7 +7,8 @@ data matter most to a running car) or the new one refused (``overflow="refuse"``
 counter says how many. The writer thread takes up to ``batch_size`` items, and writes them
 in **one transaction**: a ``write_batches`` row (sequence and row counts), one bulk insert
 of the revolutions (a DBAPI executemany of positional tuples, about twice the speed of Core
-``insert()`` with dicts; ``COPY FROM STDIN`` on PostgreSQL), the DAQ events, the alert upserts.
+``insert()`` with dicts; ``COPY FROM STDIN`` on PostgreSQL), the flag updates of rows stored
+before (:class:`FlagUpdate`), the DAQ events, the alert upserts.
 So a batch is committed whole or not at all, and ``write_batches`` says what was committed.
 
 When the database is locked, unreachable or full, the batch stays in the writer, the
@@ -27,7 +28,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Engine, insert
+from sqlalchemy import Engine, bindparam, insert, update
 from sqlalchemy.exc import DBAPIError, OperationalError, SQLAlchemyError
 
 from itire.errors import StorageError
@@ -36,6 +37,15 @@ from storage import models as m
 from storage.api import REVOLUTION_INSERT_COLUMNS, apply_alert, estimate_tuple, event_row, insert_sql
 
 log = logging.getLogger(__name__)
+
+_R = m.RevolutionRow.__table__.c
+#: executemany statement of :class:`FlagUpdate` items (the (session, wheel, revolution) index finds the row)
+_FLAG_UPDATE = (
+    update(m.RevolutionRow)
+    .where(_R.session_id == bindparam("b_sid"), _R.wheel == bindparam("b_wheel"),
+           _R.revolution == bindparam("b_rev"), _R.channel == bindparam("b_channel"))
+    .values(flags=bindparam("b_flags"))
+)  # fmt: skip
 
 STORAGE_RULE = "storage"
 STORAGE_WHEEL = "*"
@@ -51,6 +61,18 @@ class RawStrainItem:
     t_start_s: float
     sample_rate_hz: float
     strain_ue: np.ndarray
+
+
+@dataclass(frozen=True, slots=True)
+class FlagUpdate:
+    """New ``flags`` for a revolution row stored earlier in this session (e.g. fusion's
+    ``FLAG_OUTLIER`` verdict, known only once every sensor of the revolution is in). Applied
+    after the batch's inserts; a row that is not stored (dropped at the bound) is left alone."""
+
+    wheel: str
+    channel: str
+    revolution: int
+    flags: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -147,7 +169,7 @@ class StorageWriter:
         self._episode: dict[str, float] | None = None
 
     # ------------------------------------------------------------------ producer side
-    def submit(self, item: Estimate | DaqEvent | Alert | RawStrainItem) -> bool:
+    def submit(self, item: Estimate | DaqEvent | Alert | RawStrainItem | FlagUpdate) -> bool:
         """Queue one record; never blocks. False when refused at the bound (``overflow="refuse"``)."""
         with self._lock:
             if len(self._buf) >= self.capacity:
@@ -165,7 +187,7 @@ class StorageWriter:
             self._wake.set()
         return True
 
-    def submit_many(self, items: Iterable[Estimate | DaqEvent | Alert | RawStrainItem]) -> int:
+    def submit_many(self, items: Iterable[Estimate | DaqEvent | Alert | RawStrainItem | FlagUpdate]) -> int:
         """Queue several records; returns how many were accepted."""
         return sum(1 for it in items if self.submit(it))
 
@@ -339,6 +361,7 @@ class StorageWriter:
         events: list[dict[str, Any]] = []
         alerts: list[Alert] = []
         raws: list[dict[str, Any]] = []
+        flag_updates: list[dict[str, Any]] = []
         for it in batch:
             if isinstance(it, Estimate):
                 revs.append(estimate_tuple(it, sid, seq))
@@ -360,6 +383,11 @@ class StorageWriter:
                         "strain_f32": data.tobytes(),
                     }
                 )
+            elif isinstance(it, FlagUpdate):
+                flag_updates.append(
+                    {"b_sid": sid, "b_wheel": it.wheel, "b_channel": it.channel, "b_rev": int(it.revolution),
+                     "b_flags": int(it.flags)}
+                )  # fmt: skip
             else:
                 raise TypeError(f"storage writer: cannot store {type(it).__name__}")
         own = list(self._own_alerts)
@@ -376,6 +404,8 @@ class StorageWriter:
             )
             if revs:
                 _insert_revolutions(conn, revs)
+            if flag_updates:
+                conn.execute(_FLAG_UPDATE, flag_updates)
             if events:
                 conn.execute(insert(m.DaqEventRow), events)
             if raws:

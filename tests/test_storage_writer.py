@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 from sqlalchemy import event, func, select
 
-from itire.records import FLAG_SATURATED, Alert, DaqEvent, Estimate
+from itire.records import FLAG_OUTLIER, FLAG_SATURATED, Alert, DaqEvent, Estimate
 from storage import models as m
 from storage.api import start_session
 from storage.db import open_database
-from storage.writer import RawStrainItem, StorageWriter
+from storage.writer import FlagUpdate, RawStrainItem, StorageWriter
 
 WAIT = 30.0  # generous timeouts for events (never a sleep)
 
@@ -119,6 +119,39 @@ def test_flush_waits_for_commit(db_url):
         w.submit(est(250))
         assert w.flush(timeout=WAIT)
         assert count(engine, m.RevolutionRow) == 251
+    engine.dispose()
+
+
+def test_flag_update_sets_the_flags_of_a_stored_row_only(db_url):
+    """A FlagUpdate changes exactly the named row, in the same batch as its insert or a later one;
+    one for a row that was never stored changes nothing."""
+    engine = open_database(db_url)
+    sid = start_session(engine, source="test", wheels=["w1", "w2"])
+    other = start_session(engine, source="test", wheels=["w1"])
+    with StorageWriter(engine, other, batch_size=100, flush_interval_s=60.0) as w0:
+        w0.submit(est(3, channel="r1.circ"))
+    with StorageWriter(engine, sid, batch_size=100, flush_interval_s=60.0) as w:
+        for ch in ("r1.circ", "r2.circ", "r3.circ"):
+            w.submit(est(3, channel=ch))
+            w.submit(est(3, wheel="w2", channel=ch))
+        w.submit(FlagUpdate("w1", "r2.circ", 3, FLAG_OUTLIER))  # same batch as the insert
+        assert w.flush(timeout=WAIT)
+        w.submit(FlagUpdate("w2", "r3.circ", 3, FLAG_OUTLIER | FLAG_SATURATED))  # a later batch
+        w.submit(FlagUpdate("w1", "r1.circ", 99, FLAG_OUTLIER))  # no such row
+        assert w.flush(timeout=WAIT)
+        assert w.status().rejected == 0
+    with engine.connect() as conn:
+        rows = conn.execute(
+            select(m.RevolutionRow.session_id, m.RevolutionRow.wheel, m.RevolutionRow.channel,
+                   m.RevolutionRow.revolution, m.RevolutionRow.flags)
+        ).all()  # fmt: skip
+    flags = {(r.session_id, r.wheel, r.channel, r.revolution): r.flags for r in rows}
+    assert len(flags) == 7
+    changed = {k: v for k, v in flags.items() if v != 0}
+    assert changed == {
+        (sid, "w1", "r2.circ", 3): FLAG_OUTLIER,
+        (sid, "w2", "r3.circ", 3): FLAG_OUTLIER | FLAG_SATURATED,
+    }
     engine.dispose()
 
 
