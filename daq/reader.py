@@ -157,23 +157,36 @@ class Reader:
         self._rx.start()
         return self
 
-    def stop(self, timeout: float = 5.0) -> None:
-        """Stop both threads, flush the pending samples and the recording."""
+    def stop(self, timeout: float = 5.0, close_bus: bool = True) -> None:
+        """Stop both threads, flush the pending samples and the recording; then shut down a bus the
+        reader made (``close_bus=False``: later, by :meth:`close_bus`, e.g. after the last frames
+        the logger sends)."""
         self._stop.set()
         for t in (self._rx, self._worker):
             if t.is_alive():
                 t.join(timeout)
+        if close_bus:
+            self.close_bus()
+
+    def close_bus(self) -> None:
+        """Shut down the bus if the reader made it (idempotent)."""
         if self._owns_bus and self._bus is not None:
             try:
                 self._bus.shutdown()
             except Exception as exc:  # shutting down a broken bus must not hide the real error
                 log.warning("bus shutdown failed: %s", exc)
+            self._owns_bus = False
 
     def __enter__(self) -> Reader:
         return self.start()
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+    @property
+    def bus(self) -> can.BusABC | None:
+        """The bus in use now (a reconnect replaces it)."""
+        return self._bus
 
     def check(self) -> None:
         """Re-raise a failure of the receive or worker thread (as DaqError)."""

@@ -67,3 +67,6 @@ daq:
 storage: {}                 # validated by the storage layer
 alerts: {}                  # validated by the alert rules
 estimator: {}               # validated by the estimator
+publish:                    # daq/publish.py: estimates back onto the bus for the dash logger
+  estimates: false          # true: one ITIRE_ESTIMATE frame (ID 0x300 + 16 * node) per revolution
+  use: smoothed             # smoothed | fused

@@ -19,8 +19,9 @@ Sections (all documented with their defaults in ``examples/itire.yaml``):
 ``daq``
     reader settings (queue size, batch size, reorder window, silence timeout, reconnect
     backoff) and ``recording`` (``path``, ``format`` blf/asc/log/mf4, ``max_bytes`` rotation).
-``storage``, ``alerts``, ``estimator``
-    mappings passed through unvalidated here (their own layers validate them).
+``storage``, ``alerts``, ``estimator``, ``publish``
+    mappings passed through unvalidated here (their own layers validate them; ``publish``:
+    :mod:`daq.publish`).
 
 Every error is a :class:`~itire.errors.ConfigError` naming the file and key path, e.g.
 ``itire.yaml: bus.bitrate: expected an integer, got 'fast'``. A channel mapped to a signal
@@ -127,6 +128,7 @@ class Config:
     storage: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
     alerts: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
     estimator: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
+    publish: MappingProxyType = field(default_factory=lambda: MappingProxyType({}))
     source: str = "<config>"
 
     def wheel(self, name: str) -> WheelConfig:
@@ -370,7 +372,7 @@ def _daq(data: Any, where: str, base_dir: Path) -> DaqConfig:
     return out
 
 
-_TOP_KEYS = {"bus", "dbc", "wheels", "daq", "storage", "alerts", "estimator"}
+_TOP_KEYS = {"bus", "dbc", "wheels", "daq", "storage", "alerts", "estimator", "publish"}
 
 
 def config_from_dict(data: Any, source: str = "<config>", base_dir: str | Path = ".") -> Config:
@@ -414,7 +416,8 @@ def config_from_dict(data: Any, source: str = "<config>", base_dir: str | Path =
                 )
         daq = _daq(data.get("daq"), "daq", base_dir)
         passthrough = {
-            k: MappingProxyType(dict(_map(data.get(k), k))) for k in ("storage", "alerts", "estimator")
+            k: MappingProxyType(dict(_map(data.get(k), k)))
+            for k in ("storage", "alerts", "estimator", "publish")
         }
     except ConfigError as exc:
         raise ConfigError(f"{source}: {exc}") from None

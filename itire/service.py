@@ -57,7 +57,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from itire import __version__
 from itire.errors import ConfigError, DaqError
@@ -65,6 +65,9 @@ from itire.records import Alert, DaqEvent, SampleBlock
 from itire.service_estimation import InlineBackend, ProcessBackend, RevolutionResult, parse_estimator_settings
 from itire.service_notify import Notifier, watchdog_interval
 from itire.service_status import STATUS_VERSION, default_status_path, write_status
+
+if TYPE_CHECKING:
+    from daq.publish import EstimatePublisher
 
 log = logging.getLogger("itire.service")
 
@@ -269,6 +272,14 @@ class LoggerService:
         base = Path(config.source).parent if config.source and config.source != "<config>" else None
         self.storage_settings = parse_storage_settings(config.storage, config.source, base)
         self.estimator_settings = parse_estimator_settings(config.estimator, config.source)
+        from daq.publish import EstimateCodec, EstimatePublisher, parse_publish_settings
+
+        self.publish_settings = parse_publish_settings(config.publish, config.source)
+        self.publisher: EstimatePublisher | None = None
+        if self.publish_settings.estimates:
+            codec = EstimateCodec(config.contract())  # ConfigError when the DBC lacks ITIRE_ESTIMATE
+            nodes = {w.name: w.node for w in config.wheels}
+            self.publisher = EstimatePublisher(codec, nodes, lambda: self.reader.bus if self.reader else None)
         self.alert_config = alert_config_for(config)
         db = database if database is not None else self.storage_settings.database
         if db is None:
@@ -491,6 +502,10 @@ class LoggerService:
             )
         for a in self.alerts.process_revolution(res.alert_group()):
             self._alert(a)
+        if self.publisher is not None:
+            best = res.smoothed if self.publish_settings.use == "smoothed" else None
+            if (best or res.fused) is not None:
+                self.publisher.publish(best or res.fused)  # the dash logger's frame
         self.results += 1
         best = res.smoothed or res.fused
         with self._lock:
@@ -618,7 +633,8 @@ class LoggerService:
         ok = True
         self._stopping = True
         if self.reader is not None:
-            self.reader.stop(timeout)  # flushes pending samples into the queue
+            # flushes pending samples into the queue; a publishing logger keeps the bus for the last frames
+            self.reader.stop(timeout, close_bus=self.publisher is None)
             if self.reader.exception is not None:
                 ok = False
         if self._worker is not None and self._worker.is_alive():
@@ -635,6 +651,8 @@ class LoggerService:
             if getattr(self.backend, "exception", None) is not None:
                 ok = False
             self.backend.close()
+        if self.reader is not None:
+            self.reader.close_bus()
         if self.writer is not None:
             try:
                 ok = self.writer.stop(timeout) and ok
@@ -695,6 +713,9 @@ class LoggerService:
             alerts_cleared=self.alerts_cleared,
             watchdog_pings=self.watchdog_pings,
         )
+        if self.publisher is not None:
+            pc = self.publisher.counters()
+            counters.update(published=pc["sent"], publish_dropped=pc["dropped"])
         ws = self.writer.status() if self.writer is not None else None
         writer = {} if ws is None else {
             "buffered": ws.buffered, "pending": ws.pending, "committed_batches": ws.committed_batches,
@@ -811,6 +832,7 @@ def _config_snapshot(config) -> dict[str, Any]:
         "storage": dict(config.storage),
         "alerts": _plain(config.alerts),
         "estimator": _plain(config.estimator),
+        "publish": _plain(config.publish),
     }
 
 
