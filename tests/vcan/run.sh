@@ -4,16 +4,22 @@
 # Usage:
 #   tests/vcan/run.sh [PYTEST ARGS...]     # pytest tests/vcan inside the guest (e.g. -q, -k smoke)
 #   tests/vcan/run.sh --cmd 'COMMAND'      # any bash command inside the guest instead of pytest
+#   tests/vcan/run.sh --systemd            # systemd as PID 1: the units' chain on a real can0
 #
 # The guest boots from the host's root (read-only hostfs), loads the CAN modules, creates vcan0 and
 # runs the job with the project's venv python, HOME=/tmp/home and TMPDIR=/tmp (tmpfs), cwd = repo.
 # Prints the guest's console and exits with the job's exit status; a kernel that cannot be fetched
 # or booted, or a job that leaves no status, exits non-zero (never a skip).
 #
+# --systemd boots uml-systemd-init.sh instead: a writable overlay over the read-only root with the
+# repo's units and networkd files installed (tests/vcan/systemd/stage.sh), then systemd as PID 1
+# running itire-chain.target, whose check service (tests/vcan/systemd/chain-check.sh) writes the
+# status and powers off. See tests/vcan/README.md.
+#
 # Environment:
 #   ITIRE_UML_DIR       where the kernel is cached (default: <repo>/.cache/uml)
 #   ITIRE_UML_MEM       guest memory (default 1024M)
-#   ITIRE_UML_TIMEOUT   seconds before the guest is killed (default 1500)
+#   ITIRE_UML_TIMEOUT   seconds before the guest is killed (default 1500; --systemd: 600)
 #   ITIRE_UML_VERBOSE=1 show the kernel's boot messages
 #   ITIRE_UML_EXTRA_PATHS  colon-separated host paths under /tmp or /run the guest must see (read-only)
 #   ITIRE_UML_KEEP=1    keep the results dir (job.sh, console.log, status) after the run
@@ -33,6 +39,10 @@ if [[ ${1:-} == --cmd ]]; then
     mode=cmd
     cmd=$2
     shift 2
+elif [[ ${1:-} == --systemd ]]; then
+    [[ $# -eq 1 ]] || die "usage: $0 --systemd"
+    mode=systemd
+    shift
 fi
 
 UML_DIR=${ITIRE_UML_DIR:-$REPO/.cache/uml}
@@ -62,6 +72,16 @@ keep_results=${ITIRE_UML_KEEP:-0}
 cleanup() { [[ $keep_results == 1 ]] || rm -rf "$RESULTS"; }
 trap cleanup EXIT
 
+init=$HERE/uml-init.sh
+extra_cmdline=()
+if [[ $mode == systemd ]]; then
+    init=$HERE/uml-systemd-init.sh
+    # fstab=no: the host's /etc/fstab (its disks) means nothing in the guest; the generators read it
+    # from the kernel command line, not from systemd's argv.
+    extra_cmdline=(fstab=no)
+    bash "$HERE/systemd/stage.sh" "$RESULTS" "$REPO" "$VENV" || die "tests/vcan/systemd/stage.sh failed"
+fi
+
 # The job the guest runs (bash, cwd = repo). Forward CI/ITIRE_*/CAN_* variables.
 {
     echo "# written by tests/vcan/run.sh"
@@ -76,6 +96,8 @@ trap cleanup EXIT
     printf 'cd %q || exit 97\n' "$REPO"
     if [[ $mode == cmd ]]; then
         printf '%s\n' "$cmd"
+    elif [[ $mode == systemd ]]; then
+        echo "# unused: --systemd runs itire-chain-check.service (tests/vcan/systemd/chain-check.sh)"
     else
         # pyproject's norecursedirs keeps tests/vcan out of the host run; name it explicitly here.
         # Inside the guest, norecursedirs reverts to pytest's defaults (tests/vcan is named explicitly;
@@ -105,14 +127,15 @@ quiet=quiet
 [[ ${ITIRE_UML_VERBOSE:-0} == 1 ]] && quiet=""
 mkdir -p "$RESULTS/uml"
 timeout_s=${ITIRE_UML_TIMEOUT:-1500}
+[[ $mode == systemd ]] && timeout_s=${ITIRE_UML_TIMEOUT:-600}
 echo "vcan/run.sh: booting $("$UML" --version 2>&1 | head -n1)um (mem=$MEM), job: $(tail -n1 "$RESULTS/job.sh")"
 start=$(date +%s.%N)
 set +e
 env "${uml_env[@]}" timeout --kill-after=10 "$timeout_s" "$UML" \
     mem="$MEM" seccomp=on rootfstype=hostfs rootflags=/ ro \
-    init="$HERE/uml-init.sh" con0=fd:0,fd:1 con=null ubd0=/dev/null \
+    init="$init" con0=fd:0,fd:1 con=null ubd0=/dev/null \
     umid="itire-$$" uml_dir="$RESULTS/uml" $quiet \
-    ITIRE_UML_RESULTS="$RESULTS" ITIRE_UML_MODULES="$MODULES" ITIRE_UML_EXPOSE="$EXPOSE" \
+    ITIRE_UML_RESULTS="$RESULTS" ITIRE_UML_MODULES="$MODULES" ITIRE_UML_EXPOSE="$EXPOSE" "${extra_cmdline[@]}" \
     </dev/null 2>&1 | tr -d '\r' | tee "$RESULTS/console.log"
 uml_rc=${PIPESTATUS[0]}
 set -e
