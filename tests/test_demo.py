@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import sqlite3
 import subprocess
 import sys
@@ -33,6 +34,12 @@ def test_demo_runs_and_shows_alerts_raised_and_cleared(tmp_path):
         ).fetchall()
         assert {w for w, _ in fused} == {"front-left", "rear-left"}
         assert all(n >= 30 for _, n in fused)
+        smoothed = dict(
+            con.execute("SELECT wheel, COUNT(*) FROM revolutions WHERE channel = 'smoothed' GROUP BY wheel")
+        )
+        # the dash logger on the bus received one ITIRE_ESTIMATE frame per smoothed revolution
+        dash = dict(re.findall(r"^  (\S+) +(\d+) frames, last:", r.stdout, re.M))
+        assert {w: int(n) for w, n in dash.items()} == smoothed
         assert con.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
     finally:
         con.close()

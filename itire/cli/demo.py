@@ -82,6 +82,7 @@ def demo_config(db: Path, channel: str = "itire-demo") -> dict:
         "wheels": [{"name": "front-left", "node": 0}, {"name": "rear-left", "node": 1}],
         "daq": {"silence_timeout_s": 0.4},
         "storage": {"database": str(db), "flush_interval_s": 0.05, "raw_strain": True},
+        "publish": {"estimates": True},  # ITIRE_ESTIMATE frames for a dash logger on the bus
         "alerts": {
             "overload": {
                 "raise": OVERLOAD_RAISE_N,
@@ -200,6 +201,7 @@ def run(args: argparse.Namespace) -> int:
         source="virtual:itire-demo",
     )
     service.install_signal_handlers()
+    dash = _Dash(config, can.Bus(**kwargs))  # the car's dash logger, listening on the same bus
     service.start()
     sim.start()
     progress = _Progress(service, sim, total / speed)
@@ -209,10 +211,12 @@ def run(args: argparse.Namespace) -> int:
         progress.end()
         sim.stop()
         sim.bus.shutdown()
+        dash.stop()
     if code != 0:
         print(f"itire demo: the logger failed: {service.failure}", file=sys.stderr)
         return code
     print_summary(db, service.session_id, sim.results, sys.stdout)
+    dash.print_summary(sys.stdout)
     if not args.no_report:
         try:
             from itire.report import write_report
@@ -224,6 +228,43 @@ def run(args: argparse.Namespace) -> int:
             print(f"report: {html}")
     print(f"itire demo: done in {time.monotonic() - t_wall:.1f} s (session {service.session_id} in {db})")
     return 0
+
+
+class _Dash:
+    """A dash logger on the bus: decodes the logger's ITIRE_ESTIMATE frames (python-can Notifier)."""
+
+    def __init__(self, config, bus) -> None:
+        import can
+
+        from daq.publish import EstimateCodec
+
+        self.bus = bus
+        self.codec = EstimateCodec(config.contract())
+        self.ids = {self.codec.frame_id(w.node): w.name for w in config.wheels}
+        self.frames: dict[str, int] = {w: 0 for w in self.ids.values()}
+        self.last: dict[str, dict] = {}
+        self.notifier = can.Notifier(bus, [self._on_message], timeout=0.1)
+
+    def _on_message(self, msg) -> None:
+        wheel = self.ids.get(msg.arbitration_id)
+        if wheel is not None:
+            self.frames[wheel] += 1
+            self.last[wheel] = self.codec.decode(msg.data)
+
+    def stop(self) -> None:
+        self.notifier.stop()
+        self.bus.shutdown()
+
+    def print_summary(self, out) -> None:
+        print("\ndash logger on the bus (ITIRE_ESTIMATE frames, one per revolution):", file=out)
+        for wheel, n in self.frames.items():
+            last = self.last.get(wheel)
+            tail = "" if last is None else (
+                f", last: revolution {last['revolution']}, Fz {last['fz_n']:.1f} N, Fx {last['fx_n']:.1f} N, "
+                f"{last['speed_mps']:.2f} m/s"
+            )  # fmt: skip
+            print(f"  {wheel:<11} {n:>4} frames{tail}", file=out)
+        out.flush()
 
 
 class _Quiet:
