@@ -111,6 +111,11 @@ def pid_cpu_s(pid: int | None) -> float:
     return (int(f[11]) + int(f[12])) / TICK
 
 
+def threads_cpu_s() -> dict[str, float]:
+    """CPU seconds of each live thread of this process, by thread name."""
+    return {t.name: thread_cpu_s(t.native_id) for t in threading.enumerate() if t.native_id is not None}
+
+
 def process_cpu_s() -> float:
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
@@ -199,6 +204,7 @@ def main() -> int:
     duration = float(frames.t[-1] - frames.t[0])
     warm = max(20.0, 0.2 * duration)
     marks: dict[str, tuple[float, float, float, float]] = {}
+    threads_at: dict[str, dict[str, float]] = {}
 
     def until() -> bool:
         now = time.perf_counter()
@@ -211,6 +217,7 @@ def main() -> int:
                 pid_cpu_s(child),
                 time.time(),
             )
+            threads_at["warm"] = threads_cpu_s()
         if not pub.done.is_set():
             marks["pub_last"] = (
                 now,
@@ -220,6 +227,7 @@ def main() -> int:
                 pid_cpu_s(child),
                 time.time(),
             )
+            threads_at["pub_last"] = threads_cpu_s()
         return pub.done.is_set()
 
     child = svc.backend.proc.pid if getattr(svc.backend, "process", False) else None
@@ -273,6 +281,9 @@ def main() -> int:
         logger = proc_w - pub_w + child_w
         print(f"  CPU (% of one core) after warm-up: logger {logger:.1f} % (main process {proc_w - pub_w:.1f} % + "  # noqa: E501
               f"estimator process {child_w:.1f} %); simulated nodes' publisher {pub_w:.1f} %")  # fmt: skip  # noqa: E501
+        t0s, t1s = threads_at["warm"], threads_at["pub_last"]
+        per = sorted(((100.0 * (t1s[k] - t0s.get(k, 0.0)) / span, k) for k in t1s if k != pub.name), reverse=True)
+        print("  main process by thread: " + ", ".join(f"{k} {v:.1f} %" for v, k in per if v >= 0.05))
         print(f"  RSS (main + estimator process): {mw[3]:.1f} MB after warm-up ({warm:.0f} s) -> {rss1:.1f} MB at the "  # noqa: E501
               f"end of the drive: growth {rss1 - mw[3]:+.1f} MB")  # fmt: skip
         w0, w1 = mw[5], epoch_last
