@@ -53,8 +53,10 @@ wheels:
 daq:
   queue_size: 200000        # frames buffered between the receive thread and the worker
   batch_size: 8192          # frames decoded per batch (at most)
-  batch_interval_s: 0.05    # a batch gathers this long: latency vs CPU per frame (per-batch numpy work)
-  reorder_window: 32        # samples a late frame may lag before its sample is declared missing
+  # latency-tuned for the car (bench/bench_e2e.py measures with these two; defaults 0.05 s, 32):
+  batch_interval_s: 0.025   # a batch gathers this long: latency vs CPU per frame (per-batch numpy work)
+  reorder_window: 8         # samples a late frame may lag before its sample is declared missing
+                            # (one SocketCAN interface keeps a node's frames in order)
   socket_rcvbuf_bytes: 8388608  # kernel receive buffer asked for on socketcan/udp_multicast (0: leave it)
   silence_timeout_s: 1.0    # no frame from a node for this long: a "silent" event
   reconnect_initial_s: 0.05 # exponential backoff after a bus error / vanished interface
