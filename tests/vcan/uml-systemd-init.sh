@@ -46,7 +46,8 @@ echo booted >"$N$R/booted" || fail "results directory $R is not writable"
 cp -a "$N$R/overlay/." "$N/" || fail "copy $R/overlay into the overlay root"
 while read -r src dst; do
     [ -n "$src" ] || continue
-    mkdir -p "$N$dst" && mount -r -t hostfs -o "$src" none "$N$dst" || fail "mount hostfs $src on $dst"
+    mkdir -p "$N$dst" || fail "mkdir $dst"
+    mount -r -t hostfs -o "$src" none "$N$dst" || fail "mount hostfs $src on $dst"
 done <"$N$R/mounts"
 # systemd mounts /proc, /sys, /dev, /run (tmpfs) and cgroup2 itself.
 $BB umount /proc || fail "umount /proc"
@@ -56,5 +57,6 @@ pivot_root . oldroot || fail "pivot_root into the overlay"
 # Detach the old root (the overlay keeps its tmpfs upper referenced).
 $BB umount -l /oldroot || fail "umount -l /oldroot"
 say "overlay root ready, exec systemd"
+# shellcheck disable=SC2093 # exec returns only when it fails
 exec /usr/sbin/chroot . /lib/systemd/systemd systemd.unit=itire-chain.target systemd.firstboot=off
 fail "exec /lib/systemd/systemd"

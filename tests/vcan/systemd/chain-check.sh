@@ -86,6 +86,8 @@ rows_ready() {
     done
 }
 fused_rows() { [[ -n $(q "SELECT 1 FROM revolutions WHERE session_id = $1 AND channel = 'fused' LIMIT 1") ]]; }
+# a whole drive sent: "published N of N frames on socketcan:can0 ..." in the simulator's journal
+sim_published() { journalctl -b -u "$SIM" --no-pager -o cat | grep -Eq '^published ([0-9]+) of \1 frames on socketcan:can0'; }
 session_closed() { [[ $(q "SELECT status, ended_s IS NOT NULL FROM sessions WHERE id = $1") == "closed|1" ]]; }
 
 say "systemd $(systemctl --version | head -n1 | cut -d' ' -f2) is PID 1 ($(cat /proc/1/comm)); starting systemd-networkd"
@@ -106,8 +108,10 @@ say "systemctl start $LOGGER"
 systemctl start "$LOGGER" || fail "systemctl start $LOGGER failed"
 st=$(systemctl show -p Type -p ActiveState -p SubState -p NRestarts -p StatusText -p MainPID "$LOGGER")
 say "$LOGGER: $(tr '\n' ' ' <<<"$st")"
-grep -qx Type=notify <<<"$st" && grep -qx ActiveState=active <<<"$st" && grep -qx SubState=running <<<"$st" &&
-    grep -qx NRestarts=0 <<<"$st" || fail "$LOGGER is not active/running after READY"
+has() { grep -qx "$1" <<<"$st"; }
+if ! { has Type=notify && has ActiveState=active && has SubState=running && has NRestarts=0; }; then
+    fail "$LOGGER is not active/running after READY"
+fi
 pid=$(show "$LOGGER" MainPID)
 say "logger process $pid: user $(ps -o user= -p "$pid"), $(grep -E '^(Uid|NoNewPrivs|Seccomp|CapEff):' "/proc/$pid/status" | tr -s '\t\n' '  ')"
 
@@ -127,8 +131,9 @@ say "systemctl stop $LOGGER"
 systemctl stop "$LOGGER" || fail "systemctl stop $LOGGER failed"
 st=$(systemctl show -p ActiveState -p Result -p ExecMainCode -p ExecMainStatus "$LOGGER")
 say "$LOGGER after stop: $(tr '\n' ' ' <<<"$st")"
-grep -qx ActiveState=inactive <<<"$st" && grep -qx Result=success <<<"$st" && grep -qx ExecMainStatus=0 <<<"$st" ||
+if ! { has ActiveState=inactive && has Result=success && has ExecMainStatus=0; }; then
     fail "$LOGGER did not end inactive with result success and exit status 0"
+fi
 session_closed 1 || fail "session 1 not closed: $(q "SELECT id, status, ended_s FROM sessions")"
 say "sessions: $(q "SELECT id, status, ROUND(ended_s - started_s, 1) || ' s', source FROM sessions" | tr '\n' ' ')"
 
@@ -136,6 +141,8 @@ say "sessions: $(q "SELECT id, status, ROUND(ended_s - started_s, 1) || ' s', so
 # storing rows, deleting can0 stops both units.
 systemctl start "$LOGGER" || fail "second systemctl start $LOGGER failed"
 poll 120 "fused revolutions in session 2" fused_rows 2
+poll 60 "a whole drive published by $SIM" sim_published
+say "simulator: $(journalctl -b -u "$SIM" --no-pager -o cat | grep -E '^published' | sort | uniq -c | tr -s ' \n' '  ')restarts $(show "$SIM" NRestarts)"
 is_active "$SIM" || fail "$SIM is not active before ip link del can0"
 say "ip link del can0 (logger and simulator active)"
 ip link del can0 || fail "ip link del can0"
@@ -143,12 +150,13 @@ poll 30 "$CAN0_DEV inactive" is_inactive "$CAN0_DEV"
 poll 60 "$LOGGER stopped through BindsTo=" is_inactive "$LOGGER"
 poll 60 "$SIM stopped through BindsTo=" is_inactive "$SIM"
 st=$(systemctl show -p ActiveState -p Result -p ExecMainStatus "$LOGGER")
-grep -qx Result=success <<<"$st" || fail "$LOGGER after can0 vanished: $(tr '\n' ' ' <<<"$st")"
+has Result=success || fail "$LOGGER after can0 vanished: $(tr '\n' ' ' <<<"$st")"
 session_closed 2 || fail "session 2 not closed: $(q "SELECT id, status, ended_s FROM sessions")"
 say "after ip link del can0: $LOGGER $(tr '\n' ' ' <<<"$st")| $SIM $(systemctl is-active "$SIM") | sessions: $(q "SELECT id, status FROM sessions" | tr '\n' ' ')"
 journalctl -b -u "$LOGGER" --no-pager -o cat | grep -E 'event=(ready|stopped)|Stopping|Deactivated|BindsTo|Stopped' | tail -n 12 | sed 's/^/chain-check: logger journal: /'
 
-say "systemd messages on sandboxing features: $(journalctl -b --no-pager -o cat _PID=1 |
-    grep -iE 'bpf|seccomp|namespace|not supported|unsupported' | sort | uniq -c | tr -s ' \n' '  ')" # none seen
+msgs=$(journalctl -b --no-pager -o cat _PID=1 | grep -iE 'bpf|seccomp|namespace|not supported|unsupported' |
+    sort | uniq -c | tr -s ' \n' '  ')
+say "systemd (PID 1) messages about sandboxing features: ${msgs:-none}"
 say "PASS"
 finish 0
