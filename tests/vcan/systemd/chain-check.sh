@@ -107,7 +107,9 @@ say "$CAN0_DEV: $(systemctl show -p ActiveState -p SysFSPath "$CAN0_DEV" | tr '\
 say "systemctl start $LOGGER"
 systemctl start "$LOGGER" || fail "systemctl start $LOGGER failed"
 st=$(systemctl show -p Type -p ActiveState -p SubState -p NRestarts -p StatusText -p MainPID "$LOGGER")
-say "$LOGGER: $(tr '\n' ' ' <<<"$st")"
+ready_s=$(awk -v a="$(show "$LOGGER" ActiveEnterTimestampMonotonic)" -v b="$(show "$LOGGER" InactiveExitTimestampMonotonic)" \
+    'BEGIN { printf "%.1f", (a - b) / 1e6 }')
+say "$LOGGER: $(tr '\n' ' ' <<<"$st")(READY ${ready_s} s after the start)"
 has() { grep -qx "$1" <<<"$st"; }
 if ! { has Type=notify && has ActiveState=active && has SubState=running && has NRestarts=0; }; then
     fail "$LOGGER is not active/running after READY"

@@ -44,6 +44,8 @@ install -d -m 0755 "$DEST"/etc/systemd/system/itire-simulator.service.d \
     "$DEST"/etc/systemd/system/itire-logger.service.d
 install -m 0644 "$HERE"/itire-simulator.service.d/50-uml-scenario.conf \
     "$DEST"/etc/systemd/system/itire-simulator.service.d/
+install -m 0644 "$HERE"/itire-logger.service.d/50-uml-start-timeout.conf \
+    "$DEST"/etc/systemd/system/itire-logger.service.d/
 
 # /opt/itire/venv: pyvenv.cfg names the interpreter mounted at /opt/itire/python; its
 # site-packages is the project venv's; the console script is the project's with its #! line
