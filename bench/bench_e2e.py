@@ -282,7 +282,9 @@ def main() -> int:
         print(f"  CPU (% of one core) after warm-up: logger {logger:.1f} % (main process {proc_w - pub_w:.1f} % + "  # noqa: E501
               f"estimator process {child_w:.1f} %); simulated nodes' publisher {pub_w:.1f} %")  # fmt: skip  # noqa: E501
         t0s, t1s = threads_at["warm"], threads_at["pub_last"]
-        per = sorted(((100.0 * (t1s[k] - t0s.get(k, 0.0)) / span, k) for k in t1s if k != pub.name), reverse=True)
+        per = sorted(
+            ((100.0 * (t1s[k] - t0s.get(k, 0.0)) / span, k) for k in t1s if k != pub.name), reverse=True
+        )
         print("  main process by thread: " + ", ".join(f"{k} {v:.1f} %" for v, k in per if v >= 0.05))
         print(f"  RSS (main + estimator process): {mw[3]:.1f} MB after warm-up ({warm:.0f} s) -> {rss1:.1f} MB at the "  # noqa: E501
               f"end of the drive: growth {rss1 - mw[3]:+.1f} MB")  # fmt: skip
