@@ -25,7 +25,15 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
+
+
+def _kalman_filter(dim_x: int, dim_z: int):
+    """A filterpy ``KalmanFilter``; filterpy (which imports scipy.stats, ~0.5 s) is imported on
+    first use, so building the CLI or starting the logger's main process does not pay for it."""
+    from filterpy.kalman import KalmanFilter
+
+    return KalmanFilter(dim_x=dim_x, dim_z=dim_z)
+
 
 RESET_Q = 1e12  # process variance marking a restart for the RTS smoother, N^2
 DEFAULT_R_N = 5.0  # measurement noise of the live filter when not given, N
@@ -98,7 +106,7 @@ class ForceSmoother:
     def __init__(self, params: SmootherParams | None = None) -> None:
         self.params = params or SmootherParams()
         Q, R = self.params.matrices()
-        kf = KalmanFilter(dim_x=2, dim_z=2)
+        kf = _kalman_filter(2, 2)
         kf.F = np.eye(2)
         kf.H = np.eye(2)
         kf.Q = Q
@@ -174,7 +182,7 @@ def smooth_series(
     if len(first) == 0:
         return xs[:, 0].copy(), xs[:, 1].copy()
     k0 = int(first[0])
-    kf = KalmanFilter(dim_x=2, dim_z=2)
+    kf = _kalman_filter(2, 2)
     kf.F, kf.H, kf.Q, kf.R = np.eye(2), np.eye(2), Q, R
     Fs = np.repeat(np.eye(2)[None], n - k0, axis=0)
     sm, _, _, _ = kf.rts_smoother(xs[k0:].copy(), Ps[k0:].copy(), Fs, Qs[k0:])
