@@ -179,6 +179,7 @@ def main() -> int:
     print(f"bench_e2e: generating {args.minutes:g} min of {args.wheels} sensor nodes ...", flush=True)
     tg = time.perf_counter()
     frames = merged_frames(args.minutes, args.wheels)
+    frames_mb = sum(a.nbytes for a in (frames.t, frames.ids, frames.data, frames.dlc)) / 2**20
     print(
         f"  {len(frames)} frames ({len(frames) / (args.minutes * 60):.0f}/s) in {time.perf_counter() - tg:.0f} s"  # noqa: E501
     )
@@ -205,6 +206,7 @@ def main() -> int:
     warm = max(20.0, 0.2 * duration)
     marks: dict[str, tuple[float, float, float, float]] = {}
     threads_at: dict[str, dict[str, float]] = {}
+    child_rss = [0.0]
 
     def until() -> bool:
         now = time.perf_counter()
@@ -228,6 +230,7 @@ def main() -> int:
                 time.time(),
             )
             threads_at["pub_last"] = threads_cpu_s()
+            child_rss[0] = rss_mb(child) if child else 0.0
         return pub.done.is_set()
 
     child = svc.backend.proc.pid if getattr(svc.backend, "process", False) else None
@@ -287,7 +290,8 @@ def main() -> int:
         )
         print("  main process by thread: " + ", ".join(f"{k} {v:.1f} %" for v, k in per if v >= 0.05))
         print(f"  RSS (main + estimator process): {mw[3]:.1f} MB after warm-up ({warm:.0f} s) -> {rss1:.1f} MB at the "  # noqa: E501
-              f"end of the drive: growth {rss1 - mw[3]:+.1f} MB")  # fmt: skip
+              f"end of the drive: growth {rss1 - mw[3]:+.1f} MB (the main process holds the simulated "
+              f"nodes' {frames_mb:.0f} MB of frames; estimator process {child_rss[0]:.0f} MB)")  # fmt: skip  # noqa: E501
         w0, w1 = mw[5], epoch_last
         steady_f = [x for t, x in lat_f if w0 <= t <= w1]
         steady_s = [x for t, x in lat_s if w0 <= t <= w1]
