@@ -208,29 +208,19 @@ def main() -> int:
     threads_at: dict[str, dict[str, float]] = {}
     child_rss = [0.0]
 
+    def mark(name: str, now: float) -> None:
+        rss_child = rss_mb(child) if child else 0.0
+        marks[name] = (now, process_cpu_s(), thread_cpu_s(pub.tid), rss_mb() + rss_child, pid_cpu_s(child),
+                       time.time())  # fmt: skip
+        threads_at[name] = threads_cpu_s()
+        child_rss[0] = rss_child
+
     def until() -> bool:
         now = time.perf_counter()
         if "warm" not in marks and now - t_start >= warm:
-            marks["warm"] = (
-                now,
-                process_cpu_s(),
-                thread_cpu_s(pub.tid),
-                rss_mb() + (rss_mb(child) if child else 0.0),
-                pid_cpu_s(child),
-                time.time(),
-            )
-            threads_at["warm"] = threads_cpu_s()
+            mark("warm", now)
         if not pub.done.is_set():
-            marks["pub_last"] = (
-                now,
-                process_cpu_s(),
-                thread_cpu_s(pub.tid),
-                rss_mb() + (rss_mb(child) if child else 0.0),
-                pid_cpu_s(child),
-                time.time(),
-            )
-            threads_at["pub_last"] = threads_cpu_s()
-            child_rss[0] = rss_mb(child) if child else 0.0
+            mark("pub_last", now)
         return pub.done.is_set()
 
     child = svc.backend.proc.pid if getattr(svc.backend, "process", False) else None

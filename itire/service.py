@@ -502,10 +502,10 @@ class LoggerService:
             )
         for a in self.alerts.process_revolution(res.alert_group()):
             self._alert(a)
-        if self.publisher is not None:
-            best = res.smoothed if self.publish_settings.use == "smoothed" else None
-            if (best or res.fused) is not None:
-                self.publisher.publish(best or res.fused)  # the dash logger's frame
+        if self.publisher is not None:  # the dash logger's frame
+            sent = (res.smoothed if self.publish_settings.use == "smoothed" else None) or res.fused
+            if sent is not None:
+                self.publisher.publish(sent)
         self.results += 1
         best = res.smoothed or res.fused
         with self._lock:

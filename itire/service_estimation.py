@@ -140,10 +140,6 @@ class RevolutionResult:
     revolutions: tuple[Revolution, ...] = ()  # the sensors' raw windows (for raw-strain storage)
     flag_updates: tuple[Estimate, ...] = ()  # sensors whose flags fusion changed after they were handed on
 
-    def estimates(self) -> list[Estimate]:
-        """The sensors (with fusion's flags), the fused and the smoothed estimate."""
-        return list(self.sensors) + self.derived()
-
     def derived(self) -> list[Estimate]:
         """The fused and the smoothed estimate (those that exist)."""
         return [e for e in (self.fused, self.smoothed) if e is not None]
@@ -384,9 +380,9 @@ class ProcessBackend:
     """The stage in a child process (``spawn``), so FRTM fits run on another core than CAN reception.
 
     Commands go down one pipe in order; a reader thread (``itire-estimation-out``) receives the
-    outputs in the same order and calls ``handle`` (then ``handle("batch_end", None)`` after the
-    outputs of each command, as :class:`InlineBackend` does) (so the alert engine and the writer are fed
-    from one thread). The child's death (EOF on the pipe) is a failure of that thread.
+    outputs in the same order and calls ``handle``, then ``handle("batch_end", None)`` after the
+    outputs of each command, as :class:`InlineBackend` does; so the alert engine and the writer are
+    fed from one thread. The child's death (EOF on the pipe) is a failure of that thread.
     """
 
     process = True
