@@ -1,4 +1,4 @@
-"""Batch decode throughput of daq.codec vs cantools' per-frame decode (prints frames/s).
+"""Batch decode throughput of itire.daq.codec vs cantools' per-frame decode (prints frames/s).
 
 python bench/bench_daq_decode.py [--frames 300000]
 """
@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from daq.codec import default_contract, pack_payloads
+from itire.daq.codec import default_contract, pack_payloads
 
 
 def main() -> None:

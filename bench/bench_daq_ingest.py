@@ -4,7 +4,7 @@
 
 Phase 1: a sender thread publishes ``--nodes`` simulated sensor nodes (3 strain frames per
 sample + an angle frame every 10 samples) paced at ``--rate`` frames/s for ``--seconds``; the
-itire :class:`daq.reader.Reader` (receive thread + worker: decode, assembly, conversion)
+itire :class:`itire.daq.reader.Reader` (receive thread + worker: decode, assembly, conversion)
 receives them. Zero loss = every sample of every wheel out, no gap, nothing dropped.
 
 Phase 2 (same run): the same kind of stream at ``--side-rate`` is received by the itire reader
@@ -28,9 +28,9 @@ import can
 import numpy as np
 import yaml
 
-from daq.codec import default_contract
-from daq.reader import Reader
 from itire.config import config_from_dict
+from itire.daq.codec import default_contract
+from itire.daq.reader import Reader
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "itire.yaml"
 

@@ -48,9 +48,9 @@ import can  # noqa: E402
 
 from itire.config import config_from_dict  # noqa: E402
 from itire.service import LoggerService, ServiceOptions  # noqa: E402
-from simulator.generate import simulate  # noqa: E402
-from simulator.node import FrameSet, node_frames, publish  # noqa: E402
-from simulator.scenario import scenario_from_dict  # noqa: E402
+from itire.simulator.generate import simulate  # noqa: E402
+from itire.simulator.node import FrameSet, node_frames, publish  # noqa: E402
+from itire.simulator.scenario import scenario_from_dict  # noqa: E402
 
 TICK = os.sysconf("SC_CLK_TCK")
 PAGE = os.sysconf("SC_PAGE_SIZE")

@@ -16,13 +16,13 @@ import time
 
 import numpy as np
 
-from estimator.frtm_fit import FrtmFitter, build_fit_model, fit_model
-from estimator.metrics import level_errors, max_level_errors
-from estimator.pipeline import estimate_record
-from estimator.sbfe import estimate_revolution
-from estimator.segmentation import SegmenterParams, segment_record
-from simulator.generate import simulate
-from simulator.scenario import MeasurementParams, load_scenario
+from itire.estimator.frtm_fit import FrtmFitter, build_fit_model, fit_model
+from itire.estimator.metrics import level_errors, max_level_errors
+from itire.estimator.pipeline import estimate_record
+from itire.estimator.sbfe import estimate_revolution
+from itire.estimator.segmentation import SegmenterParams, segment_record
+from itire.simulator.generate import simulate
+from itire.simulator.scenario import MeasurementParams, load_scenario
 
 NOISY = MeasurementParams(ideal=False, noise_ue_rms=5.0, offset_ue=100.0)
 

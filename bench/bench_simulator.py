@@ -14,9 +14,9 @@ import argparse
 import math
 import time
 
+from itire.simulator.generate import simulate
+from itire.simulator.scenario import MeasurementParams, Scenario, Segment
 from itire.tire import TireParams
-from simulator.generate import simulate
-from simulator.scenario import MeasurementParams, Scenario, Segment
 
 
 def scenario(seconds: float, revs_per_segment: int) -> Scenario:

@@ -7,8 +7,8 @@ rows spread over ``--sessions`` sessions (2 wheels x 4 channels r1, r2, r3, fuse
 revolution, 10 revolutions/s), a few DAQ events and ~30 alerts per session. The bulk fill
 uses raw ``sqlite3`` ``executemany`` of generated tuples with the two revolution indexes
 dropped during the fill and rebuilt afterwards, journal off (benchmark set-up only; the
-product writes through :class:`storage.writer.StorageWriter`). Then it times, through the
-public API (:mod:`storage.query`), with a fresh engine and a warm-up call each:
+product writes through :class:`itire.storage.writer.StorageWriter`). Then it times, through the
+public API (:mod:`itire.storage.query`), with a fresh engine and a warm-up call each:
 ``summary`` of one session (middle and last), ``summary`` of one wheel, the alert list of
 one session and of all sessions, ``list_sessions``, and ``compare`` over one tire.
 """
@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from storage import query as q
-from storage.db import open_database
+from itire.storage import query as q
+from itire.storage.db import open_database
 
 CHANNELS = ("r1", "r2", "r3", "fused")
 WHEELS = ("w1", "w2")

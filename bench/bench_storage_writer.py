@@ -4,7 +4,7 @@
 
 PostgreSQL is measured too when env ``ITIRE_TEST_PG_URL`` is set (a scratch database is
 created on that server and dropped afterwards). Rows are real :class:`itire.records.Estimate`
-records submitted to :class:`storage.writer.StorageWriter`; the time runs from the first
+records submitted to :class:`itire.storage.writer.StorageWriter`; the time runs from the first
 submit to the end of ``stop()`` (everything committed).
 """
 
@@ -22,10 +22,10 @@ from sqlalchemy import create_engine, func, select, text
 from sqlalchemy.engine import make_url
 
 from itire.records import Estimate
-from storage import models as m
-from storage.api import start_session
-from storage.db import database_url, open_database
-from storage.writer import StorageWriter
+from itire.storage import models as m
+from itire.storage.api import start_session
+from itire.storage.db import database_url, open_database
+from itire.storage.writer import StorageWriter
 
 
 def make_estimates(n: int, seed: int = 1) -> list[Estimate]:

@@ -1,7 +1,7 @@
 """Frames -> SampleBlocks: the decode path shared by live acquisition and replay (no python-can here).
 
 :class:`FrameProcessor` takes batches of raw frames ``(timestamp, arbitration_id, dlc, data,
-is_error_frame)``, decodes them with :mod:`daq.codec` (vectorised) and routes each node's rows
+is_error_frame)``, decodes them with :mod:`itire.daq.codec` (vectorised) and routes each node's rows
 to its wheel's :class:`WheelAssembler`, which
 
 * unwraps the 16-bit sample counter (relative to the highest counter seen; batches are
@@ -17,7 +17,7 @@ to its wheel's :class:`WheelAssembler`, which
   missing-sample count;
 * treats a counter that goes back by more than ``reset_threshold`` samples as a node reset
   (``"counter_reset"``: everything pending is flushed and the time anchor restarts);
-* converts counts to microstrain (:mod:`daq.conversion`), flags saturated samples;
+* converts counts to microstrain (:mod:`itire.daq.conversion`), flags saturated samples;
 * times samples from the counter: ``t = t_anchor + (u - u_anchor) / fs``, the anchor from
   the host timestamps by a robust low-quantile fit (host timestamps jitter ~1 ms and are
   late, never early), tracked slowly and by at most a quarter sample per batch so times stay
@@ -37,8 +37,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from daq.codec import Contract, pack_payloads
-from daq.conversion import Conversion, measure_zero
+from itire.daq.codec import Contract, pack_payloads
+from itire.daq.conversion import Conversion, measure_zero
 from itire.records import DaqEvent, SampleBlock
 
 TWO_PI = 2.0 * math.pi
@@ -422,7 +422,7 @@ class FrameProcessor:
     Parameters
     ----------
     wheels : the wheels (``itire.config.WheelConfig``) to decode.
-    contract : the frame layouts (:class:`daq.codec.Contract`).
+    contract : the frame layouts (:class:`itire.daq.codec.Contract`).
     reorder_window : samples a frame may lag.
     """
 

@@ -1,6 +1,6 @@
 """Electrical conversion: ADC counts -> microstrain, zero/tare, and rectangular-rosette analysis.
 
-Counts go through :mod:`daq.bridge`'s exact inverse (ADC -> bridge ratio -> quarter bridge
+Counts go through :mod:`itire.daq.bridge`'s exact inverse (ADC -> bridge ratio -> quarter bridge
 with its nonlinearity -> 2-wire lead correction -> shunt-calibration factor), then the
 channel's zero (tare) is subtracted. The zero is in microstrain: an initial imbalance of the
 gauge arm is a resistance (i.e. strain) offset, so subtracting it after the exact inverse is
@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from daq.bridge import BridgeParams, saturated, strain_from_counts
+from itire.daq.bridge import BridgeParams, saturated, strain_from_counts
 
 
 @dataclass(frozen=True, slots=True)
@@ -32,7 +32,7 @@ class Conversion:
 
     Attributes
     ----------
-    bridges : C :class:`~daq.bridge.BridgeParams` (one per channel).
+    bridges : C :class:`~itire.daq.bridge.BridgeParams` (one per channel).
     zero_ue : (C,) microstrain subtracted after conversion (tare); zeros for none.
     """
 

@@ -74,7 +74,7 @@ class _Field:
 
 
 class EstimateCodec:
-    """Encode/decode ``ITIRE_ESTIMATE`` with the DBC of a :class:`daq.codec.Contract`.
+    """Encode/decode ``ITIRE_ESTIMATE`` with the DBC of a :class:`itire.daq.codec.Contract`.
 
     Raises ConfigError when the DBC has no such message (or lacks one of its signals).
     """

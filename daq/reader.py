@@ -12,7 +12,7 @@ Threads
     ``reconnect`` event when it works), otherwise by retrying ``recv`` on the same bus.
     *worker* (``itire-daq-worker``): drains the queue in batches of up to ``batch_size``,
     writes them to the raw recording when configured, and runs the shared decode path
-    (:class:`daq.assembler.FrameProcessor`: decode, gaps/duplicates/order, conversion,
+    (:class:`itire.daq.assembler.FrameProcessor`: decode, gaps/duplicates/order, conversion,
     timing). SampleBlocks go to ``on_block`` (a callable) or, by default, a bounded queue
     (:attr:`Reader.blocks`; when full the block is dropped and counted as ``blocks_dropped``).
 
@@ -37,7 +37,7 @@ from typing import Any
 
 import can
 
-from daq.assembler import FrameProcessor
+from itire.daq.assembler import FrameProcessor
 from itire.errors import DaqError
 from itire.records import DaqEvent, SampleBlock
 

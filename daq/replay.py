@@ -1,7 +1,7 @@
 """Replay a CAN capture (BLF, ASC, candump .log, MF4, ... via ``can.LogReader``) through the live decode path.
 
 The frames go, in batches of ``daq.batch_size``, through the same
-:class:`daq.assembler.FrameProcessor` as live acquisition (decode, gap/duplicate/order
+:class:`itire.daq.assembler.FrameProcessor` as live acquisition (decode, gap/duplicate/order
 detection, conversion, counter timing anchored to the log's timestamps), so a recording
 gives the same samples as the live stream did.
 """
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from daq.assembler import FrameProcessor
+from itire.daq.assembler import FrameProcessor
 from itire.errors import DataError
 from itire.records import DaqEvent, SampleBlock, StrainRecord
 

@@ -26,10 +26,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from estimator.fusion import EXCLUDE_FLAGS
-from estimator.metrics import match_truth
-from estimator.pipeline import estimate_record
 from itire.errors import EstimationError
+from itire.estimator.fusion import EXCLUDE_FLAGS
+from itire.estimator.metrics import match_truth
+from itire.estimator.pipeline import estimate_record
 from itire.layout import DEFAULT_LAYOUT, SensorLayout
 from itire.records import Estimate, StrainRecord, TruthRevolution
 from itire.tire import TireParams

@@ -15,8 +15,8 @@ linear least-squares problem; a Levenberg-Marquardt search on the two nonlinear 
 minimises the projected residual. ``Fx = -R sum(tau dphi)`` (> 0 traction), which for the
 Legendre basis is ``-2 R phi_r c_0`` (the ``P_1``, ``P_2`` terms integrate to ~0).
 
-Speed: the unit strain responses (Fourier coefficients by :func:`simulator.frtm.strain_fourier`,
-then a fine periodic table by :func:`simulator.frtm.grid_from_fourier`) are computed once per
+Speed: the unit strain responses (Fourier coefficients by :func:`itire.physics.frtm.strain_fourier`,
+then a fine periodic table by :func:`itire.physics.frtm.grid_from_fourier`) are computed once per
 (tire, strain model, modes) on a grid of ``phi_r`` values (:class:`FitModel`, cached by
 :func:`fit_model`), interpolated in ``phi_r`` by Catmull-Rom cubics (C1, so the search sees
 a smooth cost) and in angle linearly. A fit then costs a few hundred microseconds per
@@ -38,9 +38,9 @@ from functools import lru_cache
 import numpy as np
 
 from itire.errors import EstimationError
+from itire.physics import frtm
 from itire.records import FLAG_NOT_CONVERGED, FLAG_POOR_FIT, FLAG_SHORT, Estimate, Revolution
 from itire.tire import TireParams
-from simulator import frtm
 
 TWO_PI = 2.0 * math.pi
 MIN_SAMPLES = 64
@@ -354,7 +354,7 @@ class FrtmFitter:
     ----------
     tire : tire parameters.
     strain_model : ``"bending"`` (default) or ``"paper"``.
-    n_modes : modes of the responses (default :data:`simulator.frtm.DEFAULT_MODES`).
+    n_modes : modes of the responses (default :data:`itire.physics.frtm.DEFAULT_MODES`).
     model : a prebuilt :class:`FitModel` (overrides the three above).
     """
 

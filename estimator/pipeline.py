@@ -2,10 +2,10 @@
 replay and the live service call.
 
 :func:`estimate_record` checks the record (:func:`check_record`: flat, saturated, too short),
-segments the channels (:mod:`estimator.segmentation`), estimates every revolution of every
+segments the channels (:mod:`itire.estimator.segmentation`), estimates every revolution of every
 channel (``frtm-fit``, ``sbfe`` or ``sbfe-paper``), fuses the channels into ``fused`` rows
-(:mod:`estimator.fusion`, when there are two or more channels) and optionally smooths
-each channel's series (:mod:`estimator.smoothing`). No python-can import here.
+(:mod:`itire.estimator.fusion`, when there are two or more channels) and optionally smooths
+each channel's series (:mod:`itire.estimator.smoothing`). No python-can import here.
 
 Method and segmentation
     ``sbfe-paper`` is the literal recipe: timing segmentation with integer maxima, whatever
@@ -22,12 +22,12 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from estimator import sbfe
-from estimator.frtm_fit import FitResult, FrtmFitter
-from estimator.fusion import FUSED, FusionParams, fuse_estimates
-from estimator.segmentation import SegmenterParams, segment_record
-from estimator.smoothing import SmootherParams, smooth_series
 from itire.errors import DataError, EstimationError, InputError
+from itire.estimator import sbfe
+from itire.estimator.frtm_fit import FitResult, FrtmFitter
+from itire.estimator.fusion import FUSED, FusionParams, fuse_estimates
+from itire.estimator.segmentation import SegmenterParams, segment_record
+from itire.estimator.smoothing import SmootherParams, smooth_series
 from itire.layout import DEFAULT_LAYOUT, SensorLayout
 from itire.records import FLAG_NO_N1, FLAG_SMOOTHED, Estimate, Revolution, StrainRecord
 from itire.tire import TireParams
@@ -179,7 +179,7 @@ def smooth_estimates(
     """Smooth each (wheel, channel) series of estimates; sets ``FLAG_SMOOTHED``.
 
     Default parameters: the measurement noise estimated from each series, ``q = 0.2 r``
-    (see :func:`estimator.smoothing.smooth_series`).
+    (see :func:`itire.estimator.smoothing.smooth_series`).
     """
     p = params or SmootherParams()
     groups: dict[tuple[str, str], list[Estimate]] = {}

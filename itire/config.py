@@ -14,14 +14,14 @@ Sections (all documented with their defaults in ``examples/itire.yaml``):
     ``tire`` (tire file, relative to the config file), ``rosettes`` (name + mount angle),
     ``channels`` (channel ``<rosette>.<grid>`` -> DBC signal ``MESSAGE.SIGNAL``; default:
     the k-th rosette's grids on ``ITIRE_STRAIN_R<k>``), ``bridge`` (default bridge
-    parameters, :class:`daq.bridge.BridgeParams` fields), ``bridge_per_channel`` (overrides per
+    parameters, :class:`itire.daq.bridge.BridgeParams` fields), ``bridge_per_channel`` (overrides per
     channel), ``zero`` (``mode: none | config | startup``, ``samples``, ``values_ue``).
 ``daq``
     reader settings (queue size, batch size, reorder window, silence timeout, reconnect
     backoff) and ``recording`` (``path``, ``format`` blf/asc/log/mf4, ``max_bytes`` rotation).
 ``storage``, ``alerts``, ``estimator``, ``publish``
     mappings passed through unvalidated here (their own layers validate them; ``publish``:
-    :mod:`daq.publish`).
+    :mod:`itire.daq.publish`).
 
 Every error is a :class:`~itire.errors.ConfigError` naming the file and key path, e.g.
 ``itire.yaml: bus.bitrate: expected an integer, got 'fast'``. A channel mapped to a signal
@@ -38,7 +38,7 @@ from typing import Any
 
 import yaml
 
-from daq.bridge import BridgeParams
+from itire.daq.bridge import BridgeParams
 from itire.errors import ConfigError, ItireError
 from itire.layout import GRIDS, Rosette, SensorLayout
 from itire.tire import TireParams, load_tire
@@ -138,8 +138,8 @@ class Config:
         raise KeyError(name)
 
     def contract(self):
-        """The :class:`daq.codec.Contract` of the configured DBC."""
-        from daq.codec import Contract, default_contract
+        """The :class:`itire.daq.codec.Contract` of the configured DBC."""
+        from itire.daq.codec import Contract, default_contract
 
         return default_contract() if self.dbc_path is None else Contract(self.dbc_path)
 
@@ -377,7 +377,7 @@ _TOP_KEYS = {"bus", "dbc", "wheels", "daq", "storage", "alerts", "estimator", "p
 
 def config_from_dict(data: Any, source: str = "<config>", base_dir: str | Path = ".") -> Config:
     """Validate a parsed configuration mapping. Relative paths resolve against ``base_dir``."""
-    from daq.codec import Contract, default_contract
+    from itire.daq.codec import Contract, default_contract
 
     base_dir = Path(base_dir)
     try:

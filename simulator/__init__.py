@@ -12,5 +12,5 @@ Modules
               ADC counts); the truth table CSV (``write_truth_csv``, ``read_truth_csv``,
               ``truth_for_time``).
 
-The quarter bridge and ADC math lives in :mod:`daq.bridge` (shared with the DAQ).
+The quarter bridge and ADC math lives in :mod:`itire.daq.bridge` (shared with the DAQ).
 """

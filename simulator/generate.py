@@ -14,7 +14,7 @@ Time and angle
     ``rX`` is at ``phi = angle_rad + mount_angle_rad``.
 
 Strain (circumferential grid)
-    Per segment: the contact loads (:mod:`simulator.contact`), the modal table at the
+    Per segment: the contact loads (:mod:`itire.physics.contact`), the modal table at the
     segment's mean angular speed, the strain Fourier coefficients (:func:`frtm.strain_fourier`,
     model ``scenario.strain_model``), one periodic grid of ``scenario.grid_points`` points
     (:func:`frtm.grid_from_fourier`) and linear interpolation at each gauge's ``phi``
@@ -32,7 +32,7 @@ Measurement chain (``scenario.measurement``)
     ``eps + offset_ue + offset_j + drift_ue_per_s t + noise`` (``offset_j`` ~ N(0,
     ``offset_spread_ue``) per channel, noise ~ N(0, ``noise_ue_rms``) white, all from
     ``numpy.random.default_rng(seed)``) goes through the quarter bridge and the ADC
-    (:mod:`daq.bridge`); the record holds the exact inverse of the counts, and the int32
+    (:mod:`itire.daq.bridge`); the record holds the exact inverse of the counts, and the int32
     counts (N, C) are kept in the result.
 """
 
@@ -47,13 +47,13 @@ from pathlib import Path
 
 import numpy as np
 
-from daq import bridge
+from itire.daq import bridge
 from itire.errors import ConfigError, DataError
+from itire.physics import frtm
+from itire.physics.contact import ContactLoads, line_loads, patch_half_angle
 from itire.records import StrainRecord, TruthRevolution
+from itire.simulator.scenario import Scenario, Segment
 from itire.strain_csv import write_table_atomic
-from simulator import frtm
-from simulator.contact import ContactLoads, line_loads, patch_half_angle
-from simulator.scenario import Scenario, Segment
 
 TRUTH_COLUMNS: tuple[str, ...] = tuple(f.name for f in fields(TruthRevolution))
 

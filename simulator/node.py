@@ -1,6 +1,6 @@
 """The simulator as an itire sensor node: a SimulationResult as CAN frames, on a bus or in a log.
 
-Frames (the contract of ``daq/itire.dbc``, encoded with :mod:`daq.codec`):
+Frames (the contract of ``daq/itire.dbc``, encoded with :mod:`itire.daq.codec`):
 
 * per sample instant ``j`` (time ``record.time_s[j]``, counter ``(counter0 + j) mod 65536``):
   one ``ITIRE_STRAIN_R<k>`` frame per rosette of the layout (classical), or one
@@ -12,7 +12,7 @@ Frames (the contract of ``daq/itire.dbc``, encoded with :mod:`daq.codec`):
   channels saturated since the previous status frame, excitation, 25 degC, a heartbeat.
 
 Counts: the result's ADC counts when the measurement chain is on; for an ideal record the
-strain goes through the scenario's bridge (:func:`daq.bridge.counts_from_strain`), so the
+strain goes through the scenario's bridge (:func:`itire.daq.bridge.counts_from_strain`), so the
 DAQ's decoded strain differs from the ideal strain by the 16-bit quantisation (~0.35 ue/LSB,
 error <= half an LSB plus the bridge inverse's rounding, ~0.18 ue).
 """
@@ -29,8 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from daq.bridge import counts_from_strain
-from daq.codec import ANGLE_LSB_RAD, Contract, default_contract
+from itire.daq.bridge import counts_from_strain
+from itire.daq.codec import ANGLE_LSB_RAD, Contract, default_contract
 
 LOG_SUFFIXES = (".blf", ".asc", ".log", ".mf4")
 

@@ -37,12 +37,12 @@ from typing import Any
 
 import yaml
 
-from daq.bridge import BridgeParams
+from itire.daq.bridge import BridgeParams
 from itire.errors import ConfigError, ItireError
 from itire.layout import DEFAULT_LAYOUT, GRIDS, Rosette, SensorLayout
+from itire.physics import frtm
+from itire.physics.contact import ContactParams
 from itire.tire import TireParams, parse_tire
-from simulator import frtm
-from simulator.contact import ContactParams
 
 KMH = 1.0 / 3.6
 
@@ -81,7 +81,7 @@ class Segment:
 
 @dataclass(frozen=True, slots=True)
 class MeasurementParams:
-    """The measurement chain: strain errors, quarter bridge and ADC (see :mod:`daq.bridge`).
+    """The measurement chain: strain errors, quarter bridge and ADC (see :mod:`itire.daq.bridge`).
 
     With ``ideal=True`` the record holds the exact model strain (no noise, no ADC).
     Otherwise each channel's strain ``eps + offset + drift t + noise`` (microstrain) goes
@@ -94,7 +94,7 @@ class MeasurementParams:
     offset_ue : offset added to every channel, microstrain.
     offset_spread_ue : rms of an extra random per-channel offset (seeded), microstrain.
     drift_ue_per_s : linear drift, microstrain per second.
-    bridge : quarter bridge, amplifier and ADC (:class:`daq.bridge.BridgeParams`; in YAML a
+    bridge : quarter bridge, amplifier and ADC (:class:`itire.daq.bridge.BridgeParams`; in YAML a
         ``bridge:`` mapping with the same keys as the DAQ configuration's bridge section).
     """
 
@@ -108,12 +108,12 @@ class MeasurementParams:
 
 @dataclass(frozen=True, slots=True)
 class Scenario:
-    """Everything :func:`simulator.generate.simulate` needs.
+    """Everything :func:`itire.simulator.generate.simulate` needs.
 
     ``n_modes=None`` takes ``frtm.DEFAULT_MODES[strain_model]``. ``grid_points`` is the
     size of the periodic strain grid per segment (linear interpolation; 16384 points keep
     the error below 0.05 % of the peak for 400 modes). Lateral and diagonal grids: see
-    :mod:`simulator.generate`.
+    :mod:`itire.simulator.generate`.
     """
 
     name: str
@@ -391,7 +391,7 @@ def load_scenario(name_or_path: str | Path, **overrides: Any) -> Scenario:
     """
     name = str(name_or_path)
     if name in BUILTIN_SCENARIOS:
-        text = resources.files("simulator.scenarios").joinpath(f"{name}.yaml").read_text()
+        text = resources.files("itire.simulator.scenarios").joinpath(f"{name}.yaml").read_text()
         source = f"built-in {name}"
     else:
         p = Path(name)

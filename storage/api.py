@@ -1,7 +1,7 @@
 """Session life cycle and the one-call offline import.
 
 The service (live runs) calls :func:`start_session`, feeds a
-:class:`~storage.writer.StorageWriter`, and ends with :func:`end_session`; ``itire estimate
+:class:`~itire.storage.writer.StorageWriter`, and ends with :func:`end_session`; ``itire estimate
 --db`` calls :func:`store_offline_run`. Records are mapped to rows here and in the writer only.
 """
 
@@ -20,8 +20,8 @@ from sqlalchemy import Engine, insert, select, update
 from itire import __version__
 from itire.errors import InputError
 from itire.records import FLAG_SMOOTHED, Alert, DaqEvent, Estimate
-from storage import models as m
-from storage.db import open_database
+from itire.storage import models as m
+from itire.storage.db import open_database
 
 
 def _num(x: float | None) -> float | None:
@@ -395,7 +395,7 @@ def store_offline_run(
     config : configuration snapshot; its ``alerts`` section (if any) configures the alert rules.
     tire : :class:`itire.tire.TireParams` used for the estimates.
     alerts : alert state changes already computed; when None and ``evaluate_alerts``, the
-        :class:`~storage.alerts.AlertEngine` is run over the estimates and events.
+        :class:`~itire.storage.alerts.AlertEngine` is run over the estimates and events.
     config_file : a YAML configuration file (e.g. ``itire.yaml``): merged under ``config`` (whose
         keys win) into the snapshot; its ``alerts`` section configures the rules.
     time_origin_s : epoch of the file's time zero (default: the file's modification time
@@ -404,7 +404,7 @@ def store_offline_run(
     All rows are written in one transaction: the run is stored whole, or its session is left
     ``aborted`` with no rows.
     """
-    from storage.alerts import AlertEngine, parse_alert_config
+    from itire.storage.alerts import AlertEngine, parse_alert_config
 
     est = list(estimates)
     evs = list(events)

@@ -9,7 +9,7 @@ axis already is epoch time), so an absolute time T maps to ``T - time_origin_s``
 Forces in N (``fz_n > 0`` load, ``fx_n > 0`` traction), speed in m/s, angles in rad,
 lengths in m, residual in microstrain, flags the :mod:`itire.records` bit mask.
 
-Migrations in :mod:`storage.migrations` create this schema; a test checks that the head
+Migrations in :mod:`itire.storage.migrations` create this schema; a test checks that the head
 revision and these models agree.
 """
 

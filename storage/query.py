@@ -1,6 +1,6 @@
 """Queries: sessions, revolutions, alerts, events, a per-wheel summary and a cross-session compare.
 
-Every function takes an engine (see :func:`storage.db.open_database` with ``create=False``)
+Every function takes an engine (see :func:`itire.storage.db.open_database` with ``create=False``)
 and returns plain rows (lists of dicts) or a nested dict (``summary``), ready for table, CSV
 or JSON output. User input reaches SQL only as bound parameters. Bad input (an unknown
 session or wheel, a malformed time) raises :class:`QueryError` (an ``InputError``: exit 2).
@@ -32,8 +32,8 @@ from sqlalchemy.sql import ColumnElement
 
 from itire.errors import InputError
 from itire.records import flag_names
-from storage import models as m
-from storage.alerts import AlertConfig, parse_alert_config
+from itire.storage import models as m
+from itire.storage.alerts import AlertConfig, parse_alert_config
 
 PERCENTILES = (1, 5, 25, 50, 75, 95, 99)
 FRICTION_BIN = 0.05

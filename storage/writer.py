@@ -33,8 +33,8 @@ from sqlalchemy.exc import DBAPIError, OperationalError, SQLAlchemyError
 
 from itire.errors import StorageError
 from itire.records import Alert, DaqEvent, Estimate
-from storage import models as m
-from storage.api import REVOLUTION_INSERT_COLUMNS, apply_alert, estimate_tuple, event_row, insert_sql
+from itire.storage import models as m
+from itire.storage.api import REVOLUTION_INSERT_COLUMNS, apply_alert, estimate_tuple, event_row, insert_sql
 
 log = logging.getLogger(__name__)
 
@@ -99,7 +99,7 @@ class StorageWriter:
 
     Parameters
     ----------
-    engine : SQLAlchemy engine (schema at head, see :func:`storage.db.open_database`).
+    engine : SQLAlchemy engine (schema at head, see :func:`itire.storage.db.open_database`).
     session_id : the session the rows belong to.
     capacity : bound of the in-memory buffer, items. At most ``capacity + batch_size`` items
         are held in memory (the buffer plus the batch in flight).

@@ -8,7 +8,7 @@ import pytest
 
 from itire.errors import ConfigError
 from itire.records import FLAG_SATURATED, DaqEvent, Estimate
-from storage.alerts import (
+from itire.storage.alerts import (
     CLOSED,
     AlertEngine,
     RuleSpec,

@@ -8,9 +8,9 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from daq.assembler import WheelAssembler, WheelSpec
-from daq.bridge import BridgeParams, strain_from_counts
-from daq.conversion import Conversion
+from itire.daq.assembler import WheelAssembler, WheelSpec
+from itire.daq.bridge import BridgeParams, strain_from_counts
+from itire.daq.conversion import Conversion
 
 BRIDGE = BridgeParams()
 SPEC = WheelSpec("w1", 0, 1000.0, tuple(f"r{k}.{g}" for k in (1, 2, 3) for g in ("circ", "diag", "lat")),

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from daq import busload
-from daq.codec import Contract, default_contract, encode_strain_frames, pack_payloads
+from itire.daq import busload
+from itire.daq.codec import Contract, default_contract, encode_strain_frames, pack_payloads
 
 C = default_contract()
 

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from daq.bridge import BridgeParams
-from daq.conversion import Conversion, measure_zero, rosette_principal, strain_at_angle
+from itire.daq.bridge import BridgeParams
+from itire.daq.conversion import Conversion, measure_zero, rosette_principal, strain_at_angle
 
 # matched arms (R_c = Rg + 2 R_lead) so the TN-507 textbook formula is exact
 P = BridgeParams(gauge_factor=2.0, gauge_ohm=120.0, completion_ohm=121.0, lead_ohm=0.5, excitation_v=2.5,

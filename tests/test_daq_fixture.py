@@ -12,9 +12,9 @@ from pathlib import Path
 import can
 import numpy as np
 
-from daq.reader import Reader
-from daq.replay import replay_capture
 from itire.config import load_config
+from itire.daq.reader import Reader
+from itire.daq.replay import replay_capture
 
 HERE = Path(__file__).resolve().parent
 CAPTURE = HERE / "data" / "daq_node0_faults.log"

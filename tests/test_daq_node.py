@@ -10,16 +10,16 @@ import can
 import numpy as np
 import pytest
 
-from daq.assembler import WheelAssembler, WheelSpec
-from daq.bridge import BridgeParams
-from daq.codec import default_contract
-from daq.conversion import Conversion
-from daq.reader import Reader
 from itire.cli import main
 from itire.config import load_config
-from simulator.generate import simulate
-from simulator.node import FrameSet, node_frames, parse_bus_spec, publish
-from simulator.scenario import load_scenario
+from itire.daq.assembler import WheelAssembler, WheelSpec
+from itire.daq.bridge import BridgeParams
+from itire.daq.codec import default_contract
+from itire.daq.conversion import Conversion
+from itire.daq.reader import Reader
+from itire.simulator.generate import simulate
+from itire.simulator.node import FrameSet, node_frames, parse_bus_spec, publish
+from itire.simulator.scenario import load_scenario
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "itire.yaml"
 C = default_contract()

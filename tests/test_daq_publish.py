@@ -12,9 +12,9 @@ from pathlib import Path
 import can
 import pytest
 
-from daq.codec import DBC_PATH, Contract, default_contract
-from daq.publish import EstimateCodec, EstimatePublisher, parse_publish_settings
 from itire.config import config_from_dict
+from itire.daq.codec import DBC_PATH, Contract, default_contract
+from itire.daq.publish import EstimateCodec, EstimatePublisher, parse_publish_settings
 from itire.errors import ConfigError
 from itire.records import FLAG_OUTLIER, FLAG_SMOOTHED, Estimate
 from itire.service import LoggerService, ServiceOptions
@@ -115,8 +115,8 @@ SCENARIO = {
 
 
 def test_logger_sends_each_revolutions_estimate_as_a_frame(tmp_path):
-    from itire.service_sim import NodePlan, SimulatedNodes
-    from simulator.scenario import scenario_from_dict
+    from itire.service.sim import NodePlan, SimulatedNodes
+    from itire.simulator.scenario import scenario_from_dict
 
     channel = "itire-test-publish"
     cfg = config_from_dict(

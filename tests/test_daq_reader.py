@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 import yaml
 
-from daq.bridge import BridgeParams, counts_from_strain, strain_from_counts
-from daq.codec import default_contract
-from daq.reader import Reader
-from daq.replay import read_capture
 from itire.config import config_from_dict
+from itire.daq.bridge import BridgeParams, counts_from_strain, strain_from_counts
+from itire.daq.codec import default_contract
+from itire.daq.reader import Reader
+from itire.daq.replay import read_capture
 from itire.errors import DaqError
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "itire.yaml"
@@ -457,7 +457,7 @@ def test_startup_zero():
 
 
 def test_rotating_recording_replays_in_order(tmp_path):
-    from daq.replay import replay_capture, rotated_files
+    from itire.daq.replay import replay_capture, rotated_files
 
     cfg = make_config(recording={"path": str(tmp_path / "rec.log"), "max_bytes": 50_000})
     msgs, counts = strain_frames(3000)

@@ -18,12 +18,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from daq.replay import read_capture, replay_capture
 from itire.cli import main
 from itire.config import load_config
-from simulator.generate import simulate
-from simulator.node import node_counts, node_frames, write_log
-from simulator.scenario import load_scenario
+from itire.daq.replay import read_capture, replay_capture
+from itire.simulator.generate import simulate
+from itire.simulator.node import node_counts, node_frames, write_log
+from itire.simulator.scenario import load_scenario
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "itire.yaml"
 
@@ -37,7 +37,7 @@ def result():
 
 @pytest.mark.parametrize("suffix", [".blf", ".asc", ".log", ".mf4"])
 def test_log_decodes_to_the_quantised_record(result, tmp_path, suffix):
-    from daq.bridge import strain_from_counts
+    from itire.daq.bridge import strain_from_counts
 
     cfg = load_config(EXAMPLE)
     path = tmp_path / f"cap{suffix}"

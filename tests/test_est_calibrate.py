@@ -6,10 +6,10 @@ from functools import lru_cache
 
 import pytest
 
-from estimator.calibrate import calibrate_frtm, calibrate_sbfe
+from itire.estimator.calibrate import calibrate_frtm, calibrate_sbfe
+from itire.simulator.generate import simulate
+from itire.simulator.scenario import MeasurementParams, load_scenario
 from itire.tire import TireParams, load_tire
-from simulator.generate import simulate
-from simulator.scenario import MeasurementParams, load_scenario
 
 
 @lru_cache(maxsize=4)
@@ -44,9 +44,9 @@ def test_frtm_gauge_offset_is_recovered(tmp_path):
 
 def test_calibrate_cli_writes_a_tire_file(tmp_path):
     from itire.cli import main
+    from itire.simulator.generate import write_truth_csv
     from itire.strain_csv import write_strain_csv
     from itire.tire import dump_tire
-    from simulator.generate import write_truth_csv
 
     sc, sim = run("paper", False)
     csv = tmp_path / "run.csv"

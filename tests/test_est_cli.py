@@ -15,9 +15,9 @@ import pytest
 
 from itire.cli import main
 from itire.records import ESTIMATE_COLUMNS, StrainRecord
+from itire.simulator.generate import simulate, write_truth_csv
+from itire.simulator.scenario import Segment, load_scenario
 from itire.strain_csv import write_strain_csv
-from simulator.generate import simulate, write_truth_csv
-from simulator.scenario import Segment, load_scenario
 
 
 @lru_cache(maxsize=1)

@@ -9,12 +9,12 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from estimator.frtm_fit import FrtmFitter, fit_model, fit_revolution, legendre
-from estimator.metrics import level_errors, max_level_errors
-from estimator.pipeline import run_record
-from estimator.regenerate import regenerate_revolution
-from simulator.generate import simulate
-from simulator.scenario import MeasurementParams, load_scenario
+from itire.estimator.frtm_fit import FrtmFitter, fit_model, fit_revolution, legendre
+from itire.estimator.metrics import level_errors, max_level_errors
+from itire.estimator.pipeline import run_record
+from itire.estimator.regenerate import regenerate_revolution
+from itire.simulator.generate import simulate
+from itire.simulator.scenario import MeasurementParams, load_scenario
 
 NOISY = MeasurementParams(ideal=False, noise_ue_rms=5.0, offset_ue=100.0)
 

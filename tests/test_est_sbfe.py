@@ -11,13 +11,13 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from estimator.metrics import level_errors, max_level_errors
-from estimator.pipeline import estimate_record
-from estimator.sbfe import n1_fraction, sbfe_forces
+from itire.estimator.metrics import level_errors, max_level_errors
+from itire.estimator.pipeline import estimate_record
+from itire.estimator.sbfe import n1_fraction, sbfe_forces
 from itire.records import FLAG_NO_N1
+from itire.simulator.generate import simulate
+from itire.simulator.scenario import MeasurementParams, load_scenario
 from itire.tire import TireParams
-from simulator.generate import simulate
-from simulator.scenario import MeasurementParams, load_scenario
 
 
 @lru_cache(maxsize=8)
@@ -60,7 +60,7 @@ def test_literal_recipe_rotates_the_force_vector(test):
 def test_sbfe_on_bending_strain_is_blind_documented_limitation(caplog):
     """Bending strain has no n = 1 content: the SBFE returns |F| << applied and says so."""
     sc, sim = run("paper-test-1", "bending")
-    with caplog.at_level(logging.WARNING, logger="estimator.pipeline"):
+    with caplog.at_level(logging.WARNING, logger="itire.estimator.pipeline"):
         ests = estimate_record(sim.record, sc.tire, method="sbfe", channels=["r1.circ"])
     assert all(abs(e.fz_n) < 0.01 * 250 and abs(e.fx_n) < 0.01 * 63 for e in ests)
     assert all(e.flags & FLAG_NO_N1 for e in ests)

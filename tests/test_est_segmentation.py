@@ -9,10 +9,10 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from estimator.segmentation import RevolutionSegmenter, SegmenterParams, estimate_period, segment_record
+from itire.estimator.segmentation import RevolutionSegmenter, SegmenterParams, estimate_period, segment_record
 from itire.layout import DEFAULT_LAYOUT
-from simulator.generate import simulate
-from simulator.scenario import MeasurementParams, load_scenario
+from itire.simulator.generate import simulate
+from itire.simulator.scenario import MeasurementParams, load_scenario
 
 NOISY = MeasurementParams(ideal=False, noise_ue_rms=5.0, offset_ue=100.0)
 
@@ -130,8 +130,8 @@ def test_acceleration_and_braking_drive(mode):
     """drive-demo: accelerating at 1 m/s^2 and braking; with timing, the three consecutive
     peaks give a constant-acceleration angle model. Every channel's revolution index names
     the same turn, and the speed holds except next to a speed discontinuity between segments."""
-    from estimator.metrics import match_truth
-    from estimator.pipeline import estimate_record
+    from itire.estimator.metrics import match_truth
+    from itire.estimator.pipeline import estimate_record
 
     sc = load_scenario("drive-demo")
     sim = simulate(sc, seed=0)

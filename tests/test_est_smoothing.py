@@ -8,12 +8,12 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from estimator.fusion import FUSED, fuse_revolution
-from estimator.pipeline import estimate_record
-from estimator.smoothing import ForceSmoother, SmootherParams, kalman_step, smooth_series
+from itire.estimator.fusion import FUSED, fuse_revolution
+from itire.estimator.pipeline import estimate_record
+from itire.estimator.smoothing import ForceSmoother, SmootherParams, kalman_step, smooth_series
 from itire.records import FLAG_OUTLIER, FLAG_SMOOTHED, Estimate
-from simulator.generate import simulate
-from simulator.scenario import MeasurementParams, load_scenario
+from itire.simulator.generate import simulate
+from itire.simulator.scenario import MeasurementParams, load_scenario
 
 
 @lru_cache(maxsize=2)

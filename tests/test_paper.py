@@ -7,8 +7,8 @@ import json
 
 import pytest
 
+from itire.analysis.paper import PAPER_FIGURES
 from itire.cli import main
-from itire.paper import PAPER_FIGURES
 
 
 @pytest.fixture(scope="module")

@@ -11,9 +11,9 @@ import can
 from itire.config import config_from_dict
 from itire.records import Estimate
 from itire.service import LoggerService, ServiceOptions
-from storage.api import start_session
-from storage.db import open_database
-from storage.writer import StorageWriter
+from itire.storage.api import start_session
+from itire.storage.db import open_database
+from itire.storage.writer import StorageWriter
 
 WAIT = 30.0  # generous timeouts for events (never a sleep)
 
@@ -51,8 +51,8 @@ def test_wake_commits_buffered_rows_without_waiting_for_the_flush_interval(tmp_p
 
 
 def test_service_commits_each_revolution_while_running(tmp_path):
-    from itire.service_sim import NodePlan, SimulatedNodes
-    from simulator.scenario import scenario_from_dict
+    from itire.service.sim import NodePlan, SimulatedNodes
+    from itire.simulator.scenario import scenario_from_dict
 
     cfg = config_from_dict(
         {

@@ -9,7 +9,7 @@ import sys
 import time
 
 from itire.cli.monitor import render
-from itire.service_status import write_status
+from itire.service.status import write_status
 
 
 def _doc(fz: float, alerts: bool, t: float | None = None) -> dict:

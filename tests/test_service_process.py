@@ -172,9 +172,9 @@ def test_sigterm_after_the_drive_stores_every_revolution(setup, notify):
         wait_ready(proc, notify)
         # the simulated drive has 16 revolutions of r1; wait until every frame was received
         # (3 rosette frames per sample, 16 revolutions at 20 km/h: the status counts them)
-        from simulator.generate import simulate
-        from simulator.node import node_frames
-        from simulator.scenario import load_scenario
+        from itire.simulator.generate import simulate
+        from itire.simulator.node import node_frames
+        from itire.simulator.scenario import load_scenario
 
         result = simulate(load_scenario(setup / "scenario.yaml"), seed=0)
         n_frames = len(node_frames(result))

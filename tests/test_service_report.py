@@ -12,8 +12,8 @@ from itire.records import Alert, DaqEvent, Estimate, TruthRevolution
 
 
 def _session(tmp_path):
-    from storage.api import store_offline_run, store_raw_strain
-    from storage.db import open_database
+    from itire.storage.api import store_offline_run, store_raw_strain
+    from itire.storage.db import open_database
 
     est, truth = [], []
     for k in range(12):
@@ -38,7 +38,7 @@ def _session(tmp_path):
 
 
 def test_report_writes_pngs_and_a_self_contained_page(tmp_path):
-    from itire.report import write_report
+    from itire.analysis.report import write_report
 
     db, sid, truth = _session(tmp_path)
     page = write_report(db, sid, tmp_path / "out", truth={"w1": truth})

@@ -8,9 +8,9 @@ import numpy as np
 
 from itire.config import config_from_dict
 from itire.records import FLAG_OUTLIER, Estimate, SampleBlock
-from itire.service_estimation import EstimationStage, RevolutionResult, _dispatch
-from simulator.generate import simulate
-from simulator.scenario import scenario_from_dict
+from itire.service.estimation import EstimationStage, RevolutionResult, _dispatch
+from itire.simulator.generate import simulate
+from itire.simulator.scenario import scenario_from_dict
 
 SCENARIO = {
     "name": "stage",

@@ -18,9 +18,9 @@ from itire.config import config_from_dict
 from itire.errors import ConfigError
 from itire.records import FLAG_SMOOTHED, Estimate, SampleBlock
 from itire.service import LoggerService, ServiceOptions, parse_storage_settings
-from itire.service_estimation import parse_estimator_settings
-from itire.service_notify import Notifier, watchdog_interval
-from itire.service_status import read_status, write_status
+from itire.service.estimation import parse_estimator_settings
+from itire.service.notify import Notifier, watchdog_interval
+from itire.service.status import read_status, write_status
 
 
 # --------------------------------------------------------------------------- sd_notify
@@ -140,7 +140,7 @@ def _config(tmp_path, channel: str, wheels: int = 1, **extra):
 
 
 def _run_sim(tmp_path, config, plans, speed=8.0, **opts):
-    from itire.service_sim import SimulatedNodes
+    from itire.service.sim import SimulatedNodes
 
     kwargs = config.bus.bus_kwargs()
     sim = SimulatedNodes(can.Bus(**kwargs), plans, speed=speed)
@@ -167,8 +167,8 @@ def _run_sim(tmp_path, config, plans, speed=8.0, **opts):
 def test_pipeline_two_wheels_loads_match_truth_and_overload_alert_raised_and_cleared(tmp_path):
     from sqlalchemy import create_engine, text
 
-    from itire.service_sim import NodePlan
-    from simulator.scenario import scenario_from_dict
+    from itire.service.sim import NodePlan
+    from itire.simulator.scenario import scenario_from_dict
 
     sc = scenario_from_dict(SCENARIO, "unit")
     light = scenario_from_dict(
@@ -228,8 +228,8 @@ def test_service_rejects_more_than_four_wheels(tmp_path):
 
 
 def test_in_process_watchdog_pings_while_healthy(tmp_path, dgram, monkeypatch):
-    from itire.service_sim import NodePlan
-    from simulator.scenario import scenario_from_dict
+    from itire.service.sim import NodePlan
+    from itire.simulator.scenario import scenario_from_dict
 
     path, s = dgram
     got: list[str] = []
@@ -264,7 +264,7 @@ def test_silent_node_is_not_cleared_by_a_revolution_older_than_the_silence(tmp_p
     """The DAQ flushes a silent node's last samples after reporting it: that revolution is old news."""
     from itire.records import DaqEvent
     from itire.service import alert_config_for
-    from storage.alerts import AlertEngine
+    from itire.storage.alerts import AlertEngine
 
     eng = AlertEngine(alert_config_for(_config(tmp_path, "x")))
     raised = eng.process_event(DaqEvent(10.0, "silent", "w1", 1, "no frame for 1.0 s"))

@@ -1,12 +1,12 @@
-"""Quarter bridge + ADC math (daq.bridge): exactness, textbook nonlinearity, round trip, saturation."""
+"""Quarter bridge + ADC math (itire.daq.bridge): exactness, textbook nonlinearity, round trip, saturation."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from daq import bridge
-from daq.bridge import BridgeParams
+from itire.daq import bridge
+from itire.daq.bridge import BridgeParams
 from itire.errors import ConfigError
 
 P = BridgeParams()

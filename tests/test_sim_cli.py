@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from itire.cli import main
+from itire.simulator.generate import read_truth_csv
 from itire.strain_csv import read_strain_csv
-from simulator.generate import read_truth_csv
 
 
 def test_simulate_writes_csv_and_truth(tmp_path, capsys):

@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 
 from itire.errors import ConfigError, ModelError
-from itire.tire import TireParams
-from simulator import frtm
-from simulator.contact import (
+from itire.physics import frtm
+from itire.physics.contact import (
     ContactParams,
     bristle_stiffness,
     line_loads,
     patch_half_angle,
     self_consistent_residual,
 )
+from itire.tire import TireParams
 
 TIRE = TireParams()
 FIXED = ContactParams()

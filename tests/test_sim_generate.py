@@ -7,12 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from daq.bridge import BridgeParams
+from itire.daq.bridge import BridgeParams
 from itire.layout import DEFAULT_LAYOUT
-from itire.tire import TireParams
-from simulator import frtm
-from simulator.contact import ContactParams, line_loads
-from simulator.generate import (
+from itire.physics import frtm
+from itire.physics.contact import ContactParams, line_loads
+from itire.simulator.generate import (
     read_truth_csv,
     segment_fourier,
     segment_loads,
@@ -20,7 +19,8 @@ from simulator.generate import (
     truth_for_time,
     write_truth_csv,
 )
-from simulator.scenario import BUILTIN_SCENARIOS, MeasurementParams, Scenario, Segment, load_scenario
+from itire.simulator.scenario import BUILTIN_SCENARIOS, MeasurementParams, Scenario, Segment, load_scenario
+from itire.tire import TireParams
 
 TIRE = TireParams()
 KMH = 1 / 3.6
@@ -222,7 +222,7 @@ def test_truth_csv_round_trip(tmp_path, test1):
 @pytest.mark.parametrize("points", [100, 101])
 @pytest.mark.parametrize("model", ["bending", "paper"])
 def test_symmetric_fourier_fast_path_matches_frtm(points, model):
-    from simulator.generate import strain_fourier_symmetric
+    from itire.simulator.generate import strain_fourier_symmetric
 
     loads = line_loads(750.0, 0.02, 0.8, 0.55, None, TIRE, ContactParams(patch_points=points))
     damped = TIRE.with_(cw=50.0, cv=30.0)  # non-zero damping phase n gamma_n

@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from itire.errors import ConfigError
-from simulator.scenario import MeasurementParams, Scenario, load_scenario, scenario_from_dict
+from itire.simulator.scenario import MeasurementParams, Scenario, load_scenario, scenario_from_dict
 
 SEG = {"revolutions": 2, "fz_n": 500.0, "speed_kmh": 10.0, "slip_ratio": 0.02}
 

@@ -8,9 +8,8 @@ from sqlalchemy import func, select
 
 from itire.errors import InputError
 from itire.records import FLAG_SMOOTHED, Alert, DaqEvent, Estimate
-from itire.tire import TireParams
-from storage import models as m
-from storage.api import (
+from itire.storage import models as m
+from itire.storage.api import (
     add_recording,
     end_session,
     ensure_wheels,
@@ -19,7 +18,8 @@ from storage.api import (
     store_offline_run,
     store_raw_strain,
 )
-from storage.db import open_database
+from itire.storage.db import open_database
+from itire.tire import TireParams
 
 
 def ests(n=20, wheel="w1", fz=3000.0):

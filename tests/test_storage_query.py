@@ -12,10 +12,10 @@ import pytest
 
 from itire.cli import main
 from itire.records import DaqEvent, Estimate
+from itire.storage import query as q
+from itire.storage.api import store_offline_run
+from itire.storage.db import open_database
 from itire.tire import TireParams
-from storage import query as q
-from storage.api import store_offline_run
-from storage.db import open_database
 
 
 def run_estimates(seed: int, n: int = 400, wheels=("w1", "w2"), fz_mean=3000.0, length_scale=1.0):

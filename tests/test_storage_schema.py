@@ -9,8 +9,8 @@ from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
 from sqlalchemy import insert, inspect, select, text
 
-from storage import models as m
-from storage.db import (
+from itire.storage import models as m
+from itire.storage.db import (
     DatabaseUnavailable,
     create_db_engine,
     current_revision,

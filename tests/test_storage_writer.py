@@ -16,10 +16,10 @@ import pytest
 from sqlalchemy import event, func, select
 
 from itire.records import FLAG_OUTLIER, FLAG_SATURATED, Alert, DaqEvent, Estimate
-from storage import models as m
-from storage.api import start_session
-from storage.db import open_database
-from storage.writer import FlagUpdate, RawStrainItem, StorageWriter
+from itire.storage import models as m
+from itire.storage.api import start_session
+from itire.storage.db import open_database
+from itire.storage.writer import FlagUpdate, RawStrainItem, StorageWriter
 
 WAIT = 30.0  # generous timeouts for events (never a sleep)
 
@@ -331,8 +331,8 @@ def test_disk_full_tiny_filesystem(tmp_path):
 CHILD = r"""
 import sys
 from itire.records import Estimate
-from storage.db import open_database
-from storage.writer import StorageWriter
+from itire.storage.db import open_database
+from itire.storage.writer import StorageWriter
 engine = open_database(sys.argv[1])
 sid = int(sys.argv[2])
 def on_commit(seq, n):

@@ -10,10 +10,10 @@ from sqlalchemy import func, select
 from sqlalchemy.engine import make_url
 
 from itire.records import Alert, Estimate
-from storage import models as m
-from storage.api import start_session
-from storage.db import open_database
-from storage.writer import StorageWriter
+from itire.storage import models as m
+from itire.storage.api import start_session
+from itire.storage.db import open_database
+from itire.storage.writer import StorageWriter
 
 pytestmark = pytest.mark.postgres
 WAIT = 30.0

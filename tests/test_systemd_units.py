@@ -233,10 +233,21 @@ def test_logger_unit_under_systemd_ready_and_watchdog_restart(tmp_path):
     os.chmod(etc, 0o755)  # the DynamicUser reads it (tmp_path is 0700)
     os.chmod(etc / "itire.yaml", 0o644)
     pyver = f"python{sys.version_info.major}.{sys.version_info.minor}"
+    # the installed layout of the checkout (itire.* with the root's layer folders as subpackages,
+    # as pyproject's package-dir maps them): symlinks into the checkout bound at /opt/itire/src
+    pkg = tmp_path / "pkg"
+    (pkg / "itire").mkdir(parents=True)
+    for entry in (REPO / "itire").iterdir():
+        (pkg / "itire" / entry.name).symlink_to(f"/opt/itire/src/itire/{entry.name}")
+    for layer in ("daq", "estimator", "storage", "simulator"):
+        (pkg / "itire" / layer).symlink_to(f"/opt/itire/src/{layer}")
+    for d in (tmp_path, pkg, pkg / "itire"):
+        os.chmod(d, 0o755)
     binds = {
         sys.base_prefix: "/opt/itire/python",
         sysconfig.get_paths()["purelib"]: "/opt/itire/site",
         str(REPO): "/opt/itire/src",
+        str(pkg): "/opt/itire/pkg",
         str(etc): "/etc/itire",
     }
     unit = re.sub(r"(?m)^(BindsTo|After)=sys-subsystem-net-devices-can0\.device.*\n", "",
@@ -246,7 +257,7 @@ def test_logger_unit_under_systemd_ready_and_watchdog_restart(tmp_path):
         "[Service]\nExecStart=\n"
         f"ExecStart=/opt/itire/python/bin/{pyver} -m itire run --config /etc/itire/itire.yaml "
         "--db %S/itire/itire.db --simulate drive-demo\n"
-        "Environment=PYTHONPATH=/opt/itire/site:/opt/itire/src\n"
+        "Environment=PYTHONPATH=/opt/itire/site:/opt/itire/pkg\n"
         # the interpreter's libpython lives under the bound base prefix (its rpath is under /root,
         # hidden by ProtectHome=yes; without this the loader finds Debian's older libpython3.11)
         "Environment=LD_LIBRARY_PATH=/opt/itire/python/lib\n"

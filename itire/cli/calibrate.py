@@ -1,7 +1,7 @@
 """``itire calibrate``: identify estimator parameters from runs with known loads, write a tire file.
 
 SBFE: the single gain ``(kw + kv) / y`` (kw and kv scaled); FRTM-fit: the gauge offset ``y``
-(and with ``--stiffness`` also ``kw, kv``). See :mod:`estimator.calibrate`.
+(and with ``--stiffness`` also ``kw, kv``). See :mod:`itire.estimator.calibrate`.
 """
 
 from __future__ import annotations
@@ -41,10 +41,10 @@ def add_subparser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from estimator.calibrate import calibrate_frtm, calibrate_sbfe
     from itire.cli.estimate import load_input
+    from itire.estimator.calibrate import calibrate_frtm, calibrate_sbfe
+    from itire.simulator.generate import read_truth_csv
     from itire.tire import dump_tire, load_tire
-    from simulator.generate import read_truth_csv
 
     if len(args.input) != len(args.truth):
         raise InputError(

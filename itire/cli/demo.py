@@ -165,8 +165,8 @@ def run(args: argparse.Namespace) -> int:
     from itire.config import config_from_dict
     from itire.errors import InputError
     from itire.service import LoggerService, ServiceOptions, setup_logging
-    from itire.service_sim import NodePlan, SimulatedNodes
-    from simulator.scenario import scenario_from_dict
+    from itire.service.sim import NodePlan, SimulatedNodes
+    from itire.simulator.scenario import scenario_from_dict
 
     if args.seconds is not None and not args.seconds > 0:
         raise InputError(f"--seconds: must be > 0, got {args.seconds}")
@@ -180,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
 
     front = scenario_from_dict(FRONT, "itire demo: front-left")
     rear = scenario_from_dict(REAR, "itire demo: rear-left")
-    from simulator.generate import timeline
+    from itire.simulator.generate import timeline
 
     total = float(timeline(rear).seg_t1[-1])
     silent = (SILENT_AT[0] * total, SILENT_AT[1] * total)
@@ -219,7 +219,7 @@ def run(args: argparse.Namespace) -> int:
     dash.print_summary(sys.stdout)
     if not args.no_report:
         try:
-            from itire.report import write_report
+            from itire.analysis.report import write_report
         except ImportError:
             write_report = None
         if write_report is not None:
@@ -236,7 +236,7 @@ class _Dash:
     def __init__(self, config, bus) -> None:
         import can
 
-        from daq.publish import EstimateCodec
+        from itire.daq.publish import EstimateCodec
 
         self.bus = bus
         self.codec = EstimateCodec(config.contract())
@@ -284,8 +284,8 @@ class _Quiet:
 
 def print_summary(db: Path, session: int, results: dict, out) -> None:
     """Per-wheel loads (estimated vs applied) and the alerts of the session."""
-    from storage.db import open_database
-    from storage.query import list_alerts, list_revolutions
+    from itire.storage.db import open_database
+    from itire.storage.query import list_alerts, list_revolutions
 
     engine = open_database(db, create=False)
     try:

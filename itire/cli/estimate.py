@@ -42,8 +42,8 @@ EXTRA_ARGUMENTS: list[Callable[[argparse.ArgumentParser], None]] = []
 
 OUTPUTS = (".csv", ".json")
 
-# CAN logs (.blf/.asc/.log/.mf4) + --config: decoded through the DAQ's live path (daq.replay)
-from daq import replay as _daq_replay  # noqa: E402
+# CAN logs (.blf/.asc/.log/.mf4) + --config: decoded through the DAQ's live path (itire.daq.replay)
+from itire.daq import replay as _daq_replay  # noqa: E402
 
 _daq_replay.register_cli(LOADERS, EXTRA_ARGUMENTS)
 
@@ -62,7 +62,7 @@ def load_input(path: str | Path, args: argparse.Namespace) -> list[tuple[str, St
 
 
 def add_subparser(subparsers) -> None:
-    from estimator.pipeline import METHODS, SMOOTHING
+    from itire.estimator.pipeline import METHODS, SMOOTHING
 
     p = subparsers.add_parser(
         "estimate",
@@ -110,8 +110,8 @@ def add_subparser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from estimator.metrics import format_levels, level_errors
-    from estimator.pipeline import estimate_record
+    from itire.estimator.metrics import format_levels, level_errors
+    from itire.estimator.pipeline import estimate_record
     from itire.layout import DEFAULT_LAYOUT
     from itire.tire import load_tire
 
@@ -120,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
     tire = load_tire(args.tire)
     truth = None
     if args.truth is not None:
-        from simulator.generate import read_truth_csv
+        from itire.simulator.generate import read_truth_csv
 
         truth = read_truth_csv(args.truth)
     inputs = load_input(args.input, args)
@@ -143,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
             layout=layout, strain_model=args.strain_model, segmentation=args.segmentation, wheel=wheel,
         )  # fmt: skip
     if getattr(args, "db", None):
-        from storage.api import store_offline_run
+        from itire.storage.api import store_offline_run
 
         snapshot = {"estimate": {k: v for k, v in vars(args).items() if k != "func"}}
         sid = store_offline_run(

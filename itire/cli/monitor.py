@@ -1,6 +1,6 @@
 """``itire monitor``: a live terminal view of the logger's status file (per-wheel loads, rates, alerts).
 
-Reads the JSON status document the service replaces every second (:mod:`itire.service_status`;
+Reads the JSON status document the service replaces every second (:mod:`itire.service.status`;
 under systemd ``/var/lib/itire/status.json``) and redraws it every ``--interval`` seconds: one
 line per wheel (frames/s, gaps, revolutions/s, the last fused and smoothed Fz/Fx, speed, open
 alerts) and the list of open alerts. On a terminal it redraws in place (ANSI home + clear);
@@ -102,7 +102,7 @@ def render(doc: dict | None, path: Path, now: float, stale_s: float, colour: boo
 
 def run(args: argparse.Namespace) -> int:
     from itire.errors import InputError
-    from itire.service_status import read_status
+    from itire.service.status import read_status
 
     if not args.interval > 0:
         raise InputError(f"--interval: must be > 0, got {args.interval}")

@@ -32,7 +32,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from itire import paper
+    from itire.analysis import paper
 
     out: Path = args.out
     if out.exists() and not out.is_dir():

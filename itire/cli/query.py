@@ -49,8 +49,8 @@ def add_subparser(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from itire.errors import InputError
-    from storage import query as q
-    from storage.db import open_database
+    from itire.storage import query as q
+    from itire.storage.db import open_database
 
     if args.limit is not None and args.limit < 0:
         raise InputError("--limit: must be >= 0")

@@ -1,4 +1,5 @@
-"""``itire report``: PNG figures and one self-contained HTML page of a session (:mod:`itire.report`)."""
+"""``itire report``: PNG figures and one self-contained HTML page of a session
+(:mod:`itire.analysis.report`)."""
 
 from __future__ import annotations
 
@@ -32,9 +33,9 @@ def add_subparser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from itire.analysis.report import write_report
     from itire.errors import InputError
-    from itire.report import write_report
-    from simulator.generate import read_truth_csv
+    from itire.simulator.generate import read_truth_csv
 
     truth = {}
     for spec in args.truth:
@@ -43,13 +44,13 @@ def run(args: argparse.Namespace) -> int:
             wheel, path = "", spec
         truth[wheel] = read_truth_csv(path)
     if "" in truth:
-        from storage.db import open_database
+        from itire.storage.db import open_database
 
         engine = open_database(args.db, create=False)
         try:
             from sqlalchemy import select
 
-            from storage import models as m
+            from itire.storage import models as m
 
             with engine.connect() as conn:
                 names = list(

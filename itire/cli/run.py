@@ -95,8 +95,8 @@ def run(args: argparse.Namespace) -> int:
 
 def start_simulation(config, scenario: str, speed: float, bus_factory):
     """Simulated nodes (one per configured wheel, seed = wheel index) on a bus of their own."""
-    from itire.service_sim import NodePlan, SimulatedNodes
-    from simulator.scenario import load_scenario
+    from itire.service.sim import NodePlan, SimulatedNodes
+    from itire.simulator.scenario import load_scenario
 
     sc = load_scenario(scenario)
     plans = [NodePlan(w.name, sc, w.node, seed=i) for i, w in enumerate(config.wheels)]

@@ -37,7 +37,7 @@ WRITERS: dict[str, Writer] = {".csv": _write_csv}
 EXTRA_ARGUMENTS: list[Callable[[argparse.ArgumentParser], None]] = []
 
 # CAN logs (.blf/.asc/.log/.mf4) and --bus/--as-fast-as-possible/--node/--fd: the simulated sensor node
-from simulator import node as _can_node  # noqa: E402
+from itire.simulator import node as _can_node  # noqa: E402
 
 _can_node.register_cli(WRITERS, EXTRA_ARGUMENTS)
 
@@ -83,8 +83,8 @@ def add_subparser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from simulator.generate import simulate, write_truth_csv
-    from simulator.scenario import BUILTIN_SCENARIOS, load_scenario
+    from itire.simulator.generate import simulate, write_truth_csv
+    from itire.simulator.scenario import BUILTIN_SCENARIOS, load_scenario
 
     if args.list:
         for name in BUILTIN_SCENARIOS:

@@ -1,1 +1,1 @@
-"""Alembic migrations of the itire schema (run programmatically by :func:`storage.db.upgrade`)."""
+"""Alembic migrations of the itire schema (run programmatically by :func:`itire.storage.db.upgrade`)."""

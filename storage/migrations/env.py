@@ -1,11 +1,11 @@
-"""Alembic environment: run on the connection handed in by :func:`storage.db.upgrade`."""
+"""Alembic environment: run on the connection handed in by :func:`itire.storage.db.upgrade`."""
 
 from __future__ import annotations
 
 from alembic import context
 from sqlalchemy import create_engine
 
-from storage.models import Base
+from itire.storage.models import Base
 
 target_metadata = Base.metadata
 

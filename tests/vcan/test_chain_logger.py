@@ -68,9 +68,9 @@ def _poll(fn, deadline: float, what: str):
 
 
 def test_simulator_to_vcan0_to_logger_to_database(vcan_channel, tmp_path):
-    from simulator.generate import simulate
-    from simulator.node import node_frames
-    from simulator.scenario import load_scenario
+    from itire.simulator.generate import simulate
+    from itire.simulator.node import node_frames
+    from itire.simulator.scenario import load_scenario
 
     scenario, config = _files(tmp_path, vcan_channel)
     result = simulate(load_scenario(scenario), seed=0)

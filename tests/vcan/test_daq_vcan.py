@@ -1,7 +1,7 @@
 """The simulator as a sensor node on real SocketCAN (vcan0, inside user-mode Linux) and the DAQ reading it.
 
 Two processes: ``itire simulate --bus socketcan:vcan0`` publishes, paced to the sample clock;
-this pytest process runs :class:`daq.reader.Reader` on its own socketcan bus. UML is one slow
+this pytest process runs :class:`itire.daq.reader.Reader` on its own socketcan bus. UML is one slow
 CPU (~1-1.4k frames/s lockstep), so the node runs one rosette (r1: 3 channels) at 500 Hz:
 500 strain + 50 angle + 5 status = 555 frames/s.
 """
@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 import yaml
 
-from daq.bridge import strain_from_counts
-from daq.reader import Reader
 from itire.config import config_from_dict
+from itire.daq.bridge import strain_from_counts
+from itire.daq.reader import Reader
 
 REPO = Path(__file__).resolve().parents[2]
 RATE_HZ = 500.0
@@ -52,9 +52,9 @@ def reader_config(channel: str, **daq):
 
 def expected_strain(scenario: Path):
     """What the node sends, as the DAQ must decode it: counts of the simulation through the exact inverse."""
-    from simulator.generate import simulate
-    from simulator.node import node_counts
-    from simulator.scenario import load_scenario
+    from itire.simulator.generate import simulate
+    from itire.simulator.node import node_counts
+    from itire.simulator.scenario import load_scenario
 
     res = simulate(load_scenario(scenario), seed=0)
     counts9, _ = node_counts(res)

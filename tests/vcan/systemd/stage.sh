@@ -66,11 +66,22 @@ chmod 0755 "$DEST"/opt/itire/venv/bin/itire
     echo "$REPO /opt/itire/src"
 } >"$MOUNTS"
 
-# The environment both units need for that venv: this checkout first on sys.path (the editable
+# /opt/itire/pkg/itire: the installed layout of the checkout (one package, itire.*, with the
+# layer folders of the repository root as its subpackages, as pyproject's package-dir maps them),
+# as symlinks into the checkout mounted at /opt/itire/src.
+install -d -m 0755 "$DEST"/opt/itire/pkg/itire
+for entry in "$REPO"/itire/*; do
+    ln -s "/opt/itire/src/itire/$(basename "$entry")" "$DEST/opt/itire/pkg/itire/"
+done
+for layer in daq estimator storage simulator; do
+    ln -s "/opt/itire/src/$layer" "$DEST/opt/itire/pkg/itire/$layer"
+done
+
+# The environment both units need for that venv: that view first on sys.path (the editable
 # install's finder may point at a path the sandbox hides) and, for an interpreter whose RUNPATH
 # names its own lib directory (pyenv under /root, hidden by ProtectHome=yes), that directory at
 # its /opt/itire path; otherwise the loader would pick Debian's libpython.
-env="PYTHONPATH=/opt/itire/src"
+env="PYTHONPATH=/opt/itire/pkg"
 libpython=$(ldd "$pyreal" | awk '/libpython/ { print $3; exit }')
 if [[ -n $libpython && $libpython == "$pybase"/* ]]; then
     env="$env LD_LIBRARY_PATH=/opt/itire/python/$(dirname "${libpython#"$pybase"/}")"

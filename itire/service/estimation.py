@@ -3,17 +3,17 @@
 One :class:`EstimationStage` per service, used by one thread only (the service's estimation
 worker; never the CAN receive thread). Per wheel it keeps
 
-* a :class:`estimator.segmentation.RevolutionSegmenter` over the wheel's estimated channels
+* a :class:`itire.estimator.segmentation.RevolutionSegmenter` over the wheel's estimated channels
   (default: every circumferential grid, ``r<k>.circ``; a gap splits a revolution, which is
   then not estimated);
-* a per-channel estimator: FRTM-fit (:class:`estimator.frtm_fit.FrtmFitter`, default) or the
-  SBFE (:func:`estimator.sbfe.estimate_revolution`), chosen by ``estimator.method``;
+* a per-channel estimator: FRTM-fit (:class:`itire.estimator.frtm_fit.FrtmFitter`, default) or the
+  SBFE (:func:`itire.estimator.sbfe.estimate_revolution`), chosen by ``estimator.method``;
 * a grouping of the channels' estimates by revolution index: a revolution is complete when
   every channel has reported it, or stale once a channel is two revolutions further (a
   channel lost it, e.g. to a gap);
-* fusion (:func:`estimator.fusion.fuse_revolution`: median/MAD outlier screen, residual
+* fusion (:func:`itire.estimator.fusion.fuse_revolution`: median/MAD outlier screen, residual
   weights), channel ``fused``;
-* causal smoothing (:class:`estimator.smoothing.ForceSmoother`, a random-walk Kalman filter on
+* causal smoothing (:class:`itire.estimator.smoothing.ForceSmoother`, a random-walk Kalman filter on
   Fz and Fx per wheel that restarts on load steps), channel ``smoothed`` with ``FLAG_SMOOTHED``
   (its row fills the ``*_smooth_n`` columns).
 
@@ -32,8 +32,8 @@ The ``estimator:`` section of the configuration (validated by :func:`parse_estim
       channels: [r1.circ, r2.circ, r3.circ]   # default: every *.circ channel of each wheel
       segmentation: auto        # auto | angle | timing
       workers: 1                # 1: estimation in a child process (another core); 0: in a thread
-      fusion: {k: 4.0, rel: 0.05, abs_n: 10.0}          # estimator.fusion.FusionParams
-      smoothing: {r_fz_n: 5.0, r_fx_n: 5.0, gate: 5.0}  # estimator.smoothing.SmootherParams
+      fusion: {k: 4.0, rel: 0.05, abs_n: 10.0}          # itire.estimator.fusion.FusionParams
+      smoothing: {r_fz_n: 5.0, r_fx_n: 5.0, gate: 5.0}  # itire.estimator.smoothing.SmootherParams
 """
 
 from __future__ import annotations
@@ -66,8 +66,8 @@ class EstimatorSettings:
     channels: tuple[str, ...] | None = None  # None: every *.circ channel
     segmentation: str = "auto"
     workers: int = 1  # 1: the stage runs in a child process; 0: in the service's estimation thread
-    fusion: Mapping[str, float] = field(default_factory=dict)  # estimator.fusion.FusionParams fields
-    smoothing: Mapping[str, float] = field(default_factory=dict)  # estimator.smoothing.SmootherParams
+    fusion: Mapping[str, float] = field(default_factory=dict)  # itire.estimator.fusion.FusionParams fields
+    smoothing: Mapping[str, float] = field(default_factory=dict)  # itire.estimator.smoothing.SmootherParams
 
 
 _FUSION_KEYS = ("k", "rel", "abs_n")
@@ -151,7 +151,7 @@ class RevolutionResult:
 
 class _Wheel:
     def __init__(self, wcfg, settings: EstimatorSettings) -> None:
-        from estimator.segmentation import RevolutionSegmenter, SegmenterParams
+        from itire.estimator.segmentation import RevolutionSegmenter, SegmenterParams
 
         self.name = wcfg.name
         self.channels = EstimationStage.channels_for(wcfg, settings)
@@ -164,11 +164,11 @@ class _Wheel:
         self.method = settings.method
         self.fitter = None
         if settings.method == "frtm-fit":
-            from estimator.frtm_fit import FrtmFitter
+            from itire.estimator.frtm_fit import FrtmFitter
 
             self.fitter = FrtmFitter(wcfg.tire, settings.strain_model)
-        from estimator.fusion import FusionParams
-        from estimator.smoothing import ForceSmoother, SmootherParams
+        from itire.estimator.fusion import FusionParams
+        from itire.estimator.smoothing import ForceSmoother, SmootherParams
 
         self.layout = wcfg.layout
         self.fusion = FusionParams(**settings.fusion)
@@ -237,7 +237,7 @@ class EstimationStage:
         try:
             if w.fitter is not None:
                 return w.fitter.estimate(rev)
-            from estimator.sbfe import estimate_revolution
+            from itire.estimator.sbfe import estimate_revolution
 
             return estimate_revolution(rev, w.tire)
         except (EstimationError, ArithmeticError, np.linalg.LinAlgError, ValueError) as exc:
@@ -269,7 +269,7 @@ class EstimationStage:
         return out
 
     def _finish(self, w: _Wheel, k: int, sensors: list[Estimate]) -> RevolutionResult:
-        from estimator.fusion import fuse_revolution
+        from itire.estimator.fusion import fuse_revolution
 
         fused, after = fuse_revolution(sensors, w.fusion, w.layout)
         changed = tuple(a for a, b in zip(after, sensors, strict=True) if a.flags != b.flags)

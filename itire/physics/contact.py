@@ -1,6 +1,6 @@
 """Contact patch: the normal pressure, the brush model and the line loads (Eqs. 9-11).
 
-Conventions (as :mod:`simulator.frtm`): ``phi`` is the space-fixed angle from the patch
+Conventions (as :mod:`itire.physics.frtm`): ``phi`` is the space-fixed angle from the patch
 centre in the direction of rotation; tread material enters the patch at the leading edge
 ``phi_f = -phi_r`` and leaves it at ``+phi_r``. ``tau`` is the tangential stress on the
 ring (N/m, positive in the direction of rotation); traction (driving, slip ratio > 0)
@@ -28,7 +28,7 @@ Patch laws (``ContactParams.patch_law``):
     The ring conforms to a flat road at the patch centre and at its edges. The road is a
     line at distance ``d`` from the wheel centre, so a ring point at ``phi`` touches it when
     ``R - w(phi) = d / cos(phi)``. Eliminating ``d`` between the centre and the edges gives
-    the condition solved here for ``phi_r`` (``w`` from :func:`simulator.frtm.displacements`
+    the condition solved here for ``phi_r`` (``w`` from :func:`itire.physics.frtm.displacements`
     under the normal pressure alone, ``tau = 0``, at ``Omega = 0``; the mean of ``w(+phi_r)``
     and ``w(-phi_r)``, which are equal for the symmetric pressure)::
 
@@ -51,8 +51,8 @@ import numpy as np
 from scipy.optimize import brentq
 
 from itire.errors import ConfigError, ModelError
+from itire.physics import frtm
 from itire.tire import TireParams
-from simulator import frtm
 
 PATCH_LAWS: tuple[str, ...] = ("fixed", "self-consistent")
 

@@ -44,8 +44,8 @@ SENSOR_CHANNELS_EXCLUDED = ("fused", "smoothed")
 def _load(db, session: int) -> dict[str, Any]:
     from sqlalchemy import select
 
-    from storage import models as m
-    from storage.db import open_database
+    from itire.storage import models as m
+    from itire.storage.db import open_database
 
     engine = open_database(db, create=False)
     try:
@@ -281,8 +281,8 @@ def write_report(
 
 
 def _strain_figure(plt, data, wheels):
-    from estimator.frtm_fit import fit_model
-    from estimator.regenerate import default_phi_r, regenerate_strain
+    from itire.estimator.frtm_fit import fit_model
+    from itire.estimator.regenerate import default_phi_r, regenerate_strain
     from itire.tire import TireParams
 
     tp = data["session"].tire_params or {}

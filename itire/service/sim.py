@@ -1,12 +1,12 @@
 """Simulated sensor nodes on a bus, in the service's process (for ``itire demo``, ``itire run --simulate``,
 the service tests and ``bench/bench_e2e.py``).
 
-:class:`SimulatedNodes` simulates one scenario per wheel (:func:`simulator.generate.simulate`),
-turns each into the node's CAN frames (:func:`simulator.node.node_frames`, node id from the
+:class:`SimulatedNodes` simulates one scenario per wheel (:func:`itire.simulator.generate.simulate`),
+turns each into the node's CAN frames (:func:`itire.simulator.node.node_frames`, node id from the
 wheel's configuration), optionally cuts a *silent period* out of a node's stream (a sensor
 fault: the node says nothing for a while, so the DAQ reports a gap and a silent node), merges
 the nodes' frames in time order and publishes them from a thread, paced at ``speed`` x real
-time (:func:`simulator.node.publish`). A failure of the thread is kept and re-raised by
+time (:func:`itire.simulator.node.publish`). A failure of the thread is kept and re-raised by
 :meth:`check`; :attr:`done` is set when the last frame was sent.
 """
 
@@ -26,7 +26,7 @@ class NodePlan:
     """One simulated node: a scenario for a wheel, optional silence ``(t0, t1)`` in scenario seconds."""
 
     wheel: str
-    scenario: object  # simulator.scenario.Scenario
+    scenario: object  # itire.simulator.scenario.Scenario
     node: int
     seed: int = 0
     silent: tuple[float, float] | None = None
@@ -34,8 +34,8 @@ class NodePlan:
 
 def build_frames(plans: list[NodePlan]):
     """``(FrameSet merged in time order, {wheel: SimulationResult})``."""
-    from simulator.generate import simulate
-    from simulator.node import FrameSet, node_frames
+    from itire.simulator.generate import simulate
+    from itire.simulator.node import FrameSet, node_frames
 
     sets, results = [], {}
     for p in plans:
@@ -87,7 +87,7 @@ class SimulatedNodes:
         return self
 
     def _run(self) -> None:
-        from simulator.node import publish
+        from itire.simulator.node import publish
 
         try:
             self.stats = publish(self.bus, self.frames, paced=self.paced, speed=self.speed, stop=self._stop)

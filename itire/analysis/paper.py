@@ -21,8 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
-from estimator.metrics import LevelSummary, level_errors, max_level_errors
-from estimator.regenerate import Regenerated
+from itire.estimator.metrics import LevelSummary, level_errors, max_level_errors
+from itire.estimator.regenerate import Regenerated
 from itire.records import Estimate, TruthRevolution
 
 PAPER_TESTS: tuple[str, ...] = ("paper-test-1", "paper-test-2")
@@ -63,12 +63,12 @@ def run_paper(
     progress: bool = False,
 ) -> list[PaperRun]:
     """Simulate each test with each strain model once, estimate with each method."""
-    from estimator.frtm_fit import fit_model
-    from estimator.metrics import match_truth, truth_levels
-    from estimator.pipeline import run_record
-    from estimator.regenerate import regenerate_revolution
-    from simulator.generate import simulate
-    from simulator.scenario import load_scenario
+    from itire.estimator.frtm_fit import fit_model
+    from itire.estimator.metrics import match_truth, truth_levels
+    from itire.estimator.pipeline import run_record
+    from itire.estimator.regenerate import regenerate_revolution
+    from itire.simulator.generate import simulate
+    from itire.simulator.scenario import load_scenario
 
     results = []
     cache = {}

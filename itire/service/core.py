@@ -2,10 +2,10 @@
 
 :class:`LoggerService` wires the layers for one to four wheels, with every part injected (a
 ``can.BusABC`` or a bus factory, the validated :class:`~itire.config.Config`, the database
-target, the clocks, the sd_notify :class:`~itire.service_notify.Notifier`).
+target, the clocks, the sd_notify :class:`~itire.service.notify.Notifier`).
 
 Threads
-    * ``itire-daq-rx`` / ``itire-daq-worker`` (:class:`daq.reader.Reader`): receive and decode.
+    * ``itire-daq-rx`` / ``itire-daq-worker`` (:class:`itire.daq.reader.Reader`): receive and decode.
       The reader's worker hands each :class:`~itire.records.SampleBlock` and
       :class:`~itire.records.DaqEvent` to :meth:`LoggerService._on_block` / ``_on_event``,
       which only enqueue into a bounded queue (``estimation_queue`` items; when full the item
@@ -14,15 +14,15 @@ Threads
     * ``itire-estimation``: forwards the queued blocks and events, in order, to the estimation
       backend: by default a child process (``itire-estimator``, ``estimator.workers: 1``, so the
       FRTM fits run on another core than CAN reception, without the GIL) holding the
-      :class:`~itire.service_estimation.EstimationStage` (segmenter, FRTM-fit per channel,
+      :class:`~itire.service.estimation.EstimationStage` (segmenter, FRTM-fit per channel,
       fusion, Kalman); its outputs come back in order on ``itire-estimation-out``, the only
-      feeder of the :class:`storage.alerts.AlertEngine` and of the
-      :class:`storage.writer.StorageWriter` (its own thread, one transaction per batch). With
+      feeder of the :class:`itire.storage.alerts.AlertEngine` and of the
+      :class:`itire.storage.writer.StorageWriter` (its own thread, one transaction per batch). With
       ``workers: 0`` the stage runs in ``itire-estimation`` itself. The child ignores
       SIGTERM/SIGINT (the service stops it with a final flush); its death is a thread failure.
     * the main thread (:meth:`run`): every ``tick_s`` it checks that every thread is alive,
       pings the systemd watchdog (``WATCHDOG=1`` at half of ``$WATCHDOG_USEC``) and publishes
-      the status file (:mod:`itire.service_status`) and ``STATUS=``. When a thread has died it
+      the status file (:mod:`itire.service.status`) and ``STATUS=``. When a thread has died it
       stops pinging, logs the failure, tears down what it can (the session is marked
       ``aborted``) and returns exit code 1, so systemd restarts the service.
 
@@ -62,12 +62,12 @@ from typing import TYPE_CHECKING, Any
 from itire import __version__
 from itire.errors import ConfigError, DaqError
 from itire.records import Alert, DaqEvent, SampleBlock
-from itire.service_estimation import InlineBackend, ProcessBackend, RevolutionResult, parse_estimator_settings
-from itire.service_notify import Notifier, watchdog_interval
-from itire.service_status import STATUS_VERSION, default_status_path, write_status
+from itire.service.estimation import InlineBackend, ProcessBackend, RevolutionResult, parse_estimator_settings
+from itire.service.notify import Notifier, watchdog_interval
+from itire.service.status import STATUS_VERSION, default_status_path, write_status
 
 if TYPE_CHECKING:
-    from daq.publish import EstimatePublisher
+    from itire.daq.publish import EstimatePublisher
 
 log = logging.getLogger("itire.service")
 
@@ -124,7 +124,7 @@ def parse_storage_settings(raw, source: str = "", base_dir: Path | None = None) 
 
 def alert_config_for(config):
     """The validated alert rules of ``config``."""
-    from storage.alerts import parse_alert_config
+    from itire.storage.alerts import parse_alert_config
 
     return parse_alert_config(dict(config.alerts), source=config.source)
 
@@ -182,11 +182,10 @@ def setup_logging(verbose: int = 0, stream=None) -> None:
     """Structured lines on stdout for the ``itire`` and layer loggers (INFO, -v DEBUG)."""
     handler = logging.StreamHandler(stream or sys.stdout)
     handler.setFormatter(_StdoutFormatter(bool(os.environ.get("JOURNAL_STREAM"))))
-    for name in ("itire", "daq", "storage", "estimator", "simulator"):
-        lg = logging.getLogger(name)
-        lg.handlers[:] = [handler]
-        lg.setLevel(logging.DEBUG if verbose else logging.INFO)
-        lg.propagate = False
+    lg = logging.getLogger("itire")  # every layer logs under itire.* (itire.daq.reader, ...)
+    lg.handlers[:] = [handler]
+    lg.setLevel(logging.DEBUG if verbose else logging.INFO)
+    lg.propagate = False
 
 
 # --------------------------------------------------------------------------- session helpers
@@ -197,7 +196,7 @@ def abort_stale_sessions(engine, source: str, now: float) -> list[int]:
     """
     from sqlalchemy import func, select, update
 
-    from storage import models as m
+    from itire.storage import models as m
 
     with engine.begin() as conn:
         ids = list(
@@ -272,7 +271,7 @@ class LoggerService:
         base = Path(config.source).parent if config.source and config.source != "<config>" else None
         self.storage_settings = parse_storage_settings(config.storage, config.source, base)
         self.estimator_settings = parse_estimator_settings(config.estimator, config.source)
-        from daq.publish import EstimateCodec, EstimatePublisher, parse_publish_settings
+        from itire.daq.publish import EstimateCodec, EstimatePublisher, parse_publish_settings
 
         self.publish_settings = parse_publish_settings(config.publish, config.source)
         self.publisher: EstimatePublisher | None = None
@@ -330,11 +329,11 @@ class LoggerService:
 
     # ------------------------------------------------------------------ start
     def start(self) -> LoggerService:
-        from daq.reader import Reader
-        from storage.alerts import AlertEngine
-        from storage.api import start_session
-        from storage.db import open_database
-        from storage.writer import StorageWriter
+        from itire.daq.reader import Reader
+        from itire.storage.alerts import AlertEngine
+        from itire.storage.api import start_session
+        from itire.storage.db import open_database
+        from itire.storage.writer import StorageWriter
 
         self.status_path.parent.mkdir(parents=True, exist_ok=True)
         self.engine = open_database(self.database)
@@ -488,7 +487,7 @@ class LoggerService:
                 self.writer.submit(a)
 
     def _publish(self, res: RevolutionResult) -> None:
-        from storage.writer import FlagUpdate, RawStrainItem
+        from itire.storage.writer import FlagUpdate, RawStrainItem
 
         # the sensors' rows went in as "estimate"; fusion's verdict on them follows as flag updates
         self.writer.submit_many(res.derived())
@@ -628,7 +627,7 @@ class LoggerService:
         return self.exit_code
 
     def _teardown(self, status: str, timeout: float) -> bool:
-        from storage.api import end_session
+        from itire.storage.api import end_session
 
         ok = True
         self._stopping = True
@@ -698,7 +697,7 @@ class LoggerService:
 
     # ------------------------------------------------------------------ status
     def status(self) -> dict[str, Any]:
-        """The status document (see :mod:`itire.service_status`)."""
+        """The status document (see :mod:`itire.service.status`)."""
         now_m = self.monotonic()
         counters: dict[str, Any] = {}
         if self.reader is not None:

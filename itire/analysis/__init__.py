@@ -1,0 +1,1 @@
+"""Offline analysis: session reports (figures + HTML) and the paper reproduction benchmark."""

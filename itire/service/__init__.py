@@ -1,0 +1,20 @@
+"""The logger service behind ``itire run``: acquisition, estimation, alerts and storage joined.
+
+Modules:
+
+* :mod:`itire.service.core` -- :class:`LoggerService` (threads, signals, watchdog, session life cycle).
+* :mod:`itire.service.estimation` -- the estimation stage and its backends (inline or a child process).
+* :mod:`itire.service.notify` -- sd_notify (READY, WATCHDOG, STATUS).
+* :mod:`itire.service.status` -- the JSON status file that ``itire monitor`` reads.
+* :mod:`itire.service.sim` -- simulated sensor nodes on a bus (``itire demo``, ``itire run --simulate``).
+"""
+
+from itire.service.core import (
+    LoggerService,
+    ServiceOptions,
+    alert_config_for,
+    parse_storage_settings,
+    setup_logging,
+)
+
+__all__ = ["LoggerService", "ServiceOptions", "alert_config_for", "parse_storage_settings", "setup_logging"]
