@@ -395,7 +395,7 @@ def store_offline_run(
     config : configuration snapshot; its ``alerts`` section (if any) configures the alert rules.
     tire : :class:`itire.tire.TireParams` used for the estimates.
     alerts : alert state changes already computed; when None and ``evaluate_alerts``, the
-        :class:`~itire.storage.alerts.AlertEngine` is run over the estimates and events.
+        :class:`~itire.health.AlertEngine` is run over the estimates and events.
     config_file : a YAML configuration file (e.g. ``itire.yaml``): merged under ``config`` (whose
         keys win) into the snapshot; its ``alerts`` section configures the rules.
     time_origin_s : epoch of the file's time zero (default: the file's modification time
@@ -404,7 +404,7 @@ def store_offline_run(
     All rows are written in one transaction: the run is stored whole, or its session is left
     ``aborted`` with no rows.
     """
-    from itire.storage.alerts import AlertEngine, parse_alert_config
+    from itire.health import AlertEngine, parse_alert_config
 
     est = list(estimates)
     evs = list(events)

@@ -31,9 +31,9 @@ from sqlalchemy import Engine, and_, case, func, or_, select
 from sqlalchemy.sql import ColumnElement
 
 from itire.errors import InputError
+from itire.health import AlertConfig, parse_alert_config
 from itire.records import flag_names
 from itire.storage import models as m
-from itire.storage.alerts import AlertConfig, parse_alert_config
 
 PERCENTILES = (1, 5, 25, 50, 75, 95, 99)
 FRICTION_BIN = 0.05

@@ -5,7 +5,7 @@ from __future__ import annotations
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from itire.storage.alerts import CLOSED, RuleSpec, hysteresis_step
+from itire.health import CLOSED, RuleSpec, hysteresis_step
 
 values = st.lists(st.floats(min_value=0.0, max_value=20.0, allow_nan=False), min_size=1, max_size=300)
 

@@ -7,14 +7,14 @@ import math
 import pytest
 
 from itire.errors import ConfigError
-from itire.records import FLAG_SATURATED, DaqEvent, Estimate
-from itire.storage.alerts import (
+from itire.health import (
     CLOSED,
     AlertEngine,
     RuleSpec,
     hysteresis_step,
     parse_alert_config,
 )
+from itire.records import FLAG_SATURATED, DaqEvent, Estimate
 
 
 def group(

@@ -262,9 +262,9 @@ def test_in_process_watchdog_pings_while_healthy(tmp_path, dgram, monkeypatch):
 
 def test_silent_node_is_not_cleared_by_a_revolution_older_than_the_silence(tmp_path):
     """The DAQ flushes a silent node's last samples after reporting it: that revolution is old news."""
+    from itire.health import AlertEngine
     from itire.records import DaqEvent
     from itire.service import alert_config_for
-    from itire.storage.alerts import AlertEngine
 
     eng = AlertEngine(alert_config_for(_config(tmp_path, "x")))
     raised = eng.process_event(DaqEvent(10.0, "silent", "w1", 1, "no frame for 1.0 s"))

@@ -16,7 +16,7 @@ Threads
       FRTM fits run on another core than CAN reception, without the GIL) holding the
       :class:`~itire.service.estimation.EstimationStage` (segmenter, FRTM-fit per channel,
       fusion, Kalman); its outputs come back in order on ``itire-estimation-out``, the only
-      feeder of the :class:`itire.storage.alerts.AlertEngine` and of the
+      feeder of the :class:`itire.health.AlertEngine` and of the
       :class:`itire.storage.writer.StorageWriter` (its own thread, one transaction per batch). With
       ``workers: 0`` the stage runs in ``itire-estimation`` itself. The child ignores
       SIGTERM/SIGINT (the service stops it with a final flush); its death is a thread failure.
@@ -124,7 +124,7 @@ def parse_storage_settings(raw, source: str = "", base_dir: Path | None = None) 
 
 def alert_config_for(config):
     """The validated alert rules of ``config``."""
-    from itire.storage.alerts import parse_alert_config
+    from itire.health import parse_alert_config
 
     return parse_alert_config(dict(config.alerts), source=config.source)
 
@@ -330,7 +330,7 @@ class LoggerService:
     # ------------------------------------------------------------------ start
     def start(self) -> LoggerService:
         from itire.daq.reader import Reader
-        from itire.storage.alerts import AlertEngine
+        from itire.health import AlertEngine
         from itire.storage.api import start_session
         from itire.storage.db import open_database
         from itire.storage.writer import StorageWriter
