@@ -134,6 +134,12 @@ class Estimate:
     flags: int = FLAG_OK
     wheel: str = "w1"
     t_peak_s: float = float("nan")
+    fz_sd_n: float = float("nan")  # 1-sigma uncertainty of fz_n, N
+    fx_sd_n: float = float("nan")  # 1-sigma uncertainty of fx_n, N
+    noise_ue: float = float("nan")  # strain noise level measured from the data, microstrain rms
+    misfit: float = float("nan")  # reduced chi-square of the residual against noise_ue (~1: model fits)
+    pressure_pa: float = float("nan")  # inflation pressure the estimate used, Pa (gauge)
+    temperature_c: float = float("nan")  # tire/node temperature beside it, degrees Celsius
 
     def as_row(self) -> dict[str, object]:
         """A flat dict for CSV/JSON output (the ``itire estimate`` contract)."""
@@ -151,6 +157,12 @@ class Estimate:
             "patch_half_angle_rad": self.patch_half_angle_rad,
             "contact_length_m": self.contact_length_m,
             "residual_ue": self.residual_ue,
+            "fz_sd_n": self.fz_sd_n,
+            "fx_sd_n": self.fx_sd_n,
+            "noise_ue": self.noise_ue,
+            "misfit": self.misfit,
+            "pressure_pa": self.pressure_pa,
+            "temperature_c": self.temperature_c,
             "flags": self.flags,
             "flag_names": flag_names(self.flags),
         }
