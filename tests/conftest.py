@@ -17,6 +17,9 @@ Fixtures:
   SQLAlchemy URL string: a SQLite file in ``tmp_path`` or a uniquely named PostgreSQL database
   created for the test and dropped after it (``WITH (FORCE)``, so connections left open by the test
   do not block the drop). The postgres case carries the ``postgres`` mark (``-m "not postgres"``).
+
+Hypothesis runs derandomized (the same examples on every run and machine: CI stays
+deterministic); ``ITIRE_HYPOTHESIS=explore`` draws fresh random examples for a local hunt.
 """
 
 from __future__ import annotations
@@ -26,6 +29,11 @@ import uuid
 from collections.abc import Iterator
 
 import pytest
+from hypothesis import settings
+
+settings.register_profile("deterministic", derandomize=True, print_blob=True)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile("explore" if os.environ.get("ITIRE_HYPOTHESIS") == "explore" else "deterministic")
 
 PG_URL_ENV = "ITIRE_TEST_PG_URL"
 

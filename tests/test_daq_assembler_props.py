@@ -54,7 +54,9 @@ def test_assembler_invariants(n, counter0, p_drop, p_dup, shuffle, batch, seed):
     )
     # at most once, in order
     assert np.all(np.diff(emitted) > 0)
-    rel = (emitted - counter0).astype(int)
+    # the assembler numbers samples on its own unwrapped counter (it starts at the first counter
+    # it sees, which reordering may put after a wrap): relative to counter0 modulo the wrap
+    rel = ((emitted - counter0) % 65536).astype(int)
     # only samples whose three frames were all sent (never filled)
     sent = np.zeros((n, 3), bool)
     sent[u[idx], k[idx]] = True
