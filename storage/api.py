@@ -56,6 +56,12 @@ def estimate_row(e: Estimate, session_id: int, batch: int | None = None) -> dict
         "flags": int(e.flags),
         "fz_smooth_n": fz if smoothed else None,
         "fx_smooth_n": fx if smoothed else None,
+        "fz_sd_n": _num(e.fz_sd_n),
+        "fx_sd_n": _num(e.fx_sd_n),
+        "noise_ue": _num(e.noise_ue),
+        "misfit": _num(e.misfit),
+        "pressure_pa": _num(e.pressure_pa),
+        "temperature_c": _num(e.temperature_c),
     }
 
 
@@ -78,6 +84,12 @@ REVOLUTION_INSERT_COLUMNS = (
     "flags",
     "fz_smooth_n",
     "fx_smooth_n",
+    "fz_sd_n",
+    "fx_sd_n",
+    "noise_ue",
+    "misfit",
+    "pressure_pa",
+    "temperature_c",
 )
 _INF = (math.inf, -math.inf)
 
@@ -107,6 +119,12 @@ def estimate_tuple(e: Estimate, session_id: int, batch: int | None = None) -> tu
         int(e.flags),
         fz if smoothed else None,
         fx if smoothed else None,
+        _num(e.fz_sd_n),
+        _num(e.fx_sd_n),
+        _num(e.noise_ue),
+        _num(e.misfit),
+        _num(e.pressure_pa),
+        _num(e.temperature_c),
     )
 
 

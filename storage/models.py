@@ -7,7 +7,8 @@ imported file); ``sessions.time_origin_s`` is the epoch of that axis' zero (0.0 
 axis already is epoch time), so an absolute time T maps to ``T - time_origin_s``.
 
 Forces in N (``fz_n > 0`` load, ``fx_n > 0`` traction), speed in m/s, angles in rad,
-lengths in m, residual in microstrain, flags the :mod:`itire.records` bit mask.
+lengths in m, residual and noise in microstrain, pressure in Pa, temperature in
+degrees Celsius, ``*_sd_n`` the 1-sigma uncertainty of a force in N, flags the :mod:`itire.records` bit mask.
 
 Migrations in :mod:`itire.storage.migrations` create this schema; a test checks that the head
 revision and these models agree.
@@ -146,6 +147,13 @@ class RevolutionRow(Base):
     # revision 2
     fz_smooth_n: Mapped[float | None] = mapped_column(Float)
     fx_smooth_n: Mapped[float | None] = mapped_column(Float)
+    # revision 4
+    fz_sd_n: Mapped[float | None] = mapped_column(Float)  # 1-sigma of fz_n, N
+    fx_sd_n: Mapped[float | None] = mapped_column(Float)  # 1-sigma of fx_n, N
+    noise_ue: Mapped[float | None] = mapped_column(Float)  # strain noise from the data, microstrain rms
+    misfit: Mapped[float | None] = mapped_column(Float)  # reduced chi-square against noise_ue
+    pressure_pa: Mapped[float | None] = mapped_column(Float)  # pressure the estimate used, Pa (gauge)
+    temperature_c: Mapped[float | None] = mapped_column(Float)  # node temperature beside it, degrees Celsius
 
 
 class AlertRow(Base):
