@@ -3,10 +3,18 @@
 Per revolution index: the valid sensor estimates (finite forces, none of
 :data:`EXCLUDE_FLAGS`) are screened against their median (median/MAD outlier rejection,
 with a floor so that two or three nearly identical sensors are not declared outliers by
-a tiny MAD); the inliers are averaged with weights ``1 / residual^2`` when every inlier
-has a fit residual (FRTM-fit), equal weights otherwise; the speed comes from the rosettes
-mounted with the reference one when present (see :func:`_reference_speed`). Rejected
-sensors are returned with ``FLAG_OUTLIER`` set.
+a tiny MAD); the speed comes from the rosettes mounted with the reference one when present
+(see :func:`_reference_speed`). Rejected sensors are returned with ``FLAG_OUTLIER`` set.
+
+Weights. ``Fz`` and ``Fx`` are each averaged with inverse-variance weights ``1 / sd^2``
+(the sensors' ``fz_sd_n``, ``fx_sd_n``) when every inlier has a finite, positive one; the
+fused sd is then ``sqrt(1 / sum(1 / sd^2))`` (independent sensor errors), inflated by the
+Birge ratio ``sqrt(chi2 / (n - 1))`` when the inliers scatter more than their stated sd
+(``chi2 = sum((F_i - F) / sd_i)^2``; never deflated), so that a model error common to the
+rosettes, which no single sd knows of, widens rather than hides. Without sensor sds the
+forces, like the other averaged values (patch angle, contact length, residual, noise, misfit),
+take weights ``1 / residual^2`` when every inlier has a fit residual (FRTM-fit), equal weights
+otherwise, and the fused sd is NaN. Pressure and temperature are the inliers' mean.
 """
 
 from __future__ import annotations
@@ -103,21 +111,28 @@ def fuse_revolution(
     w = 1.0 / res**2 if np.all(np.isfinite(res)) and np.all(res > 0) else np.ones(len(sel))
     w = w / w.sum()
 
-    def avg(attr: str) -> float:
+    def avg(attr: str, weights: np.ndarray = w) -> float:
         vals = np.array([getattr(ests[i], attr) for i in sel], float)
         ok = np.isfinite(vals)
-        return float(np.sum(w[ok] * vals[ok]) / np.sum(w[ok])) if ok.any() else float("nan")
+        return float(np.sum(weights[ok] * vals[ok]) / np.sum(weights[ok])) if ok.any() else float("nan")
 
+    fz_n, fz_sd = _inverse_variance([ests[i].fz_n for i in sel], [ests[i].fz_sd_n for i in sel])
+    fx_n, fx_sd = _inverse_variance([ests[i].fx_n for i in sel], [ests[i].fx_sd_n for i in sel])
+    if not math.isfinite(fz_sd):
+        fz_n = avg("fz_n")
+    if not math.isfinite(fx_sd):
+        fx_n = avg("fx_n")
     flags = 0
     for i in sel:
         flags |= ests[i].flags
+    equal = np.ones(len(sel))
     fused = Estimate(
         revolution=base.revolution,
         channel=FUSED,
         t_start_s=min(e.t_start_s for e in ests),
         t_end_s=max(e.t_end_s for e in ests),
-        fz_n=avg("fz_n"),
-        fx_n=avg("fx_n"),
+        fz_n=fz_n,
+        fx_n=fx_n,
         speed_mps=_reference_speed(ests, sel, w, layout),
         method=base.method,
         patch_half_angle_rad=avg("patch_half_angle_rad"),
@@ -126,8 +141,31 @@ def fuse_revolution(
         flags=flags,
         wheel=base.wheel,
         t_peak_s=float(np.median([t_ref[i] for i in sel])),
+        fz_sd_n=fz_sd,
+        fx_sd_n=fx_sd,
+        noise_ue=avg("noise_ue"),
+        misfit=avg("misfit"),
+        pressure_pa=avg("pressure_pa", equal),
+        temperature_c=avg("temperature_c", equal),
     )
     return fused, out
+
+
+def _inverse_variance(values: Sequence[float], sds: Sequence[float]) -> tuple[float, float]:
+    """Inverse-variance mean and its 1-sigma (Birge-inflated, see the module docstring).
+
+    ``(nan, nan)`` unless every sd is finite and > 0."""
+    v = np.asarray(values, float)
+    sd = np.asarray(sds, float)
+    if len(v) == 0 or not (np.all(np.isfinite(sd)) and np.all(sd > 0)):
+        return float("nan"), float("nan")
+    wi = 1.0 / sd**2
+    mean = float(np.sum(wi * v) / np.sum(wi))
+    s = math.sqrt(1.0 / float(np.sum(wi)))
+    if len(v) >= 2:
+        chi2 = float(np.sum(wi * (v - mean) ** 2))
+        s *= max(1.0, math.sqrt(chi2 / (len(v) - 1)))
+    return mean, s
 
 
 def _reference_speed(ests: Sequence[Estimate], sel: list[int], w: np.ndarray, layout: SensorLayout) -> float:

@@ -27,7 +27,7 @@ from itire.estimator import sbfe
 from itire.estimator.frtm_fit import FitResult, FrtmFitter
 from itire.estimator.fusion import FUSED, FusionParams, fuse_estimates
 from itire.estimator.segmentation import SegmenterParams, segment_record
-from itire.estimator.smoothing import SmootherParams, smooth_series
+from itire.estimator.smoothing import SmootherParams, smooth_series_sd
 from itire.layout import DEFAULT_LAYOUT, SensorLayout
 from itire.records import FLAG_NO_N1, FLAG_SMOOTHED, Estimate, Revolution, StrainRecord
 from itire.tire import TireParams
@@ -178,8 +178,10 @@ def smooth_estimates(
 ) -> list[Estimate]:
     """Smooth each (wheel, channel) series of estimates; sets ``FLAG_SMOOTHED``.
 
-    Default parameters: the measurement noise estimated from each series, ``q = 0.2 r``
-    (see :func:`itire.estimator.smoothing.smooth_series`).
+    Each revolution's ``fz_sd_n``/``fx_sd_n`` (when finite) is its measurement noise; the
+    smoothed rows carry the smoother's posterior 1-sigma in ``fz_sd_n``/``fx_sd_n``. Default
+    parameters: the fallback measurement noise from each series, ``q = 0.2 r`` (see
+    :func:`itire.estimator.smoothing.smooth_series_sd`).
     """
     p = params or SmootherParams()
     groups: dict[tuple[str, str], list[Estimate]] = {}
@@ -188,12 +190,14 @@ def smooth_estimates(
     out: list[Estimate] = []
     for series in groups.values():
         series = sorted(series, key=lambda e: e.revolution)
-        fz = np.array([e.fz_n for e in series])
-        fx = np.array([e.fx_n for e in series])
-        sz, sx = smooth_series(fz, fx, p, method)
+        col = {a: np.array([getattr(e, a) for e in series]) for a in ("fz_n", "fx_n", "fz_sd_n", "fx_sd_n")}
+        sm = smooth_series_sd(col["fz_n"], col["fx_n"], p, method, col["fz_sd_n"], col["fx_sd_n"])
         out.extend(
-            replace(e, fz_n=float(a), fx_n=float(b), flags=e.flags | FLAG_SMOOTHED)
-            for e, a, b in zip(series, sz, sx, strict=True)
+            replace(
+                e, fz_n=float(a), fx_n=float(b), fz_sd_n=float(sa), fx_sd_n=float(sb),
+                flags=e.flags | FLAG_SMOOTHED,
+            )  # fmt: skip
+            for e, a, b, sa, sb in zip(series, sm.fz_n, sm.fx_n, sm.fz_sd_n, sm.fx_sd_n, strict=True)
         )
     return out
 

@@ -278,8 +278,16 @@ class EstimationStage:
         if fused is not None and not math.isfinite(fused.fz_n):
             fused = None  # no valid sensor: nothing to fuse (the sensors' rows say why)
         if fused is not None:
-            fz, fx, _restarted = w.smoother.step(fused.fz_n, fused.fx_n)
-            smoothed = replace(fused, channel=SMOOTHED, fz_n=fz, fx_n=fx, flags=fused.flags | FLAG_SMOOTHED)
+            fz, fx, _restarted = w.smoother.step(fused.fz_n, fused.fx_n, fused.fz_sd_n, fused.fx_sd_n)
+            # posterior 1-sigma, when the fused sd gave the measurement noise (not the fixed fallback r)
+            fz_sd, fx_sd = (
+                s if math.isfinite(f) else math.nan
+                for s, f in zip(w.smoother.sd, (fused.fz_sd_n, fused.fx_sd_n), strict=True)
+            )
+            smoothed = replace(
+                fused, channel=SMOOTHED, fz_n=fz, fx_n=fx, fz_sd_n=fz_sd, fx_sd_n=fx_sd,
+                flags=fused.flags | FLAG_SMOOTHED,
+            )  # fmt: skip
         windows = tuple(w.windows.pop(k, ()))
         return RevolutionResult(w.name, k, tuple(sensors), fused, smoothed, windows, changed)
 
