@@ -1,0 +1,85 @@
+"""Rig calibration demonstration: a simulated drum-rig campaign whose true tire is not Table 2.
+
+    python bench/bench_calibrate.py [--quick]
+
+The true tire differs from the Table 2 starting file in several parameters at once: ``kw``
++20 %, ``kv`` -15 %, ``y`` +10 %, and the rig's pressure reading is 0.1 bar below the true
+inflation. Training runs: readings 0.9 / 1.0 / 1.1 bar at 20 / 40 / 30 km/h, loads 400 and
+800 N, slip +-0.02 (traction and braking), 1.5 ue rms noise, 100 Hz load cell with 2 N rms
+noise. Held-out runs: other loads (600, 1000 N), speeds (30, 50 km/h) and readings (0.95,
+1.05 bar). The campaign is written as strain CSVs and load-cell CSVs, then calibrated with the
+command line (printed), so the figures are those of ``itire calibrate``: each parameter with
+its standard error and correlations, and FRTM-fit's held-out errors before and after.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import shlex
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from itire.cli import main
+from itire.estimator.calibrate import load_cell_from_truth, write_load_csv
+from itire.simulator.generate import simulate
+from itire.simulator.scenario import MeasurementParams, Segment, load_scenario
+from itire.strain_csv import write_strain_csv
+from itire.tire import TireParams, dump_tire, load_tire
+
+NOMINAL = TireParams()
+TRUE = replace(NOMINAL, kw=NOMINAL.kw * 1.20, kv=NOMINAL.kv * 0.85, y=NOMINAL.y * 1.10)
+OFFSET_BAR = 0.1  # true inflation - reading
+MEAS = MeasurementParams(ideal=False, noise_ue_rms=1.5, offset_ue=50.0)
+TRAIN = [(0.9, 20.0, (400.0, 800.0)), (1.0, 40.0, (400.0, 800.0)), (1.1, 30.0, (400.0, 800.0))]
+HELD = [(0.95, 30.0, (600.0, 1000.0)), (1.05, 50.0, (600.0, 1000.0))]
+
+
+def write_run(d: Path, name: str, reading_bar: float, speed_kmh: float, loads, revs: int, seed: int):
+    tire = replace(TRUE, p0=(reading_bar + OFFSET_BAR) * 1e5)
+    segs = tuple(Segment(revs, fz, speed_kmh / 3.6, s) for fz in loads for s in (0.02, -0.02))
+    sim = simulate(load_scenario("paper-test-1", tire=tire, segments=segs, measurement=MEAS), seed=seed)
+    write_strain_csv(sim.record, d / f"{name}.csv")
+    cell = load_cell_from_truth(sim.truth, 100.0, 2.0, reading_bar * 1e5, seed=seed)
+    write_load_csv(cell, d / f"{name}.loads.csv")
+    return d / f"{name}.csv", d / f"{name}.loads.csv"
+
+
+def main_(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer revolutions (for a smoke run)")
+    args = ap.parse_args(argv)
+    revs = 4 if args.quick else 6
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        start = d / "table2.yaml"
+        dump_tire(NOMINAL, start, "Table 2 (the starting tire file)")
+        argv_cal = ["calibrate", "--tire", str(start), "--fit", "y,kw,kv,dp", "--channel", "r1.circ",
+                    "--stride", "2", "--out", str(d / "calibrated.yaml")]  # fmt: skip
+        for i, (p, v, loads) in enumerate(TRAIN):
+            run, cell = write_run(d, f"train{i}", p, v, loads, revs, seed=i)
+            argv_cal += ["--input", str(run), "--loads", str(cell)]
+        for i, (p, v, loads) in enumerate(HELD):
+            run, cell = write_run(d, f"held{i}", p, v, loads, revs, seed=100 + i)
+            argv_cal += ["--validate", str(run), "--validate-loads", str(cell)]
+        print("true tire vs Table 2: kw +20 %, kv -15 %, y +10 %, pressure reading 0.1 bar low")
+        print("$ itire " + " ".join(shlex.quote(a).replace(tmp, "$DIR") for a in argv_cal))
+        sys.stdout.flush()
+        t0 = time.perf_counter()
+        rc = main(argv_cal)
+        dt = time.perf_counter() - t0
+        cal = load_tire(d / "calibrated.yaml")
+        print(f"calibration took {dt:.0f} s (2 shared cores, noisy)", file=sys.stderr)
+        for n in ("y", "kw", "kv"):
+            print(f"{n}: true {getattr(TRUE, n):.6g}, calibrated {getattr(cal, n):.6g} "
+                  f"({(getattr(cal, n) / getattr(TRUE, n) - 1) * 100:+.2f} % off)")  # fmt: skip
+        print(f"p0 (reading 1.0 bar + offset): true {(1.0 + OFFSET_BAR):.3f} bar, calibrated "
+              f"{cal.p0 / 1e5:.4f} bar")  # fmt: skip
+        return rc if math.isfinite(cal.kw) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main_())
