@@ -33,7 +33,7 @@ from __future__ import annotations
 import math
 from collections import Counter, deque
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -445,6 +445,11 @@ class FrameProcessor:
         self.excitation_tolerance = 0.02  # relative deviation of the node's excitation that is an event
         self._excitation = {w.node: float(w.bridges[0].excitation_v) for w in wheels if w.bridges}
         self._excitation_bad: set[int] = set()
+        # live pressure (itire.daq.pressure) and the status frame's temperature, stamped on each block
+        from itire.daq.pressure import PressureDecoder
+
+        self.pressure = PressureDecoder([(w.name, getattr(w, "pressure", None)) for w in wheels])
+        self.temperature_c: dict[str, float] = {}
 
     def filters(self) -> list[dict]:
         """python-can filters passing each configured node's ID block."""
@@ -456,7 +461,7 @@ class FrameProcessor:
                 "extended": False,
             }
             for n in self.assemblers
-        ]
+        ] + self.pressure.filters()
 
     def _event(self, t, kind, wheel=None, count=1, detail=""):
         self.events.append(DaqEvent(float(t), kind, wheel, int(count), detail))
@@ -495,6 +500,10 @@ class FrameProcessor:
         """As :meth:`process` for frames already in arrays (no error frames)."""
         d = self.contract.decode_batch(ids, data, lengths)
         n_unknown, n_bad = int(d.unknown.sum()), int(d.malformed.sum())
+        if n_unknown and self.pressure.frame_ids:
+            u = d.unknown
+            self.pressure.feed(ts[u], ids[u], data[u], lengths[u])
+            n_unknown -= int(np.isin(ids[u], self.pressure.frame_ids).sum())
         if n_unknown:
             self.stats["unknown_ids"] += n_unknown
         if n_bad:
@@ -524,13 +533,24 @@ class FrameProcessor:
             if sa.any():
                 asm.feed_angle(d.a_counter[sa], d.a_angle_rad[sa], d.a_index_count[sa], d.a_omega[sa])
             ss = d.s_node == node
+            blocks = []
             if ss.any():
-                out += asm.feed(d.s_rosette[ss], d.s_counter[ss], d.s_counts[ss], ts[d.s_index[ss]])
+                blocks = asm.feed(d.s_rosette[ss], d.s_counter[ss], d.s_counts[ss], ts[d.s_index[ss]])
             st = d.st_node == node
             if st.any():
                 self._status(node, name, d.st_state[st], d.st_sat_flags[st], ts[d.st_index[st]],
                              d.st_heartbeat[st], d.st_excitation_v[st])  # fmt: skip
+                self.temperature_c[name] = float(d.st_temperature_c[st][-1])
+            out += self._stamp(name, blocks, t_last)
         return out
+
+    def _stamp(self, name: str, blocks: list[SampleBlock], now: float) -> list[SampleBlock]:
+        """The wheel's latest pressure and temperature on its blocks (NaN when there are none)."""
+        if not blocks:
+            return blocks
+        p = self.pressure.pressure_pa(name, now)
+        t = self.temperature_c.get(name, math.nan)
+        return [replace(b, pressure_pa=p, temperature_c=t) for b in blocks]
 
     def _status(self, node, name, state, sat, ts, heartbeat, excitation) -> None:
         st = self.wheel_stats[name]

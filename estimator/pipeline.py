@@ -164,6 +164,8 @@ def run_record(
                     name,
                 )
             estimates.extend(ests)
+    # every estimate records the inflation pressure it used (the tire's p0)
+    estimates = [e if math.isfinite(e.pressure_pa) else replace(e, pressure_pa=tire.p0) for e in estimates]
     if len(chans) >= 2:
         estimates = fuse_estimates(estimates, fusion, layout)
     if smooth != "none":

@@ -92,6 +92,7 @@ class WheelConfig:
     zero_ue: tuple[float, ...] = ()
     tire_path: Path | None = None
     tire: TireParams = field(default_factory=TireParams)
+    pressure: Any = None  # itire.daq.pressure.PressureConfig, None: the tire file's p0
 
     @property
     def sample_period_s(self) -> float:
@@ -263,6 +264,7 @@ _WHEEL_KEYS = {
     "bridge",
     "bridge_per_channel",
     "zero",
+    "pressure",
 }
 _DEFAULT_ROSETTES = [
     {"name": "r1", "mount_angle_deg": 0.0},
@@ -334,8 +336,13 @@ def _wheel(data: Any, where: str, base_dir: Path, contract, default_name: str) -
             tire = load_tire(tire_path)
         except ItireError as exc:
             raise _fail(f"{where}.tire", str(exc)) from None
+    pressure = None
+    if data.get("pressure") is not None:
+        from itire.daq.pressure import parse_pressure
+
+        pressure = parse_pressure(data["pressure"], f"{where}.pressure", base_dir)
     return WheelConfig(name, node, rate, layout, channels, tuple(signals), bridges, mode, samples, zero_ue,
-                       tire_path, tire)  # fmt: skip
+                       tire_path, tire, pressure)  # fmt: skip
 
 
 def _daq(data: Any, where: str, base_dir: Path) -> DaqConfig:

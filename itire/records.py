@@ -85,6 +85,8 @@ class SampleBlock:
     saturated: np.ndarray  # (N, C) bool
     angle_rad: np.ndarray | None = None  # (N,) reference angle when the node sends it
     gap_before: bool = False
+    pressure_pa: float = float("nan")  # the wheel's latest inflation pressure reading, Pa (gauge)
+    temperature_c: float = float("nan")  # the node's latest status-frame temperature, degrees Celsius
 
 
 @dataclass(frozen=True, slots=True)

@@ -17,6 +17,13 @@ worker; never the CAN receive thread). Per wheel it keeps
   Fz and Fx per wheel that restarts on load steps), channel ``smoothed`` with ``FLAG_SMOOTHED``
   (its row fills the ``*_smooth_n`` columns).
 
+Live pressure and temperature: each block carries the wheel's latest pressure reading and the
+node's temperature (:mod:`itire.daq.pressure`); a revolution is fitted with the tire at the
+latest pressure, quantised to :data:`PRESSURE_BAND_PA` (one FRTM-fit model per band, built on
+first use: ~0.5 s on the estimation worker; the quantisation costs at most half a band, about
+0.5 % of Fz at 0.01 bar), else the tire file's ``p0``; every estimate records the pressure it
+used (``pressure_pa``) and the temperature (``temperature_c``).
+
 Each sensor estimate is handed on as soon as it is fitted (output ``"estimate"``), so its row is
 stored without waiting for the revolution's other sensors: the rosette 123.75 deg away ends
 its revolution up to a third of a turn later. The revolution's group (output ``"result"``,
@@ -55,6 +62,7 @@ from itire.records import (
 )
 
 METHODS = ("frtm-fit", "sbfe")
+PRESSURE_BAND_PA = 1000.0  # live pressure is quantised to 0.01 bar: one fit model per band
 FUSED = "fused"
 SMOOTHED = "smoothed"
 
@@ -163,10 +171,12 @@ class _Wheel:
         )
         self.method = settings.method
         self.fitter = None
+        self.strain_model = settings.strain_model
+        self.fitters: dict[float, object] = {}  # pressure band (Pa) -> FrtmFitter
+        self.pressure_pa = math.nan  # latest reading
+        self.temperature_c = math.nan
         if settings.method == "frtm-fit":
-            from itire.estimator.frtm_fit import FrtmFitter
-
-            self.fitter = FrtmFitter(wcfg.tire, settings.strain_model)
+            self.fitter = self.fitter_for(math.nan)
         from itire.estimator.fusion import FusionParams
         from itire.estimator.smoothing import ForceSmoother, SmootherParams
 
@@ -176,6 +186,22 @@ class _Wheel:
         self.pending: dict[int, dict[str, Estimate]] = {}
         self.windows: dict[int, list[Revolution]] = {}
         self.newest = -(10**9)
+
+    def p0(self, pressure_pa: float) -> float:
+        """The pressure a fit uses: the reading quantised to its band, else the tire file's p0, Pa."""
+        if not math.isfinite(pressure_pa):
+            return self.tire.p0
+        return max(round(pressure_pa / PRESSURE_BAND_PA) * PRESSURE_BAND_PA, 0.0)
+
+    def fitter_for(self, pressure_pa: float):
+        """The FRTM-fit fitter of the pressure band (the tire with ``p0`` replaced)."""
+        from itire.estimator.frtm_fit import FrtmFitter
+
+        p0 = self.p0(pressure_pa)
+        f = self.fitters.get(p0)
+        if f is None:
+            f = self.fitters[p0] = FrtmFitter(replace(self.tire, p0=p0), self.strain_model)
+        return f
 
 
 class EstimationStage:
@@ -212,6 +238,10 @@ class EstimationStage:
         if w is None:
             return []
         out = self.flush_pending(block.wheel) if block.gap_before else []
+        if math.isfinite(block.pressure_pa):
+            w.pressure_pa = block.pressure_pa
+        if math.isfinite(block.temperature_c):
+            w.temperature_c = block.temperature_c
         revs = w.segmenter.process_block(block)
         return out + self._estimate(w, revs, final=False)
 
@@ -234,12 +264,17 @@ class EstimationStage:
         return out
 
     def _estimate_one(self, w: _Wheel, rev: Revolution) -> Estimate:
+        est = self._estimate_raw(w, rev)
+        return replace(est, pressure_pa=w.p0(w.pressure_pa), temperature_c=w.temperature_c)
+
+    def _estimate_raw(self, w: _Wheel, rev: Revolution) -> Estimate:
         try:
             if w.fitter is not None:
+                w.fitter = w.fitter_for(w.pressure_pa)
                 return w.fitter.estimate(rev)
             from itire.estimator.sbfe import estimate_revolution
 
-            return estimate_revolution(rev, w.tire)
+            return estimate_revolution(rev, replace(w.tire, p0=w.p0(w.pressure_pa)))
         except (EstimationError, ArithmeticError, np.linalg.LinAlgError, ValueError) as exc:
             self.estimate_errors += 1
             self.last_error = f"{rev.wheel} {rev.channel} rev {rev.index}: {exc}"
