@@ -2,11 +2,13 @@
 
 The frame (``daq/itire.dbc``, ID ``768 + NodeIdStride * node`` of the wheel, 8 bytes, Intel)
 carries the revolution's smoothed (else fused) estimate: ``REVOLUTION`` (index mod 256),
-``FLAGS`` (the estimate's quality flags, :data:`itire.records.FLAG_NAMES`), ``FZ`` (N, 0.25 N
-per LSB, > 0 load), ``FX`` (N, 0.25 N per LSB, > 0 traction), ``SPEED`` (m/s, 0.01 per LSB).
-A value that is not a finite number, or is out of the signal's range, is sent as the signal's
-``NOT_AVAILABLE`` raw value (``VAL_`` in the DBC), so a dash never shows a clipped number as if
-it were measured.
+``FLAGS`` (the estimate's quality flags, :data:`itire.records.FLAG_NAMES`), ``FZ`` (N, 0.5 N
+per LSB, > 0 load, to 16383 N), ``FX`` (N, 0.5 N per LSB, > 0 traction, +-8191 N), ``SPEED``
+(m/s, 0.05 per LSB, to 204 m/s) and the quality field ``FZ_SD`` (the 1-sigma of Fz, N, 1 N per
+LSB). A value that is not a finite number, or is out of the signal's range, is sent as the
+signal's ``NOT_AVAILABLE`` raw value (``VAL_`` in the DBC), so a dash never shows a clipped
+number as if it were measured; ``FZ_SD`` alone saturates (62 means 62 N or more: the dash still
+knows the estimate is poor). The 64 bits are full: 8 + 8 + 15 + 15 + 12 + 6.
 
 Configuration (``publish:`` section)::
 
@@ -89,7 +91,7 @@ class EstimateCodec:
         self.node_stride = contract.node_stride
         self.max_nodes = contract.max_nodes
         self.fields = {}
-        for name in ("FZ", "FX", "SPEED"):
+        for name in ("FZ", "FX", "SPEED", "FZ_SD"):
             try:
                 sig = self.message.get_signal_by_name(name)
             except KeyError:
@@ -109,11 +111,13 @@ class EstimateCodec:
             raise ConfigError(f"node id must be in 0..{self.max_nodes - 1}, got {node!r}")
         return self.message.frame_id + self.node_stride * node
 
-    def _raw(self, name: str, value: float) -> int:
+    def _raw(self, name: str, value: float, saturate: bool = False) -> int:
         f = self.fields[name]
         if not math.isfinite(value):
             return f.na
         r = round(value / f.scale)
+        if saturate and r > f.hi:
+            return f.hi
         return r if f.lo <= r <= f.hi else f.na
 
     def encode(self, est: Estimate, node: int) -> tuple[int, bytes]:
@@ -124,6 +128,7 @@ class EstimateCodec:
             "FZ": self._raw("FZ", est.fz_n),
             "FX": self._raw("FX", est.fx_n),
             "SPEED": self._raw("SPEED", est.speed_mps),
+            "FZ_SD": self._raw("FZ_SD", est.fz_sd_n, saturate=True),
         }
         return self.frame_id(node), bytes(self.message.encode(raw, scaling=False, strict=False))
 
@@ -131,7 +136,7 @@ class EstimateCodec:
         """The frame's values in SI units (NaN for ``NOT_AVAILABLE``)."""
         raw = self.message.decode(bytes(data), decode_choices=False, scaling=False)
         out: dict[str, float | int] = {"revolution": int(raw["REVOLUTION"]), "flags": int(raw["FLAGS"])}
-        for name, key in (("FZ", "fz_n"), ("FX", "fx_n"), ("SPEED", "speed_mps")):
+        for name, key in (("FZ", "fz_n"), ("FX", "fx_n"), ("SPEED", "speed_mps"), ("FZ_SD", "fz_sd_n")):
             f = self.fields[name]
             out[key] = math.nan if int(raw[name]) == f.na else int(raw[name]) * f.scale
         return out

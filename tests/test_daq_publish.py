@@ -22,8 +22,8 @@ from itire.service import LoggerService, ServiceOptions
 WAIT = 30.0
 
 
-def _est(rev=7, fz=612.3, fx=-41.7, v=5.43, flags=FLAG_SMOOTHED, wheel="w1") -> Estimate:
-    return Estimate(rev, "smoothed", 1.0, 1.4, fz, fx, v, "frtm-fit", flags=flags, wheel=wheel)
+def _est(rev=7, fz=612.3, fx=-41.7, v=5.43, flags=FLAG_SMOOTHED, wheel="w1", sd=7.4) -> Estimate:
+    return Estimate(rev, "smoothed", 1.0, 1.4, fz, fx, v, "frtm-fit", flags=flags, wheel=wheel, fz_sd_n=sd)
 
 
 def test_codec_matches_cantools_decoding_of_the_dbc():
@@ -31,14 +31,25 @@ def test_codec_matches_cantools_decoding_of_the_dbc():
     codec = EstimateCodec(contract)
     can_id, data = codec.encode(_est(rev=300, flags=FLAG_SMOOTHED | FLAG_OUTLIER), node=2)
     assert can_id == 0x300 + 2 * contract.node_stride and len(data) == 8
+    msg = contract.db.get_message_by_name("ITIRE_ESTIMATE")
+    bits = sorted((s.start, s.start + s.length) for s in msg.signals)  # Intel: start is the LSB
+    assert msg.length == 8 and bits[-1][1] <= 64
+    assert all(a[1] <= b[0] for a, b in zip(bits, bits[1:], strict=False))  # no overlap
     # cantools decodes the template (node 0) ID of the message
     got = contract.db.decode_message(0x300, data)
     assert got["REVOLUTION"] == 300 % 256 and got["FLAGS"] == FLAG_SMOOTHED | FLAG_OUTLIER
-    assert got["FZ"] == pytest.approx(612.3, abs=0.125)
-    assert got["FX"] == pytest.approx(-41.7, abs=0.125)
-    assert got["SPEED"] == pytest.approx(5.43, abs=0.005)
+    assert got["FZ"] == pytest.approx(612.3, abs=0.25)
+    assert got["FX"] == pytest.approx(-41.7, abs=0.25)
+    assert got["SPEED"] == pytest.approx(5.43, abs=0.025)
+    assert got["FZ_SD"] == 7.0
     back = codec.decode(data)
     assert back["fz_n"] == got["FZ"] and back["fx_n"] == got["FX"] and back["revolution"] == 44
+    assert back["fz_sd_n"] == 7.0
+    # the quality field saturates (a poor estimate stays visible); an unknown sd is not available
+    big = contract.db.decode_message(0x300, codec.encode(_est(sd=500.0), 0)[1])
+    assert big["FZ_SD"] == 62.0 and str(big["FZ"]) != "NOT_AVAILABLE"
+    none = contract.db.decode_message(0x300, codec.encode(_est(sd=math.nan), 0)[1])
+    assert str(none["FZ_SD"]) == "NOT_AVAILABLE"
 
 
 @pytest.mark.parametrize(
@@ -174,5 +185,5 @@ def test_logger_sends_each_revolutions_estimate_as_a_frame(tmp_path):
     assert counters["published"] == len(sent) == len(rows) and counters["publish_dropped"] == 0
     for (rev, fz, fx, v, flags), f in zip(rows, sent, strict=True):
         assert f["revolution"] == rev % 256 and f["flags"] == flags & 0xFF and flags & FLAG_SMOOTHED
-        assert f["fz_n"] == pytest.approx(fz, abs=0.125) and f["fx_n"] == pytest.approx(fx, abs=0.125)
-        assert f["speed_mps"] == pytest.approx(v, abs=0.005)
+        assert f["fz_n"] == pytest.approx(fz, abs=0.25) and f["fx_n"] == pytest.approx(fx, abs=0.25)
+        assert f["speed_mps"] == pytest.approx(v, abs=0.025)
