@@ -22,7 +22,7 @@ def _session(tmp_path):
         truth.append(TruthRevolution(k, t, t + 0.3, fz, 20.0, 5.0, 0.15))
         for j, ch in enumerate(("r1.circ", "r2.circ", "fused")):
             est.append(Estimate(k, ch, t, t + 0.3, fz + j, 20.0 + j, 5.0, "frtm-fit", 0.15, 0.07, 2.0,
-                                wheel="w1", t_peak_s=t + 0.15))  # fmt: skip
+                                wheel="w1", t_peak_s=t + 0.15, fz_sd_n=3.0 + j, fx_sd_n=1.0))  # fmt: skip
     alerts = [
         Alert("overload", "w1", "critical", "open", 11.8, 11.8, 1, 900.0, "overload on w1"),
         Alert("overload", "w1", "critical", "cleared", 11.8, 13.0, 4, 500.0, "overload cleared"),
@@ -60,3 +60,16 @@ def test_report_cli_and_unknown_session(tmp_path, capsys):
     assert (tmp_path / "o" / "report.html").is_file()
     assert main(["report", "--db", str(db), "--session", "99", "--out", str(tmp_path / "p")]) == 2
     assert "no session 99" in capsys.readouterr().err
+
+
+def test_the_uncertainty_band_comes_from_the_sd_columns():
+    from itire.analysis.report import sd_band
+
+    s = {
+        "rev": np.array([0.0, 1.0, 2.0, 3.0]),
+        "fz": np.array([500.0, 510.0, np.nan, 505.0]),
+        "fz_sd": np.array([5.0, np.nan, 4.0, 2.5]),
+    }
+    rev, lo, hi = sd_band(s, "fz")
+    assert rev.tolist() == [0.0, 3.0]
+    assert lo.tolist() == [490.0, 500.0] and hi.tolist() == [510.0, 510.0]

@@ -88,7 +88,17 @@ def _series(rows, wheel: str, channel: str) -> dict[str, np.ndarray]:
         "fz": np.array([f(r.fz_n) for r in sel]),
         "fx": np.array([f(r.fx_n) for r in sel]),
         "speed": np.array([f(r.speed_mps) for r in sel]),
+        "fz_sd": np.array([f(getattr(r, "fz_sd_n", None)) for r in sel]),
+        "fx_sd": np.array([f(getattr(r, "fx_sd_n", None)) for r in sel]),
     }
+
+
+def sd_band(series: dict[str, np.ndarray], key: str, k: float = 2.0) -> tuple[np.ndarray, ...]:
+    """``(rev, lo, hi)``: the ``k``-sigma band of ``series[key]`` (``fz``/``fx``, N) from its
+    ``*_sd`` column, over the revolutions where both are finite (empty without uncertainties)."""
+    v, sd = series[key], series[f"{key}_sd"]
+    ok = np.isfinite(v) & np.isfinite(sd)
+    return series["rev"][ok], v[ok] - k * sd[ok], v[ok] + k * sd[ok]
 
 
 def _png(fig, path: Path) -> bytes:
@@ -153,6 +163,9 @@ def write_report(
                 ax.plot(s["rev"], s[key], ".", ms=3, alpha=0.5, label=ch)
             fu = _series(revs, w, "fused")
             ax.plot(fu["rev"], fu[key], "-", lw=1.2, color="k", label="fused")
+            band = sd_band(fu, key)
+            if band[0].size:
+                ax.fill_between(*band, color="k", alpha=0.15, lw=0, label="fused +-2 sigma")
             sm = _series(revs, w, "smoothed")
             if sm["rev"].size:
                 ax.plot(sm["rev"], sm[key], "-", lw=1.0, color="tab:orange", label="smoothed (Kalman)")
