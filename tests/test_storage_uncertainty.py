@@ -100,3 +100,17 @@ def test_upgrade_from_revision_3_keeps_rows_and_adds_null_columns(db_url):
         assert all(r[c] is None for r in rows for c in NEW)
     finally:
         engine.dispose()
+
+
+def test_query_revolutions_prints_the_new_columns(tmp_path, capsys):
+    import csv
+    import io
+
+    from itire.cli import main
+
+    db = tmp_path / "q.db"
+    sid = store_offline_run(f"sqlite:///{db}", "run.csv", [_est(k) for k in range(3)], evaluate_alerts=False)
+    assert main(["query", "revolutions", "--db", str(db), "--session", str(sid), "--format", "csv"]) == 0
+    rows = list(csv.DictReader(io.StringIO(capsys.readouterr().out)))
+    assert [float(r["fz_sd_n"]) for r in rows] == [5.0, 6.0, 7.0]
+    assert [float(r["temperature_c"]) for r in rows] == [20.0, 21.0, 22.0]
