@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import csv
 import io
-import os
 import re
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -19,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from itire.errors import DataError
+from itire.fileio import atomic_path
 from itire.records import StrainRecord
 
 CHANNEL_RE = re.compile(r"^[A-Za-z0-9_-]+\.[A-Za-z0-9_-]+$")
@@ -120,13 +120,6 @@ def write_strain_csv(record: StrainRecord, path: str | Path, precision: int = 6)
 def write_table_atomic(
     path: str | Path, columns: Sequence[str], data: np.ndarray, fmt: Iterable[str]
 ) -> None:
-    p = Path(path)
-    tmp = p.with_name(f".{p.name}.tmp{os.getpid()}")
-    try:
-        with tmp.open("w", newline="") as fh:
-            fh.write(",".join(columns) + "\n")
-            np.savetxt(fh, data, delimiter=",", fmt=list(fmt))
-        tmp.replace(p)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as fh:
+        fh.write(",".join(columns) + "\n")
+        np.savetxt(fh, data, delimiter=",", fmt=list(fmt))

@@ -16,6 +16,7 @@ from pathlib import Path
 import yaml
 
 from itire.errors import ConfigError
+from itire.fileio import write_atomic
 
 DESCRIPTIONS = {
     "b": "width of the ring, m",
@@ -134,10 +135,7 @@ def load_tire(path: str | Path | None) -> TireParams:
 
 def dump_tire(params: TireParams, path: str | Path, comment: str = "") -> None:
     """Write a tire file (atomically: a temporary file renamed into place)."""
-    p = Path(path)
     lines = [f"# {line}" for line in comment.splitlines()] if comment else []
     for key, value in params.to_dict().items():
         lines.append(f"{key}: {value!r}  # {DESCRIPTIONS[key]}")
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(p)
+    write_atomic(path, "\n".join(lines) + "\n")

@@ -20,8 +20,6 @@ error <= half an LSB plus the bridge inverse's rounding, ~0.18 ue).
 from __future__ import annotations
 
 import errno
-import os
-import tempfile
 import threading
 import time
 from dataclasses import dataclass
@@ -31,6 +29,7 @@ import numpy as np
 
 from itire.daq.bridge import counts_from_strain
 from itire.daq.codec import ANGLE_LSB_RAD, Contract, default_contract
+from itire.fileio import atomic_path
 
 LOG_SUFFIXES = (".blf", ".asc", ".log", ".mf4")
 
@@ -168,20 +167,13 @@ def write_log(frames: FrameSet, path: str | Path, t0: float = 0.0) -> None:
     suffix = path.suffix.lower()
     if suffix not in LOG_SUFFIXES:
         raise ValueError(f"{path}: not a CAN log suffix ({', '.join(LOG_SUFFIXES)})")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=suffix, dir=path.parent)
-    os.close(fd)
-    os.unlink(tmp)  # the writers create the file themselves
-    try:
+    with atomic_path(path) as tmp:
         writer = can.Logger(tmp)
         try:
             for msg in frames.messages(t0):
                 writer.on_message_received(msg)
         finally:
             writer.stop()
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 @dataclass

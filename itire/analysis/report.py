@@ -27,8 +27,6 @@ import base64
 import html
 import io
 import math
-import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -36,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from itire.errors import InputError
+from itire.fileio import write_atomic
 
 SEVERITY_COLOURS = {"info": "#4c8fd6", "warning": "#e6a23c", "critical": "#d64c4c"}
 SENSOR_CHANNELS_EXCLUDED = ("fused", "smoothed")
@@ -95,20 +94,8 @@ def _png(fig, path: Path) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=100)
     data = buf.getvalue()
-    _atomic_write(path, data)
+    write_atomic(path, data)
     return data
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def write_report(
@@ -276,7 +263,7 @@ def write_report(
 
     page = _html(data, wheels, images, truth, t0)
     path = out / "report.html"
-    _atomic_write(path, page.encode("utf-8"))
+    write_atomic(path, page.encode("utf-8"))
     return path
 
 

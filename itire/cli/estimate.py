@@ -17,12 +17,12 @@ import csv
 import io
 import json
 import math
-import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from itire.errors import InputError
+from itire.fileio import write_atomic
 from itire.records import ESTIMATE_COLUMNS, Estimate, StrainRecord
 
 Loader = Callable[[Path, argparse.Namespace], list[tuple[str, StrainRecord]]]
@@ -204,10 +204,4 @@ def write_estimates(rows: Sequence[Estimate], path: Path) -> None:
         w.writeheader()
         w.writerows(dicts)
         text = buf.getvalue()
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        tmp.write_text(text)
-        tmp.replace(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    write_atomic(path, text)

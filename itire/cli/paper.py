@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
 from itire.errors import InputError
+from itire.fileio import write_atomic
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -45,8 +45,6 @@ def run(args: argparse.Namespace) -> int:
         for path in paper.write_figures(results, out):
             print(f"wrote {path}")
     summary = paper.summary_json(results)
-    tmp = out / ".summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2) + "\n")
-    os.replace(tmp, out / "summary.json")
+    write_atomic(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     print(f"wrote {out / 'summary.json'}")
     return 0

@@ -2,7 +2,7 @@
 
 Written by the service's main loop every ``status_interval_s`` (default 1 s) to
 ``$STATE_DIRECTORY/status.json`` under systemd, else beside the SQLite database (or the path
-given with ``--status``). Readers never see a half-written file (temp file + ``os.replace``).
+given with ``--status``). Readers never see a half-written file (:func:`itire.fileio.write_atomic`).
 
 Shape (all keys always present; numbers are floats or ints, times epoch seconds)::
 
@@ -24,9 +24,10 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
+
+from itire.fileio import write_atomic
 
 STATUS_VERSION = 1
 STATUS_NAME = "status.json"
@@ -44,16 +45,7 @@ def _clean(obj: Any) -> Any:
 
 def write_status(path: str | Path, status: dict[str, Any]) -> None:
     """Write ``status`` as JSON to ``path`` atomically (NaN/inf become null)."""
-    p = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(_clean(status), f, separators=(",", ":"))
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, p)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_atomic(path, json.dumps(_clean(status), separators=(",", ":")))
 
 
 def read_status(path: str | Path) -> dict[str, Any] | None:
