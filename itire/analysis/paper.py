@@ -149,6 +149,8 @@ def write_figures(results: Sequence[PaperRun], out_dir: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from itire.analysis.report import readable_speed_axis
+
     written = []
     for r in results:
         est = [e for e in r.estimates if e.channel == r.channel and math.isfinite(e.fz_n)]
@@ -189,7 +191,7 @@ def write_figures(results: Sequence[PaperRun], out_dir: Path) -> list[Path]:
                 ax.plot(deg, g.measured_ue, "k-", lw=1.5, label="simulated")
                 ax.plot(deg, g.regenerated_ue, "r--", lw=1.2, label="regenerated")
                 ax.set(
-                    xlabel="angle from patch centre [deg]", ylabel="strain [ue]",
+                    xlabel="angle from the patch centre [°]", ylabel="strain [µε]",
                     title=f"Fz {lv.applied['fz_n']:.0f} N, Fx {lv.applied['fx_n']:.0f} N, R2 {g.r2:.4f}",
                 )  # fmt: skip
                 ax.legend(fontsize=8)
@@ -204,6 +206,7 @@ def write_figures(results: Sequence[PaperRun], out_dir: Path) -> list[Path]:
         ax.plot(t, [e.speed_mps * 3.6 for e in est], "o", ms=3, label="estimated (Eq. 22)")
         ax.plot(t, [r.truth[i].speed_mps * 3.6 for i in idx], "k-", label="applied")
         ax.set(xlabel="time [s]", ylabel="speed [km/h]", title=f"{r.test}: {r.method} speed")
+        readable_speed_axis(ax)
         ax.legend()
         fig.tight_layout()
         path = out_dir / f"{r.test}_{r.method}_speed.png"
