@@ -21,7 +21,7 @@ percentiles, the friction histogram and the misfit trend: measured faster than o
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any
@@ -242,20 +242,47 @@ def list_revolutions(
     limit: int | None = None,
 ) -> list[dict[str, Any]]:
     """Per-revolution rows in time order (all channels unless ``channel``)."""
+    return list(
+        iter_revolutions(
+            engine, session=session, wheel=wheel, channel=channel, since=since, until=until, limit=limit
+        )
+    )
+
+
+def iter_revolutions(
+    engine: Engine,
+    *,
+    session: int | None = None,
+    wheel: str | None = None,
+    channel: str | None = None,
+    since: str | float | TimeBound | None = None,
+    until: str | float | TimeBound | None = None,
+    limit: int | None = None,
+    batch: int = 1000,
+) -> Iterator[dict[str, Any]]:
+    """:func:`list_revolutions` streamed: fetched ``batch`` rows at a time (a server-side cursor
+    on PostgreSQL), so memory stays flat for a season. Holds a connection until exhausted or
+    closed; an unknown session or wheel raises at the first ``next()``."""
     s, u = _bounds(since, until)
+    cols = [c for c in R.__table__.columns.keys() if c not in ("id", "batch")]
     with engine.connect() as conn:
         q = select(R).order_by(R.session_id, R.t_start_s, R.wheel, R.channel)
         q, origin = _scoped(conn, R, q, session, wheel, s, u)
         if channel is not None:
             q = q.where(R.channel == channel)
-        rows = _limited(conn, q.where(*_time_conds(R.t_start_s, s, u, origin)), limit)
-    cols = [c for c in R.__table__.columns.keys() if c not in ("id", "batch")]
-    out = []
-    for r in rows:
-        d = {("session" if c == "session_id" else c): getattr(r, c) for c in cols}
-        d["flag_names"] = flag_names(r.flags or 0)
-        out.append(d)
-    return out
+        q = q.where(*_time_conds(R.t_start_s, s, u, origin))
+        if limit is not None:
+            q = q.limit(int(limit))
+        for r in conn.execution_options(yield_per=batch).execute(q):
+            d = {("session" if c == "session_id" else c): getattr(r, c) for c in cols}
+            d["flag_names"] = flag_names(r.flags or 0)
+            yield d
+
+
+def latest_session(engine: Engine) -> int | None:
+    """The id of the newest session (by start time, as :func:`list_sessions` orders), None if none."""
+    with engine.connect() as conn:
+        return conn.execute(select(S.id).order_by(S.started_s.desc(), S.id.desc()).limit(1)).scalar()
 
 
 def list_alerts(

@@ -225,7 +225,6 @@ def test_cli_formats(populated, capsys):
             ["revolutions", "--since", "soon"],
             "--since: 'soon' is not an ISO-8601 time or a number of seconds",
         ),
-        (["summary"], "summary: --session N is required"),
         (["compare"], "compare: give --tire ID or --session N"),
     ],
 )

@@ -6,21 +6,23 @@ options go in :data:`EXTRA_ARGUMENTS` (``callable(parser)``). So CAN logs (``.bl
 .log/.mf4`` + ``--config``) can be added by the DAQ layer without touching the rest.
 
 Output: ``--out FILE.csv`` or ``FILE.json`` (atomic: never a half-written file; nothing is
-written when anything fails), otherwise a table on stdout. ``--truth`` adds the paper's
-error summary per load level.
+written when anything fails), otherwise stdout in ``--format table|csv|json`` (the table shows
+the main columns, CSV and JSON all of :data:`~itire.records.ESTIMATE_COLUMNS`; the same writers
+as ``itire query``). ``--truth`` adds the paper's error summary per load level (after the
+table; on stderr with ``--format csv|json`` so that stdout stays machine-readable).
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import io
-import json
 import math
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from itire.cli._output import FORMAT_HELP, FORMATS, write_rows
+from itire.cli._output import format_table as _format_table
 from itire.errors import InputError
 from itire.fileio import write_atomic
 from itire.records import ESTIMATE_COLUMNS, Estimate, StrainRecord
@@ -96,7 +98,14 @@ def add_subparser(subparsers) -> None:
         "--segmentation", choices=("auto", "angle", "timing"), default="auto",
         help="revolution segmentation: angle column when present (auto), or strain-peak timing",
     )  # fmt: skip
-    p.add_argument("--out", metavar="OUT.csv|OUT.json", type=Path, help="write the rows here (else print)")
+    p.add_argument(
+        "--out", metavar="OUT.csv|OUT.json", type=Path,
+        help="write the rows here, CSV or JSON by the suffix (else print them, see --format)",
+    )  # fmt: skip
+    p.add_argument(
+        "--format", choices=FORMATS,
+        help=FORMAT_HELP + "; with --out the file's suffix decides (.csv, .json)",
+    )  # fmt: skip
     p.add_argument(
         "--truth", metavar="FILE.truth.csv", type=Path, help="truth table: print the error summary"
     )
@@ -117,6 +126,9 @@ def run(args: argparse.Namespace) -> int:
 
     if args.out is not None and args.out.suffix.lower() not in OUTPUTS:
         raise InputError(f"{args.out}: unsupported output type (expected {' or '.join(OUTPUTS)})")
+    if args.out is not None and args.format not in (None, args.out.suffix.lower().lstrip(".")):
+        raise InputError(f"--format {args.format} but --out {args.out}: the suffix gives the file's format")
+    fmt = args.format or "table"
     tire = load_tire(args.tire)
     truth = None
     if args.truth is not None:
@@ -154,54 +166,47 @@ def run(args: argparse.Namespace) -> int:
     if args.out is not None:
         write_estimates(rows, args.out)
         print(f"wrote {len(rows)} rows to {args.out}", file=sys.stderr)
-    else:
+    elif fmt == "table":
         print(format_table(rows))
+    else:
+        write_rows((e.as_row() for e in rows), fmt, sys.stdout, ESTIMATE_COLUMNS)
     if truth is not None:
+        summary_out = sys.stdout if args.out is None and fmt == "table" else sys.stderr
         chans = list(dict.fromkeys(e.channel for e in rows))
         chans.sort(key=lambda c: c == "fused")
         for ch in chans:
             print(
                 format_levels(
                     level_errors(rows, truth, ch), f"\n{args.method} {ch}: mean-trend error per level"
-                )
+                ),
+                file=summary_out,
             )
     return 0
 
 
+#: the columns of the printed table (CSV and JSON have all of ESTIMATE_COLUMNS); a column with
+#: no value in any row (e.g. fz_sd_n before the estimator fills it) is left out
+TABLE_COLUMNS = (
+    "revolution", "wheel", "channel", "t_peak_s", "fz_n", "fz_sd_n", "fx_n", "fx_sd_n", "speed_mps",
+    "patch_half_angle_rad", "residual_ue", "misfit", "flag_names",
+)  # fmt: skip
+
+
 def format_table(rows: Sequence[Estimate]) -> str:
-    """A readable table of estimates."""
-    head = (
-        f"{'rev':>4} {'wheel':>5} {'channel':>8} {'t_peak_s':>9} {'fz_n':>9} {'fx_n':>9} {'speed':>7} "
-        f"{'phi_r':>7} {'resid':>7}  flags"
-    )
-    lines = [head]
-    for e in rows:
-        lines.append(
-            f"{e.revolution:>4} {e.wheel:>5} {e.channel:>8} {e.t_peak_s:>9.4f} {e.fz_n:>9.2f} {e.fx_n:>9.2f} "
-            f"{e.speed_mps:>7.4f} {_f(e.patch_half_angle_rad, 4):>7} {_f(e.residual_ue, 3):>7}  "
-            + e.as_row()["flag_names"]
-        )
-    return "\n".join(lines)
+    """The estimates as the shared table (:mod:`itire.cli._output`): data column names, numbers
+    right-aligned."""
+    dicts = [e.as_row() for e in rows]
+    cols = [c for c in TABLE_COLUMNS if any(not _missing(d.get(c)) for d in dicts)]
+    return _format_table(dicts, cols)
 
 
-def _f(v: float, digits: int) -> str:
-    return f"{v:.{digits}f}" if math.isfinite(v) else "-"
-
-
-def _json_value(v: object) -> object:
-    return None if isinstance(v, float) and not math.isfinite(v) else v
+def _missing(v: object) -> bool:
+    return v is None or v == "" or (isinstance(v, float) and not math.isfinite(v))
 
 
 def write_estimates(rows: Sequence[Estimate], path: Path) -> None:
     """Write rows as CSV or JSON (by suffix), atomically."""
-    dicts = [e.as_row() for e in rows]
-    if path.suffix.lower() == ".json":
-        clean = [{k: _json_value(v) for k, v in d.items()} for d in dicts]
-        text = json.dumps(clean, indent=1)
-    else:
-        buf = io.StringIO()
-        w = csv.DictWriter(buf, fieldnames=list(ESTIMATE_COLUMNS), lineterminator="\n")
-        w.writeheader()
-        w.writerows(dicts)
-        text = buf.getvalue()
-    write_atomic(path, text)
+    buf = io.StringIO()
+    write_rows((e.as_row() for e in rows), "json" if path.suffix.lower() == ".json" else "csv", buf,
+               ESTIMATE_COLUMNS)  # fmt: skip
+    write_atomic(path, buf.getvalue())
