@@ -1,8 +1,8 @@
-"""``itire paper --out DIR``: reproduce the paper's numerical tests 1 and 2.
+"""itire paper --out DIR: reproduce the paper's numerical tests 1 and 2.
 
 Prints, per load level, the applied and estimated means and the mean-trend percentage error
-beside the paper's figure; writes paper-style PNG figures and ``DIR/summary.json``
-(``{test: {method: {fz_pct, fx_pct, speed_pct}}}``).
+beside the paper's figure; writes paper-style PNG figures and DIR/summary.json
+({test: {method: {fz_pct, fx_pct, speed_pct}}}).
 """
 
 from __future__ import annotations
@@ -23,7 +23,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--out", required=True, type=Path, help="output directory for figures and summary.json")
+    p.add_argument(
+        "--out", required=True, type=Path, metavar="DIR", help="output directory for figures and summary.json"
+    )
     p.add_argument("--test", action="append", choices=("paper-test-1", "paper-test-2"), help="only this test")
     p.add_argument("--channel", default="r1.circ", help="channel the figures are computed on (r1.circ)")
     p.add_argument("--seed", type=int, default=0, help="random seed (the paper tests are noise-free)")

@@ -33,7 +33,9 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--simulate", metavar="SCENARIO", help="also simulate a node per wheel")
     p.add_argument("--speed", type=float, default=1.0, metavar="X", help="simulation speed, x real time")
     p.add_argument("--until-done", action="store_true", help="stop when the simulated drive was sent")
-    p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    p.add_argument(
+        "--duration", type=float, metavar="S", help="stop after S seconds of acquisition (start-up excluded)"
+    )
     p.set_defaults(func=run)
 
 
@@ -66,7 +68,6 @@ def run(args: argparse.Namespace) -> int:
     if args.simulate:
         sim = start_simulation(config, args.simulate, args.speed, factory)
     service.install_signal_handlers()
-    t0 = time.monotonic()
     try:
         service.start()
     except BaseException:
@@ -75,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         raise
     if sim is not None:
         sim.start()
+    t0 = time.monotonic()  # --duration counts acquisition, not the start-up before it
 
     def until() -> bool:
         if args.duration is not None and time.monotonic() - t0 >= args.duration:
