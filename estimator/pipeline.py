@@ -11,14 +11,23 @@ Method and segmentation
     ``sbfe-paper`` is the literal recipe: timing segmentation with integer maxima, whatever
     the record carries. ``sbfe`` and ``frtm-fit`` use the angle reference when the record has
     ``angle_rad`` (``segmentation="auto"``) and sub-sample peak timing otherwise.
+
+Progress
+    Inside ``with revolution_progress(sink):`` every :func:`run_record` (also through
+    :func:`estimate_record` and the calibration) calls ``sink.planned(n)`` once it has
+    segmented ``n`` revolutions (all channels) and ``sink.done(k)`` as they are estimated: how
+    the CLI draws a progress bar without a parameter threaded through every caller.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass, field, replace
+from typing import Protocol
 
 import numpy as np
 
@@ -40,6 +49,27 @@ FLAT_PTP_UE = 0.5  # a channel whose peak-to-peak is below this carries no signa
 SATURATION_RUN = 20  # consecutive identical samples at a channel's extreme = saturated ...
 SATURATION_FRACTION = 0.01  # ... when also >= this fraction of the record (a slow broad peak
 # quantised by the ADC can repeat its extreme value for a few tens of samples)
+
+
+class RevolutionProgress(Protocol):
+    """Where :func:`run_record` reports its work (see the module docstring)."""
+
+    def planned(self, n: int) -> None: ...
+
+    def done(self, n: int = 1) -> None: ...
+
+
+_PROGRESS: ContextVar[RevolutionProgress | None] = ContextVar("itire_revolution_progress", default=None)
+
+
+@contextmanager
+def revolution_progress(sink: RevolutionProgress | None) -> Iterator[None]:
+    """Report the revolutions estimated in this context (this thread or task) to ``sink``."""
+    token = _PROGRESS.set(sink)
+    try:
+        yield
+    finally:
+        _PROGRESS.reset(token)
 
 
 @dataclass(frozen=True, slots=True)
@@ -143,6 +173,9 @@ def run_record(
             )
     estimates: list[Estimate] = []
     fits: dict[tuple[str, int], FitResult] = {}
+    progress = _PROGRESS.get()
+    if progress is not None:
+        progress.planned(sum(len(revs[name]) for name in chans))
     if method == "frtm-fit":
         fitter = FrtmFitter(tire, strain_model, n_modes)
         for name in chans:
@@ -151,10 +184,14 @@ def run_record(
                 estimates.append(est)
                 if fitter.last_fit is not None and math.isfinite(est.fz_n):
                     fits[(name, rev.index)] = fitter.last_fit
+                if progress is not None:
+                    progress.done(1)
     else:
         literal = method == "sbfe-paper"
         for name in chans:
             ests = [sbfe.estimate_revolution(rev, tire, literal) for rev in revs[name]]
+            if progress is not None:
+                progress.done(len(ests))
             blind = sum(1 for e in ests if e.flags & FLAG_NO_N1)
             if blind > len(ests) / 2:
                 log.warning(

@@ -10,6 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from itire.cli import _progress
 from itire.errors import InputError
 
 
@@ -37,6 +38,7 @@ def add_subparser(subparsers) -> None:
     )
     p.add_argument("--stiffness", action="store_true", help="FRTM-fit: also adjust kw, kv (slow)")
     p.add_argument("--out", required=True, type=Path, metavar="TIRE.yaml", help="calibrated tire file")
+    _progress.add_argument(p)
     p.set_defaults(func=run)
 
 
@@ -56,12 +58,15 @@ def run(args: argparse.Namespace) -> int:
         truth = read_truth_csv(tr)
         for _, record in load_input(inp, args):
             runs.append((record, truth))
-    if args.method == "sbfe":
-        res = calibrate_sbfe(runs, tire, args.channel)
-    else:
-        res = calibrate_frtm(
-            runs, tire, args.channel, strain_model=args.strain_model, stiffness=args.stiffness
-        )
+    from itire.estimator.pipeline import revolution_progress
+
+    with _progress.bar(args, f"calibrate {args.method}", "rev") as bar, revolution_progress(bar):
+        if args.method == "sbfe":
+            res = calibrate_sbfe(runs, tire, args.channel)
+        else:
+            res = calibrate_frtm(
+                runs, tire, args.channel, strain_model=args.strain_model, stiffness=args.stiffness
+            )
     dump_tire(res.tire, args.out, comment=f"itire calibrate --method {args.method}\n{res.describe()}")
     print(res.describe(), file=sys.stderr)
     print(f"wrote {args.out}", file=sys.stderr)

@@ -21,6 +21,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from itire.cli import _progress
 from itire.cli._output import FORMAT_HELP, FORMATS, write_rows
 from itire.cli._output import format_table as _format_table
 from itire.errors import InputError
@@ -113,6 +114,7 @@ def add_subparser(subparsers) -> None:
         "--db", metavar="PATH|URL", help="also store the run as a session (SQLite path or SQLAlchemy URL)"
     )
     p.add_argument("--tire-id", metavar="ID", help="tire identity stored with the session (with --db)")
+    _progress.add_argument(p)
     for hook in EXTRA_ARGUMENTS:
         hook(p)
     p.set_defaults(func=run)
@@ -120,7 +122,7 @@ def add_subparser(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from itire.estimator.metrics import format_levels, level_errors
-    from itire.estimator.pipeline import estimate_record
+    from itire.estimator.pipeline import estimate_record, revolution_progress
     from itire.layout import DEFAULT_LAYOUT
     from itire.tire import load_tire
 
@@ -142,18 +144,20 @@ def run(args: argparse.Namespace) -> int:
 
         config = load_config(args.config)
     rows: list[Estimate] = []
-    for wheel, record in inputs:
-        # A configured wheel brings its own tire file and rosette layout; --tire overrides the tire.
-        wheel_tire, layout = tire, DEFAULT_LAYOUT
-        if config is not None and any(w.name == wheel for w in config.wheels):
-            wc = config.wheel(wheel)
-            layout = wc.layout
-            if args.tire is None:
-                wheel_tire = wc.tire
-        rows += estimate_record(
-            record, wheel_tire, method=args.method, channels=args.channel, smooth=args.smooth,
-            layout=layout, strain_model=args.strain_model, segmentation=args.segmentation, wheel=wheel,
-        )  # fmt: skip
+    with _progress.bar(args, "estimate", "rev") as bar, revolution_progress(bar):
+        for wheel, record in inputs:
+            # A configured wheel brings its own tire file and rosette layout; --tire overrides the tire.
+            wheel_tire, layout = tire, DEFAULT_LAYOUT
+            if config is not None and any(w.name == wheel for w in config.wheels):
+                wc = config.wheel(wheel)
+                layout = wc.layout
+                if args.tire is None:
+                    wheel_tire = wc.tire
+            bar.describe(f"estimate {wheel}")
+            rows += estimate_record(
+                record, wheel_tire, method=args.method, channels=args.channel, smooth=args.smooth,
+                layout=layout, strain_model=args.strain_model, segmentation=args.segmentation, wheel=wheel,
+            )  # fmt: skip
     if getattr(args, "db", None):
         from itire.storage.api import store_offline_run
 

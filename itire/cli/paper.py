@@ -9,9 +9,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
+from itire.cli import _progress
 from itire.errors import InputError
 from itire.fileio import write_atomic
 
@@ -30,6 +30,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--channel", default="r1.circ", help="channel the figures are computed on (r1.circ)")
     p.add_argument("--seed", type=int, default=0, help="random seed (the paper tests are noise-free)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    _progress.add_argument(p)
     p.set_defaults(func=run)
 
 
@@ -40,7 +41,11 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a directory")
     tests = tuple(args.test) if args.test else paper.PAPER_TESTS
-    results = paper.run_paper(tests=tests, channel=args.channel, seed=args.seed, progress=sys.stderr.isatty())
+    from itire.estimator.pipeline import revolution_progress
+
+    show = _progress.enabled(args)
+    with _progress.Bar(show, "paper: estimating", "rev") as bar, revolution_progress(bar):
+        results = paper.run_paper(tests=tests, channel=args.channel, seed=args.seed, progress=show)
     print(paper.format_report(results))
     out.mkdir(parents=True, exist_ok=True)
     if not args.no_figures:

@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from itire.cli import _progress
+
 
 def add_subparser(subparsers) -> None:
     p = subparsers.add_parser(
@@ -29,6 +31,7 @@ def add_subparser(subparsers) -> None:
         metavar="[WHEEL=]FILE",
         help="applied loads (a simulator *.truth.csv), per wheel; repeatable",
     )
+    _progress.add_argument(p)
     p.set_defaults(func=run)
 
 
@@ -61,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
         if len(names) != 1:
             raise InputError(f"--truth: the session has wheels {', '.join(names)}; give WHEEL=FILE")
         truth[names[0]] = truth.pop("")
-    page = write_report(args.db, args.session, args.out, truth=truth or None)
+    with _progress.bar(args, "report", "figure") as bar:
+        page = write_report(args.db, args.session, args.out, truth=truth or None, progress=bar.wrap)
     print(page)
     return 0

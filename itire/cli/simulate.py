@@ -19,6 +19,7 @@ import sys
 from collections.abc import Callable
 from pathlib import Path
 
+from itire.cli import _progress
 from itire.errors import InputError
 
 Writer = Callable[[object, Path, argparse.Namespace], None]
@@ -116,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
         if args.offset_ue is not None:
             m = dataclasses.replace(m, offset_ue=args.offset_ue)
         scenario = dataclasses.replace(scenario, measurement=m)
-    progress = not args.no_progress and sys.stderr.isatty()
+    progress = _progress.enabled(args)  # --no-progress, a terminal, not under systemd
     result = simulate(scenario, seed=args.seed, progress=progress)
     if getattr(args, "bus", None):
         _can_node.publish_from_args(result, args)
