@@ -142,6 +142,13 @@ def format_report(results: Sequence[PaperRun]) -> str:
     return "\n".join(lines)
 
 
+def _save_png(fig, path: Path) -> None:
+    from itire.fileio import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=90)
+
+
 def write_figures(results: Sequence[PaperRun], out_dir: Path) -> list[Path]:
     """Paper-style PNGs per test and method: loads vs applied, mean trend, error, speed."""
     import matplotlib
@@ -178,7 +185,7 @@ def write_figures(results: Sequence[PaperRun], out_dir: Path) -> list[Path]:
         fig.suptitle(f"{r.test}: {r.method} on the {r.strain_model} strain model ({r.channel})")
         fig.tight_layout()
         path = out_dir / f"{r.test}_{r.method}_loads.png"
-        fig.savefig(path, dpi=90)
+        _save_png(fig, path)
         plt.close(fig)
         written.append(path)
 
@@ -198,7 +205,7 @@ def write_figures(results: Sequence[PaperRun], out_dir: Path) -> list[Path]:
             fig.suptitle(f"{r.test}: strain regenerated from the {r.method} estimates")
             fig.tight_layout()
             path = out_dir / f"{r.test}_{r.method}_regenerated.png"
-            fig.savefig(path, dpi=90)
+            _save_png(fig, path)
             plt.close(fig)
             written.append(path)
 
@@ -210,7 +217,7 @@ def write_figures(results: Sequence[PaperRun], out_dir: Path) -> list[Path]:
         ax.legend()
         fig.tight_layout()
         path = out_dir / f"{r.test}_{r.method}_speed.png"
-        fig.savefig(path, dpi=90)
+        _save_png(fig, path)
         plt.close(fig)
         written.append(path)
     return written
