@@ -26,7 +26,7 @@ def _session(tmp_path, *, alerts=True, speed_noise_mps=0.0):
         truth.append(TruthRevolution(k, t, t + 0.3, fz, 20.0, 5.0, 0.15))
         for j, ch in enumerate(("r1.circ", "r2.circ", "fused")):
             est.append(Estimate(k, ch, t, t + 0.3, fz + j, 20.0 + j, v, "frtm-fit", 0.15, 0.07, 2.0,
-                                wheel="w1", t_peak_s=t + 0.15))  # fmt: skip
+                                wheel="w1", t_peak_s=t + 0.15, fz_sd_n=3.0 + j, fx_sd_n=1.0))  # fmt: skip
     al = [
         Alert("overload", "w1", "critical", "open", 11.8, 11.8, 1, 900.0, "overload on w1"),
         Alert("overload", "w1", "critical", "cleared", 11.8, 13.0, 4, 500.0, "overload cleared"),
@@ -169,3 +169,42 @@ def test_report_cli_and_unknown_session(tmp_path, capsys):
     assert (tmp_path / "o" / "report.html").is_file()
     assert main(["report", "--db", str(db), "--session", "99", "--out", str(tmp_path / "p")]) == 2
     assert "no session 99" in capsys.readouterr().err
+
+
+def test_the_uncertainty_band_comes_from_the_sd_columns():
+    from itire.analysis.report import sd_band
+
+    s = {
+        "rev": np.array([0.0, 1.0, 2.0, 3.0]),
+        "fz": np.array([500.0, 510.0, np.nan, 505.0]),
+        "fz_sd": np.array([5.0, np.nan, 4.0, 2.5]),
+    }
+    rev, lo, hi = sd_band(s, "fz")
+    assert rev.tolist() == [0.0, 3.0]
+    assert lo.tolist() == [490.0, 500.0] and hi.tolist() == [510.0, 510.0]
+
+
+def test_the_loads_figure_draws_the_2_sigma_band_on_the_time_axis():
+    from types import SimpleNamespace
+
+    from itire.analysis.report import SessionData, loads_figure
+
+    def row(k, channel, sd):
+        t = T0 + 0.3 * k
+        return SimpleNamespace(wheel="w1", channel=channel, revolution=k, t_start_s=t, t_end_s=t + 0.3,
+                               t_peak_s=t + 0.15, fz_n=500.0 + k, fx_n=20.0, speed_mps=5.0,
+                               fz_sd_n=sd, fx_sd_n=None)  # fmt: skip
+
+    revs = [row(k, "fused", 4.0 if k != 2 else None) for k in range(5)]
+    d = SessionData(None, revs, [], [], [], ("w1",), {}, T0, 1.5)
+    fz_ax, fx_ax = loads_figure(d).axes[:2]
+    (band,) = fz_ax.collections
+    xy = np.concatenate([p.vertices for p in band.get_paths()])
+    # revolution 2 has no sd: the band is drawn at the other revolutions' times only
+    times = 0.15 + 0.3 * np.array([0, 1, 3, 4])
+    assert set(np.round(xy[:, 0], 9)) == set(np.round(times, 9))
+    for t, fz in zip(times, [500.0, 501.0, 503.0, 504.0], strict=True):
+        ys = xy[np.isclose(xy[:, 0], t), 1]
+        assert ys.min() == pytest.approx(fz - 8.0) and ys.max() == pytest.approx(fz + 8.0)
+    assert "fused ± 2σ" in [t.get_text() for t in fz_ax.get_legend().get_texts()]
+    assert not fx_ax.collections  # no fx_sd_n: no band

@@ -3,7 +3,8 @@
 :func:`write_report` reads one session from the database (read-only) and writes to ``out``:
 
 * ``loads.png``: Fz and Fx per revolution and wheel: every rosette's estimate (dots), the
-  fused value (line), the causal Kalman-smoothed value, and the applied loads when known
+  fused value (line) with its 2-sigma band (from the stored ``fz_sd_n``/``fx_sd_n``, when
+  the estimator gave them), the causal Kalman-smoothed value, and the applied loads when known
   (a simulator truth table, matched by revolution number);
 * ``trend.png``: the mean trend: with applied loads, the mean estimate per applied load level
   against the applied value (the paper's Figs. 14/22) and the error per revolution; without,
@@ -147,7 +148,20 @@ def _series(rows, wheel: str, channel: str) -> dict[str, np.ndarray]:
         "fz": np.array([f(r.fz_n) for r in sel]),
         "fx": np.array([f(r.fx_n) for r in sel]),
         "speed": np.array([f(r.speed_mps) for r in sel]),
+        "fz_sd": np.array([f(getattr(r, "fz_sd_n", None)) for r in sel]),
+        "fx_sd": np.array([f(getattr(r, "fx_sd_n", None)) for r in sel]),
     }
+
+
+def sd_band(
+    series: dict[str, np.ndarray], key: str, k: float = 2.0, x: str = "rev"
+) -> tuple[np.ndarray, ...]:
+    """``(x, lo, hi)``: the ``k``-sigma band of ``series[key]`` (``fz``/``fx``, N) from its
+    ``*_sd`` column, over the revolutions where both are finite (empty without uncertainties);
+    ``x`` names the abscissa column (``rev``, or ``t``)."""
+    v, sd = series[key], series[f"{key}_sd"]
+    ok = np.isfinite(v) & np.isfinite(sd)
+    return series[x][ok], v[ok] - k * sd[ok], v[ok] + k * sd[ok]
 
 
 _TRUTH_FIELDS = {"fz": "fz_n", "fx": "fx_n", "speed": "speed_mps"}
@@ -197,6 +211,9 @@ def loads_figure(d: SessionData) -> Figure:
                 s = _series(d.revs, w, ch)
                 ax.plot(s["t"] - d.t0, s[key], ".", ms=3, alpha=0.5, label=ch)
             ax.plot(*_broken(fu["t"] - d.t0, fu[key]), "-", lw=1.2, color="k", label="fused")
+            t_band, lo, hi = sd_band(fu, key, x="t")
+            if t_band.size:
+                ax.fill_between(t_band - d.t0, lo, hi, color="k", alpha=0.15, lw=0, label="fused ± 2σ")
             if sm["rev"].size:
                 ax.plot(*_broken(sm["t"] - d.t0, sm[key]), "-", lw=1.0, color="tab:orange",
                         label="smoothed (Kalman)")  # fmt: skip

@@ -114,6 +114,10 @@ def add_subparser(subparsers) -> None:
         "--db", metavar="PATH|URL", help="also store the run as a session (SQLite path or SQLAlchemy URL)"
     )
     p.add_argument("--tire-id", metavar="ID", help="tire identity stored with the session (with --db)")
+    p.add_argument(
+        "--pressure-bar", type=float, metavar="BAR",
+        help="inflation pressure (gauge, bar) for the fit, overriding the tire file's p0",
+    )  # fmt: skip
     _progress.add_argument(p)
     for hook in EXTRA_ARGUMENTS:
         hook(p)
@@ -132,6 +136,9 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--format {args.format} but --out {args.out}: the suffix gives the file's format")
     fmt = args.format or "table"
     tire = load_tire(args.tire)
+    pb = getattr(args, "pressure_bar", None)
+    if pb is not None and not (math.isfinite(pb) and pb >= 0):
+        raise InputError(f"--pressure-bar: expected a gauge pressure >= 0 bar, got {pb!r}")
     truth = None
     if args.truth is not None:
         from itire.simulator.generate import read_truth_csv
@@ -153,6 +160,8 @@ def run(args: argparse.Namespace) -> int:
                 layout = wc.layout
                 if args.tire is None:
                     wheel_tire = wc.tire
+            if getattr(args, "pressure_bar", None) is not None:
+                wheel_tire = wheel_tire.with_(p0=args.pressure_bar * 1e5)
             bar.describe(f"estimate {wheel}")
             rows += estimate_record(
                 record, wheel_tire, method=args.method, channels=args.channel, smooth=args.smooth,
