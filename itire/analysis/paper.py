@@ -142,12 +142,21 @@ def format_report(results: Sequence[PaperRun]) -> str:
     return "\n".join(lines)
 
 
+def _save_png(fig, path: Path) -> None:
+    from itire.fileio import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=90)
+
+
 def write_figures(results: Sequence[PaperRun], out_dir: Path) -> list[Path]:
     """Paper-style PNGs per test and method: loads vs applied, mean trend, error, speed."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from itire.analysis.report import readable_speed_axis
 
     written = []
     for r in results:
@@ -176,7 +185,7 @@ def write_figures(results: Sequence[PaperRun], out_dir: Path) -> list[Path]:
         fig.suptitle(f"{r.test}: {r.method} on the {r.strain_model} strain model ({r.channel})")
         fig.tight_layout()
         path = out_dir / f"{r.test}_{r.method}_loads.png"
-        fig.savefig(path, dpi=90)
+        _save_png(fig, path)
         plt.close(fig)
         written.append(path)
 
@@ -189,14 +198,14 @@ def write_figures(results: Sequence[PaperRun], out_dir: Path) -> list[Path]:
                 ax.plot(deg, g.measured_ue, "k-", lw=1.5, label="simulated")
                 ax.plot(deg, g.regenerated_ue, "r--", lw=1.2, label="regenerated")
                 ax.set(
-                    xlabel="angle from patch centre [deg]", ylabel="strain [ue]",
+                    xlabel="angle from the patch centre [°]", ylabel="strain [µε]",
                     title=f"Fz {lv.applied['fz_n']:.0f} N, Fx {lv.applied['fx_n']:.0f} N, R2 {g.r2:.4f}",
                 )  # fmt: skip
                 ax.legend(fontsize=8)
             fig.suptitle(f"{r.test}: strain regenerated from the {r.method} estimates")
             fig.tight_layout()
             path = out_dir / f"{r.test}_{r.method}_regenerated.png"
-            fig.savefig(path, dpi=90)
+            _save_png(fig, path)
             plt.close(fig)
             written.append(path)
 
@@ -204,10 +213,11 @@ def write_figures(results: Sequence[PaperRun], out_dir: Path) -> list[Path]:
         ax.plot(t, [e.speed_mps * 3.6 for e in est], "o", ms=3, label="estimated (Eq. 22)")
         ax.plot(t, [r.truth[i].speed_mps * 3.6 for i in idx], "k-", label="applied")
         ax.set(xlabel="time [s]", ylabel="speed [km/h]", title=f"{r.test}: {r.method} speed")
+        readable_speed_axis(ax)
         ax.legend()
         fig.tight_layout()
         path = out_dir / f"{r.test}_{r.method}_speed.png"
-        fig.savefig(path, dpi=90)
+        _save_png(fig, path)
         plt.close(fig)
         written.append(path)
     return written

@@ -16,6 +16,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from itire.cli import _progress
 from itire.errors import InputError
 
 
@@ -59,6 +60,7 @@ def add_subparser(subparsers) -> None:
         help="rig: load-cell CSV of the preceding --validate",
     )  # fmt: skip
     p.add_argument("--out", required=True, type=Path, metavar="TIRE.yaml", help="calibrated tire file")
+    _progress.add_argument(p)
     p.set_defaults(func=run)
 
 
@@ -83,12 +85,15 @@ def run(args: argparse.Namespace) -> int:
         truth = read_truth_csv(tr)
         for _, record in load_input(inp, args):
             runs.append((record, truth))
-    if args.method == "sbfe":
-        res = calibrate_sbfe(runs, tire, args.channel)
-    else:
-        res = calibrate_frtm(
-            runs, tire, args.channel, strain_model=args.strain_model, stiffness=args.stiffness
-        )
+    from itire.estimator.pipeline import revolution_progress
+
+    with _progress.bar(args, f"calibrate {args.method}", "rev") as bar, revolution_progress(bar):
+        if args.method == "sbfe":
+            res = calibrate_sbfe(runs, tire, args.channel)
+        else:
+            res = calibrate_frtm(
+                runs, tire, args.channel, strain_model=args.strain_model, stiffness=args.stiffness
+            )
     dump_tire(res.tire, args.out, comment=f"itire calibrate --method {args.method}\n{res.describe()}")
     print(res.describe(), file=sys.stderr)
     print(f"wrote {args.out}", file=sys.stderr)

@@ -6,23 +6,26 @@ options go in :data:`EXTRA_ARGUMENTS` (``callable(parser)``). So CAN logs (``.bl
 .log/.mf4`` + ``--config``) can be added by the DAQ layer without touching the rest.
 
 Output: ``--out FILE.csv`` or ``FILE.json`` (atomic: never a half-written file; nothing is
-written when anything fails), otherwise a table on stdout. ``--truth`` adds the paper's
-error summary per load level.
+written when anything fails), otherwise stdout in ``--format table|csv|json`` (the table shows
+the main columns, CSV and JSON all of :data:`~itire.records.ESTIMATE_COLUMNS`; the same writers
+as ``itire query``). ``--truth`` adds the paper's error summary per load level (after the
+table; on stderr with ``--format csv|json`` so that stdout stays machine-readable).
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 import io
-import json
 import math
-import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from itire.cli import _progress
+from itire.cli._output import FORMAT_HELP, FORMATS, write_rows
+from itire.cli._output import format_table as _format_table
 from itire.errors import InputError
+from itire.fileio import write_atomic
 from itire.records import ESTIMATE_COLUMNS, Estimate, StrainRecord
 
 Loader = Callable[[Path, argparse.Namespace], list[tuple[str, StrainRecord]]]
@@ -96,7 +99,14 @@ def add_subparser(subparsers) -> None:
         "--segmentation", choices=("auto", "angle", "timing"), default="auto",
         help="revolution segmentation: angle column when present (auto), or strain-peak timing",
     )  # fmt: skip
-    p.add_argument("--out", metavar="OUT.csv|OUT.json", type=Path, help="write the rows here (else print)")
+    p.add_argument(
+        "--out", metavar="OUT.csv|OUT.json", type=Path,
+        help="write the rows here, CSV or JSON by the suffix (else print them, see --format)",
+    )  # fmt: skip
+    p.add_argument(
+        "--format", choices=FORMATS,
+        help=FORMAT_HELP + "; with --out the file's suffix decides (.csv, .json)",
+    )  # fmt: skip
     p.add_argument(
         "--truth", metavar="FILE.truth.csv", type=Path, help="truth table: print the error summary"
     )
@@ -108,6 +118,7 @@ def add_subparser(subparsers) -> None:
         "--pressure-bar", type=float, metavar="BAR",
         help="inflation pressure (gauge, bar) for the fit, overriding the tire file's p0",
     )  # fmt: skip
+    _progress.add_argument(p)
     for hook in EXTRA_ARGUMENTS:
         hook(p)
     p.set_defaults(func=run)
@@ -115,12 +126,15 @@ def add_subparser(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from itire.estimator.metrics import format_levels, level_errors
-    from itire.estimator.pipeline import estimate_record
+    from itire.estimator.pipeline import estimate_record, revolution_progress
     from itire.layout import DEFAULT_LAYOUT
     from itire.tire import load_tire
 
     if args.out is not None and args.out.suffix.lower() not in OUTPUTS:
         raise InputError(f"{args.out}: unsupported output type (expected {' or '.join(OUTPUTS)})")
+    if args.out is not None and args.format not in (None, args.out.suffix.lower().lstrip(".")):
+        raise InputError(f"--format {args.format} but --out {args.out}: the suffix gives the file's format")
+    fmt = args.format or "table"
     tire = load_tire(args.tire)
     pb = getattr(args, "pressure_bar", None)
     if pb is not None and not (math.isfinite(pb) and pb >= 0):
@@ -137,20 +151,22 @@ def run(args: argparse.Namespace) -> int:
 
         config = load_config(args.config)
     rows: list[Estimate] = []
-    for wheel, record in inputs:
-        # A configured wheel brings its own tire file and rosette layout; --tire overrides the tire.
-        wheel_tire, layout = tire, DEFAULT_LAYOUT
-        if config is not None and any(w.name == wheel for w in config.wheels):
-            wc = config.wheel(wheel)
-            layout = wc.layout
-            if args.tire is None:
-                wheel_tire = wc.tire
-        if getattr(args, "pressure_bar", None) is not None:
-            wheel_tire = wheel_tire.with_(p0=args.pressure_bar * 1e5)
-        rows += estimate_record(
-            record, wheel_tire, method=args.method, channels=args.channel, smooth=args.smooth,
-            layout=layout, strain_model=args.strain_model, segmentation=args.segmentation, wheel=wheel,
-        )  # fmt: skip
+    with _progress.bar(args, "estimate", "rev") as bar, revolution_progress(bar):
+        for wheel, record in inputs:
+            # A configured wheel brings its own tire file and rosette layout; --tire overrides the tire.
+            wheel_tire, layout = tire, DEFAULT_LAYOUT
+            if config is not None and any(w.name == wheel for w in config.wheels):
+                wc = config.wheel(wheel)
+                layout = wc.layout
+                if args.tire is None:
+                    wheel_tire = wc.tire
+            if getattr(args, "pressure_bar", None) is not None:
+                wheel_tire = wheel_tire.with_(p0=args.pressure_bar * 1e5)
+            bar.describe(f"estimate {wheel}")
+            rows += estimate_record(
+                record, wheel_tire, method=args.method, channels=args.channel, smooth=args.smooth,
+                layout=layout, strain_model=args.strain_model, segmentation=args.segmentation, wheel=wheel,
+            )  # fmt: skip
     if getattr(args, "db", None):
         from itire.storage.api import store_offline_run
 
@@ -163,60 +179,47 @@ def run(args: argparse.Namespace) -> int:
     if args.out is not None:
         write_estimates(rows, args.out)
         print(f"wrote {len(rows)} rows to {args.out}", file=sys.stderr)
-    else:
+    elif fmt == "table":
         print(format_table(rows))
+    else:
+        write_rows((e.as_row() for e in rows), fmt, sys.stdout, ESTIMATE_COLUMNS)
     if truth is not None:
+        summary_out = sys.stdout if args.out is None and fmt == "table" else sys.stderr
         chans = list(dict.fromkeys(e.channel for e in rows))
         chans.sort(key=lambda c: c == "fused")
         for ch in chans:
             print(
                 format_levels(
                     level_errors(rows, truth, ch), f"\n{args.method} {ch}: mean-trend error per level"
-                )
+                ),
+                file=summary_out,
             )
     return 0
 
 
+#: the columns of the printed table (CSV and JSON have all of ESTIMATE_COLUMNS); a column with
+#: no value in any row (e.g. fz_sd_n before the estimator fills it) is left out
+TABLE_COLUMNS = (
+    "revolution", "wheel", "channel", "t_peak_s", "fz_n", "fz_sd_n", "fx_n", "fx_sd_n", "speed_mps",
+    "patch_half_angle_rad", "residual_ue", "misfit", "flag_names",
+)  # fmt: skip
+
+
 def format_table(rows: Sequence[Estimate]) -> str:
-    """A readable table of estimates."""
-    head = (
-        f"{'rev':>4} {'wheel':>5} {'channel':>8} {'t_peak_s':>9} {'fz_n':>9} {'fx_n':>9} {'speed':>7} "
-        f"{'phi_r':>7} {'resid':>7}  flags"
-    )
-    lines = [head]
-    for e in rows:
-        lines.append(
-            f"{e.revolution:>4} {e.wheel:>5} {e.channel:>8} {e.t_peak_s:>9.4f} {e.fz_n:>9.2f} {e.fx_n:>9.2f} "
-            f"{e.speed_mps:>7.4f} {_f(e.patch_half_angle_rad, 4):>7} {_f(e.residual_ue, 3):>7}  "
-            + e.as_row()["flag_names"]
-        )
-    return "\n".join(lines)
+    """The estimates as the shared table (:mod:`itire.cli._output`): data column names, numbers
+    right-aligned."""
+    dicts = [e.as_row() for e in rows]
+    cols = [c for c in TABLE_COLUMNS if any(not _missing(d.get(c)) for d in dicts)]
+    return _format_table(dicts, cols)
 
 
-def _f(v: float, digits: int) -> str:
-    return f"{v:.{digits}f}" if math.isfinite(v) else "-"
-
-
-def _json_value(v: object) -> object:
-    return None if isinstance(v, float) and not math.isfinite(v) else v
+def _missing(v: object) -> bool:
+    return v is None or v == "" or (isinstance(v, float) and not math.isfinite(v))
 
 
 def write_estimates(rows: Sequence[Estimate], path: Path) -> None:
     """Write rows as CSV or JSON (by suffix), atomically."""
-    dicts = [e.as_row() for e in rows]
-    if path.suffix.lower() == ".json":
-        clean = [{k: _json_value(v) for k, v in d.items()} for d in dicts]
-        text = json.dumps(clean, indent=1)
-    else:
-        buf = io.StringIO()
-        w = csv.DictWriter(buf, fieldnames=list(ESTIMATE_COLUMNS), lineterminator="\n")
-        w.writeheader()
-        w.writerows(dicts)
-        text = buf.getvalue()
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        tmp.write_text(text)
-        tmp.replace(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    buf = io.StringIO()
+    write_rows((e.as_row() for e in rows), "json" if path.suffix.lower() == ".json" else "csv", buf,
+               ESTIMATE_COLUMNS)  # fmt: skip
+    write_atomic(path, buf.getvalue())
