@@ -15,6 +15,7 @@ revision and these models agree.
 
 from __future__ import annotations
 
+import uuid as _uuid
 from typing import Any
 
 from sqlalchemy import (
@@ -56,8 +57,11 @@ class Session(Base):
     """A run: a live acquisition or an imported file."""
 
     __tablename__ = "sessions"
+    __table_args__ = (Index("uq_sessions_uuid", "uuid", unique=True),)
 
     id: Mapped[int] = mapped_column(BigId, primary_key=True)
+    # revision 4: the session's identity across databases (``itire sync``), RFC 4122 v4 text
+    uuid: Mapped[str | None] = mapped_column(String(36), default=lambda: str(_uuid.uuid4()))
     started_s: Mapped[float] = mapped_column(Float, index=True)  # epoch s
     ended_s: Mapped[float | None] = mapped_column(Float)  # epoch s, None while open
     time_origin_s: Mapped[float] = mapped_column(Float, default=0.0, server_default=text("0"))

@@ -28,6 +28,7 @@ COMMANDS: tuple[str, ...] = (
     "monitor",
     "estimate",
     "calibrate",
+    "sync",
     # (one line per command: add yours on its own line)
 )
 

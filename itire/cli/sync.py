@@ -1,0 +1,87 @@
+"""``itire sync``: copy sessions from one database into another (:mod:`itire.storage.sync`).
+
+    itire sync --from car.db --to postgresql+psycopg://team@server/itire
+
+Idempotent (sessions are matched by their uuid), incremental (only new and changed sessions are
+written) and resumable (one transaction per session: after an interruption, run it again).
+Progress on stderr when it is a terminal (``--no-progress`` turns it off); one summary line on
+stdout. Passwords in URLs are never printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+
+def add_subparser(subparsers) -> None:
+    p = subparsers.add_parser(
+        "sync",
+        help="copy sessions (with their revolutions, events, alerts, raw strain) into another database",
+        description=__doc__.split("\n\n")[0]
+        + " Sessions already in the target are matched by their uuid: a second sync writes nothing;"
+        " an interrupted sync is completed by running it again.",
+    )
+    p.add_argument(
+        "--from", dest="source", required=True, metavar="PATH|URL", help="source database (must exist)"
+    )
+    p.add_argument(
+        "--to",
+        dest="target",
+        required=True,
+        metavar="PATH|URL",
+        help="target database (created or upgraded to the current schema)",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.set_defaults(func=run)
+
+
+def _progress(total: int, enabled: bool):
+    """A tqdm bar over sessions on stderr, or None (not a terminal, --no-progress, tqdm missing)."""
+    if not enabled or not sys.stderr.isatty():
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:  # the lean install (no itire[report]): no bar
+        return None
+    return tqdm(total=total, unit="session", file=sys.stderr, leave=False)
+
+
+def run(args: argparse.Namespace) -> int:
+    from itire.errors import InputError
+    from itire.storage.db import _redact, database_url, open_database
+    from itire.storage.sync import SyncTotals, source_sessions, sync_session
+
+    src_url, dst_url = database_url(args.source), database_url(args.target)
+    if src_url == dst_url:
+        raise InputError(f"--from and --to are the same database ({_redact(src_url)})")
+    t0 = time.perf_counter()
+    source = open_database(args.source, create=False)
+    try:
+        target = open_database(args.target)
+        try:
+            sessions = source_sessions(source)
+            bar = _progress(len(sessions), not args.no_progress)
+            totals = SyncTotals()
+            try:
+                for sid, _ in sessions:
+                    totals.add(sync_session(source, target, sid))
+                    if bar is not None:
+                        bar.update(1)
+            finally:
+                if bar is not None:
+                    bar.close()
+        finally:
+            target.dispose()
+    finally:
+        source.dispose()
+    rows = totals.rows
+    print(
+        f"sync: {totals.sessions} sessions ({totals.copied} copied, {totals.updated} updated,"
+        f" {totals.unchanged} unchanged); rows written: {rows.get('revolutions', 0)} revolutions,"
+        f" {rows.get('daq_events', 0)} events, {rows.get('alerts', 0)} alerts,"
+        f" {rows.get('raw_strain', 0)} raw strain, {rows.get('write_batches', 0)} batches;"
+        f" {_redact(src_url)} -> {_redact(dst_url)} in {time.perf_counter() - t0:.1f} s"
+    )
+    return 0
