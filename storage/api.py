@@ -379,8 +379,7 @@ def store_offline_run(
     tire: Any = None,
     *,
     tire_id: str | None = None,
-    alerts: Iterable[Alert] | None = None,
-    evaluate_alerts: bool = True,
+    alerts: Iterable[Alert] = (),
     time_origin_s: float | None = None,
     config_file: str | Path | None = None,
 ) -> int:
@@ -392,30 +391,23 @@ def store_offline_run(
     source : the input file (kept as the session's source and as a recording reference).
     estimates : the per-revolution estimates (any channels, incl. ``fused``).
     events : DAQ events of the run.
-    config : configuration snapshot; its ``alerts`` section (if any) configures the alert rules.
+    config : configuration snapshot (JSON-able mapping).
     tire : :class:`itire.tire.TireParams` used for the estimates.
-    alerts : alert state changes already computed; when None and ``evaluate_alerts``, the
-        :class:`~itire.health.AlertEngine` is run over the estimates and events.
+    alerts : the alert state changes of the run, as the caller's rules produced them (e.g.
+        ``itire.health.AlertEngine(rules).run(estimates, events)``): storage stores them and
+        evaluates nothing.
     config_file : a YAML configuration file (e.g. ``itire.yaml``): merged under ``config`` (whose
-        keys win) into the snapshot; its ``alerts`` section configures the rules.
+        keys win) into the snapshot.
     time_origin_s : epoch of the file's time zero (default: the file's modification time
         minus its last estimate time, i.e. the file ends when it was written; 0 if unknown).
 
     All rows are written in one transaction: the run is stored whole, or its session is left
     ``aborted`` with no rows.
     """
-    from itire.health import AlertEngine, parse_alert_config
-
     est = list(estimates)
     evs = list(events)
     if config_file is not None:
         config = {**_load_yaml_mapping(config_file), **(dict(config) if config else {})}
-    if alerts is None:
-        alerts = []
-        if evaluate_alerts:  # validated before the database is touched
-            raw = config.get("alerts") if isinstance(config, Mapping) else None
-            src = str(config_file) if config_file is not None else "config"
-            alerts = AlertEngine(parse_alert_config(raw or {}, source=src)).run(est, evs)
     alerts = list(alerts)
     engine = db if isinstance(db, Engine) else open_database(db)
     try:

@@ -7,6 +7,7 @@ import pytest
 from sqlalchemy import func, select
 
 from itire.errors import InputError
+from itire.health import AlertEngine, parse_alert_config
 from itire.records import FLAG_SMOOTHED, Alert, DaqEvent, Estimate
 from itire.storage import models as m
 from itire.storage.api import (
@@ -76,7 +77,10 @@ def test_store_offline_run(db_url, tmp_path):
     e = ests(30, fz=7000.0)  # overloaded all along with the default 6000 N limit
     e.append(Estimate(30, "fused", 3.0, 3.1, 3000.0, 1.0, 14.0, "rts", flags=FLAG_SMOOTHED, wheel="w1"))
     events = [DaqEvent(0.5, "gap", "w1", 4, "4 frames")]
-    sid = store_offline_run(db_url, src, e, events, config={"k": 1}, tire=TireParams(), tire_id="T9")
+    alerts = AlertEngine(parse_alert_config({})).run(e, events)  # the caller's rules
+    sid = store_offline_run(
+        db_url, src, e, events, config={"k": 1}, tire=TireParams(), tire_id="T9", alerts=alerts
+    )
     engine = open_database(db_url, create=False)
     with engine.connect() as conn:
         s = conn.execute(select(m.Session).where(m.Session.id == sid)).one()
@@ -92,23 +96,16 @@ def test_store_offline_run(db_url, tmp_path):
         assert [(a.rule, a.state, a.count) for a in alerts] == [("overload", "open", 30)]
         assert conn.execute(select(m.Recording.path)).scalar_one() == str(src)
         assert [w for w in conn.execute(select(m.Wheel.name)).scalars()] == ["w1"]
-    # given alerts are stored as they are; evaluation can be switched off
+    # given alerts are stored as they are; storage evaluates no rules of its own
     a = Alert("misfit", "w1", "warning", "cleared", 1.0, 2.0, 7, 80.0, "x")
     sid2 = store_offline_run(engine, "other.csv", ests(5), alerts=[a])
-    sid3 = store_offline_run(engine, "third.csv", ests(5, fz=9000.0), evaluate_alerts=False)
+    sid3 = store_offline_run(engine, "third.csv", ests(5, fz=9000.0))
     with engine.connect() as conn:
         rows = conn.execute(select(m.AlertRow.session_id, m.AlertRow.rule, m.AlertRow.count)).all()
         assert (sid2, "misfit", 7) in [tuple(r) for r in rows]
         assert sid3 not in [r.session_id for r in rows]
         assert conn.execute(select(m.Session.time_origin_s).where(m.Session.id == sid2)).scalar_one() == 0.0
     engine.dispose()
-
-
-def test_store_offline_run_bad_alert_config_names_key(tmp_path):
-    with pytest.raises(InputError, match=r"alerts.overload.raise: expected a number"):
-        store_offline_run(
-            tmp_path / "x.db", "run.csv", ests(3), config={"alerts": {"overload": {"raise": "x"}}}
-        )
 
 
 def test_raw_strain_roundtrip(db_url):

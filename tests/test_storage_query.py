@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from itire.cli import main
+from itire.health import AlertEngine, parse_alert_config
 from itire.records import DaqEvent, Estimate
 from itire.storage import query as q
 from itire.storage.api import store_offline_run
@@ -50,15 +51,21 @@ def populated(db_url, tmp_path):
     e1, t1 = run_estimates(1)
     events = [DaqEvent(1.0, "gap", "w1", 2, "2 frames"), DaqEvent(3.0, "bus_error", None, 1, "")]
     config = {"alerts": {"overload": {"raise": 3500.0, "clear": 3400.0, "min_revolutions": 2}}}
-    s1 = store_offline_run(db_url, src, e1, events, config=config, tire_id="TIRE-A", time_origin_s=1.7e9)
+    rules = parse_alert_config(config["alerts"])
+    s1 = store_offline_run(
+        db_url, src, e1, events, config=config, tire_id="TIRE-A", time_origin_s=1.7e9,
+        alerts=AlertEngine(rules).run(e1, events),
+    )  # fmt: skip
     e2, t2 = run_estimates(2, fz_mean=3100.0, length_scale=1.2)
     s2 = store_offline_run(
-        db_url, "run2.csv", e2, (), config=config, tire_id="TIRE-A", time_origin_s=1.7e9 + 3600
-    )
+        db_url, "run2.csv", e2, (), config=config, tire_id="TIRE-A", time_origin_s=1.7e9 + 3600,
+        alerts=AlertEngine(rules).run(e2, []),
+    )  # fmt: skip
     e3, _ = run_estimates(3, n=50, wheels=("w1",))
     s3 = store_offline_run(
-        db_url, "run3.csv", e3, (), tire=TireParams(R=0.3), tire_id="TIRE-B", time_origin_s=1.7e9 + 7200
-    )
+        db_url, "run3.csv", e3, (), tire=TireParams(R=0.3), tire_id="TIRE-B", time_origin_s=1.7e9 + 7200,
+        alerts=AlertEngine(parse_alert_config({})).run(e3, []),
+    )  # fmt: skip
     engine = open_database(db_url, create=False)
     yield engine, db_url, (s1, s2, s3), (t1, t2)
     engine.dispose()

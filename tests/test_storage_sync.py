@@ -15,6 +15,7 @@ import pytest
 from sqlalchemy import select, update
 
 from itire.cli import main
+from itire.health import AlertEngine, parse_alert_config
 from itire.records import FLAG_OUTLIER, FLAG_SATURATED, Alert, DaqEvent, Estimate
 from itire.storage import models as m
 from itire.storage import query
@@ -77,9 +78,9 @@ def offline_session(engine, tmp_path, name: str, *, fz: float = 3000.0, tire_id:
     src = tmp_path / f"{name}.csv"
     src.write_text("time_s\n")
     e = [est(i, "w1", ch, fz=fz) for i in range(40) for ch in ("r1.circ", "fused")]
-    return store_offline_run(
-        engine, src, e, [DaqEvent(0.5, "gap", "w1", 4, "4 frames")], tire=TireParams(), tire_id=tire_id
-    )
+    events = [DaqEvent(0.5, "gap", "w1", 4, "4 frames")]
+    alerts = AlertEngine(parse_alert_config({})).run(e, events)
+    return store_offline_run(engine, src, e, events, tire=TireParams(), tire_id=tire_id, alerts=alerts)
 
 
 def _norm(v):

@@ -143,12 +143,17 @@ def run(args: argparse.Namespace) -> int:
             layout=layout, strain_model=args.strain_model, segmentation=args.segmentation, wheel=wheel,
         )  # fmt: skip
     if getattr(args, "db", None):
+        from itire.health import AlertEngine, parse_alert_config
         from itire.storage.api import store_offline_run
 
+        # the tire-health rules of the configuration (defaults without one), before the DB is touched
+        rules = parse_alert_config(
+            dict(config.alerts) if config is not None else {}, source=getattr(args, "config", None) or ""
+        )
         snapshot = {"estimate": {k: v for k, v in vars(args).items() if k != "func"}}
         sid = store_offline_run(
             args.db, args.input, rows, config=snapshot, tire=tire, tire_id=args.tire_id,
-            config_file=getattr(args, "config", None),
+            config_file=getattr(args, "config", None), alerts=AlertEngine(rules).run(rows, []),
         )  # fmt: skip
         print(f"stored session {sid} ({len(rows)} rows) in {args.db}", file=sys.stderr)
     if args.out is not None:
