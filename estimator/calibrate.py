@@ -1,6 +1,6 @@
 """Identify estimator parameters from runs with known loads (truth tables).
 
-SBFE (``../shared/notes/physics.md`` 4.7): the estimate is ``(k_w + k_v) / y`` times a
+SBFE (``docs/physics.md`` 4.7): the estimate is ``(k_w + k_v) / y`` times a
 feature of the strain (its n = 1 content), so only that single gain is identifiable
 (``k_w/y`` and ``k_v/y`` separately have a condition number ~300). With noisy features a
 plain least-squares gain ``sum(F f) / sum(f^2)`` is biased towards zero; the features are

@@ -1,7 +1,7 @@
 """FRTM-fit: per-revolution least-squares inversion of the full FRTM strain solution.
 
 For a fixed contact patch the strain of Eq. 14 (or the printed Eq. 15) is linear in the
-line loads (``../shared/notes/physics.md`` section 2). One revolution is parametrised by
+line loads (``docs/physics.md`` section 2). One revolution is parametrised by
 
 * linear unknowns: the normal load ``Fz`` (parabolic pressure of Eq. 9, including its
   ``1/cos(phi)`` factor, normalised so that ``R sum(q_z dphi) = Fz``), the tangential
@@ -23,7 +23,7 @@ a smooth cost) and in angle linearly. A fit then costs a few hundred microsecond
 residual evaluation; :class:`FrtmFitter` warm-starts each revolution from the previous one.
 
 The model is built at ``Omega = 0``: with zero damping the deflection is independent of the
-speed (notes section 3); with damping (``cw``, ``cv`` > 0) the phase lag ``gamma_n`` depends on
+speed (``docs/physics.md`` section 0); with damping (``cw``, ``cv`` > 0) the phase lag ``gamma_n`` depends on
 ``Omega`` and a model per speed would be needed (not done: documented limitation).
 
 Contact length is reported as the chord ``2 R sin(phi_r)``, m.

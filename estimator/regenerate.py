@@ -5,7 +5,7 @@ The regenerated strain of a revolution uses the FRTM-fit's unit responses
 and, for the tangential stress, the fitted Legendre coefficients when a
 :class:`~itire.estimator.frtm_fit.FitResult` is given, else a uniform ``tau`` carrying ``Fx``.
 When the estimate has no patch half-angle (SBFE), ``phi_r`` comes from the default fixed
-patch law ``0.15 sqrt(Fz / 500 N)`` rad (the simulator's default, notes section 3).
+patch law ``0.15 sqrt(Fz / 500 N)`` rad (the simulator's default, docs/physics.md 3).
 """
 
 from __future__ import annotations

@@ -8,14 +8,14 @@ Two variants act on one :class:`~itire.records.Revolution`:
     ``dtheta = 2 pi / N``, forward Euler for the strain integral (Eq. 19), no offset
     removal, sums over the ``N`` window samples (Eq. 21).
 ``sbfe``
-    The same physics with the fixes of ``../shared/notes/physics.md`` section 4: the
+    The same physics with the fixes of ``docs/physics.md`` section 4: the
     window mean removed (a DC offset would integrate into a ramp, 4.2), the trapezoid rule
     on the samples' own angles treated as one periodic revolution (forward Euler lags by
     half a sample, 4.1), and the angle reference or sub-sample peak timing from the
     segmenter (4.3).
 
 Both reduce to ``pi R^3 (k_w + k_v) / y`` times the n = 1 Fourier coefficient of the strain
-(notes section 1): on physically consistent bending strain that is ~0 and the SBFE is
+(``docs/physics.md`` section 1): on physically consistent bending strain that is ~0 and the SBFE is
 blind (the documented limitation; :func:`n1_fraction` detects it). With the sign-flipped
 printed model (``strain_model="paper"``) the literal Eq. 21 with ``theta`` the gauge's angle
 from the patch centre gives ``Fz > 0`` and ``Fx > 0`` for traction directly.
@@ -110,7 +110,7 @@ def _sbfe(th: np.ndarray, strain_ue: np.ndarray, tire: TireParams, literal: bool
         wts = np.full(n, dth)
     else:
         wts = periodic_trapezoid_weights(th)
-        eps = eps - (wts @ eps) / TWO_PI  # window-mean removal (notes 4.2)
+        eps = eps - (wts @ eps) / TWO_PI  # window-mean removal (docs/physics.md 4.2)
         zeta = np.empty(len(eps))
         zeta[0] = 0.0
         np.cumsum(0.5 * (eps[1:] + eps[:-1]) * np.diff(th), out=zeta[1:])  # trapezoid

@@ -12,7 +12,7 @@ Two ways to know where a revolution is:
 ``timing``
     No angle: the paper's recipe (Sect. 2, Fig. 3): two consecutive strain maxima, a
     window of that length centred on the first. The maxima come from a period-tracking
-    detector (``../shared/notes/physics.md`` section 4.4): the period is estimated from
+    detector (``docs/physics.md`` section 4.4): the period is estimated from
     the autocorrelation restricted to plausible speeds (the shortest lag whose peak is
     close to the best one, so it does not lock on 2x or 3x the period), then every next
     maximum is the best one within 0.5-1.5 periods of the last. ``refine=True`` fits a

@@ -70,7 +70,7 @@ def test_sbfe_on_bending_strain_is_blind_documented_limitation(caplog):
 
 
 def test_sbfe_reduces_to_the_n1_fourier_coefficient():
-    """Fz = pi R^3 (kw+kv)/y a_1 and Fx = -pi R^3 (kw+kv)/y b_1 (notes section 1).
+    """Fz = pi R^3 (kw+kv)/y a_1 and Fx = -pi R^3 (kw+kv)/y b_1 (docs/physics.md section 1).
 
     Exact up to the trapezoid rule's O(dtheta^2) error in the strain integral (~2e-6 here)."""
     tire = TireParams()
@@ -84,7 +84,7 @@ def test_sbfe_reduces_to_the_n1_fourier_coefficient():
 
 
 def test_window_mean_removal_and_trapezoid_fix_the_offset_ramp_and_euler_lag():
-    """A DC offset integrates into a ramp in the literal recipe (notes 4.2); the fixed one is immune."""
+    """A DC offset integrates into a ramp in the literal recipe (docs/physics.md 4.2); the fix is immune."""
     tire = TireParams()
     theta = np.linspace(-math.pi, math.pi, 520, endpoint=False)
     eps = 22.0 * np.cos(theta)

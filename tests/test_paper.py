@@ -44,7 +44,7 @@ def test_at_or_below_the_papers_errors(summary, test, method):
 
 
 def test_literal_recipe_rotates_the_force_vector(summary):
-    """sbfe-paper (theta = 0 at the strain peak) loses most of Fx on the printed model (notes 1)."""
+    """sbfe-paper (theta = 0 at the strain peak) loses most of Fx on the printed model (docs/physics.md 1)."""
     for test in ("paper-test-1", "paper-test-2"):
         assert summary[1][test]["sbfe-paper"]["fx_pct"] > 50.0
 

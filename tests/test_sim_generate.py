@@ -111,7 +111,7 @@ def test_lateral_and_diagonal_model(test1):
 
 def test_signal_levels_bending_vs_paper(test1):
     bend = test1.record.channel("r1.circ")
-    assert 2400 < bend.max() < 2800  # ~ +2600 ue at 1000 N (notes section 5)
+    assert 2400 < bend.max() < 2800  # ~ +2600 ue at 1000 N (docs/physics.md section 5)
     sc = load_scenario("paper-test-1", strain_model="paper")
     paper = simulate(sc).record.channel("r1.circ")
     assert 10 < paper.max() < 100

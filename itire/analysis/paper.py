@@ -3,7 +3,7 @@
 For each built-in test (``paper-test-1``, ``paper-test-2``) and each method:
 
 * ``sbfe`` and ``sbfe-paper`` on the ``paper`` strain model (Eq. 15 as printed) — the only
-  model on which the SBFE can work (physics notes, section 1);
+  model on which the SBFE can work (``docs/physics.md`` section 1);
 * ``frtm-fit`` on the ``bending`` model (Eq. 14 applied exactly), the physical default.
 
 The paper's metric: per load level (a scenario segment, ten revolutions), the mean trend

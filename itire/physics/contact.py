@@ -59,7 +59,7 @@ PATCH_LAWS: tuple[str, ...] = ("fixed", "self-consistent")
 
 @dataclass(frozen=True, slots=True)
 class ContactParams:
-    """Contact-patch and friction parameters the paper does not give (defaults: the notes).
+    """Contact-patch and friction parameters the paper does not give (defaults: docs/physics.md 3).
 
     Attributes
     ----------

@@ -1,6 +1,6 @@
 """The Flexible Ring Tire Model (FRTM) in steady state: the closed form of Eqs. 5-15.
 
-Conventions (see ``../shared/notes/physics.md`` and the README):
+Conventions (the derivation and its checks: ``docs/physics.md``):
 
 * ``phi`` is the space-fixed angle from the contact-patch centre, increasing in the
   direction of rotation; a point of the ring enters the patch at ``-phi_r`` (the leading
