@@ -28,6 +28,27 @@ class DataError(InputError):
     """A data file (strain CSV, CAN log) that cannot be used; names the file and column/row."""
 
 
+class MissingExtraError(InputError):
+    """An optional dependency is not installed; the message says which extra installs it. Exit 2."""
+
+
+def require(module: str, extra: str, purpose: str, alternative: str = ""):
+    """Import and return ``module``; if it is missing, a :class:`MissingExtraError` naming the extra.
+
+    ``purpose`` (plural: "the report's figures") and ``alternative`` (" (or --no-figures)")
+    make the one-line message.
+    """
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise MissingExtraError(
+            f"{purpose} need {module.split('.')[0]}, which is not installed:"
+            f" pip install 'itire[{extra}]'{alternative}"
+        ) from None
+
+
 class ModelError(ItireError, ArithmeticError):
     """The physical model cannot be evaluated for the given parameters."""
 

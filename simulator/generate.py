@@ -210,9 +210,12 @@ def simulate(scenario: Scenario, seed: int | None = 0, progress: bool = False) -
     iterator = range(len(segments))
     bar = None
     if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(segments), unit="segment", desc=scenario.name, leave=False, disable=None)
+        try:
+            from tqdm import tqdm
+        except ImportError:  # tqdm comes with itire[report]; no bar without it
+            tqdm = None
+        if tqdm is not None:
+            bar = tqdm(total=len(segments), unit="segment", desc=scenario.name, leave=False, disable=None)
     for k in iterator:
         seg = segments[k]
         loads = segment_loads(scenario, seg)

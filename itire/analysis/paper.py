@@ -144,9 +144,9 @@ def format_report(results: Sequence[PaperRun]) -> str:
 
 def write_figures(results: Sequence[PaperRun], out_dir: Path) -> list[Path]:
     """Paper-style PNGs per test and method: loads vs applied, mean trend, error, speed."""
-    import matplotlib
+    from itire.errors import require
 
-    matplotlib.use("Agg")
+    require("matplotlib", "report", "the paper figures").use("Agg")
     import matplotlib.pyplot as plt
 
     written = []

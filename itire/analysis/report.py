@@ -125,9 +125,9 @@ def write_report(
     truth : applied loads per wheel (:class:`~itire.records.TruthRevolution` sequences, indexed by
         revolution), e.g. from a simulator truth CSV; None when unknown.
     """
-    import matplotlib
+    from itire.errors import require
 
-    matplotlib.use("Agg")
+    require("matplotlib", "report", "the report's figures").use("Agg")
     import matplotlib.pyplot as plt
 
     data = _load(db, session)

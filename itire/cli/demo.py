@@ -218,11 +218,13 @@ def run(args: argparse.Namespace) -> int:
     print_summary(db, service.session_id, sim.results, sys.stdout)
     dash.print_summary(sys.stdout)
     if not args.no_report:
-        try:
+        import importlib.util
+
+        if importlib.util.find_spec("matplotlib") is None:  # the lean install: no figures
+            print("report: skipped (no matplotlib); for the figures: pip install 'itire[report]'")
+        else:
             from itire.analysis.report import write_report
-        except ImportError:
-            write_report = None
-        if write_report is not None:
+
             truth = {w: r.truth for w, r in sim.results.items()}
             html = write_report(db, service.session_id, args.report, truth=truth)
             print(f"report: {html}")

@@ -37,6 +37,10 @@ def run(args: argparse.Namespace) -> int:
     out: Path = args.out
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a directory")
+    if not args.no_figures:  # before the benchmark runs, not after
+        from itire.errors import require
+
+        require("matplotlib", "report", "the figures", " (or --no-figures)")
     tests = tuple(args.test) if args.test else paper.PAPER_TESTS
     results = paper.run_paper(tests=tests, channel=args.channel, seed=args.seed, progress=sys.stderr.isatty())
     print(paper.format_report(results))
