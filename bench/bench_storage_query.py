@@ -24,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from itire.analysis import summary as sa
 from itire.storage import query as q
 from itire.storage.db import open_database
 
@@ -144,17 +145,17 @@ def main() -> None:
         mid, last = sorted(ids)[len(ids) // 2], max(ids)
         print(f"revolution rows per session: {args.rows // args.sessions:,d} "
               f"(fused rows per wheel {args.rows // args.sessions // 8:,d})")  # fmt: skip
-        timed(f"summary session {mid} (2 wheels, fused)", lambda: q.summary(engine, mid))
-        timed(f"summary session {last} (2 wheels, fused)", lambda: q.summary(engine, last))
+        timed(f"summary session {mid} (2 wheels, fused)", lambda: sa.summary(engine, mid))
+        timed(f"summary session {last} (2 wheels, fused)", lambda: sa.summary(engine, last))
         timed(
             f"summary session {mid} wheel w1 channel r1",
-            lambda: q.summary(engine, mid, wheel="w1", channel="r1"),
+            lambda: sa.summary(engine, mid, wheel="w1", channel="r1"),
         )
         timed(f"alerts of session {mid}", lambda: q.list_alerts(engine, session=mid))
         timed("alerts of all sessions", lambda: q.list_alerts(engine))
         timed("open alerts of all sessions", lambda: q.list_alerts(engine, state="open"))
         timed("sessions", lambda: q.list_sessions(engine))
-        timed("compare tire TIRE-0 wheel w1", lambda: q.compare(engine, tire="TIRE-0", wheel="w1"), repeat=1)
+        timed("compare tire TIRE-0 wheel w1", lambda: sa.compare(engine, tire="TIRE-0", wheel="w1"), repeat=1)
         engine.dispose()
 
 

@@ -1,4 +1,4 @@
-"""Queries: sessions, revolutions, alerts, events, a per-wheel summary and a cross-session compare.
+"""Queries: sessions, revolutions, alerts, events, and the rows of the summary and the compare.
 
 Every function takes an engine (see :func:`itire.storage.db.open_database` with ``create=False``)
 and returns plain rows (lists of dicts) or a nested dict (``summary``), ready for table, CSV
@@ -11,11 +11,11 @@ session's own axis (what the stored records carry), an ISO time is converted wit
 session's ``time_origin_s``; for ``sessions`` both are compared with the start time, a number
 being UNIX epoch seconds.
 
-The summary takes counts, extremes and means from SQL (an index-only scan of the covering
-summary index), then fetches the wheel's columns of that session once (DBAPI cursor, into
-numpy) for the time-weighted figures (distance, time above thresholds, load spectrum), the
-percentiles, the friction histogram and the misfit trend: measured faster than one SQL
-``GROUP BY`` scan per histogram (bench/bench_storage_query.py).
+The summary's rows (:func:`fetch_summary`, :func:`fetch_compare`): counts, extremes and means
+from SQL (an index-only scan of the covering summary index), then the wheel's columns of that
+session once (DBAPI cursor, into numpy) as :class:`WheelRows`. The figures computed from them
+(distance, time above thresholds, load spectrum, percentiles, friction histogram, misfit
+trend) are analysis, in :mod:`itire.analysis.summary`: storage fetches, it does not analyse.
 """
 
 from __future__ import annotations
@@ -31,14 +31,8 @@ from sqlalchemy import Engine, and_, case, func, or_, select
 from sqlalchemy.sql import ColumnElement
 
 from itire.errors import InputError
-from itire.health import AlertConfig, parse_alert_config
 from itire.records import flag_names
 from itire.storage import models as m
-
-PERCENTILES = (1, 5, 25, 50, 75, 95, 99)
-FRICTION_BIN = 0.05
-TREND_BUCKETS = 10
-DEFAULT_LOAD_BINS = 20
 
 R = m.RevolutionRow
 S = m.Session
@@ -331,13 +325,45 @@ def list_events(
     ]
 
 
-# --------------------------------------------------------------------------- summary
-def _alert_config(config: Any) -> AlertConfig:
-    raw = config.get("alerts") if isinstance(config, dict) else None
-    try:
-        return parse_alert_config(raw or {})
-    except InputError:
-        return AlertConfig()
+# --------------------------------------------------------------------------- summary fetch
+SUMMARY_COLUMNS = ("t_start_s", "t_end_s", "fz_n", "fx_n", "speed_mps", "residual_ue", "contact_length_m")
+
+
+@dataclass(frozen=True, slots=True)
+class SessionInfo:
+    """The session row a summary needs (times epoch s; ``config``/``tire_params`` the JSON snapshots)."""
+
+    id: int
+    started_s: float
+    source: str
+    status: str
+    tire_id: str | None
+    time_origin_s: float
+    config: Any
+    tire_params: Any
+
+
+@dataclass(frozen=True, slots=True)
+class WheelRows:
+    """One wheel's revolutions of one session and channel, fetched for the summary's analysis.
+
+    ``aggregates`` come from SQL (an index-only scan of the covering summary index): ``n``,
+    ``t0``/``t1`` (s, session axis), ``fz_min/mean/max``, ``fx_min/mean/max`` (N),
+    ``speed_mean/max`` (m/s), ``residual_mean`` (microstrain), ``contact_length_mean`` (m),
+    ``flagged`` (revolutions with flags); None where SQL has no value. ``columns`` is
+    ``(n, 7)`` float in :data:`SUMMARY_COLUMNS` order, sorted by ``t_start_s`` (NULL -> NaN).
+    ``alerts`` counts the wheel's alerts per rule.
+    """
+
+    wheel: str
+    channel: str | None
+    tire_id: str | None
+    aggregates: dict[str, Any]
+    columns: np.ndarray
+    alerts: dict[str, int]
+
+    def column(self, name: str) -> np.ndarray:
+        return self.columns[:, SUMMARY_COLUMNS.index(name)]
 
 
 def _pick_channel(conn, session: int, wheel: str, channel: str | None) -> str | None:
@@ -351,68 +377,11 @@ def _pick_channel(conn, session: int, wheel: str, channel: str | None) -> str | 
     return "fused" if "fused" in chans else chans[0]
 
 
-def _stats(x: np.ndarray) -> dict[str, float | None]:
-    out: dict[str, float | None] = {}
-    x = x[np.isfinite(x)]
-    if x.size == 0:
-        return {f"p{p}": None for p in PERCENTILES}
-    for p, v in zip(PERCENTILES, np.percentile(x, PERCENTILES), strict=True):
-        out[f"p{p}"] = float(v)
-    return out
-
-
-def _f(x: Any) -> float | None:
-    return None if x is None else float(x)
-
-
-def summary(
-    engine: Engine,
-    session: int,
-    *,
-    wheel: str | None = None,
-    channel: str | None = None,
-    since: str | float | TimeBound | None = None,
-    until: str | float | TimeBound | None = None,
-    load_bins: int = DEFAULT_LOAD_BINS,
-    config: AlertConfig | None = None,
-) -> dict[str, Any]:
-    """Figures of one session, per wheel: ``{"session": ..., "wheels": [per-wheel dict, ...]}``.
-
-    Per wheel (on the ``fused`` channel when the wheel has one, else its first channel, or
-    ``channel``): revolutions, duration_s, distance_m (integral of speed over the revolutions:
-    each counts until the next one starts, at most its own window) and
-    distance_2pir_m (revolutions x 2 pi R when the session has tire parameters), Fz
-    and Fx min/mean/max and percentiles (N), the load spectrum (histogram of Fz: revolutions
-    and time per bin), the time above each alert threshold (s), the friction-utilisation
-    abs(Fx)/Fz distribution, the misfit (fit residual) trend over the session in
-    ``TREND_BUCKETS`` time buckets, and the alerts raised per rule.
-    """
-    s, u = _bounds(since, until)
-    with engine.connect() as conn:
-        srow = _session(conn, session)
-        _check_wheel(conn, wheel, session)
-        cfg = config or _alert_config(srow.config)
-        wheels = [wheel] if wheel is not None else _session_wheels(conn, session)
-        per = [
-            _wheel_summary(conn, srow, w, _pick_channel(conn, session, w, channel), s, u, load_bins, cfg)
-            for w in wheels
-        ]
-    return {
-        "session": session,
-        "started": iso(srow.started_s),
-        "source": srow.source,
-        "status": srow.status,
-        "tire_id": srow.tire_id,
-        "wheels": per,
-    }
-
-
-def _distance_2pir(tire_params: Any, revolutions: int) -> float | None:
-    """Revolutions x 2 pi R with the ring radius R of the session's tire (None if unknown)."""
-    r = tire_params.get("R") if isinstance(tire_params, dict) else None
-    if not isinstance(r, int | float) or not r > 0:
-        return None
-    return 2.0 * math.pi * float(r) * revolutions
+def _session_info(conn, session: int) -> SessionInfo:
+    r = _session(conn, session)
+    return SessionInfo(
+        int(r.id), r.started_s, r.source, r.status, r.tire_id, r.time_origin_s, r.config, r.tire_params
+    )
 
 
 def _fetch_array(conn, stmt, ncols: int) -> np.ndarray:
@@ -435,191 +404,91 @@ def _fetch_array(conn, stmt, ncols: int) -> np.ndarray:
     return np.array(data, dtype=float).reshape(-1, ncols)
 
 
-def revolution_dt(t_start: np.ndarray, t_end: np.ndarray) -> np.ndarray:
-    """Time each revolution stands for, s: until the next revolution starts, at most its own window.
-
-    Revolution windows are centred on the patch passage and may overlap, so their lengths
-    would count time twice; across a gap (missing revolutions) only the window is counted.
-    ``t_start`` must be sorted.
-    """
-    win = t_end - t_start
-    dt = win.copy()
-    if t_start.size > 1:
-        dt[:-1] = np.minimum(np.diff(t_start), win[:-1])
-    return dt
-
-
-def _wheel_summary(conn, srow, wheel: str, channel: str | None, s, u, load_bins: int, cfg: AlertConfig):
-    sid = srow.id
-    base: dict[str, Any] = {"wheel": wheel, "channel": channel, "revolutions": 0}
+def _wheel_rows(conn, info: SessionInfo, wheel: str, channel: str | None, s, u) -> WheelRows:
+    sid = info.id
     tire_id = conn.execute(select(W.tire_id).where(W.session_id == sid, W.name == wheel)).scalar()
-    base["tire_id"] = tire_id or srow.tire_id
+    tire_id = tire_id or info.tire_id
+    empty = WheelRows(wheel, channel, tire_id, {"n": 0}, np.empty((0, len(SUMMARY_COLUMNS))), {})
     if channel is None:
-        return base
+        return empty
     where = and_(
         R.session_id == sid,
         R.channel == channel,
         R.wheel == wheel,
-        *_time_conds(R.t_start_s, s, u, srow.time_origin_s),
+        *_time_conds(R.t_start_s, s, u, info.time_origin_s),
     )
-    # counts and extremes in SQL (an index-only scan of the covering summary index)
-    agg = conn.execute(
-        select(
-            func.count().label("n"),
-            func.min(R.t_start_s).label("t0"),
-            func.max(R.t_end_s).label("t1"),
-            func.min(R.fz_n).label("fz_min"),
-            func.avg(R.fz_n).label("fz_mean"),
-            func.max(R.fz_n).label("fz_max"),
-            func.min(R.fx_n).label("fx_min"),
-            func.avg(R.fx_n).label("fx_mean"),
-            func.max(R.fx_n).label("fx_max"),
-            func.avg(R.speed_mps).label("speed_mean"),
-            func.max(R.speed_mps).label("speed_max"),
-            func.avg(R.residual_ue).label("residual_mean"),
-            func.avg(R.contact_length_m).label("contact_length_mean"),
-            func.sum(case((R.flags != 0, 1), else_=0)).label("flagged"),
-        ).where(where)
-    ).one()
-    n = int(agg.n or 0)
-    base["revolutions"] = n
-    if n == 0:
-        return base
-    t0, t1 = float(agg.t0), float(agg.t1)
-    # the session's columns into numpy (one index range, DBAPI cursor) for the time-weighted
-    # figures, percentiles and histograms: faster than one GROUP BY scan per histogram
+    agg = (
+        conn.execute(
+            select(
+                func.count().label("n"),
+                func.min(R.t_start_s).label("t0"),
+                func.max(R.t_end_s).label("t1"),
+                func.min(R.fz_n).label("fz_min"),
+                func.avg(R.fz_n).label("fz_mean"),
+                func.max(R.fz_n).label("fz_max"),
+                func.min(R.fx_n).label("fx_min"),
+                func.avg(R.fx_n).label("fx_mean"),
+                func.max(R.fx_n).label("fx_max"),
+                func.avg(R.speed_mps).label("speed_mean"),
+                func.max(R.speed_mps).label("speed_max"),
+                func.avg(R.residual_ue).label("residual_mean"),
+                func.avg(R.contact_length_m).label("contact_length_mean"),
+                func.sum(case((R.flags != 0, 1), else_=0)).label("flagged"),
+            ).where(where)
+        )
+        .mappings()
+        .one()
+    )
+    aggregates = {
+        k: (None if v is None else (int(v) if k in ("n", "flagged") else float(v))) for k, v in agg.items()
+    }
+    aggregates["n"] = aggregates["n"] or 0
+    if aggregates["n"] == 0:
+        return WheelRows(wheel, channel, tire_id, aggregates, empty.columns, {})
+    # the session's columns into numpy (one index range, DBAPI cursor) for the analysis:
+    # faster than one GROUP BY scan per histogram (bench/bench_storage_query.py)
     cols = _fetch_array(
         conn,
-        select(R.t_start_s, R.t_end_s, R.fz_n, R.fx_n, R.speed_mps, R.residual_ue, R.contact_length_m)
-        .where(where)
-        .order_by(R.t_start_s),
-        7,
+        select(*(R.__table__.c[c] for c in SUMMARY_COLUMNS)).where(where).order_by(R.t_start_s),
+        len(SUMMARY_COLUMNS),
     )
-    ts, te, fz, fx, speed, resid, length = cols.T
-    dt = revolution_dt(ts, te)
-    base.update(
-        duration_s=t1 - t0,
-        t_start_s=t0,
-        t_end_s=t1,
-        distance_m=float(np.nansum(speed * dt)),
-        time_covered_s=float(dt.sum()),
-        distance_2pir_m=_distance_2pir(srow.tire_params, n),
-        speed_mps={"mean": _f(agg.speed_mean), "max": _f(agg.speed_max)},
-        flagged_revolutions=int(agg.flagged or 0),
-        residual_ue_mean=_f(agg.residual_mean),
-        contact_length_m_mean=_f(agg.contact_length_mean),
-    )
-    ok = (fz > 0) & (length > 0)
-    base["contact_coef"] = float(np.mean(length[ok] / np.sqrt(fz[ok]))) if ok.any() else None
-    base["fz_n"] = {"min": _f(agg.fz_min), "mean": _f(agg.fz_mean), "max": _f(agg.fz_max), **_stats(fz)}
-    base["fx_n"] = {"min": _f(agg.fx_min), "mean": _f(agg.fx_mean), "max": _f(agg.fx_max), **_stats(fx)}
-    # time above each alert threshold (NaN compares False: not counted)
-    th = {name: spec for name, spec in cfg.rules.items() if spec.enabled}
-    valid_mu = (fz > 0) & np.isfinite(fx)
-    mu = np.full(n, np.nan)
-    mu[valid_mu] = np.abs(fx[valid_mu]) / fz[valid_mu]
-    with np.errstate(invalid="ignore"):
-        masks = {
-            "overload": fz > th["overload"].raise_at if "overload" in th else None,
-            "lift": fz < th["lift"].raise_at if "lift" in th else None,
-            "friction": mu > th["friction"].raise_at if "friction" in th else None,
-            "misfit": resid > th["misfit"].raise_at if "misfit" in th else None,
-        }
-    base["time_above_s"] = {
-        k: {"threshold": th[k].raise_at, "direction": th[k].direction, "time_s": float(dt[mask].sum())}
-        for k, mask in masks.items()
-        if mask is not None
-    }
-    # load spectrum: Fz histogram (revolutions and time per bin)
-    spectrum = []
-    fin = np.isfinite(fz)
-    if fin.any():
-        lo, hi = float(agg.fz_min), float(agg.fz_max)
-        nbins = load_bins if hi > lo else 1
-        width = (hi - lo) / nbins if hi > lo else 1.0
-        k = np.minimum(((fz[fin] - lo) / width).astype(int), nbins - 1)
-        counts = np.bincount(k, minlength=nbins)
-        times = np.bincount(k, weights=dt[fin], minlength=nbins)
-        spectrum = [
-            {
-                "fz_lo_n": lo + i * width,
-                "fz_hi_n": lo + (i + 1) * width,
-                "revolutions": int(counts[i]),
-                "time_s": float(times[i]),
-            }
-            for i in range(nbins)
-        ]
-    base["load_spectrum"] = spectrum
-    # friction utilisation distribution
-    mus = mu[valid_mu]
-    hist = []
-    if mus.size:
-        kb = (mus / FRICTION_BIN).astype(int)
-        cnt = np.bincount(kb)
-        hist = [
-            {"mu_lo": i * FRICTION_BIN, "mu_hi": (i + 1) * FRICTION_BIN, "revolutions": int(c)}
-            for i, c in enumerate(cnt)
-            if c
-        ]
-    base["friction_utilisation"] = {
-        "mean": float(mus.mean()) if mus.size else None,
-        **_stats(mus),
-        "max": float(mus.max()) if mus.size else None,
-        "histogram": hist,
-    }
-    # misfit trend: mean residual per time bucket
-    span = (t1 - t0) / TREND_BUCKETS if t1 > t0 else 1.0
-    kb = np.minimum(((ts - t0) / span).astype(int), TREND_BUCKETS - 1)
-    trend = []
-    for i in range(TREND_BUCKETS):
-        sel = kb == i
-        if not sel.any():
-            continue
-        r = resid[sel]
-        r = r[np.isfinite(r)]
-        trend.append(
-            {
-                "t_s": t0 + (i + 0.5) * span,
-                "residual_ue_mean": float(r.mean()) if r.size else None,
-                "revolutions": int(sel.sum()),
-            }
-        )
-    base["misfit_trend"] = trend
-    # alerts raised
-    acond = [A.session_id == srow.id, A.wheel == wheel]
-    base["alerts"] = {
+    alerts = {
         rule: int(c)
         for rule, c in conn.execute(
-            select(A.rule, func.count()).where(*acond).group_by(A.rule).order_by(A.rule)
+            select(A.rule, func.count())
+            .where(A.session_id == sid, A.wheel == wheel)
+            .group_by(A.rule)
+            .order_by(A.rule)
         )
     }
-    return base
+    return WheelRows(wheel, channel, tire_id, aggregates, cols, alerts)
 
 
-# --------------------------------------------------------------------------- compare
-COMPARE_FIELDS = (
-    "session",
-    "started",
-    "wheel",
-    "tire_id",
-    "channel",
-    "revolutions",
-    "duration_s",
-    "distance_m",
-    "fz_mean_n",
-    "fz_p95_n",
-    "fz_max_n",
-    "fx_p5_n",
-    "fx_p95_n",
-    "friction_p95",
-    "residual_ue_mean",
-    "contact_length_m_mean",
-    "contact_coef",
-    "alerts",
-)
+def fetch_summary(
+    engine: Engine,
+    session: int,
+    *,
+    wheel: str | None = None,
+    channel: str | None = None,
+    since: str | float | TimeBound | None = None,
+    until: str | float | TimeBound | None = None,
+) -> tuple[SessionInfo, list[WheelRows]]:
+    """The rows of one session's summary, per wheel (the analysis: :mod:`itire.analysis.summary`).
+
+    Per wheel, the ``fused`` channel when the wheel has one, else its first channel, or
+    ``channel``.
+    """
+    s, u = _bounds(since, until)
+    with engine.connect() as conn:
+        info = _session_info(conn, session)
+        _check_wheel(conn, wheel, session)
+        wheels = [wheel] if wheel is not None else _session_wheels(conn, session)
+        rows = [_wheel_rows(conn, info, w, _pick_channel(conn, session, w, channel), s, u) for w in wheels]
+    return info, rows
 
 
-def compare(
+# --------------------------------------------------------------------------- compare fetch
+def fetch_compare(
     engine: Engine,
     *,
     tire: str | None = None,
@@ -628,11 +497,11 @@ def compare(
     channel: str | None = None,
     since: str | float | TimeBound | None = None,
     until: str | float | TimeBound | None = None,
-) -> list[dict[str, Any]]:
-    """The summary's key figures for every (session, wheel) of one tire (or of ``sessions``), oldest first.
+) -> list[tuple[SessionInfo, WheelRows]]:
+    """The rows of every (session, wheel) of one tire (or of ``sessions``), oldest first.
 
-    ``contact_coef`` is the mean of contact length / sqrt(Fz) (m/N^0.5): it grows as the
-    inflation pressure drops, so its trend across sessions is a health indicator.
+    Absolute (ISO) ``since``/``until`` select sessions by start time; relative ones (seconds)
+    restrict each session's revolutions on its own axis.
     """
     s, u = _bounds(since, until)
     with engine.connect() as conn:
@@ -670,29 +539,6 @@ def compare(
         rel_u = u if u is not None and not u.absolute else None
         out = []
         for sid, w in pairs:
-            srow = _session(conn, sid)
-            cfg = _alert_config(srow.config)
-            ws = _wheel_summary(conn, srow, w, _pick_channel(conn, sid, w, channel), rel_s, rel_u, 10, cfg)
-            out.append(
-                {
-                    "session": sid,
-                    "started": iso(srow.started_s),
-                    "wheel": w,
-                    "tire_id": ws.get("tire_id"),
-                    "channel": ws["channel"],
-                    "revolutions": ws["revolutions"],
-                    "duration_s": ws.get("duration_s"),
-                    "distance_m": ws.get("distance_m"),
-                    "fz_mean_n": ws.get("fz_n", {}).get("mean"),
-                    "fz_p95_n": ws.get("fz_n", {}).get("p95"),
-                    "fz_max_n": ws.get("fz_n", {}).get("max"),
-                    "fx_p5_n": ws.get("fx_n", {}).get("p5"),
-                    "fx_p95_n": ws.get("fx_n", {}).get("p95"),
-                    "friction_p95": ws.get("friction_utilisation", {}).get("p95"),
-                    "residual_ue_mean": ws.get("residual_ue_mean"),
-                    "contact_length_m_mean": ws.get("contact_length_m_mean"),
-                    "contact_coef": ws.get("contact_coef"),
-                    "alerts": sum(ws.get("alerts", {}).values()),
-                }
-            )
+            info = _session_info(conn, sid)
+            out.append((info, _wheel_rows(conn, info, w, _pick_channel(conn, sid, w, channel), rel_s, rel_u)))
     return out

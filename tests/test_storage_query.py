@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+from itire.analysis import summary as sa
 from itire.cli import main
 from itire.health import AlertEngine, parse_alert_config
 from itire.records import DaqEvent, Estimate
@@ -112,14 +113,14 @@ def test_alerts_stored_from_offline_run(populated):
         n_over = int(np.sum(t1[w][0] > 3500.0))
         assert 0 < sum(a["count"] for a in alerts if a["wheel"] == w) <= n_over
     assert q.list_alerts(engine, session=s3) == []  # default threshold 6000 N never reached
-    w3 = q.summary(engine, s3)["wheels"][0]
+    w3 = sa.summary(engine, s3)["wheels"][0]
     assert w3["distance_2pir_m"] == pytest.approx(50 * 2 * math.pi * 0.3)
     assert {a["state"] for a in q.list_alerts(engine, session=s1, state="cleared")} == {"cleared"}
 
 
 def test_summary_figures(populated):
     engine, _, (s1, _, _), (t1, _) = populated
-    res = q.summary(engine, s1, wheel="w1", load_bins=10)
+    res = sa.summary(engine, s1, wheel="w1", load_bins=10)
     assert res["session"] == s1 and len(res["wheels"]) == 1
     ws = res["wheels"][0]
     fz, fx, resid = t1["w1"]
@@ -153,29 +154,29 @@ def test_summary_figures(populated):
     assert trend[0]["residual_ue_mean"] < trend[-1]["residual_ue_mean"]  # the residual grows over the run
     assert ws["alerts"].get("overload", 0) >= 1
     # a time window
-    part = q.summary(engine, s1, wheel="w1", since=10.0, until=19.99)["wheels"][0]
+    part = sa.summary(engine, s1, wheel="w1", since=10.0, until=19.99)["wheels"][0]
     assert part["revolutions"] == 100 and part["fz_n"]["mean"] == pytest.approx(fz[100:200].mean())
     # both wheels without --wheel; a sensor channel on request
-    assert [w["wheel"] for w in q.summary(engine, s1)["wheels"]] == ["w1", "w2"]
-    assert q.summary(engine, s1, wheel="w1", channel="r2")["wheels"][0]["revolutions"] == 400
+    assert [w["wheel"] for w in sa.summary(engine, s1)["wheels"]] == ["w1", "w2"]
+    assert sa.summary(engine, s1, wheel="w1", channel="r2")["wheels"][0]["revolutions"] == 400
 
 
 def test_compare_across_sessions_of_one_tire(populated):
     engine, _, (s1, s2, _), (t1, t2) = populated
-    rows = q.compare(engine, tire="TIRE-A", wheel="w1")
+    rows = sa.compare(engine, tire="TIRE-A", wheel="w1")
     assert [r["session"] for r in rows] == [s1, s2]
     assert rows[0]["fz_mean_n"] == pytest.approx(t1["w1"][0].mean())
     assert rows[1]["fz_mean_n"] == pytest.approx(t2["w1"][0].mean())
     # contact length / sqrt(Fz): 20 % up in session 2 (the pressure-loss trend)
     assert rows[1]["contact_coef"] / rows[0]["contact_coef"] == pytest.approx(1.2)
-    assert len(q.compare(engine, tire="TIRE-A")) == 4
-    assert [r["session"] for r in q.compare(engine, sessions=[s2, s1], wheel="w2")] == [s2, s1]
+    assert len(sa.compare(engine, tire="TIRE-A")) == 4
+    assert [r["session"] for r in sa.compare(engine, sessions=[s2, s1], wheel="w2")] == [s2, s1]
 
 
 def test_bad_input_is_a_query_error(populated):
     engine, _, (s1, _, _), _ = populated
     with pytest.raises(q.QueryError, match="session 999: no such session"):
-        q.summary(engine, 999)
+        sa.summary(engine, 999)
     with pytest.raises(q.QueryError, match=r"wheel 'w9': not in session \d+ \(wheels: w1, w2\)"):
         q.list_revolutions(engine, session=s1, wheel="w9")
     with pytest.raises(q.QueryError, match="wheel 'w9': no such wheel"):
@@ -183,7 +184,7 @@ def test_bad_input_is_a_query_error(populated):
     with pytest.raises(q.QueryError, match="since: 'yesterday' is not an ISO-8601 time"):
         q.list_events(engine, since="yesterday")
     with pytest.raises(q.QueryError, match="tire 'NOPE'"):
-        q.compare(engine, tire="NOPE")
+        sa.compare(engine, tire="NOPE")
     # an injection attempt is just a string that matches nothing
     with pytest.raises(q.QueryError, match="no such wheel"):
         q.list_revolutions(engine, wheel="w1' OR '1'='1")
@@ -255,6 +256,6 @@ def test_revolution_dt_overlapping_windows_and_gap():
     # windows of 0.13 s every 0.1 s (overlapping), then a 5 s gap, then two more
     ts = np.array([0.0, 0.1, 0.2, 5.2, 5.3])
     te = ts + 0.13
-    dt = q.revolution_dt(ts, te)
+    dt = sa.revolution_dt(ts, te)
     np.testing.assert_allclose(dt, [0.1, 0.1, 0.13, 0.1, 0.13])
-    assert q.revolution_dt(np.array([1.0]), np.array([1.2]))[0] == pytest.approx(0.2)
+    assert sa.revolution_dt(np.array([1.0]), np.array([1.2]))[0] == pytest.approx(0.2)

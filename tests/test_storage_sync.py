@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 from sqlalchemy import select, update
 
+from itire.analysis import summary
 from itire.cli import main
 from itire.health import AlertEngine, parse_alert_config
 from itire.records import FLAG_OUTLIER, FLAG_SATURATED, Alert, DaqEvent, Estimate
 from itire.storage import models as m
-from itire.storage import query
 from itire.storage.api import end_session, start_session, store_offline_run
 from itire.storage.db import open_database
 from itire.storage.sync import SESSIONS, child_tables, source_sessions, sync, sync_session
@@ -225,7 +225,7 @@ def test_compare_across_cars_on_the_server(tmp_path, db_url):
             offline_session(e, tmp_path / f"car{k}", "run", fz=3000.0 + 500 * k, tire_id="T7")
             offline_session(e, tmp_path / f"car{k}", "other", tire_id=f"X{k}")
             sync(e, target)
-        rows = query.compare(target, tire="T7")
+        rows = summary.compare(target, tire="T7")
         assert len(rows) == 2 and len({r["session"] for r in rows}) == 2
         assert sorted(round(r["fz_mean_n"]) for r in rows) == [3000 + 20, 3500 + 20]
         with target.connect() as conn:

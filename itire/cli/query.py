@@ -48,6 +48,7 @@ def add_subparser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from itire.analysis import summary
     from itire.errors import InputError
     from itire.storage import query as q
     from itire.storage.db import open_database
@@ -78,13 +79,13 @@ def run(args: argparse.Namespace) -> int:
         elif args.what == "summary":
             if session is None:
                 raise InputError("summary: --session N is required")
-            result = q.summary(engine, session, channel=args.channel, load_bins=args.bins, **common)
+            result = summary.summary(engine, session, channel=args.channel, load_bins=args.bins, **common)
             _emit_summary(result, args.format)
             return 0
         else:
             if not sessions and args.tire is None:
                 raise InputError("compare: give --tire ID or --session N (repeatable)")
-            rows = q.compare(
+            rows = summary.compare(
                 engine, tire=args.tire, sessions=sessions or None, channel=args.channel, **common
             )
     finally:
