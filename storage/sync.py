@@ -113,13 +113,19 @@ def _counts(conn, session_id: int) -> dict[str, int]:
     }
 
 
-def _stream(conn, table: Table, session_id: int, chunk_rows: int) -> Iterator[list[dict]]:
-    cols = [table.c[name] for name in _copied_columns(table)]
+def _stream(conn, table: Table, session_id: int, target_id: int, chunk_rows: int) -> Iterator[list[dict]]:
+    """The session's rows of ``table`` in chunks, as insert parameters for session ``target_id``."""
+    names = _copied_columns(table)
     result = conn.execution_options(yield_per=chunk_rows).execute(
-        select(*cols).where(table.c.session_id == session_id).order_by(*table.primary_key.columns)
+        select(*(table.c[n] for n in names))
+        .where(table.c.session_id == session_id)
+        .order_by(*table.primary_key.columns)
     )
-    for part in result.mappings().partitions():
-        yield [dict(r) for r in part]
+    for part in result.tuples().partitions():
+        chunk = [dict(zip(names, r, strict=True)) for r in part]
+        for d in chunk:
+            d["session_id"] = target_id
+        yield chunk
 
 
 def sync_session(
@@ -165,9 +171,7 @@ def sync_session(
             written: dict[str, int] = {}
             for t in child_tables():
                 n = 0
-                for chunk in _stream(src, t, source_id, chunk_rows):
-                    for r in chunk:
-                        r["session_id"] = tid
+                for chunk in _stream(src, t, source_id, tid, chunk_rows):
                     dst.execute(insert(t), chunk)
                     n += len(chunk)
                 written[t.name] = n
