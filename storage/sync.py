@@ -121,7 +121,7 @@ def _stream(conn, table: Table, session_id: int, target_id: int, chunk_rows: int
         .where(table.c.session_id == session_id)
         .order_by(*table.primary_key.columns)
     )
-    for part in result.tuples().partitions():
+    for part in result.partitions():
         chunk = [dict(zip(names, r, strict=True)) for r in part]
         for d in chunk:
             d["session_id"] = target_id
