@@ -19,9 +19,13 @@ def add_subparser(subparsers) -> None:
     p = subparsers.add_parser(
         "sync",
         help="copy sessions (with their revolutions, events, alerts, raw strain) into another database",
-        description=__doc__.split("\n\n")[0]
-        + " Sessions already in the target are matched by their uuid: a second sync writes nothing;"
-        " an interrupted sync is completed by running it again.",
+        description=(
+            "Copy every session of one itire database (a SQLite file or a SQLAlchemy URL) into another,"
+            " with its wheels, write batches, revolutions, DAQ events, alerts, recordings and raw strain."
+            " Sessions are matched by their uuid: a second sync writes nothing, only new or changed"
+            " sessions are copied, and an interrupted sync is completed by running it again (one"
+            " transaction per session). Passwords in URLs are never printed."
+        ),
     )
     p.add_argument(
         "--from", dest="source", required=True, metavar="PATH|URL", help="source database (must exist)"
