@@ -65,7 +65,7 @@ def test_writer_and_offline_import_store_and_query_the_new_columns(db_url, tmp_p
         ests = [_est(k) for k in range(5)] + [
             _est(k, "fused", flags=FLAG_SMOOTHED, pressure_pa=math.nan) for k in range(5)
         ]
-        sid2 = store_offline_run(engine, src, ests, evaluate_alerts=False)
+        sid2 = store_offline_run(engine, src, ests)
         fused = list_revolutions(engine, session=sid2, channel="fused")
         assert [r["fz_sd_n"] for r in fused] == pytest.approx([5.0 + k for k in range(5)])
         assert all(r["pressure_pa"] is None for r in fused)
@@ -94,7 +94,7 @@ def test_upgrade_from_revision_3_keeps_rows_and_adds_null_columns(db_url):
                 [{"s": sid, "r": r, "t0": 0.1 * r, "t1": 0.1 * r + 0.1, "fz": 3000.0 + r} for r in range(20)],
             )
         upgrade(engine, "head")
-        assert current_revision(engine) == head_revision() == "0004"
+        assert current_revision(engine) == head_revision()  # upgraded past 0004 (the columns)
         rows = list_revolutions(engine, session=sid)
         assert [r["fz_n"] for r in rows] == [3000.0 + r for r in range(20)]
         assert all(r[c] is None for r in rows for c in NEW)
@@ -109,7 +109,7 @@ def test_query_revolutions_prints_the_new_columns(tmp_path, capsys):
     from itire.cli import main
 
     db = tmp_path / "q.db"
-    sid = store_offline_run(f"sqlite:///{db}", "run.csv", [_est(k) for k in range(3)], evaluate_alerts=False)
+    sid = store_offline_run(f"sqlite:///{db}", "run.csv", [_est(k) for k in range(3)])
     assert main(["query", "revolutions", "--db", str(db), "--session", str(sid), "--format", "csv"]) == 0
     rows = list(csv.DictReader(io.StringIO(capsys.readouterr().out)))
     assert [float(r["fz_sd_n"]) for r in rows] == [5.0, 6.0, 7.0]

@@ -3,7 +3,7 @@
 For each built-in test (``paper-test-1``, ``paper-test-2``) and each method:
 
 * ``sbfe`` and ``sbfe-paper`` on the ``paper`` strain model (Eq. 15 as printed) — the only
-  model on which the SBFE can work (physics notes, section 1);
+  model on which the SBFE can work (``docs/physics.md`` section 1);
 * ``frtm-fit`` on the ``bending`` model (Eq. 14 applied exactly), the physical default.
 
 The paper's metric: per load level (a scenario segment, ten revolutions), the mean trend
@@ -151,9 +151,9 @@ def _save_png(fig, path: Path) -> None:
 
 def write_figures(results: Sequence[PaperRun], out_dir: Path) -> list[Path]:
     """Paper-style PNGs per test and method: loads vs applied, mean trend, error, speed."""
-    import matplotlib
+    from itire.errors import require
 
-    matplotlib.use("Agg")
+    require("matplotlib", "report", "the paper figures").use("Agg")
     import matplotlib.pyplot as plt
 
     from itire.analysis.report import readable_speed_axis

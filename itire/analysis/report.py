@@ -448,6 +448,9 @@ def write_report(
         revolution), e.g. from a simulator truth CSV; None when unknown.
     progress : wraps the iteration over the figures (e.g. a tqdm bar); None for none.
     """
+    from itire.errors import require
+
+    require("matplotlib", "report", "the report's figures")
     d = load_session(db, session, truth)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
