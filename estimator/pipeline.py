@@ -64,8 +64,11 @@ def default_channels(record: StrainRecord) -> list[str]:
     return circ or list(record.channels)
 
 
-def check_record(record: StrainRecord, channels: Sequence[str]) -> None:
-    """Reject channels that cannot be estimated: flat, saturated (stuck at a rail).
+def check_record(
+    record: StrainRecord, channels: Sequence[str], layout: SensorLayout | None = None
+) -> None:
+    """Reject channels that cannot be estimated: flat, saturated (stuck at a rail), or of a
+    rosette that ``layout`` does not have (its mount angle would be unknown).
 
     Raises :class:`~itire.errors.DataError` naming the record's source and the channel.
     """
@@ -75,6 +78,13 @@ def check_record(record: StrainRecord, channels: Sequence[str]) -> None:
     for name in channels:
         if name not in record.channels:
             raise InputError(f"{src}: no channel {name!r} (channels: {', '.join(record.channels)})")
+        rosette = name.split(".", 1)[0]
+        if layout is not None and all(r.name != rosette for r in layout.rosettes):
+            known = ", ".join(r.name for r in layout.rosettes)
+            raise DataError(
+                f"{src}: column {name!r}: rosette {rosette!r} is not in the sensor layout ({known}): "
+                "its mount angle is unknown (rename the column or configure the rosette)"
+            )
         x = record.channel(name)
         if not np.all(np.isfinite(x)):
             k = int(np.flatnonzero(~np.isfinite(x))[0])
@@ -127,7 +137,7 @@ def run_record(
     if smooth not in SMOOTHING:
         raise InputError(f"unknown smoothing {smooth!r} (expected one of {', '.join(SMOOTHING)})")
     chans = list(channels) if channels else default_channels(record)
-    check_record(record, chans)
+    check_record(record, chans, layout)
     src = record.source or "<record>"
     if method == "sbfe-paper":
         params = SegmenterParams(mode="timing", refine=False, radius_m=tire.R)
@@ -168,9 +178,23 @@ def run_record(
         estimates = fuse_estimates(estimates, fusion, layout)
     if smooth != "none":
         estimates = smooth_estimates(estimates, smooth, smoother)
+    _check_speeds(estimates, src)
     order = {c: i for i, c in enumerate([*chans, FUSED])}
     estimates.sort(key=lambda e: (e.wheel, e.revolution, order.get(e.channel, len(order))))
     return RecordEstimation(estimates, revs, fits)
+
+
+#: fastest plausible peripheral speed, m/s (540 km/h): beyond it the time base is wrong
+MAX_SPEED_MPS = 150.0
+
+
+def _check_speeds(estimates: Sequence[Estimate], src: str) -> None:
+    speeds = [e.speed_mps for e in estimates if math.isfinite(e.speed_mps)]
+    if speeds and float(np.median(speeds)) > MAX_SPEED_MPS:
+        raise DataError(
+            f"{src}: column 'time_s': implausible speed {float(np.median(speeds)):.4g} m/s (median; "
+            f"more than {MAX_SPEED_MPS:g} m/s): time_s must be in seconds"
+        )
 
 
 def smooth_estimates(

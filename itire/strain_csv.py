@@ -1,10 +1,15 @@
 """The strain CSV contract: read, validate and write.
 
 A header row; ``time_s`` in seconds, strictly increasing; optional ``angle_rad`` (the
-reference rosette's angle from the contact-patch centre in the direction of rotation,
-wrapped to [-pi, pi)); every other column one strain channel in microstrain, tension
-positive, named ``<rosette>.<grid>``. Errors name the file, the column and the row
-(1-based data row, the header is line 1, so data row k is on line k + 1).
+reference rosette's angle from the contact-patch centre in the direction of rotation; any
+finite angle, wrapped to [-pi, pi) on reading); every other column one strain channel in
+microstrain, tension positive, named ``<rosette>.<grid>``. UTF-8 text. Errors name the file,
+the column and the row (1-based data row, the header is line 1, so data row k is on line k + 1).
+
+Plausibility (``docs/input-ranges.md``): the sample rate (1 / median ``time_s`` step) must lie in
+:data:`SAMPLE_RATE_RANGE_HZ` (a ``time_s`` written in milli- or microseconds is caught here),
+and every strain value within +/- :data:`MAX_STRAIN_UE` microstrain (10 % strain; the bridge
+saturates near 11 600 microstrain).
 """
 
 from __future__ import annotations
@@ -23,16 +28,18 @@ from itire.records import StrainRecord
 
 CHANNEL_RE = re.compile(r"^[A-Za-z0-9_-]+\.[A-Za-z0-9_-]+$")
 RESERVED = ("time_s", "angle_rad")
+#: accepted sample rate of a strain CSV, Hz
+SAMPLE_RATE_RANGE_HZ = (10.0, 200_000.0)
+#: largest accepted absolute strain, microstrain
+MAX_STRAIN_UE = 1e5
 
 
 def read_strain_csv(path: str | Path) -> StrainRecord:
     p = Path(path)
-    try:
-        with p.open(newline="") as fh:
-            header_line = fh.readline()
-            body = fh.read()
-    except OSError as exc:
-        raise DataError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    from itire.schema import read_text
+
+    text = read_text(p, "strain CSV", DataError, limit=1 << 31)
+    header_line, _, body = text.partition("\n")
     header = [h.strip() for h in next(csv.reader([header_line]), [])]
     if not header or header == [""]:
         raise DataError(f"{p}: empty file (expected a header row with time_s)")
@@ -61,12 +68,30 @@ def read_strain_csv(path: str | Path) -> StrainRecord:
     if np.any(steps <= 0):
         k = int(np.flatnonzero(steps <= 0)[0]) + 1
         raise DataError(
-            f"{p}: column 'time_s', row {k + 1}: time not strictly increasing ({t[k - 1]!r} then {t[k]!r})"
+            f"{p}: column 'time_s', row {k + 1}: time not strictly increasing "
+            f"({float(t[k - 1])!r} then {float(t[k])!r})"
+        )
+    rate = 1.0 / float(np.median(steps)) if steps.size else None
+    lo, hi = SAMPLE_RATE_RANGE_HZ
+    if rate is not None and not lo <= rate <= hi:
+        raise DataError(
+            f"{p}: column 'time_s': implausible sample rate {rate:.4g} Hz (median step {1 / rate:.4g} s; "
+            f"expected {lo:g} to {hi:g} Hz): time_s must be in seconds"
         )
     angle = data[:, header.index("angle_rad")] if "angle_rad" in header else None
-    if angle is not None and (np.any(angle < -np.pi - 1e-9) or np.any(angle > np.pi + 1e-9)):
-        k = int(np.flatnonzero((angle < -np.pi - 1e-9) | (angle > np.pi + 1e-9))[0])
-        raise DataError(f"{p}: column 'angle_rad', row {k + 1}: {angle[k]!r} outside [-pi, pi)")
+    if angle is not None:
+        # any finite angle, wrapped to [-pi, pi) (values within rounding of +/-pi are kept as written)
+        out = np.abs(angle) > np.pi + 1e-6
+        if out.any():
+            angle = np.where(out, np.mod(angle + np.pi, 2 * np.pi) - np.pi, angle)
+    cols = [header.index(c) for c in channels]
+    big = np.abs(data[:, cols]) > MAX_STRAIN_UE
+    if big.any():
+        row, j = np.argwhere(big)[0]
+        raise DataError(
+            f"{p}: column {channels[j]!r}, row {row + 1}: strain {float(data[row, cols[j]]):.6g} ue outside "
+            f"+/-{MAX_STRAIN_UE:g} ue (strain columns are in microstrain)"
+        )
     strain = data[:, [header.index(c) for c in channels]]
     return StrainRecord(
         time_s=np.ascontiguousarray(t),

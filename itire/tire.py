@@ -3,19 +3,45 @@
 A YAML mapping with keys ``b, h, EI, R, rho, kw, kv, cw, cv, p0, y``. Missing keys take
 Table 2 of the paper (numerical tests) with ``p0 = 1 bar`` and ``y = h/2`` (inner liner).
 ``y`` is the gauge's distance from the ring's neutral axis towards the wheel centre.
-An unknown key or a non-physical value is a :class:`~itire.errors.ConfigError` naming
-the file and the key.
+
+Every value must be a number (not ``true``, not a string) within its plausible range:
+
+======  ==========================================  ====================  ===========
+key     meaning                                      accepted range        default
+======  ==========================================  ====================  ===========
+b       width of the ring, m                         0.01 .. 1             0.175
+h       thickness of the ring, m                     1e-4 .. 0.05          0.002
+EI      bending stiffness of the ring, N m^2         1e-4 .. 1e4           0.03
+R       mean radius of the ring, m                   0.05 .. 2             0.23
+rho     density of the ring material, kg/m^3         100 .. 20000          2000
+kw      radial sidewall stiffness, N/m^2             100 .. 1e9            5e5
+kv      tangential sidewall stiffness, N/m^2         100 .. 1e9            1e5
+cw      radial damping, N s/m^2                      0 .. 1e6              0
+cv      tangential damping, N s/m^2                  0 .. 1e6              0
+p0      inflation pressure, Pa                       0 .. 5e6 (50 bar)     1e5
+y       gauge offset from the neutral axis, m        0 < abs(y) <= 0.05    h/2
+======  ==========================================  ====================  ===========
+
+The ranges are wide on purpose (a Formula Student slick to a truck tire); a value outside
+is a unit mistake (``R: 230`` in mm, ``p0: 1`` in bar) or a typo, and numbers beyond them
+drive the model into overflow or singular matrices. Unknown keys and values outside
+the ranges are one :class:`~itire.errors.ConfigError` listing every bad key
+(``car.yaml: R: Input should be less than or equal to 2, got 1000000``).
+``docs/input-ranges.md`` lists the ranges of every input.
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, replace
 from pathlib import Path
+from typing import Annotated
 
-import yaml
+from pydantic import Field, ValidationError, model_validator
+from pydantic.dataclasses import dataclass
+from pydantic_core import PydanticCustomError
 
-from itire.errors import ConfigError
+from itire.errors import ConfigError, InputError
+from itire.schema import SETTINGS, Num, error_lines, load_yaml, validate
 
 DESCRIPTIONS = {
     "b": "width of the ring, m",
@@ -31,41 +57,56 @@ DESCRIPTIONS = {
     "y": "gauge distance from the neutral axis towards the wheel centre, m",
 }
 
+#: accepted range of each key (inclusive), see the module docstring
+RANGES: dict[str, tuple[float, float]] = {
+    "b": (0.01, 1.0),
+    "h": (1e-4, 0.05),
+    "EI": (1e-4, 1e4),
+    "R": (0.05, 2.0),
+    "rho": (100.0, 20000.0),
+    "kw": (100.0, 1e9),
+    "kv": (100.0, 1e9),
+    "cw": (0.0, 1e6),
+    "cv": (0.0, 1e6),
+    "p0": (0.0, 5e6),
+    "y": (-0.05, 0.05),
+}
 
-@dataclass(frozen=True, slots=True)
+
+def _p(key: str):
+    lo, hi = RANGES[key]
+    return Field(ge=lo, le=hi, description=f"{DESCRIPTIONS[key]} ({lo:g} .. {hi:g})")
+
+
+@dataclass(frozen=True, slots=True, config=SETTINGS)
 class TireParams:
-    """Flexible-ring parameters. Defaults: the paper's Table 2, p0 = 1 bar, y = h/2."""
+    """Flexible-ring parameters. Defaults: the paper's Table 2, p0 = 1 bar, y = h/2.
 
-    b: float = 0.175
-    h: float = 0.002
-    EI: float = 0.03
-    R: float = 0.23
-    rho: float = 2000.0
-    kw: float = 500_000.0
-    kv: float = 100_000.0
-    cw: float = 0.0
-    cv: float = 0.0
-    p0: float = 1.0e5
-    y: float | None = None  # None -> h/2
+    Validated on construction (ranges in the module docstring); ``with_`` re-validates.
+    """
 
-    def __post_init__(self) -> None:
+    b: Annotated[Num, _p("b")] = 0.175
+    h: Annotated[Num, _p("h")] = 0.002
+    EI: Annotated[Num, _p("EI")] = 0.03
+    R: Annotated[Num, _p("R")] = 0.23
+    rho: Annotated[Num, _p("rho")] = 2000.0
+    kw: Annotated[Num, _p("kw")] = 500_000.0
+    kv: Annotated[Num, _p("kv")] = 100_000.0
+    cw: Annotated[Num, _p("cw")] = 0.0
+    cv: Annotated[Num, _p("cv")] = 0.0
+    p0: Annotated[Num, _p("p0")] = 1.0e5
+    y: Annotated[Num | None, _p("y")] = None  # None -> h/2
+
+    @model_validator(mode="after")
+    def _gauge_offset(self) -> TireParams:
         if self.y is None:
             object.__setattr__(self, "y", self.h / 2.0)
-        for f in fields(self):
-            value = getattr(self, f.name)
-            if not isinstance(value, int | float) or isinstance(value, bool):
-                raise ConfigError(f"{f.name}: expected a number, got {value!r}")
-            if not math.isfinite(value):
-                raise ConfigError(f"{f.name}: must be finite, got {value!r}")
-        positive = ("b", "h", "EI", "R", "rho", "kw", "kv")
-        for name in positive:
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"{name}: must be > 0 ({DESCRIPTIONS[name]}), got {getattr(self, name)!r}")
-        for name in ("cw", "cv", "p0"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"{name}: must be >= 0 ({DESCRIPTIONS[name]}), got {getattr(self, name)!r}")
         if self.y == 0:
-            raise ConfigError("y: must be non-zero (a gauge on the neutral axis sees no bending strain)")
+            raise PydanticCustomError(
+                "gauge_on_neutral_axis",
+                "y must be non-zero (a gauge on the neutral axis sees no bending strain)",
+            )
+        return self
 
     @property
     def A(self) -> float:
@@ -83,53 +124,30 @@ class TireParams:
         return (self.kw + self.kv) / self.y
 
     def with_(self, **changes: float) -> TireParams:
-        return replace(self, **changes)
+        """A copy with ``changes`` (validated: a value out of range is a :class:`ConfigError`)."""
+        try:
+            return replace(self, **{k: None if v is None else float(v) for k, v in changes.items()})
+        except ValidationError as exc:
+            raise ConfigError("; ".join(error_lines(exc, "tire"))) from None
 
     def to_dict(self) -> dict[str, float]:
         return {k: float(v) for k, v in asdict(self).items()}
 
 
 def parse_tire(data: object, source: str = "<tire>") -> TireParams:
-    """Validate a mapping into :class:`TireParams`; errors name ``source`` and the key."""
+    """Validate a mapping into :class:`TireParams`; every error names ``source`` and the key."""
     if data is None:
         data = {}
     if not isinstance(data, dict):
         raise ConfigError(f"{source}: expected a mapping of tire parameters, got {type(data).__name__}")
-    known = {f.name for f in fields(TireParams)}
-    for key in data:
-        if key not in known:
-            raise ConfigError(f"{source}: unknown key {key!r} (expected some of: {', '.join(sorted(known))})")
-    try:
-        return TireParams(**{k: _number(v, k, source) for k, v in data.items()})
-    except ConfigError as exc:
-        if str(exc).startswith(source):
-            raise
-        raise ConfigError(f"{source}: {exc}") from None
-
-
-def _number(value: object, key: str, source: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        try:
-            return float(value)  # type: ignore[arg-type]
-        except (TypeError, ValueError):
-            raise ConfigError(f"{source}: {key}: expected a number, got {value!r}") from None
-    return float(value)
+    return validate(TireParams, data, source)
 
 
 def load_tire(path: str | Path | None) -> TireParams:
     """Load a tire file; ``None`` gives the defaults (Table 2)."""
     if path is None:
         return TireParams()
-    p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read tire file: {exc.strerror or exc}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{p}: not valid YAML: {str(exc).splitlines()[0]}") from None
-    return parse_tire(data, str(p))
+    return parse_tire(load_yaml(path, "tire file"), str(path))
 
 
 def dump_tire(params: TireParams, path: str | Path, comment: str = "") -> None:
@@ -138,6 +156,10 @@ def dump_tire(params: TireParams, path: str | Path, comment: str = "") -> None:
     lines = [f"# {line}" for line in comment.splitlines()] if comment else []
     for key, value in params.to_dict().items():
         lines.append(f"{key}: {value!r}  # {DESCRIPTIONS[key]}")
-    tmp = p.with_name(p.name + ".tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    tmp.replace(p)
+    tmp = p.with_name(f".{p.name}.tmp")
+    try:
+        tmp.write_text("\n".join(lines) + "\n")
+        tmp.replace(p)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise InputError(f"{p}: cannot write the tire file: {exc.strerror or exc}") from None

@@ -135,7 +135,7 @@ def test_bad_csv(text, words, tmp_path, capsys):
 
 @pytest.mark.parametrize(
     ("text", "words"),
-    [("kw: 500000\nfoo: 1\n", ["unknown key", "'foo'"]), ("kv: -100000\n", ["kv", "must be > 0"])],
+    [("kw: 500000\nfoo: 1\n", ["foo: unknown key"]), ("kv: -100000\n", ["kv: Input should be greater than"])],
     ids=["unknown-key", "negative-stiffness"],
 )
 def test_bad_tire_file(text, words, good_csv, tmp_path, capsys):

@@ -29,10 +29,14 @@ def test_tire_file_round_trip(tmp_path):
 @pytest.mark.parametrize(
     "data, needle",
     [
-        ({"kw": 5e5, "stiffness": 3}, "unknown key 'stiffness'"),
-        ({"kv": -1e5}, "kv: must be > 0"),
-        ({"R": "big"}, "R: expected a number"),
-        ({"p0": -1.0}, "p0: must be >= 0"),
+        ({"kw": 5e5, "stiffness": 3}, "stiffness: unknown key"),
+        ({"kv": -1e5}, "kv: Input should be greater than or equal to 100"),
+        ({"R": "big"}, "R: Input should be a valid number, got 'big'"),
+        ({"p0": -1.0}, "p0: Input should be greater than or equal to 0"),
+        ({"h": True}, "h: Input should be a valid number, got True"),
+        ({"R": 1000000}, "R: Input should be less than or equal to 2, got 1000000"),
+        ({"EI": 1e300}, "EI: Input should be less than or equal to 10000"),
+        ({"h": 1e-300}, "h: Input should be greater than or equal to 0.0001"),
         ([1, 2], "expected a mapping"),
     ],
 )
@@ -85,7 +89,6 @@ def test_strain_csv_round_trip(tmp_path, angle):
         ("time_s\n0\n", "no strain channel"),
         ("", "empty file"),
         ("time_s,r1.circ\n", "no data rows"),
-        ("time_s,angle_rad,r1.circ\n0,4.0,1\n", "column 'angle_rad', row 1"),
     ],
 )
 def test_strain_csv_bad_input(tmp_path, text, needle):
