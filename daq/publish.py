@@ -27,12 +27,15 @@ import math
 import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import can
+from pydantic import Field
+from pydantic import dataclasses as pdc
 
 from itire.errors import ConfigError
 from itire.records import Estimate
+from itire.schema import SETTINGS, validate
 
 log = logging.getLogger(__name__)
 
@@ -40,28 +43,20 @@ ESTIMATE_MESSAGE = "ITIRE_ESTIMATE"
 USES = ("smoothed", "fused")
 
 
-@dataclass(frozen=True, slots=True)
+@pdc.dataclass(frozen=True, slots=True, config=SETTINGS)
 class PublishSettings:
-    """The ``publish:`` section (see the module docstring)."""
+    """The ``publish:`` section (see the module docstring); a new key is one line here."""
 
-    estimates: bool = False
-    use: str = "smoothed"
+    estimates: Annotated[bool, Field(strict=True)] = Field(
+        False, description="one ITIRE_ESTIMATE frame per revolution"
+    )
+    use: Literal["smoothed", "fused"] = Field("smoothed", description="which estimate is sent")
 
 
 def parse_publish_settings(raw: Mapping[str, Any] | None, source: str = "") -> PublishSettings:
-    """Validate the ``publish:`` mapping; errors name the key path."""
-    pre = f"{source}: " if source else ""
-    raw = dict(raw or {})
-    for k in raw:
-        if k not in ("estimates", "use"):
-            raise ConfigError(f"{pre}publish.{k}: unknown key (expected one of estimates, use)")
-    est = raw.get("estimates", False)
-    if not isinstance(est, bool):
-        raise ConfigError(f"{pre}publish.estimates: expected true or false, got {est!r}")
-    use = raw.get("use", "smoothed")
-    if use not in USES:
-        raise ConfigError(f"{pre}publish.use: expected one of {', '.join(USES)}, got {use!r}")
-    return PublishSettings(est, use)
+    """Validate the ``publish:`` mapping; every error names its key path."""
+    return validate(PublishSettings, {} if raw is None else dict(raw) if isinstance(raw, Mapping) else raw,
+                    source, prefix="publish")  # fmt: skip
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,12 +1,35 @@
 """The itire configuration: one YAML file validated at start-up into frozen settings.
 
+Every section is a pydantic v2 model (``extra="forbid"``; adding a key is one annotated line
+in its model). Where each section's model lives:
+
+=============  =================================================================  ====================
+section        model                                                              result
+=============  =================================================================  ====================
+``bus``        :class:`BusSection` (here; python-can keys pass through)           :class:`BusConfig`
+``dbc``        a path (here)                                                      ``Config.dbc_path``
+``wheels``     :class:`WheelSection` (here), rosettes :class:`itire.layout.RosetteSpec`,
+               bridges :class:`BridgeSection`, ``zero`` :class:`ZeroSection`      :class:`WheelConfig`
+``daq``        :class:`DaqConfig` / :class:`RecordingConfig` (here, themselves)   :class:`DaqConfig`
+``storage``    ``itire.service.core.StorageSettings``                             mapping, parsed there
+``alerts``     ``itire.health.AlertsSection``                                     mapping, parsed there
+``estimator``  ``itire.service.estimation.EstimatorSettings``                     mapping, parsed there
+``publish``    ``itire.daq.publish.PublishSettings``                              mapping, parsed there
+=============  =================================================================  ====================
+
+The last four sections are validated here too (:data:`SECTIONS` names their models), so that
+:func:`load_config` reports every error of the file at once; their layers parse the mapping
+again into their own settings. A wheel's validated section is kept as ``WheelConfig.spec``
+(a new wheel key is read as ``wheel.spec.<key>``).
+
 Sections (all documented with their defaults in ``examples/itire.yaml``):
 
 ``bus``
     keyword arguments passed straight to ``can.Bus(**bus)`` (``interface``, ``channel``,
     ``bitrate``, ``fd``, ``data_bitrate``, ... as python-can documents them). Keys that are
     not given are not invented: python-can then applies its own ``can.ini`` / ``CAN_*``
-    environment configuration. Common keys are type-checked.
+    environment configuration. Common keys are type-checked; ``interface`` must be one
+    python-can knows.
 ``dbc``
     path of the node's DBC (relative to the config file); default the packaged ``daq/itire.dbc``.
 ``wheels``
@@ -19,44 +42,47 @@ Sections (all documented with their defaults in ``examples/itire.yaml``):
 ``daq``
     reader settings (queue size, batch size, reorder window, silence timeout, reconnect
     backoff) and ``recording`` (``path``, ``format`` blf/asc/log/mf4, ``max_bytes`` rotation).
-``storage``, ``alerts``, ``estimator``, ``publish``
-    mappings passed through unvalidated here (their own layers validate them; ``publish``:
-    :mod:`itire.daq.publish`).
 
-Every error is a :class:`~itire.errors.ConfigError` naming the file and key path, e.g.
-``itire.yaml: bus.bitrate: expected an integer, got 'fast'``. A channel mapped to a signal
-that is not in the DBC is a start-up error.
+Every error is a :class:`~itire.errors.ConfigError`, all errors of a file at once, one line
+each naming the file and key path, e.g.
+``itire.yaml: wheels.0.bridge.gauge_factor: Input should be greater than 0, got -2.1``.
+A channel mapped to a signal that is not in the DBC is a start-up error.
+``itire config check FILE`` validates a file; ``itire config schema`` prints the JSON Schema.
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field, fields
+import importlib
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any
+from typing import Annotated, Any, Literal
 
-import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator
+from pydantic import dataclasses as pdc
+from pydantic_core import PydanticCustomError
 
 from itire.daq.bridge import BridgeParams
 from itire.errors import ConfigError, ItireError
-from itire.layout import GRIDS, Rosette, SensorLayout
+from itire.layout import Rosettes, SensorLayout, layout_of
+from itire.schema import (
+    SETTINGS,
+    Int,
+    Name,
+    NonNegInt,
+    NonNegNum,
+    Num,
+    PosInt,
+    PosNum,
+    error_lines,
+    load_yaml,
+)
 from itire.tire import TireParams, load_tire
 
 RECORDING_FORMATS = ("blf", "asc", "log", "mf4")
 ZERO_MODES = ("none", "config", "startup")
-
-# python-can keys we type-check (everything else is passed through untouched)
-_BUS_TYPES: dict[str, tuple[type, ...]] = {
-    "interface": (str,),
-    "channel": (str, int),
-    "bitrate": (int,),
-    "data_bitrate": (int,),
-    "fd": (bool,),
-    "receive_own_messages": (bool,),
-    "preserve_timestamps": (bool,),
-}
-
+#: the wheel's sample clock, Hz (the same range as a strain CSV's)
+SAMPLE_RATE_RANGE_HZ = (10.0, 200_000.0)
 
 @dataclass(frozen=True, slots=True)
 class BusConfig:
@@ -92,31 +118,51 @@ class WheelConfig:
     zero_ue: tuple[float, ...] = ()
     tire_path: Path | None = None
     tire: TireParams = field(default_factory=TireParams)
+    spec: WheelSection | None = None  # the wheel's section as validated (keys without a field here)
 
     @property
     def sample_period_s(self) -> float:
         return 1.0 / self.sample_rate_hz
 
 
-@dataclass(frozen=True, slots=True)
+@pdc.dataclass(frozen=True, slots=True, config=SETTINGS)
 class RecordingConfig:
-    path: Path
-    format: str = "blf"
-    max_bytes: int = 0  # 0: no rotation
+    """``daq.recording``: a python-can log of every received frame (``path`` relative to the config)."""
+
+    path: Annotated[Path, Field(description="capture file (relative to the configuration file)")]
+    format: Literal["blf", "asc", "log", "mf4"] | None = Field(None, description="default: the path's suffix")
+    max_bytes: NonNegInt = Field(0, description="rotate the file beyond this size (0: no rotation)")
+
+    def __post_init__(self) -> None:
+        if self.format is None:
+            fmt = self.path.suffix.lstrip(".").lower() or "blf"
+            if fmt not in RECORDING_FORMATS:
+                raise PydanticCustomError(
+                    "recording_format",
+                    "format: expected one of blf, asc, log, mf4 (or a path with that suffix), got '{fmt}'",
+                    {"fmt": fmt},
+                )
+            object.__setattr__(self, "format", fmt)
 
 
-@dataclass(frozen=True, slots=True)
+@pdc.dataclass(frozen=True, slots=True, config=SETTINGS)
 class DaqConfig:
-    queue_size: int = 200_000
-    batch_size: int = 8192
-    reorder_window: int = 32  # samples
-    silence_timeout_s: float = 1.0
-    reconnect_initial_s: float = 0.05
-    reconnect_max_s: float = 5.0
-    output_queue_size: int = 1024
-    batch_interval_s: float = 0.05  # the worker lets a batch gather this long (latency vs CPU per frame)
-    socket_rcvbuf_bytes: int = 8 << 20  # kernel receive buffer asked for on socket buses (0: leave it)
+    """The ``daq:`` section (reader settings)."""
+
+    queue_size: PosInt = Field(200_000, description="frames buffered between the receive thread and worker")
+    batch_size: PosInt = Field(8192, description="frames decoded per batch (at most)")
+    reorder_window: PosInt = Field(32, description="samples a late frame may lag")
+    silence_timeout_s: PosNum = Field(1.0, description="no frame from a node this long: a silent event")
+    reconnect_initial_s: PosNum = 0.05
+    reconnect_max_s: PosNum = 5.0
+    output_queue_size: PosInt = 1024
+    batch_interval_s: NonNegNum = Field(0.05, description="a batch gathers this long (latency vs CPU)")
+    socket_rcvbuf_bytes: NonNegInt = Field(8 << 20, description="socket receive buffer (0: leave)")
     recording: RecordingConfig | None = None
+
+    def __post_init__(self) -> None:
+        if self.reconnect_max_s < self.reconnect_initial_s:
+            raise PydanticCustomError("reconnect", "reconnect_max_s: must be >= reconnect_initial_s")
 
 
 @dataclass(frozen=True, slots=True)
@@ -144,126 +190,81 @@ class Config:
         return default_contract() if self.dbc_path is None else Contract(self.dbc_path)
 
 
-# --------------------------------------------------------------------------- helpers
-def _fail(where: str, msg: str) -> ConfigError:
-    return ConfigError(f"{where}: {msg}")
 
 
-def _map(value: Any, where: str) -> dict:
-    if value is None:
-        return {}
-    if not isinstance(value, dict):
-        raise _fail(where, f"expected a mapping, got {type(value).__name__} {value!r}")
-    for k in value:
-        if not isinstance(k, str):
-            raise _fail(where, f"keys must be strings, got {k!r}")
-    return value
+# --------------------------------------------------------------------------- the YAML sections
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-def _unknown(data: dict, known: set[str], where: str) -> None:
-    extra = sorted(set(data) - known)
-    if extra:
-        raise _fail(
-            f"{where}.{extra[0]}" if where else extra[0],
-            f"unknown key (expected one of {', '.join(sorted(known))})",
-        )
+def _bus_interfaces() -> frozenset[str]:
+    import can
+
+    return frozenset(can.VALID_INTERFACES)
 
 
-def _int(value: Any, where: str, lo: int | None = None, hi: int | None = None) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise _fail(where, f"expected an integer, got {value!r}")
-    if lo is not None and value < lo or hi is not None and value > hi:
-        rng = f">= {lo}" if hi is None else f"in {lo}..{hi}"
-        raise _fail(where, f"must be {rng}, got {value!r}")
-    return value
+class BusSection(BaseModel):
+    """``bus:`` python-can keyword arguments; the common ones are type-checked, others pass through."""
+
+    model_config = ConfigDict(extra="allow", frozen=True)
+    interface: Annotated[str, Field(strict=True)] | None = Field(None, description="python-can interface")
+    channel: Annotated[str, Field(strict=True)] | Int | None = Field(None, description="e.g. can0, vcan0")
+    bitrate: PosInt | None = None
+    data_bitrate: PosInt | None = None
+    fd: Annotated[bool, Field(strict=True)] | None = None
+    receive_own_messages: Annotated[bool, Field(strict=True)] | None = None
+    preserve_timestamps: Annotated[bool, Field(strict=True)] | None = None
+
+    @field_validator("interface")
+    @classmethod
+    def _known_interface(cls, v: str | None) -> str | None:
+        if v is not None and v not in _bus_interfaces():
+            raise PydanticCustomError(
+                "bus_interface",
+                "unknown python-can interface '{v}' (known: {known})",
+                {"v": v, "known": ", ".join(sorted(_bus_interfaces()))},
+            )
+        return v
 
 
-def _num(value: Any, where: str, positive: bool = False, nonneg: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise _fail(where, f"expected a finite number, got {value!r}")
-    if positive and value <= 0:
-        raise _fail(where, f"must be > 0, got {value!r}")
-    if nonneg and value < 0:
-        raise _fail(where, f"must be >= 0, got {value!r}")
-    return float(value)
+def _b(default: float, lo: float, hi: float, what: str):
+    return Field(default, ge=lo, le=hi, description=f"{what} ({lo:g} .. {hi:g})")
 
 
-def _key(where: str, k: str) -> str:
-    return f"{where}.{k}" if where else k
+class BridgeSection(_Section):
+    """Quarter bridge + amplifier + ADC of a channel (:class:`itire.daq.bridge.BridgeParams`)."""
+
+    gauge_factor: Num = Field(2.1, gt=0, le=500, description="gauge factor GF (0 .. 500)")
+    gauge_ohm: Num = _b(120.0, 1.0, 1e5, "gauge resistance at zero strain, ohm")
+    completion_ohm: Num = _b(120.0, 1.0, 1e5, "each completion resistor, ohm")
+    lead_ohm: Num = _b(0.5, 0.0, 1e4, "each of the two lead wires, ohm")
+    excitation_v: Num = Field(2.5, gt=0, le=100, description="bridge excitation, V (0 .. 100)")
+    gain: Num = Field(100.0, gt=0, le=1e6, description="amplifier gain (0 .. 1e6)")
+    adc_bits: Int = Field(16, ge=2, le=32, description="ADC resolution, bits (2 .. 32)")
+    adc_full_scale_v: Num = Field(1.5, gt=0, le=100, description="ADC input range +/- this, V (0 .. 100)")
+    shunt_cal_factor: Num = _b(1.0, 0.1, 10.0, "strain multiplier from a shunt calibration")
+
+    def params(self, base: BridgeParams | None = None) -> BridgeParams:
+        """:class:`BridgeParams` of the keys given here over ``base`` (all keys without a base)."""
+        if base is None:
+            return BridgeParams(**self.model_dump())
+        return BridgeParams(**{**_fields_of(base), **self.model_dump(exclude_unset=True)})
 
 
-# --------------------------------------------------------------------------- sections
-def _bus(data: Any, where: str) -> BusConfig:
-    data = _map(data, where)
-    for k, types in _BUS_TYPES.items():
-        if k in data and data[k] is not None:
-            v = data[k]
-            if bool not in types and isinstance(v, bool) or not isinstance(v, types):
-                want = {int: "an integer", str: "a string", bool: "true or false"}[types[0]]
-                if types == (str, int):
-                    want = "a string or an integer"
-                raise _fail(_key(where, k), f"expected {want}, got {v!r}")
-            if k in ("bitrate", "data_bitrate") and v <= 0:
-                raise _fail(_key(where, k), f"must be > 0, got {v!r}")
-    return BusConfig(MappingProxyType({k: v for k, v in data.items() if v is not None}))
+def _fields_of(obj) -> dict[str, Any]:
+    from dataclasses import fields
+
+    return {f.name: getattr(obj, f.name) for f in fields(obj)}
 
 
-def _bridge(data: Any, where: str, base: BridgeParams) -> BridgeParams:
-    data = _map(data, where)
-    names = {f.name for f in fields(BridgeParams)}
-    _unknown(data, names, where)
-    values = {n: getattr(base, n) for n in names}
-    for k, v in data.items():
-        values[k] = _int(v, _key(where, k), 2, 32) if k == "adc_bits" else _num(v, _key(where, k))
-    try:
-        return BridgeParams(**values)
-    except ConfigError as exc:
-        raise _fail(where, str(exc)) from None
+class ZeroSection(_Section):
+    """``zero:`` how each channel's zero offset is found."""
+
+    mode: Literal["none", "config", "startup"] = Field("none", description="none | config | startup")
+    samples: PosInt = Field(500, description="startup: the median of the first this many samples")
+    values_ue: dict[str, Num] = Field({}, description="config: channel -> zero offset, microstrain")
 
 
-def _rosettes(data: Any, where: str) -> SensorLayout:
-    if not isinstance(data, list) or not data:
-        raise _fail(where, "expected a non-empty list of rosettes")
-    out, seen = [], set()
-    for i, item in enumerate(data):
-        w = f"{where}[{i}]"
-        item = _map(item, w)
-        _unknown(item, {"name", "mount_angle_deg", "mount_angle_rad", "grids"}, w)
-        name = item.get("name")
-        if not isinstance(name, str) or not name or "." in name:
-            raise _fail(f"{w}.name", f"expected a rosette name without '.', got {name!r}")
-        if name in seen:
-            raise _fail(f"{w}.name", f"duplicate rosette {name!r}")
-        seen.add(name)
-        if "mount_angle_deg" in item and "mount_angle_rad" in item:
-            raise _fail(w, "give one of mount_angle_deg or mount_angle_rad")
-        if "mount_angle_deg" in item:
-            ang = math.radians(_num(item["mount_angle_deg"], f"{w}.mount_angle_deg"))
-        else:
-            ang = _num(item.get("mount_angle_rad", 0.0), f"{w}.mount_angle_rad")
-        grids = item.get("grids", list(GRIDS))
-        if (
-            not isinstance(grids, list)
-            or not grids
-            or any(g not in GRIDS for g in grids)
-            or len(set(grids)) != len(grids)
-        ):
-            raise _fail(f"{w}.grids", f"expected a list of distinct {', '.join(GRIDS)}, got {grids!r}")
-        out.append(Rosette(name, ang, tuple(grids)))
-    return SensorLayout(tuple(out))
-
-
-_WHEEL_KEYS = {
-    "name",
-    "node",
-    "sample_rate_hz",
-    "tire",
-    "rosettes",
-    "channels",
-    "bridge",
-    "bridge_per_channel",
-    "zero",
-}
 _DEFAULT_ROSETTES = [
     {"name": "r1", "mount_angle_deg": 0.0},
     {"name": "r2", "mount_angle_deg": 0.0},
@@ -271,170 +272,202 @@ _DEFAULT_ROSETTES = [
 ]
 
 
-def _wheel(data: Any, where: str, base_dir: Path, contract, default_name: str) -> WheelConfig:
-    data = _map(data, where)
-    _unknown(data, _WHEEL_KEYS, where)
-    name = data.get("name", default_name)
-    if not isinstance(name, str) or not name:
-        raise _fail(f"{where}.name", f"expected a non-empty string, got {name!r}")
-    node = _int(data.get("node", 0), f"{where}.node", 0, contract.max_nodes - 1)
-    rate = _num(data.get("sample_rate_hz", 1000.0), f"{where}.sample_rate_hz", positive=True)
-    layout = _rosettes(data.get("rosettes", _DEFAULT_ROSETTES), f"{where}.rosettes")
+class WheelSection(_Section):
+    """One entry of ``wheels:`` (one sensor node). Add a wheel key here (read it as ``wheel.spec.key``)."""
+
+    name: Annotated[Name, Field(max_length=32, description="wheel name (default w1, w2, ...)")] | None = None
+    node: Int = Field(0, ge=0, le=255, description="node id in the CAN IDs (0 .. the DBC's MaxNodes - 1)")
+    sample_rate_hz: Num = _b(1000.0, *SAMPLE_RATE_RANGE_HZ, "the node's sample clock, Hz")
+    tire: Annotated[str, Field(strict=True, min_length=1)] | None = Field(
+        None, description="tire file (relative to the configuration file); default: the paper's Table 2"
+    )
+    rosettes: Rosettes = Field(default_factory=lambda: list(_DEFAULT_ROSETTES), validate_default=True)
+    channels: dict[str, Annotated[str, Field(strict=True)]] = Field(
+        {}, description="channel <rosette>.<grid> -> DBC signal MESSAGE.SIGNAL"
+    )
+    bridge: BridgeSection = BridgeSection()
+    bridge_per_channel: dict[str, BridgeSection] = Field({}, description="channel -> bridge keys that differ")
+    zero: ZeroSection = ZeroSection()
+
+
+def _section_type(ref: str):
+    module, _, attr = ref.partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+#: the sections validated by other layers: key -> "module:model" (imported on first use, so that the
+#: configuration does not depend on those layers)
+SECTIONS: dict[str, str] = {
+    "storage": "itire.service.core:StorageSettings",
+    "alerts": "itire.health:AlertsSection",
+    "estimator": "itire.service.estimation:EstimatorSettings",
+    "publish": "itire.daq.publish:PublishSettings",
+}
+
+_FILE_MODEL: type[BaseModel] | None = None
+
+
+def config_model() -> type[BaseModel]:
+    """The pydantic model of the whole configuration file (every section; for the JSON Schema)."""
+    global _FILE_MODEL
+    if _FILE_MODEL is None:
+        extra = {k: (_section_type(ref) | None, None) for k, ref in SECTIONS.items()}
+        _FILE_MODEL = create_model(
+            "ItireConfig",
+            __config__=ConfigDict(extra="forbid", title="itire configuration"),
+            bus=(BusSection | None, None),
+            dbc=(Annotated[str, Field(strict=True, min_length=1)] | None, None),
+            wheels=(Annotated[list[WheelSection], Field(min_length=1)], ...),
+            daq=(DaqConfig | None, None),
+            **extra,
+        )
+    return _FILE_MODEL
+
+
+def _wheel_checks(i: int, w: WheelSection, contract, base_dir: Path) -> tuple[list[str], WheelConfig | None]:
+    """The checks that need the DBC and the file system; (error lines, the wheel or None)."""
+    where = f"wheels.{i}"
+    errors: list[str] = []
+    layout: SensorLayout = layout_of(w.rosettes)
     channels = layout.channels
-    # channel -> DBC signal
-    cmap = _map(data.get("channels"), f"{where}.channels")
-    for ch in cmap:
-        if ch not in channels:
-            raise _fail(f"{where}.channels.{ch}", f"not a channel of the rosettes ({', '.join(channels)})")
-    signals = []
+    if w.node >= contract.max_nodes:
+        errors.append(f"{where}.node: must be in 0..{contract.max_nodes - 1}, got {w.node}")
+    for key, mapping in (("channels", w.channels), ("bridge_per_channel", w.bridge_per_channel),
+                         ("zero.values_ue", w.zero.values_ue)):  # fmt: skip
+        for ch in mapping:
+            if ch not in channels:
+                errors.append(f"{where}.{key}.{ch}: not a channel of the rosettes ({', '.join(channels)})")
+    names = [r.name for r in layout.rosettes]
+    signals: list[str] = []
     for ch in channels:
         ros, grid = ch.split(".", 1)
-        k = [r.name for r in layout.rosettes].index(ros)
-        default = f"ITIRE_STRAIN_R{k + 1}.{grid.upper()}"
-        sig = cmap.get(ch, default)
-        w = f"{where}.channels.{ch}"
-        if not isinstance(sig, str):
-            raise _fail(w, f"expected a DBC signal 'MESSAGE.SIGNAL', got {sig!r}")
+        sig = w.channels.get(ch, f"ITIRE_STRAIN_R{names.index(ros) + 1}.{grid.upper()}")
+        at = f"{where}.channels.{ch}"
         if not contract.signal_exists(sig):
-            raise _fail(w, f"signal {sig!r} is not in the DBC ({contract.dbc_path})")
-        if sig not in contract.strain_signals:
-            raise _fail(w, f"signal {sig!r} is not a strain signal ({', '.join(contract.strain_signals)})")
-        if sig in signals:
-            raise _fail(w, f"signal {sig!r} is mapped to two channels")
+            errors.append(f"{at}: signal {sig!r} is not in the DBC ({contract.dbc_path})")
+        elif sig not in contract.strain_signals:
+            known = ", ".join(contract.strain_signals)
+            errors.append(f"{at}: signal {sig!r} is not a strain signal ({known})")
+        elif sig in signals:
+            errors.append(f"{at}: signal {sig!r} is mapped to two channels")
         signals.append(sig)
-    base = _bridge(data.get("bridge"), f"{where}.bridge", BridgeParams())
-    per = _map(data.get("bridge_per_channel"), f"{where}.bridge_per_channel")
-    for ch in per:
-        if ch not in channels:
-            raise _fail(f"{where}.bridge_per_channel.{ch}", f"not a channel ({', '.join(channels)})")
-    bridges = tuple(
-        _bridge(per[ch], f"{where}.bridge_per_channel.{ch}", base) if ch in per else base for ch in channels
-    )
-    zero = _map(data.get("zero"), f"{where}.zero")
-    _unknown(zero, {"mode", "samples", "values_ue"}, f"{where}.zero")
-    mode = zero.get("mode", "none")
-    if mode not in ZERO_MODES:
-        raise _fail(f"{where}.zero.mode", f"expected one of {', '.join(ZERO_MODES)}, got {mode!r}")
-    samples = _int(zero.get("samples", 500), f"{where}.zero.samples", 1)
-    vals = _map(zero.get("values_ue"), f"{where}.zero.values_ue")
-    for ch in vals:
-        if ch not in channels:
-            raise _fail(f"{where}.zero.values_ue.{ch}", f"not a channel ({', '.join(channels)})")
-    zero_ue = tuple(_num(vals.get(ch, 0.0), f"{where}.zero.values_ue.{ch}") for ch in channels)
-    tire_path = None
-    tire = TireParams()
-    if data.get("tire") is not None:
-        t = data["tire"]
-        if not isinstance(t, str):
-            raise _fail(f"{where}.tire", f"expected a tire-file path, got {t!r}")
-        tire_path = (base_dir / t).resolve()
+    bridges: list[BridgeParams] = []
+    try:
+        base = w.bridge.params()
+        for ch in channels:
+            if ch in w.bridge_per_channel:
+                try:
+                    bridges.append(w.bridge_per_channel[ch].params(base))
+                except ConfigError as exc:
+                    errors.append(f"{where}.bridge_per_channel.{ch}: {exc}")
+            else:
+                bridges.append(base)
+    except ConfigError as exc:
+        errors.append(f"{where}.bridge: {exc}")
+    tire_path, tire = None, TireParams()
+    if w.tire is not None:
+        tire_path = (base_dir / w.tire).resolve()
         if not tire_path.is_file():
-            raise _fail(f"{where}.tire", f"tire file {str(tire_path)!r} does not exist")
-        try:
-            tire = load_tire(tire_path)
-        except ItireError as exc:
-            raise _fail(f"{where}.tire", str(exc)) from None
-    return WheelConfig(name, node, rate, layout, channels, tuple(signals), bridges, mode, samples, zero_ue,
-                       tire_path, tire)  # fmt: skip
+            errors.append(f"{where}.tire: tire file {str(tire_path)!r} does not exist")
+        else:
+            try:
+                tire = load_tire(tire_path)
+            except ItireError as exc:
+                errors.extend(f"{where}.tire: {line}" for line in str(exc).splitlines())
+    if errors:
+        return errors, None
+    zero_ue = tuple(float(w.zero.values_ue.get(ch, 0.0)) for ch in channels)
+    wheel = WheelConfig(
+        w.name or f"w{i + 1}", w.node, float(w.sample_rate_hz), layout, channels, tuple(signals),
+        tuple(bridges), w.zero.mode, w.zero.samples, zero_ue, tire_path, tire, spec=w,
+    )  # fmt: skip
+    return [], wheel
 
 
-def _daq(data: Any, where: str, base_dir: Path) -> DaqConfig:
-    data = _map(data, where)
-    known = {f.name for f in fields(DaqConfig)}
-    _unknown(data, known, where)
-    d = DaqConfig()
-    kw: dict[str, Any] = {}
-    for k in ("queue_size", "batch_size", "reorder_window", "output_queue_size"):
-        if k in data:
-            kw[k] = _int(data[k], _key(where, k), 1)
-    if "socket_rcvbuf_bytes" in data:
-        kw["socket_rcvbuf_bytes"] = _int(data["socket_rcvbuf_bytes"], _key(where, "socket_rcvbuf_bytes"), 0)
-    for k in ("silence_timeout_s", "reconnect_initial_s", "reconnect_max_s"):
-        if k in data:
-            kw[k] = _num(data[k], _key(where, k), positive=True)
-    if "batch_interval_s" in data:
-        kw["batch_interval_s"] = _num(data["batch_interval_s"], _key(where, "batch_interval_s"), nonneg=True)
-    rec = data.get("recording")
-    if rec is not None:
-        w = _key(where, "recording")
-        rec = _map(rec, w)
-        _unknown(rec, {"path", "format", "max_bytes"}, w)
-        if not isinstance(rec.get("path"), str) or not rec["path"]:
-            raise _fail(f"{w}.path", f"expected a file path, got {rec.get('path')!r}")
-        fmt = rec.get("format", Path(rec["path"]).suffix.lstrip(".").lower() or "blf")
-        if fmt not in RECORDING_FORMATS:
-            raise _fail(f"{w}.format", f"expected one of {', '.join(RECORDING_FORMATS)}, got {fmt!r}")
-        max_bytes = _int(rec.get("max_bytes", 0), f"{w}.max_bytes", 0)
-        kw["recording"] = RecordingConfig((base_dir / rec["path"]).resolve(), fmt, max_bytes)
-    out = DaqConfig(**{**{f.name: getattr(d, f.name) for f in fields(DaqConfig)}, **kw})
-    if out.reconnect_max_s < out.reconnect_initial_s:
-        raise _fail(_key(where, "reconnect_max_s"), "must be >= reconnect_initial_s")
-    return out
-
-
-_TOP_KEYS = {"bus", "dbc", "wheels", "daq", "storage", "alerts", "estimator", "publish"}
-
-
-def config_from_dict(data: Any, source: str = "<config>", base_dir: str | Path = ".") -> Config:
-    """Validate a parsed configuration mapping. Relative paths resolve against ``base_dir``."""
+def config_errors(data: Any, base_dir: str | Path = ".") -> tuple[list[str], Config | None]:
+    """Every error of a parsed configuration (lines without the file name), and the Config if none."""
     from itire.daq.codec import Contract, default_contract
 
     base_dir = Path(base_dir)
+    if not isinstance(data, dict):
+        return [f"top level: expected a mapping, got {type(data).__name__}"], None
+    errors: list[str] = []
+    model = None
     try:
-        data = _map(data, "")
-    except ConfigError as exc:
-        raise ConfigError(f"{source}: top level: {str(exc).lstrip(': ')}") from None
-    try:
-        _unknown(data, _TOP_KEYS, "")
-        bus = _bus(data.get("bus"), "bus")
-        dbc_path = None
-        if data.get("dbc") is not None:
-            if not isinstance(data["dbc"], str):
-                raise _fail("dbc", f"expected a DBC file path, got {data['dbc']!r}")
-            dbc_path = (base_dir / data["dbc"]).resolve()
-            if not dbc_path.is_file():
-                raise _fail("dbc", f"DBC file {str(dbc_path)!r} does not exist")
+        model = config_model().model_validate(data)
+    except ValidationError as exc:
+        errors += error_lines(exc)
+    except RecursionError:
+        return ["nested too deeply"], None
+    contract = default_contract()
+    dbc_path = None
+    dbc = data.get("dbc")
+    if isinstance(dbc, str) and dbc:
+        dbc_path = (base_dir / dbc).resolve()
+        if not dbc_path.is_file():
+            errors.append(f"dbc: DBC file {str(dbc_path)!r} does not exist")
+            contract = None
+        else:
             try:
                 contract = Contract(dbc_path)
             except ConfigError as exc:
-                raise _fail("dbc", str(exc)) from None
-        else:
-            contract = default_contract()
-        wl = data.get("wheels")
-        if not isinstance(wl, list) or not wl:
-            raise _fail("wheels", f"expected a non-empty list of wheels, got {wl!r}")
-        wheels = tuple(_wheel(w, f"wheels[{i}]", base_dir, contract, f"w{i + 1}") for i, w in enumerate(wl))
-        names = [w.name for w in wheels]
-        nodes = [w.node for w in wheels]
-        for i, w in enumerate(wheels):
-            if names.index(w.name) != i:
-                raise _fail(f"wheels[{i}].name", f"duplicate wheel name {w.name!r}")
-            if nodes.index(w.node) != i:
-                raise _fail(
-                    f"wheels[{i}].node",
-                    f"node {w.node} is already used by wheel {names[nodes.index(w.node)]!r}",
-                )
-        daq = _daq(data.get("daq"), "daq", base_dir)
-        passthrough = {
-            k: MappingProxyType(dict(_map(data.get(k), k)))
-            for k in ("storage", "alerts", "estimator", "publish")
-        }
-    except ConfigError as exc:
-        raise ConfigError(f"{source}: {exc}") from None
-    return Config(bus, wheels, daq, dbc_path, source=source, **passthrough)
+                errors.append(f"dbc: {exc}")
+                contract = None
+    wheels: list[WheelConfig | None] = []
+    raw_wheels = data.get("wheels") if isinstance(data.get("wheels"), list) else []
+    for i, raw in enumerate(raw_wheels):
+        try:
+            w = WheelSection.model_validate(raw)
+        except (ValidationError, RecursionError):
+            wheels.append(None)  # reported above
+            continue
+        if contract is None:
+            wheels.append(None)
+            continue
+        errs, wheel = _wheel_checks(i, w, contract, base_dir)
+        errors += errs
+        wheels.append(wheel)
+    seen_names: dict[str, int] = {}
+    seen_nodes: dict[int, str] = {}
+    for i, w in enumerate(wheels):
+        if w is None:
+            continue
+        if w.name in seen_names:
+            errors.append(f"wheels.{i}.name: duplicate wheel name {w.name!r}")
+        elif w.node in seen_nodes:
+            errors.append(f"wheels.{i}.node: node {w.node} is already used by wheel {seen_nodes[w.node]!r}")
+        seen_names.setdefault(w.name, i)
+        seen_nodes.setdefault(w.node, w.name)
+    if errors or model is None:
+        return errors, None
+    daq = model.daq or DaqConfig()
+    if daq.recording is not None:
+        from dataclasses import replace
+
+        daq = replace(daq, recording=replace(daq.recording, path=(base_dir / daq.recording.path).resolve()))
+    bus = BusConfig(MappingProxyType(model.bus.model_dump(exclude_none=True) if model.bus else {}))
+    passthrough = {k: MappingProxyType(dict(data.get(k) or {})) for k in SECTIONS}
+    return [], Config(bus, tuple(wheels), daq, dbc_path, **passthrough)  # type: ignore[arg-type]
+
+
+def config_from_dict(data: Any, source: str = "<config>", base_dir: str | Path = ".") -> Config:
+    """Validate a parsed configuration mapping. Relative paths resolve against ``base_dir``.
+
+    Raises
+    ------
+    ConfigError
+        Every error at once, one line each: ``source: key.path: message``.
+    """
+    errors, config = config_errors(data, base_dir)
+    if errors:
+        raise ConfigError("\n".join(f"{source}: {line}" for line in errors))
+    from dataclasses import replace
+
+    return replace(config, source=source)
 
 
 def load_config(path: str | Path) -> Config:
     """Read and validate a configuration YAML file (relative paths resolve against its folder)."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read the configuration: {exc.strerror or exc}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        at = f" (line {mark.line + 1}, column {mark.column + 1})" if mark is not None else ""
-        raise ConfigError(f"{p}: not valid YAML{at}") from None
+    data = load_yaml(p, "the configuration", source=p.name)
     return config_from_dict(data, source=p.name, base_dir=p.parent)

@@ -46,12 +46,14 @@ import math
 from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
 from itire.errors import ConfigError
 from itire.records import FLAG_SATURATED, Alert, DaqEvent, Estimate
+from itire.schema import NonNegNum, Num, PosInt, PosNum, validate
 
 SEVERITIES = ("info", "warning", "critical")
 FUSED = "fused"
@@ -130,23 +132,7 @@ DEFAULT_RULES: dict[str, RuleSpec] = {
     )
 }
 
-RULE_KEYS = {
-    "enabled": bool,
-    "raise": float,
-    "clear": float,
-    "min_revolutions": int,
-    "min_seconds": float,
-    "clear_revolutions": int,
-    "severity": str,
-}
-SPECIFIC_KEYS: dict[str, dict[str, type]] = {
-    "contact_length": {"coef_m": float, "exponent": float, "baseline_revolutions": int},
-    "frame_gap_rate": {"window_s": float, "kinds": list},
-    "saturation": {"hold_s": float, "kinds": list},
-    "flat_channel": {"hold_s": float, "kinds": list},
-    "silent_node": {"kinds": list},
-}
-FIELD_OF = {"raise": "raise_at", "clear": "clear_at"}
+FIELD_OF = {"raise_": "raise_at", "clear": "clear_at"}
 
 
 @dataclass(frozen=True, slots=True)
@@ -165,90 +151,107 @@ class AlertConfig:
         return {n: (r.direction, r.raise_at) for n, r in self.rules.items() if r.enabled}
 
 
-def _typed(value: Any, kind: type, path: str) -> Any:
-    if kind is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{path}: expected true or false, got {value!r}")
-        return value
-    if kind is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{path}: expected an integer, got {value!r}")
-        if value < 0:
-            raise ConfigError(f"{path}: must be >= 0, got {value!r}")
-        return value
-    if kind is float:
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            raise ConfigError(f"{path}: expected a number, got {value!r}")
-        return float(value)
-    if kind is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"{path}: expected a string, got {value!r}")
-        return value
-    if kind is list:
-        if isinstance(value, str):
-            value = [value]
-        if not isinstance(value, list | tuple) or not all(isinstance(v, str) for v in value):
-            raise ConfigError(f"{path}: expected a list of strings, got {value!r}")
-        return tuple(value)
-    raise AssertionError(kind)  # pragma: no cover
+# --------------------------------------------------------------------------- the YAML schema
+def _rule_body(v: Any) -> Any:
+    """``overload: false`` disables a rule; ``overload:`` (null) keeps its defaults."""
+    if v is None:
+        return {}
+    if isinstance(v, bool):
+        return {"enabled": v}
+    return v
+
+
+def _kinds(v: Any) -> Any:
+    return [v] if isinstance(v, str) else v
+
+
+_Kinds = Annotated[tuple[Annotated[str, Field(strict=True)], ...], BeforeValidator(_kinds)]
+
+
+class RuleKeys(BaseModel):
+    """The keys of every rule (a key not given keeps the rule's default, :data:`DEFAULT_RULES`)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    enabled: Annotated[bool, Field(strict=True)] | None = None
+    raise_: Num | None = Field(None, alias="raise", description="raise threshold (the rule's unit)")
+    clear: Num | None = Field(None, description="clear threshold (hysteresis)")
+    min_revolutions: PosInt | None = Field(None, description="observations beyond raise before raising")
+    min_seconds: NonNegNum | None = Field(None, description="seconds beyond raise before raising")
+    clear_revolutions: PosInt | None = Field(None, description="observations within clear before clearing")
+    severity: Literal["info", "warning", "critical"] | None = None
+
+
+class ContactLengthKeys(RuleKeys):
+    coef_m: PosNum | None = Field(None, description="expected length = coef_m * Fz**exponent; null: fitted")
+    exponent: PosNum | None = None
+    baseline_revolutions: PosInt | None = None
+
+
+class EventRuleKeys(RuleKeys):
+    kinds: _Kinds | None = Field(None, description="the DAQ event kinds the rule listens to")
+
+
+class HoldRuleKeys(EventRuleKeys):
+    hold_s: NonNegNum | None = Field(None, description="an event counts this long")
+
+
+class GapRuleKeys(EventRuleKeys):
+    window_s: PosNum | None = Field(None, description="events per minute over this window")
+
+
+def _rule(keys: type[RuleKeys]):
+    return Annotated[keys, BeforeValidator(_rule_body)]
+
+
+class AlertsSection(BaseModel):
+    """The ``alerts:`` section as written: one optional entry per rule. Add a rule key to its class."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    update_interval_s: PosNum = Field(10.0, description="an open alert is re-emitted at most this often, s")
+    overload: _rule(RuleKeys) = RuleKeys()
+    lift: _rule(RuleKeys) = RuleKeys()
+    friction: _rule(RuleKeys) = RuleKeys()
+    speed_mismatch: _rule(RuleKeys) = RuleKeys()
+    rosette_disagreement: _rule(RuleKeys) = RuleKeys()
+    misfit: _rule(RuleKeys) = RuleKeys()
+    contact_length: _rule(ContactLengthKeys) = ContactLengthKeys()
+    saturation: _rule(HoldRuleKeys) = HoldRuleKeys()
+    flat_channel: _rule(HoldRuleKeys) = HoldRuleKeys()
+    frame_gap_rate: _rule(GapRuleKeys) = GapRuleKeys()
+    silent_node: _rule(EventRuleKeys) = EventRuleKeys()
 
 
 def parse_alert_config(raw: Mapping[str, Any] | None, source: str = "") -> AlertConfig:
     """Validate the ``alerts:`` mapping of the configuration into an :class:`AlertConfig`.
 
-    Missing rules and keys take :data:`DEFAULT_RULES`. Errors are :class:`ConfigError` naming
-    the key path, e.g. ``itire.yaml: alerts.overload.raise: expected a number, got 'high'``.
+    Missing rules and keys take :data:`DEFAULT_RULES`. Errors are one :class:`ConfigError`
+    with every bad key, one line each naming the key path, e.g.
+    ``itire.yaml: alerts.overload.raise: Input should be a valid number, got 'high'``.
     """
     pre = f"{source}: " if source else ""
     if raw is None:
         raw = {}
     if not isinstance(raw, Mapping):
         raise ConfigError(f"{pre}alerts: expected a mapping, got {type(raw).__name__}")
+    section = validate(AlertsSection, dict(raw), source, prefix="alerts")
     rules = dict(DEFAULT_RULES)
-    update_interval_s = 10.0
-    for name, body in raw.items():
-        path = f"alerts.{name}"
-        if name == "update_interval_s":
-            update_interval_s = _typed(body, float, pre + path)
-            continue
-        if name not in DEFAULT_RULES:
-            known = ", ".join([*DEFAULT_RULES, "update_interval_s"])
-            raise ConfigError(f"{pre}{path}: unknown rule (known: {known})")
-        if body is None:
-            continue
-        if isinstance(body, bool):
-            rules[name] = replace(rules[name], enabled=body)
-            continue
-        if not isinstance(body, Mapping):
-            raise ConfigError(f"{pre}{path}: expected a mapping, got {body!r}")
-        allowed = {**RULE_KEYS, **SPECIFIC_KEYS.get(name, {})}
-        changes: dict[str, Any] = {}
-        for key, value in body.items():
-            kpath = f"{pre}{path}.{key}"
-            if key not in allowed:
-                raise ConfigError(f"{kpath}: unknown key (allowed: {', '.join(allowed)})")
-            if key == "coef_m" and value is None:
-                changes["coef_m"] = None
-                continue
-            v = _typed(value, allowed[key], kpath)
-            if key == "severity" and v not in SEVERITIES:
-                raise ConfigError(f"{kpath}: expected one of {', '.join(SEVERITIES)}, got {v!r}")
-            if key in ("coef_m", "exponent", "window_s") and v <= 0:
-                raise ConfigError(f"{kpath}: must be > 0, got {value!r}")
-            if key in ("min_revolutions", "clear_revolutions", "baseline_revolutions") and v < 1:
-                raise ConfigError(f"{kpath}: must be >= 1, got {value!r}")
-            changes[FIELD_OF.get(key, key)] = v
+    errors = []
+    for name in DEFAULT_RULES:
+        body: RuleKeys = getattr(section, name)
+        changes = {FIELD_OF.get(k, k): v for k, v in body.model_dump(exclude_unset=True).items()}
         spec = replace(rules[name], **changes)
         if spec.direction == "above" and spec.clear_at > spec.raise_at:
-            raise ConfigError(
-                f"{pre}{path}.clear: must be <= raise ({spec.raise_at:g}), got {spec.clear_at:g}"
+            errors.append(
+                f"{pre}alerts.{name}.clear: must be <= raise ({spec.raise_at:g}), got {spec.clear_at:g}"
             )
         if spec.direction == "below" and spec.clear_at < spec.raise_at:
-            raise ConfigError(
-                f"{pre}{path}.clear: must be >= raise ({spec.raise_at:g}), got {spec.clear_at:g}"
+            errors.append(
+                f"{pre}alerts.{name}.clear: must be >= raise ({spec.raise_at:g}), got {spec.clear_at:g}"
             )
         rules[name] = spec
-    return AlertConfig(rules=rules, update_interval_s=update_interval_s, source=source)
+    if errors:
+        raise ConfigError("\n".join(errors))
+    return AlertConfig(rules=rules, update_interval_s=float(section.update_interval_s), source=source)
 
 
 # --------------------------------------------------------------------------- the step function

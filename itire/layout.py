@@ -15,6 +15,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Annotated, Literal
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+from pydantic_core import PydanticCustomError
+
+from itire.schema import Num
 
 GRIDS: tuple[str, ...] = ("circ", "diag", "lat")
 GRID_ANGLES_DEG = {"circ": 0.0, "diag": 45.0, "lat": 90.0}
@@ -57,3 +63,51 @@ DEFAULT_LAYOUT = SensorLayout(
         Rosette("r3", math.radians(123.75)),
     )
 )
+
+
+# --------------------------------------------------------------------------- YAML schema
+# One rosette parser for the configuration (``wheels[].rosettes``) and the scenario (``layout``).
+class RosetteSpec(BaseModel):
+    """One rosette as written in YAML: ``{name: r3, mount_angle_deg: 123.75, grids: [circ, lat]}``."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    name: Annotated[
+        str,
+        Field(strict=True, pattern=r"^[A-Za-z0-9_-]+$", max_length=27,
+              description="rosette name (letters, digits, _ or -; no '.')"),
+    ]  # fmt: skip
+    mount_angle_deg: Num | None = Field(None, description="angle from r1 in the direction of rotation, deg")
+    mount_angle_rad: Num | None = Field(None, description="the same in rad (give one of the two)")
+    grids: Annotated[list[Literal["circ", "diag", "lat"]], Field(min_length=1)] = list(GRIDS)
+
+    @model_validator(mode="after")
+    def _one_angle(self) -> RosetteSpec:
+        if self.mount_angle_deg is not None and self.mount_angle_rad is not None:
+            raise PydanticCustomError("two_angles", "give one of mount_angle_deg or mount_angle_rad")
+        if len(set(self.grids)) != len(self.grids):
+            raise PydanticCustomError("grids", "grids: each grid at most once")
+        return self
+
+    def rosette(self) -> Rosette:
+        if self.mount_angle_deg is not None:
+            angle = math.radians(self.mount_angle_deg)
+        else:
+            angle = self.mount_angle_rad or 0.0
+        return Rosette(self.name, float(angle), tuple(self.grids))
+
+
+def _unique(specs: list[RosetteSpec]) -> list[RosetteSpec]:
+    names = [s.name for s in specs]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise PydanticCustomError("duplicate_rosette", "duplicate rosette {names}", {"names": ", ".join(dup)})
+    return specs
+
+
+#: the YAML list of rosettes (non-empty, distinct names)
+Rosettes = Annotated[list[RosetteSpec], Field(min_length=1), AfterValidator(_unique)]
+
+
+def layout_of(specs: list[RosetteSpec]) -> SensorLayout:
+    """The :class:`SensorLayout` of validated :data:`Rosettes`."""
+    return SensorLayout(tuple(s.rosette() for s in specs))

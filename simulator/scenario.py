@@ -23,8 +23,11 @@ A scenario file is a YAML mapping (all keys optional except ``segments``)::
       - {revolutions: 5, fz_n: 500, speed_mps: 2.78, slip_ratio: 0.0, accel_mps2: 0.5}
 
 A segment gives its speed as ``speed_mps`` (peripheral ``Omega R``) or ``speed_kmh``
-(exactly one). Unknown keys and bad values are :class:`~itire.errors.ConfigError` naming the
-source and the key path (``run.yaml: segments[2].fz_n: must be > 0, got -3.0``).
+(exactly one). Unknown keys and bad values are one :class:`~itire.errors.ConfigError` listing
+every error, one line each naming the source and the key path
+(``run.yaml: segments.2.fz_n: Input should be greater than 0, got -3``). The ranges are in
+:class:`ScenarioSpec` and ``docs/input-ranges.md``; a drive longer than :data:`MAX_SAMPLES`
+samples (or :data:`MAX_VALUES` samples x channels) is refused before anything is computed.
 """
 
 from __future__ import annotations
@@ -33,15 +36,18 @@ import math
 from dataclasses import dataclass, field, fields, replace
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, Literal
 
-import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic_core import PydanticCustomError
 
+from itire.config import BridgeSection
 from itire.daq.bridge import BridgeParams
 from itire.errors import ConfigError, ItireError
-from itire.layout import DEFAULT_LAYOUT, GRIDS, Rosette, SensorLayout
+from itire.layout import DEFAULT_LAYOUT, Rosettes, SensorLayout, layout_of
 from itire.physics import frtm
 from itire.physics.contact import ContactParams
+from itire.schema import Int, Num, error_lines, parse_yaml, plain, read_text
 from itire.tire import TireParams, parse_tire
 
 KMH = 1.0 / 3.6
@@ -150,9 +156,9 @@ class Scenario:
                 f"got {self.strain_model!r}"
             )
         if not (self.sample_rate_hz > 0 and math.isfinite(self.sample_rate_hz)):
-            raise ConfigError(f"{source}: sample_rate_hz: must be > 0, got {self.sample_rate_hz!r}")
+            raise ConfigError(f"{source}: sample_rate_hz: must be > 0, got {plain(self.sample_rate_hz)}")
         if self.modes < 2:
-            raise ConfigError(f"{source}: n_modes: must be >= 2, got {self.modes!r}")
+            raise ConfigError(f"{source}: n_modes: must be >= 2, got {plain(self.modes)}")
         if self.grid_points < 2 * (self.modes + 1):
             raise ConfigError(
                 f"{source}: grid_points: {self.grid_points} too coarse for {self.modes} modes "
@@ -161,154 +167,145 @@ class Scenario:
         if not self.layout.rosettes:
             raise ConfigError(f"{source}: layout: at least one rosette is required")
         for i, seg in enumerate(self.segments):
-            _check_segment(seg, f"{source}: segments[{i}]")
+            _check_segment(seg, f"{source}: segments.{i}")
+        self._check_size(source)
         return self
+
+    def duration_s(self) -> float:
+        """Length of the drive, s (inf when a segment's speed reaches zero)."""
+        circ = 2.0 * math.pi * self.tire.R
+        total = 0.0
+        for seg in self.segments:
+            d = circ * seg.revolutions
+            disc = seg.speed_mps**2 + 2.0 * seg.accel_mps2 * d
+            if disc <= 0:
+                return math.inf
+            total += 2.0 * d / (seg.speed_mps + math.sqrt(disc))
+        return total
+
+    def _check_size(self, source: str) -> None:
+        """Refuse, before anything is allocated, a record that would not fit in memory."""
+        samples = self.duration_s() * self.sample_rate_hz
+        values = samples * len(self.layout.channels)
+        if not math.isfinite(samples):
+            return  # the timeline names the segment whose speed reaches zero
+        if samples > MAX_SAMPLES or values > MAX_VALUES:
+            raise ConfigError(
+                f"{source}: segments: the drive is {self.duration_s():.4g} s = {samples:.4g} samples x "
+                f"{len(self.layout.channels)} channels; at most {MAX_SAMPLES:g} samples and {MAX_VALUES:g} "
+                "values (fewer revolutions, a lower sample rate, or several runs)"
+            )
 
 
 def _check_segment(seg: Segment, where: str) -> None:
     if not isinstance(seg.revolutions, int) or isinstance(seg.revolutions, bool) or seg.revolutions < 1:
-        raise ConfigError(f"{where}.revolutions: must be an integer >= 1, got {seg.revolutions!r}")
+        raise ConfigError(f"{where}.revolutions: must be an integer >= 1, got {plain(seg.revolutions)}")
     for name in ("fz_n", "speed_mps", "slip_ratio", "mu_s", "mu_d", "accel_mps2"):
         v = getattr(seg, name)
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-            raise ConfigError(f"{where}.{name}: expected a finite number, got {v!r}")
+            raise ConfigError(f"{where}.{name}: expected a finite number, got {plain(v)}")
     if seg.fz_n <= 0:
-        raise ConfigError(f"{where}.fz_n: must be > 0, got {seg.fz_n!r}")
+        raise ConfigError(f"{where}.fz_n: must be > 0, got {plain(seg.fz_n)}")
     if seg.speed_mps <= 0:
-        raise ConfigError(f"{where}.speed_mps: must be > 0, got {seg.speed_mps!r}")
+        raise ConfigError(f"{where}.speed_mps: must be > 0, got {plain(seg.speed_mps)}")
     if not abs(seg.slip_ratio) < 1:
-        raise ConfigError(f"{where}.slip_ratio: must be in (-1, 1), got {seg.slip_ratio!r}")
+        raise ConfigError(f"{where}.slip_ratio: must be in (-1, 1), got {plain(seg.slip_ratio)}")
     if seg.mu_d < 0:
-        raise ConfigError(f"{where}.mu_d: must be >= 0, got {seg.mu_d!r}")
+        raise ConfigError(f"{where}.mu_d: must be >= 0, got {plain(seg.mu_d)}")
     if seg.mu_s < seg.mu_d:
-        raise ConfigError(f"{where}.mu_s: must be >= mu_d ({seg.mu_d!r}), got {seg.mu_s!r}")
+        raise ConfigError(f"{where}.mu_s: must be >= mu_d ({plain(seg.mu_d)}), got {plain(seg.mu_s)}")
 
 
 # ---------------------------------------------------------------------------------------------
-# From YAML / dict
+# From YAML / dict: the pydantic schema (a new key is one line in its model)
 # ---------------------------------------------------------------------------------------------
 
-_SCENARIO_KEYS = {
-    "name", "description", "sample_rate_hz", "strain_model", "n_modes", "grid_points",
-    "start_angle_rad", "lateral_poisson", "lateral_offset_ue", "shear_ue",
-    "tire", "contact", "measurement", "layout", "segments",
-}  # fmt: skip
-_SEGMENT_KEYS = {f.name for f in fields(Segment)} | {"speed_kmh"}
+#: bounds that keep a scenario's memory and time finite (checked before anything is computed)
+MAX_SAMPLES = 20_000_000  # samples of the whole record (5.5 h at 1 kHz)
+MAX_VALUES = 100_000_000  # samples x channels (800 MB of float64)
 
 
-def _num(value: Any, where: str, integer: bool = False) -> float | int:
-    if isinstance(value, bool):
-        raise ConfigError(f"{where}: expected a number, got {value!r}")
-    if integer:
-        if isinstance(value, int) or (isinstance(value, float) and value.is_integer()):
-            return int(value)
-        raise ConfigError(f"{where}: expected an integer, got {value!r}")
-    if isinstance(value, int | float):
-        v = float(value)
-    else:
-        try:
-            v = float(value)
-        except (TypeError, ValueError):
-            raise ConfigError(f"{where}: expected a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ConfigError(f"{where}: must be finite, got {value!r}")
-    return v
+def _r(default, lo, hi, what: str, gt: bool = False):
+    if gt:
+        return Field(default, gt=lo, le=hi, description=f"{what} ({lo:g} < x <= {hi:g})")
+    return Field(default, ge=lo, le=hi, description=f"{what} ({lo:g} .. {hi:g})")
 
 
-def _mapping(value: Any, where: str) -> dict:
-    if value is None:
-        return {}
-    if not isinstance(value, dict):
-        raise ConfigError(f"{where}: expected a mapping, got {type(value).__name__}")
-    return value
+class _Spec(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
 
 
-def _unknown(data: dict, known: set[str], where: str) -> None:
-    for key in data:
-        if key not in known:
-            raise ConfigError(f"{where}: unknown key {key!r} (expected some of: {', '.join(sorted(known))})")
+class SegmentSpec(_Spec):
+    """One segment as written: a steady state for a whole number of revolutions."""
+
+    revolutions: Int = Field(ge=1, le=1_000_000, description="revolutions of the reference rosette")
+    fz_n: Num = _r(..., 0.0, 50_000.0, "normal load, N", gt=True)
+    speed_mps: Num | None = _r(None, 0.0, 150.0, "peripheral speed at the start, m/s", gt=True)
+    speed_kmh: Num | None = _r(None, 0.0, 540.0, "the same in km/h (give one of the two)", gt=True)
+    slip_ratio: Num = Field(0.0, gt=-1, lt=1, description="longitudinal slip (-1 < x < 1; > 0 driving)")
+    mu_s: Num = _r(0.8, 0.0, 5.0, "static friction coefficient")
+    mu_d: Num = _r(0.55, 0.0, 5.0, "dynamic friction coefficient (<= mu_s)")
+    accel_mps2: Num = _r(0.0, -100.0, 100.0, "peripheral acceleration, m/s^2")
+
+    @model_validator(mode="after")
+    def _consistent(self) -> SegmentSpec:
+        if (self.speed_mps is None) == (self.speed_kmh is None):
+            raise PydanticCustomError("speed", "give exactly one of 'speed_mps' or 'speed_kmh'")
+        if self.mu_s < self.mu_d:
+            raise PydanticCustomError("mu", "mu_s: must be >= mu_d ({mu_d}), got {mu_s}",
+                                      {"mu_d": self.mu_d, "mu_s": self.mu_s})  # fmt: skip
+        return self
+
+    def segment(self) -> Segment:
+        v = self.speed_mps if self.speed_mps is not None else self.speed_kmh * KMH
+        return Segment(self.revolutions, float(self.fz_n), float(v), float(self.slip_ratio),
+                       float(self.mu_s), float(self.mu_d), float(self.accel_mps2))  # fmt: skip
 
 
-def _dataclass_from(
-    cls,
-    data: dict,
-    where: str,
-    ints: tuple[str, ...] = (),
-    strs: tuple[str, ...] = (),
-    bools: tuple[str, ...] = (),
-    optional: tuple[str, ...] = (),
-    passthrough: tuple[str, ...] = (),
-):
-    known = {f.name for f in fields(cls)}
-    _unknown(data, known, where)
-    kw = {}
-    for k, v in data.items():
-        if k in passthrough:
-            kw[k] = v
-        elif k in optional and v is None:
-            kw[k] = None
-        elif k in strs:
-            if not isinstance(v, str):
-                raise ConfigError(f"{where}.{k}: expected a string, got {v!r}")
-            kw[k] = v
-        elif k in bools:
-            if not isinstance(v, bool):
-                raise ConfigError(f"{where}.{k}: expected true or false, got {v!r}")
-            kw[k] = v
-        else:
-            kw[k] = _num(v, f"{where}.{k}", integer=k in ints)
-    try:
-        return cls(**kw)
-    except ItireError as exc:
-        raise ConfigError(f"{where}.{exc}") from None
+class ContactSpec(_Spec):
+    """``contact:`` (:class:`itire.physics.contact.ContactParams` fields)."""
+
+    patch_law: Literal["fixed", "self-consistent"] = "fixed"
+    phi_r_ref: Num = Field(0.15, gt=0, lt=math.pi / 2, description="patch half-angle at fz_ref, rad")
+    fz_ref: Num = _r(500.0, 0.0, 50_000.0, "reference load, N", gt=True)
+    exponent: Num = _r(0.5, 0.0, 5.0, "exponent of the fixed law")
+    slip_stiffness_n: Num = _r(7500.0, 0.0, 1e7, "slip stiffness at fz_ref, N per unit slip", gt=True)
+    k_x: Num | None = _r(None, 0.0, 1e12, "bristle stiffness (overrides slip_stiffness_n)", gt=True)
+    patch_points: Int = _r(100, 2, 10_000, "midpoints on the patch")
+    sc_modes: Int = _r(400, 2, 5000, "modes of the self-consistent law")
+    sc_phi_min: Num = _r(0.01, 0.0, math.pi / 2, "self-consistent bracket, rad", gt=True)
+    sc_phi_max: Num = _r(1.2, 0.0, math.pi, "self-consistent bracket, rad", gt=True)
 
 
-def _segment(data: Any, where: str) -> Segment:
-    data = _mapping(data, where)
-    _unknown(data, _SEGMENT_KEYS, where)
-    for req in ("revolutions", "fz_n"):
-        if req not in data:
-            raise ConfigError(f"{where}: missing key {req!r}")
-    if ("speed_mps" in data) == ("speed_kmh" in data):
-        raise ConfigError(f"{where}: give exactly one of 'speed_mps' or 'speed_kmh'")
-    kw: dict[str, Any] = {}
-    for k, v in data.items():
-        if k == "speed_kmh":
-            kw["speed_mps"] = _num(v, f"{where}.speed_kmh") * KMH
-        else:
-            kw[k] = _num(v, f"{where}.{k}", integer=k == "revolutions")
-    kw.setdefault("slip_ratio", 0.0)
-    seg = Segment(**kw)
-    _check_segment(seg, where)
-    return seg
+class MeasurementSpec(_Spec):
+    """``measurement:`` (:class:`MeasurementParams` fields)."""
+
+    ideal: Annotated[bool, Field(strict=True)] = True
+    noise_ue_rms: Num = _r(0.0, 0.0, 1e4, "white noise, microstrain rms")
+    offset_ue: Num = _r(0.0, -1e5, 1e5, "offset, microstrain")
+    offset_spread_ue: Num = _r(0.0, 0.0, 1e4, "rms of a random per-channel offset, microstrain")
+    drift_ue_per_s: Num = _r(0.0, -1e4, 1e4, "linear drift, microstrain per second")
+    bridge: BridgeSection = BridgeSection()
 
 
-def _layout(data: Any, where: str) -> SensorLayout:
-    if not isinstance(data, list) or not data:
-        raise ConfigError(f"{where}: expected a non-empty list of rosettes")
-    rosettes = []
-    names: set[str] = set()
-    for i, item in enumerate(data):
-        w = f"{where}[{i}]"
-        item = _mapping(item, w)
-        _unknown(item, {"name", "mount_angle_deg", "mount_angle_rad", "grids"}, w)
-        name = item.get("name")
-        if not isinstance(name, str) or not name or "." in name:
-            raise ConfigError(f"{w}.name: expected a rosette name without '.', got {name!r}")
-        if name in names:
-            raise ConfigError(f"{w}.name: duplicate rosette {name!r}")
-        names.add(name)
-        if "mount_angle_deg" in item and "mount_angle_rad" in item:
-            raise ConfigError(f"{w}: give one of mount_angle_deg or mount_angle_rad")
-        if "mount_angle_deg" in item:
-            angle = math.radians(_num(item["mount_angle_deg"], f"{w}.mount_angle_deg"))
-        else:
-            angle = _num(item.get("mount_angle_rad", 0.0), f"{w}.mount_angle_rad")
-        grids = item.get("grids", list(GRIDS))
-        if not isinstance(grids, list) or not grids or any(g not in GRIDS for g in grids):
-            raise ConfigError(f"{w}.grids: expected a list of {', '.join(GRIDS)}, got {grids!r}")
-        rosettes.append(Rosette(name, angle, tuple(grids)))
-    return SensorLayout(tuple(rosettes))
+class ScenarioSpec(_Spec):
+    """A scenario file (see the module docstring)."""
+
+    name: Annotated[str, Field(strict=True, min_length=1, max_length=200)] | None = None
+    description: Annotated[str, Field(strict=True)] = ""
+    sample_rate_hz: Num = _r(1000.0, 10.0, 200_000.0, "sample rate, Hz")
+    strain_model: Literal["bending", "paper"] = "bending"
+    n_modes: Int | None = _r(None, 2, 5000, "modes (null: the strain model's default)")
+    grid_points: Int = _r(16384, 4, 1 << 20, "periodic strain grid per segment")
+    start_angle_rad: Num = Field(-math.pi, description="r1's angle at t = 0, rad (any finite angle)")
+    lateral_poisson: Num = _r(0.3, -1.0, 1.0, "lat = -nu circ + lateral_offset_ue")
+    lateral_offset_ue: Num = _r(0.0, -1e5, 1e5, "microstrain")
+    shear_ue: Num = _r(0.0, -1e5, 1e5, "engineering shear, microstrain")
+    tire: dict[str, Any] | None = Field(None, description="tire-file keys (itire.tire); missing: Table 2")
+    contact: ContactSpec = ContactSpec()
+    measurement: MeasurementSpec = MeasurementSpec()
+    layout: Rosettes | None = None
+    segments: Annotated[list[SegmentSpec], Field(min_length=1, max_length=10_000)]
 
 
 def scenario_from_dict(data: dict, source: str) -> Scenario:
@@ -317,70 +314,54 @@ def scenario_from_dict(data: dict, source: str) -> Scenario:
     Raises
     ------
     ConfigError
-        Unknown key or bad value, naming ``source`` and the key path.
+        Every unknown key or bad value at once, one line each naming ``source`` and the key path.
     """
-    data = _mapping(data, source)
-    _unknown(data, _SCENARIO_KEYS, source)
-    if "segments" not in data:
-        raise ConfigError(f"{source}: missing key 'segments'")
-    segs = data["segments"]
-    if not isinstance(segs, list) or not segs:
-        raise ConfigError(f"{source}: segments: expected a non-empty list")
-    kw: dict[str, Any] = {
-        "segments": tuple(_segment(s, f"{source}: segments[{i}]") for i, s in enumerate(segs))
-    }
-    name = data.get("name", Path(source).stem)
-    if not isinstance(name, str) or not name:
-        raise ConfigError(f"{source}: name: expected a string, got {name!r}")
-    kw["name"] = name
-    desc = data.get("description", "")
-    if not isinstance(desc, str):
-        raise ConfigError(f"{source}: description: expected a string")
-    kw["description"] = desc
-    if "strain_model" in data:
-        sm = data["strain_model"]
-        if sm not in frtm.STRAIN_MODELS:
-            raise ConfigError(
-                f"{source}: strain_model: expected one of {', '.join(frtm.STRAIN_MODELS)}, got {sm!r}"
-            )
-        kw["strain_model"] = sm
-    for k in ("sample_rate_hz", "start_angle_rad", "lateral_poisson", "lateral_offset_ue", "shear_ue"):
-        if k in data:
-            kw[k] = _num(data[k], f"{source}: {k}")
-    for k in ("n_modes", "grid_points"):
-        if k in data and not (k == "n_modes" and data[k] is None):
-            kw[k] = _num(data[k], f"{source}: {k}", integer=True)
-    if "tire" in data:
-        kw["tire"] = parse_tire(_mapping(data["tire"], f"{source}: tire"), f"{source}: tire")
-    if "contact" in data:
-        kw["contact"] = _dataclass_from(
-            ContactParams, _mapping(data["contact"], f"{source}: contact"), f"{source}: contact",
-            ints=("patch_points", "sc_modes"), strs=("patch_law",), optional=("k_x",),
-        )  # fmt: skip
-    if "measurement" in data:
-        where = f"{source}: measurement"
-        meas = dict(_mapping(data["measurement"], where))
-        if "bridge" in meas:
-            meas["bridge"] = _dataclass_from(
-                BridgeParams,
-                _mapping(meas["bridge"], f"{where}.bridge"),
-                f"{where}.bridge",
-                ints=("adc_bits",),
-            )
-        kw["measurement"] = _dataclass_from(
-            MeasurementParams, meas,
-            where, bools=("ideal",), passthrough=("bridge",),
-        )  # fmt: skip
-        _check_measurement(kw["measurement"], f"{source}: measurement")
-    if "layout" in data:
-        kw["layout"] = _layout(data["layout"], f"{source}: layout")
-    return Scenario(**kw).validate(source)
-
-
-def _check_measurement(m: MeasurementParams, where: str) -> None:
-    for k in ("noise_ue_rms", "offset_spread_ue"):
-        if getattr(m, k) < 0:
-            raise ConfigError(f"{where}.{k}: must be >= 0, got {getattr(m, k)!r}")
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: expected a mapping, got {type(data).__name__}")
+    errors: list[str] = []
+    spec = None
+    try:
+        spec = ScenarioSpec.model_validate(data)
+    except ValidationError as exc:
+        errors += error_lines(exc, source)
+    except RecursionError:
+        raise ConfigError(f"{source}: nested too deeply") from None
+    tire = TireParams()
+    if isinstance(data.get("tire"), dict):
+        try:
+            tire = parse_tire(data["tire"], source)
+        except ConfigError as exc:
+            errors += [line.replace(f"{source}: ", f"{source}: tire.", 1) for line in str(exc).splitlines()]
+    elif data.get("tire") is not None and spec is not None:
+        errors.append(f"{source}: tire: expected a mapping, got {type(data['tire']).__name__}")
+    if errors or spec is None:
+        raise ConfigError("\n".join(errors))
+    m = spec.measurement
+    try:
+        contact = ContactParams(**spec.contact.model_dump())
+        measurement = MeasurementParams(
+            m.ideal, m.noise_ue_rms, m.offset_ue, m.offset_spread_ue, m.drift_ue_per_s, m.bridge.params()
+        )
+    except ItireError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+    scenario = Scenario(
+        name=spec.name or Path(source).stem,
+        segments=tuple(s.segment() for s in spec.segments),
+        sample_rate_hz=float(spec.sample_rate_hz),
+        strain_model=spec.strain_model,
+        tire=tire,
+        contact=contact,
+        layout=DEFAULT_LAYOUT if spec.layout is None else layout_of(spec.layout),
+        measurement=measurement,
+        n_modes=spec.n_modes,
+        start_angle_rad=float(spec.start_angle_rad),
+        grid_points=spec.grid_points,
+        lateral_poisson=float(spec.lateral_poisson),
+        lateral_offset_ue=float(spec.lateral_offset_ue),
+        shear_ue=float(spec.shear_ue),
+        description=spec.description,
+    )
+    return scenario.validate(source)
 
 
 def load_scenario(name_or_path: str | Path, **overrides: Any) -> Scenario:
@@ -400,15 +381,9 @@ def load_scenario(name_or_path: str | Path, **overrides: Any) -> Scenario:
                 f"{name}: unknown scenario: neither a built-in ({', '.join(BUILTIN_SCENARIOS)}) "
                 "nor a readable file"
             )
-        try:
-            text = p.read_text()
-        except OSError as exc:
-            raise ConfigError(f"{p}: cannot read scenario file: {exc.strerror or exc}") from None
+        text = read_text(p, "scenario file")
         source = str(p)
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{source}: not valid YAML: {str(exc).splitlines()[0]}") from None
+    data = parse_yaml(text, source)
     scenario = scenario_from_dict(data, source)
     if overrides:
         known = {f.name for f in fields(Scenario)}

@@ -353,20 +353,20 @@ def test_config_defaults_and_overrides():
 @pytest.mark.parametrize(
     ("raw", "message"),
     [
-        ({"overload": {"raise": "high"}}, r"test.yaml: alerts.overload.raise: expected a number, got 'high'"),
+        ({"overload": {"raise": "high"}}, r"test.yaml: alerts.overload.raise: Input should be a valid num"),
         ({"overload": {"clear": 7000}}, r"alerts.overload.clear: must be <= raise \(6000\), got 7000"),
         ({"lift": {"clear": 100}}, r"alerts.lift.clear: must be >= raise \(200\), got 100"),
-        ({"overlaod": {}}, r"alerts.overlaod: unknown rule"),
+        ({"overlaod": {}}, r"alerts.overlaod: unknown key"),
         ({"misfit": {"rise": 3}}, r"alerts.misfit.rise: unknown key"),
         (
             {"misfit": {"severity": "fatal"}},
-            r"alerts.misfit.severity: expected one of info, warning, critical",
+            r"alerts.misfit.severity: Input should be 'info', 'warning' or 'critical'",
         ),
-        ({"misfit": {"min_revolutions": 0}}, r"alerts.misfit.min_revolutions: must be >= 1"),
-        ({"misfit": {"min_revolutions": 2.5}}, r"alerts.misfit.min_revolutions: expected an integer"),
+        ({"misfit": {"min_revolutions": 0}}, r"misfit.min_revolutions: Input should be greater than or"),
+        ({"misfit": {"min_revolutions": 2.5}}, r"misfit.min_revolutions: Input should be a valid integer"),
         ({"misfit": 3}, r"alerts.misfit: expected a mapping"),
-        ({"contact_length": {"exponent": -1}}, r"alerts.contact_length.exponent: must be > 0"),
-        ({"update_interval_s": "x"}, r"alerts.update_interval_s: expected a number"),
+        ({"contact_length": {"exponent": -1}}, r"contact_length.exponent: Input should be greater than 0"),
+        ({"update_interval_s": "x"}, r"alerts.update_interval_s: Input should be a valid number"),
     ],
 )
 def test_config_errors_name_the_key_path(raw, message):

@@ -33,46 +33,47 @@ def test_example_loads():
 @pytest.mark.parametrize(
     "edit, message",
     [
-        (lambda d: d["bus"].update(bitrate="fast"), "bus.bitrate: expected an integer, got 'fast'"),
-        (lambda d: d["bus"].update(fd="yes"), "bus.fd: expected true or false, got 'yes'"),
+        (lambda d: d["bus"].update(bitrate="fast"), "bus.bitrate: Input should be a valid integer, got 'fa"),
+        (lambda d: d["bus"].update(fd="yes"), "bus.fd: Input should be a valid boolean, got 'yes'"),
         (lambda d: d.update(bus=[1]), "bus: expected a mapping"),
-        (lambda d: d.update(wheels=[]), "wheels: expected a non-empty list"),
-        (lambda d: d["wheels"][0].update(node=16), "wheels[0].node: must be in 0..15, got 16"),
-        (lambda d: d["wheels"][0].update(colour=1), "wheels[0].colour: unknown key"),
+        (lambda d: d.update(wheels=[]), "wheels: List should have at least 1 item"),
+        (lambda d: d["wheels"][0].update(node=16), "wheels.0.node: must be in 0..15, got 16"),
+        (lambda d: d["wheels"][0].update(colour=1), "wheels.0.colour: unknown key"),
         (
             lambda d: d["wheels"][0]["channels"].update({"r1.circ": "ITIRE_STRAIN_R1.NOPE"}),
-            "wheels[0].channels.r1.circ: signal 'ITIRE_STRAIN_R1.NOPE' is not in the DBC",
+            "wheels.0.channels.r1.circ: signal 'ITIRE_STRAIN_R1.NOPE' is not in the DBC",
         ),
         (
             lambda d: d["wheels"][0]["channels"].update({"r1.circ": "ITIRE_STATUS.HEARTBEAT"}),
-            "wheels[0].channels.r1.circ: signal 'ITIRE_STATUS.HEARTBEAT' is not a strain signal",
+            "wheels.0.channels.r1.circ: signal 'ITIRE_STATUS.HEARTBEAT' is not a strain signal",
         ),
         (
             lambda d: d["wheels"][0]["channels"].update({"r1.circ": "ITIRE_STRAIN_R1.DIAG"}),
-            "wheels[0].channels.r1.diag: signal 'ITIRE_STRAIN_R1.DIAG' is mapped to two channels",
+            "wheels.0.channels.r1.diag: signal 'ITIRE_STRAIN_R1.DIAG' is mapped to two channels",
         ),
         (
             lambda d: d["wheels"][0]["channels"].update({"r9.circ": "ITIRE_STRAIN_R1.CIRC"}),
-            "wheels[0].channels.r9.circ: not a channel",
+            "wheels.0.channels.r9.circ: not a channel",
         ),
         (
             lambda d: d["wheels"][0]["bridge"].update(gauge_factor=-2),
-            "wheels[0].bridge: gauge_factor: must be",
+            "wheels.0.bridge.gauge_factor: Input should be greater than 0, got -2",
         ),
         (
             lambda d: d["wheels"][0]["bridge"].update(adc_bits=16.5),
-            "wheels[0].bridge.adc_bits: expected an integer",
+            "wheels.0.bridge.adc_bits: Input should be a valid integer",
         ),
-        (lambda d: d["wheels"][0].update(tire="missing.yaml"), "wheels[0].tire: tire file"),
-        (lambda d: d["wheels"][0]["zero"].update(mode="auto"), "wheels[0].zero.mode: expected one of"),
+        (lambda d: d["wheels"][0].update(tire="missing.yaml"), "wheels.0.tire: tire file"),
+        (lambda d: d["wheels"][0]["zero"].update(mode="auto"), "zero.mode: Input should be 'none'"),
         (
             lambda d: d["wheels"].append(copy.deepcopy(d["wheels"][0])),
-            "wheels[1].name: duplicate wheel name 'w1'",
+            "wheels.1.name: duplicate wheel name 'w1'",
         ),
-        (lambda d: d["daq"].update(queue_size=0), "daq.queue_size: must be >= 1, got 0"),
-        (lambda d: d["daq"].update(recording={"path": "x.trc"}), "daq.recording.format: expected one of"),
+        (lambda d: d["daq"].update(queue_size=0), "daq.queue_size: Input should be greater than"),
+        (lambda d: d["daq"].update(recording={"path": "x.trc"}), "daq.recording: format: expected one of"),
         (lambda d: d.update(storage=3), "storage: expected a mapping"),
         (lambda d: d.update(extra={}), "extra: unknown key"),
+        (lambda d: d["bus"].update(interface="nosuch"), "bus.interface: unknown python-can interface"),
     ],
 )
 def test_errors_name_key_path(edit, message):
@@ -96,7 +97,7 @@ def test_second_wheel_other_node_and_defaults(tmp_path):
     assert w.signals == ("ITIRE_STRAIN_R1.CIRC", "ITIRE_STRAIN_R1.DIAG", "ITIRE_STRAIN_R1.LAT")
     assert cfg.daq.recording.format == "asc" and cfg.daq.recording.path == tmp_path / "rec" / "cap.asc"
     d["wheels"][1]["node"] = 0
-    with pytest.raises(ConfigError, match=r"wheels\[1\].node: node 0 is already used by wheel 'w1'"):
+    with pytest.raises(ConfigError, match=r"wheels\.1\.node: node 0 is already used by wheel 'w1'"):
         config_from_dict(d, source="x", base_dir=EXAMPLE.parent)
 
 

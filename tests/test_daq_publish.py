@@ -64,9 +64,9 @@ def test_values_that_cannot_be_sent_are_not_available(fz, fx, v, missing):
 def test_settings_are_validated():
     assert parse_publish_settings(None).estimates is False
     assert parse_publish_settings({"estimates": True, "use": "fused"}).use == "fused"
-    with pytest.raises(ConfigError, match=r"c\.yaml: publish\.estimates: expected true or false"):
+    with pytest.raises(ConfigError, match=r"c\.yaml: publish\.estimates: Input should be a valid boolean"):
         parse_publish_settings({"estimates": "yes"}, "c.yaml")
-    with pytest.raises(ConfigError, match=r"publish\.use: expected one of smoothed, fused"):
+    with pytest.raises(ConfigError, match=r"publish\.use: Input should be 'smoothed' or 'fused'"):
         parse_publish_settings({"use": "raw"})
     with pytest.raises(ConfigError, match=r"publish\.rate: unknown key"):
         parse_publish_settings({"rate": 10})

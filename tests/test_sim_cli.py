@@ -47,9 +47,9 @@ def test_list(capsys):
     ("scenario_text", "extra", "message"),
     [
         (None, ["--scenario", "no-such-scenario"], "unknown scenario"),
-        ("segments: [{revolutions: 2, fz_n: -5, speed_kmh: 10}]\n", [], "segments[0].fz_n: must be > 0"),
+        ("segments: [{revolutions: 2, fz_n: -5, speed_kmh: 10}]\n", [], "segments.0.fz_n: Input"),
         ("segments: [\n", [], "not valid YAML"),
-        ("segments: [{revolutions: 2, fz_n: 500, speed_kmh: 10}]\nwheels: 4\n", [], "unknown key 'wheels'"),
+        ("segments: [{revolutions: 2, fz_n: 500, speed_kmh: 10}]\nwheels: 4\n", [], "wheels: unknown key"),
     ],
 )
 def test_bad_input_exits_2_without_output(tmp_path, capsys, scenario_text, extra, message):

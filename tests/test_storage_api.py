@@ -105,7 +105,7 @@ def test_store_offline_run(db_url, tmp_path):
 
 
 def test_store_offline_run_bad_alert_config_names_key(tmp_path):
-    with pytest.raises(InputError, match=r"alerts.overload.raise: expected a number"):
+    with pytest.raises(InputError, match=r"alerts.overload.raise: Input should be a valid number"):
         store_offline_run(
             tmp_path / "x.db", "run.csv", ests(3), config={"alerts": {"overload": {"raise": "x"}}}
         )

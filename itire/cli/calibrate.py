@@ -50,6 +50,9 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(
             f"{len(args.input)} --input but {len(args.truth)} --truth: give one truth table per input"
         )
+    from itire.cli._paths import check_output_file
+
+    check_output_file(args.out)
     tire = load_tire(args.tire)
     runs = []
     for inp, tr in zip(args.input, args.truth, strict=True):

@@ -117,6 +117,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.out is not None and args.out.suffix.lower() not in OUTPUTS:
         raise InputError(f"{args.out}: unsupported output type (expected {' or '.join(OUTPUTS)})")
+    if args.out is not None:
+        from itire.cli._paths import check_output_file
+
+        check_output_file(args.out)  # before estimating, and before --db stores anything
     tire = load_tire(args.tire)
     truth = None
     if args.truth is not None:

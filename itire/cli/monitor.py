@@ -43,6 +43,56 @@ def default_path() -> Path:
     return Path("status.json")
 
 
+def check_status(doc: dict | None, path: Path) -> dict | None:
+    """The status document with the types :func:`render` relies on, or InputError naming the key."""
+    if doc is None:
+        return None
+    from pydantic import BaseModel, ConfigDict
+
+    from itire.schema import validate
+
+    open_ = ConfigDict(extra="allow")
+
+    class _Last(BaseModel):
+        model_config = open_
+        revolution: int | None = None
+        fz_n: float | None = None
+        fz_smooth_n: float | None = None
+        fx_n: float | None = None
+        fx_smooth_n: float | None = None
+        speed_mps: float | None = None
+
+    class _Rule(BaseModel):
+        model_config = open_
+        rule: str = ""
+        severity: str = ""
+        wheel: str = ""
+        count: int = 0
+        message: str = ""
+
+    class _Wheel(BaseModel):
+        model_config = open_
+        frames_per_s: float = 0.0
+        gaps: int = 0
+        revolutions_per_s: float = 0.0
+        last: _Last | None = None
+        alerts: list[_Rule] = []
+
+    class _Status(BaseModel):
+        model_config = open_
+        time: float | None = None
+        state: str = "?"
+        uptime_s: float | None = None
+        counters: dict[str, float] = {}
+        writer: dict[str, float | bool | str | None] = {}
+        wheels: dict[str, _Wheel] | None = None
+        alerts: list[_Rule] | None = None
+        message: str | None = None
+
+    validate(_Status, doc, f"{path}: not an itire status document")
+    return doc
+
+
 def _num(v, fmt: str, dash: str = "-") -> str:
     return dash if v is None else format(v, fmt)
 
@@ -78,7 +128,7 @@ def render(doc: dict | None, path: Path, now: float, stale_s: float, colour: boo
     for name, wd in (doc.get("wheels") or {}).items():
         last = wd.get("last") or {}
         speed = last.get("speed_mps")
-        al = ", ".join(a["rule"] for a in wd.get("alerts", []))
+        al = ", ".join(a.get("rule", "") for a in wd.get("alerts", []))
         lines.append(
             f"{name:<12}{wd.get('frames_per_s', 0):>9.0f}{wd.get('gaps', 0):>6}"
             f"{wd.get('revolutions_per_s', 0):>7.1f}"
@@ -112,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
     n = 0
     try:
         while args.count is None or n < args.count:
-            frame = render(read_status(path), path, time.time(), args.stale, colour=tty)
+            frame = render(check_status(read_status(path), path), path, time.time(), args.stale, colour=tty)
             out.write((CLEAR if tty else "") + frame + ("" if tty else "\n"))
             out.flush()
             n += 1

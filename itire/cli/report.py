@@ -34,9 +34,11 @@ def add_subparser(subparsers) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from itire.analysis.report import write_report
+    from itire.cli._paths import check_output_dir
     from itire.errors import InputError
     from itire.simulator.generate import read_truth_csv
 
+    check_output_dir(args.out)
     truth = {}
     for spec in args.truth:
         wheel, sep, path = spec.partition("=")

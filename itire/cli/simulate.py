@@ -101,8 +101,10 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(
             f"{out}: unsupported output format {out.suffix!r} (expected {', '.join(sorted(WRITERS))})"
         )
-    if out is not None and not out.parent.is_dir():
-        raise InputError(f"{out}: output directory {str(out.parent)!r} does not exist")
+    if out is not None:
+        from itire.cli._paths import check_output_file
+
+        check_output_file(out)
     overrides: dict[str, object] = {}
     if args.strain_model:
         overrides["strain_model"] = args.strain_model

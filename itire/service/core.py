@@ -54,14 +54,18 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Annotated, Any
+
+from pydantic import Field
+from pydantic import dataclasses as pdc
 
 from itire import __version__
 from itire.errors import ConfigError, DaqError
 from itire.records import Alert, DaqEvent, SampleBlock
+from itire.schema import SETTINGS, Num, PosInt, validate
 from itire.service.estimation import InlineBackend, ProcessBackend, RevolutionResult, parse_estimator_settings
 from itire.service.notify import Notifier, watchdog_interval
 from itire.service.status import STATUS_VERSION, default_status_path, write_status
@@ -77,49 +81,30 @@ FLUSH_EVENTS = ("silent", "gap", "counter_reset")
 
 
 # --------------------------------------------------------------------------- settings
-@dataclass(frozen=True, slots=True)
+@pdc.dataclass(frozen=True, slots=True, config=SETTINGS)
 class StorageSettings:
     """The ``storage:`` section: ``database`` (path or URL), writer ``batch_size``, ``capacity``,
-    ``flush_interval_s`` (the longest time a row waits before its commit), ``raw_strain``."""
+    ``flush_interval_s`` (the longest time a row waits before its commit), ``raw_strain``.
+    A new key is one line here."""
 
-    database: str | None = None
-    batch_size: int = 2000
-    capacity: int = 200_000
-    flush_interval_s: float = 0.02
-    raw_strain: bool = False
+    database: Annotated[str, Field(strict=True, min_length=1)] | None = Field(
+        None, description="SQLite file (relative to the configuration) or SQLAlchemy URL"
+    )
+    batch_size: PosInt = Field(2000, description="rows per writer transaction (at most)")
+    capacity: PosInt = Field(200_000, description="rows the writer buffers while the database is away")
+    flush_interval_s: Annotated[Num, Field(gt=0, le=60)] = Field(0.02, description="longest commit wait")
+    raw_strain: Annotated[bool, Field(strict=True)] = Field(False, description="store revolutions' strain")
 
 
 def parse_storage_settings(raw, source: str = "", base_dir: Path | None = None) -> StorageSettings:
-    pre = f"{source}: " if source else ""
-    raw = dict(raw or {})
-    known = {"database", "batch_size", "capacity", "flush_interval_s", "raw_strain"}
-    for k in raw:
-        if k not in known:
-            raise ConfigError(f"{pre}storage.{k}: unknown key (expected one of {', '.join(sorted(known))})")
-    kw: dict[str, Any] = {}
-    if raw.get("database") is not None:
-        db = raw["database"]
-        if not isinstance(db, str) or not db:
-            raise ConfigError(f"{pre}storage.database: expected a file path or URL, got {db!r}")
-        if "://" not in db and base_dir is not None and not Path(db).is_absolute():
-            db = str((base_dir / db).resolve())
-        kw["database"] = db
-    for k in ("batch_size", "capacity"):
-        if k in raw:
-            v = raw[k]
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ConfigError(f"{pre}storage.{k}: expected an integer >= 1, got {v!r}")
-            kw[k] = v
-    if "flush_interval_s" in raw:
-        v = raw["flush_interval_s"]
-        if isinstance(v, bool) or not isinstance(v, int | float) or not 0 < v <= 60:
-            raise ConfigError(f"{pre}storage.flush_interval_s: expected a number in (0, 60], got {v!r}")
-        kw["flush_interval_s"] = float(v)
-    if "raw_strain" in raw:
-        if not isinstance(raw["raw_strain"], bool):
-            raise ConfigError(f"{pre}storage.raw_strain: expected true or false, got {raw['raw_strain']!r}")
-        kw["raw_strain"] = raw["raw_strain"]
-    return StorageSettings(**kw)
+    """Validate the ``storage:`` mapping (every error with its key path); relative paths resolve
+    against ``base_dir``."""
+    raw = {} if raw is None else dict(raw) if isinstance(raw, Mapping) else raw
+    s = validate(StorageSettings, raw, source, prefix="storage")
+    db = s.database
+    if db is not None and "://" not in db and base_dir is not None and not Path(db).is_absolute():
+        s = replace(s, database=str((base_dir / db).resolve()))
+    return s
 
 
 def alert_config_for(config):

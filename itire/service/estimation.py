@@ -40,10 +40,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, replace
-from typing import Any
+from dataclasses import dataclass, replace
+from typing import Annotated, Any, Literal
 
 import numpy as np
+from pydantic import Field
+from pydantic import dataclasses as pdc
 
 from itire.errors import ConfigError, EstimationError
 from itire.records import (
@@ -53,78 +55,39 @@ from itire.records import (
     Revolution,
     SampleBlock,
 )
+from itire.schema import SETTINGS, PosNum, validate
 
 METHODS = ("frtm-fit", "sbfe")
 FUSED = "fused"
 SMOOTHED = "smoothed"
 
 
-@dataclass(frozen=True, slots=True)
+_Channel = Annotated[str, Field(strict=True, min_length=1)]
+
+
+@pdc.dataclass(frozen=True, slots=True, config=SETTINGS)
 class EstimatorSettings:
-    method: str = "frtm-fit"
-    strain_model: str = "bending"
-    channels: tuple[str, ...] | None = None  # None: every *.circ channel
-    segmentation: str = "auto"
-    workers: int = 1  # 1: the stage runs in a child process; 0: in the service's estimation thread
-    fusion: Mapping[str, float] = field(default_factory=dict)  # itire.estimator.fusion.FusionParams fields
-    smoothing: Mapping[str, float] = field(default_factory=dict)  # itire.estimator.smoothing.SmootherParams
+    """The ``estimator:`` section (see the module docstring); a new key is one line here."""
 
-
-_FUSION_KEYS = ("k", "rel", "abs_n")
-_SMOOTHING_KEYS = ("q_fz_n", "q_fx_n", "r_fz_n", "r_fx_n", "gate", "q_ratio")
+    method: Literal["frtm-fit", "sbfe"] = "frtm-fit"
+    strain_model: Literal["bending", "paper"] = Field("bending", description="FRTM-fit strain model")
+    channels: Annotated[tuple[_Channel, ...], Field(min_length=1)] | None = Field(
+        None, description="channels estimated (default: every *.circ channel)"
+    )
+    segmentation: Literal["auto", "angle", "timing"] = "auto"
+    workers: Literal[0, 1] = Field(1, description="1: estimation in a child process; 0: in a thread")
+    fusion: dict[Literal["k", "rel", "abs_n"], PosNum] = Field(
+        default_factory=dict, description="itire.estimator.fusion.FusionParams fields"
+    )
+    smoothing: dict[Literal["q_fz_n", "q_fx_n", "r_fz_n", "r_fx_n", "gate", "q_ratio"], PosNum] = Field(
+        default_factory=dict, description="itire.estimator.smoothing.SmootherParams fields"
+    )
 
 
 def parse_estimator_settings(raw: Mapping[str, Any] | None, source: str = "") -> EstimatorSettings:
-    """Validate the ``estimator:`` mapping; errors name the key path."""
-    pre = f"{source}: " if source else ""
-    raw = dict(raw or {})
-    known = {"method", "strain_model", "channels", "segmentation", "workers", "fusion", "smoothing"}
-    for k in raw:
-        if k not in known:
-            raise ConfigError(f"{pre}estimator.{k}: unknown key (expected one of {', '.join(sorted(known))})")
-    kw: dict[str, Any] = {}
-    if "method" in raw:
-        if raw["method"] not in METHODS:
-            want = ", ".join(METHODS)
-            raise ConfigError(f"{pre}estimator.method: expected one of {want}, got {raw['method']!r}")
-        kw["method"] = raw["method"]
-    if "strain_model" in raw:
-        if raw["strain_model"] not in ("bending", "paper"):
-            got = raw["strain_model"]
-            raise ConfigError(f"{pre}estimator.strain_model: expected bending or paper, got {got!r}")
-        kw["strain_model"] = raw["strain_model"]
-    if "segmentation" in raw:
-        if raw["segmentation"] not in ("auto", "angle", "timing"):
-            raise ConfigError(
-                f"{pre}estimator.segmentation: expected auto, angle or timing, got {raw['segmentation']!r}"
-            )
-        kw["segmentation"] = raw["segmentation"]
-    if "workers" in raw:
-        if raw["workers"] not in (0, 1) or isinstance(raw["workers"], bool):
-            raise ConfigError(f"{pre}estimator.workers: expected 0 (in-process) or 1, got {raw['workers']!r}")
-        kw["workers"] = raw["workers"]
-    if "channels" in raw:
-        ch = raw["channels"]
-        if not isinstance(ch, list) or not ch or not all(isinstance(c, str) for c in ch):
-            raise ConfigError(f"{pre}estimator.channels: expected a non-empty list of channels, got {ch!r}")
-        kw["channels"] = tuple(ch)
-    for section, keys in (("fusion", _FUSION_KEYS), ("smoothing", _SMOOTHING_KEYS)):
-        sub = raw.get(section)
-        if sub is None:
-            continue
-        if not isinstance(sub, Mapping):
-            raise ConfigError(f"{pre}estimator.{section}: expected a mapping, got {sub!r}")
-        vals = {}
-        for k, v in sub.items():
-            if k not in keys:
-                raise ConfigError(
-                    f"{pre}estimator.{section}.{k}: unknown key (expected one of {', '.join(keys)})"
-                )
-            if isinstance(v, bool) or not isinstance(v, int | float) or not v > 0 or not math.isfinite(v):
-                raise ConfigError(f"{pre}estimator.{section}.{k}: expected a number > 0, got {v!r}")
-            vals[k] = float(v)
-        kw[section] = vals
-    return EstimatorSettings(**kw)
+    """Validate the ``estimator:`` mapping; every error names its key path."""
+    raw = {} if raw is None else dict(raw) if isinstance(raw, Mapping) else raw
+    return validate(EstimatorSettings, raw, source, prefix="estimator")
 
 
 # --------------------------------------------------------------------------- the stage
