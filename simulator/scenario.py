@@ -274,7 +274,7 @@ class ContactSpec(_Spec):
     patch_points: Int = _r(100, 2, 10_000, "midpoints on the patch")
     sc_modes: Int = _r(400, 2, 5000, "modes of the self-consistent law")
     sc_phi_min: Num = _r(0.01, 0.0, math.pi / 2, "self-consistent bracket, rad", gt=True)
-    sc_phi_max: Num = _r(1.2, 0.0, math.pi, "self-consistent bracket, rad", gt=True)
+    sc_phi_max: Num = Field(1.2, gt=0, lt=math.pi / 2, description="self-consistent bracket, rad")
 
 
 class MeasurementSpec(_Spec):

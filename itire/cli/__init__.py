@@ -28,6 +28,7 @@ COMMANDS: tuple[str, ...] = (
     "monitor",
     "estimate",
     "calibrate",
+    "config",
     # (one line per command: add yours on its own line)
 )
 

@@ -52,6 +52,7 @@ from scipy.optimize import brentq
 
 from itire.errors import ConfigError, ModelError
 from itire.physics import frtm
+from itire.schema import plain
 from itire.tire import TireParams
 
 PATCH_LAWS: tuple[str, ...] = ("fixed", "self-consistent")
@@ -93,21 +94,22 @@ class ContactParams:
             if f.name == "patch_law" or (f.name == "k_x" and value is None):
                 continue
             if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-                raise ConfigError(f"{f.name}: expected a finite number, got {value!r}")
+                raise ConfigError(f"{f.name}: expected a finite number, got {plain(value)}")
         for name in ("phi_r_ref", "fz_ref", "slip_stiffness_n", "sc_phi_min", "sc_phi_max"):
             if getattr(self, name) <= 0:
-                raise ConfigError(f"{name}: must be > 0, got {getattr(self, name)!r}")
+                raise ConfigError(f"{name}: must be > 0, got {plain(getattr(self, name))}")
         if self.k_x is not None and self.k_x <= 0:
-            raise ConfigError(f"k_x: must be > 0, got {self.k_x!r}")
+            raise ConfigError(f"k_x: must be > 0, got {plain(self.k_x)}")
         if self.phi_r_ref >= math.pi / 2:
-            raise ConfigError(f"phi_r_ref: must be < pi/2 rad, got {self.phi_r_ref!r}")
+            raise ConfigError(f"phi_r_ref: must be < pi/2 rad, got {plain(self.phi_r_ref)}")
         if not isinstance(self.patch_points, int) or self.patch_points < 2:
-            raise ConfigError(f"patch_points: must be an integer >= 2, got {self.patch_points!r}")
+            raise ConfigError(f"patch_points: must be an integer >= 2, got {plain(self.patch_points)}")
         if not isinstance(self.sc_modes, int) or self.sc_modes < 2:
-            raise ConfigError(f"sc_modes: must be an integer >= 2, got {self.sc_modes!r}")
+            raise ConfigError(f"sc_modes: must be an integer >= 2, got {plain(self.sc_modes)}")
         if not self.sc_phi_min < self.sc_phi_max < math.pi / 2:
             raise ConfigError(
-                f"sc_phi_min < sc_phi_max < pi/2 required, got {self.sc_phi_min!r}, {self.sc_phi_max!r}"
+                "sc_phi_min < sc_phi_max < pi/2 required, "
+                f"got {plain(self.sc_phi_min)}, {plain(self.sc_phi_max)}"
             )
 
 
@@ -161,7 +163,7 @@ def normal_pressure(fz_n: float, phi_r: float, tire: TireParams, n_points: int) 
 def patch_half_angle(fz_n: float, tire: TireParams, params: ContactParams) -> float:
     """Contact-patch half-angle ``phi_r`` (rad) for the normal load ``fz_n`` (N) by the patch law."""
     if not (fz_n > 0 and math.isfinite(fz_n)):
-        raise ModelError(f"normal load must be > 0 N, got {fz_n!r}")
+        raise ModelError(f"normal load must be > 0 N, got {plain(fz_n)}")
     if params.patch_law == "fixed":
         phi_r = params.phi_r_ref * (fz_n / params.fz_ref) ** params.exponent
         if phi_r >= math.pi / 2:
@@ -236,13 +238,13 @@ def line_loads(
     phi_r : patch half-angle, rad; ``None`` takes :func:`patch_half_angle`.
     """
     if not (fz_n > 0 and math.isfinite(fz_n)):
-        raise ModelError(f"normal load must be > 0 N, got {fz_n!r}")
+        raise ModelError(f"normal load must be > 0 N, got {plain(fz_n)}")
     if not (0 <= mu_d <= mu_s):
-        raise ModelError(f"friction: need 0 <= mu_d <= mu_s, got mu_d={mu_d!r}, mu_s={mu_s!r}")
+        raise ModelError(f"friction: need 0 <= mu_d <= mu_s, got mu_d={plain(mu_d)}, mu_s={plain(mu_s)}")
     if phi_r is None:
         phi_r = patch_half_angle(fz_n, tire, params)
     if not 0 < phi_r < math.pi / 2:
-        raise ModelError(f"patch half-angle must be in (0, pi/2), got {phi_r!r}")
+        raise ModelError(f"patch half-angle must be in (0, pi/2), got {plain(phi_r)}")
     phi0, dphi, q_z = normal_pressure(fz_n, phi_r, tire, params.patch_points)
     k_x = bristle_stiffness(tire, params)
     phi_f = -phi_r  # leading edge
