@@ -43,6 +43,25 @@ def default_path() -> Path:
     return Path("status.json")
 
 
+def read_status_strict(path: Path) -> dict | None:
+    """The status document; None when there is none yet; InputError when it is not one."""
+    import json
+
+    from itire.errors import InputError
+    from itire.schema import read_text
+
+    if not Path(path).exists():
+        return None
+    text = read_text(path, "the status file", InputError)
+    try:
+        doc = json.loads(text)
+    except ValueError as exc:
+        raise InputError(f"{path}: not an itire status document: not JSON ({exc})") from None
+    if not isinstance(doc, dict):
+        raise InputError(f"{path}: not an itire status document: expected a JSON object")
+    return check_status(doc, path)
+
+
 def check_status(doc: dict | None, path: Path) -> dict | None:
     """The status document with the types :func:`render` relies on, or InputError naming the key."""
     if doc is None:
@@ -152,8 +171,6 @@ def render(doc: dict | None, path: Path, now: float, stale_s: float, colour: boo
 
 def run(args: argparse.Namespace) -> int:
     from itire.errors import InputError
-    from itire.service.status import read_status
-
     if not args.interval > 0:
         raise InputError(f"--interval: must be > 0, got {args.interval}")
     path = args.status or default_path()
@@ -162,7 +179,7 @@ def run(args: argparse.Namespace) -> int:
     n = 0
     try:
         while args.count is None or n < args.count:
-            frame = render(check_status(read_status(path), path), path, time.time(), args.stale, colour=tty)
+            frame = render(read_status_strict(path), path, time.time(), args.stale, colour=tty)
             out.write((CLEAR if tty else "") + frame + ("" if tty else "\n"))
             out.flush()
             n += 1
