@@ -48,7 +48,7 @@ from itire.layout import DEFAULT_LAYOUT, Rosettes, SensorLayout, layout_of
 from itire.physics import frtm
 from itire.physics.contact import ContactParams
 from itire.schema import Int, Num, error_lines, parse_yaml, plain, read_text
-from itire.tire import TireParams, parse_tire
+from itire.tire import TireParams
 
 KMH = 1.0 / 3.6
 
@@ -301,7 +301,7 @@ class ScenarioSpec(_Spec):
     lateral_poisson: Num = _r(0.3, -1.0, 1.0, "lat = -nu circ + lateral_offset_ue")
     lateral_offset_ue: Num = _r(0.0, -1e5, 1e5, "microstrain")
     shear_ue: Num = _r(0.0, -1e5, 1e5, "engineering shear, microstrain")
-    tire: dict[str, Any] | None = Field(None, description="tire-file keys (itire.tire); missing: Table 2")
+    tire: TireParams = Field(default_factory=TireParams, description="tire-file keys (itire.tire)")
     contact: ContactSpec = ContactSpec()
     measurement: MeasurementSpec = MeasurementSpec()
     layout: Rosettes | None = None
@@ -326,14 +326,6 @@ def scenario_from_dict(data: dict, source: str) -> Scenario:
         errors += error_lines(exc, source)
     except RecursionError:
         raise ConfigError(f"{source}: nested too deeply") from None
-    tire = TireParams()
-    if isinstance(data.get("tire"), dict):
-        try:
-            tire = parse_tire(data["tire"], source)
-        except ConfigError as exc:
-            errors += [line.replace(f"{source}: ", f"{source}: tire.", 1) for line in str(exc).splitlines()]
-    elif data.get("tire") is not None and spec is not None:
-        errors.append(f"{source}: tire: expected a mapping, got {type(data['tire']).__name__}")
     if errors or spec is None:
         raise ConfigError("\n".join(errors))
     m = spec.measurement
@@ -349,7 +341,7 @@ def scenario_from_dict(data: dict, source: str) -> Scenario:
         segments=tuple(s.segment() for s in spec.segments),
         sample_rate_hz=float(spec.sample_rate_hz),
         strain_model=spec.strain_model,
-        tire=tire,
+        tire=spec.tire,
         contact=contact,
         layout=DEFAULT_LAYOUT if spec.layout is None else layout_of(spec.layout),
         measurement=measurement,

@@ -91,6 +91,11 @@ def test_config_check_ok_and_schema(tmp_path, capsys):
     assert wheel["additionalProperties"] is False and "rosettes" in wheel["properties"]
     assert doc["$defs"]["BridgeSection"]["properties"]["gauge_factor"]["exclusiveMinimum"] == 0
     assert doc["$defs"]["StorageSettings"]["additionalProperties"] is False
+    rc, out, _ = run_cli(capsys, "config", "schema", "--for", "tire")
+    tire = json.loads(out)["properties"]
+    assert rc == 0 and (tire["R"]["minimum"], tire["R"]["maximum"]) == (0.05, 2.0)
+    rc, out, _ = run_cli(capsys, "config", "schema", "--for", "scenario")
+    assert rc == 0 and "segments" in json.loads(out)["required"]
 
 
 def test_unknown_bus_interface_is_a_config_error(tmp_path, capsys):

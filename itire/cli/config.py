@@ -26,7 +26,11 @@ def add_subparser(subparsers) -> None:
     c = sub.add_parser("check", help="validate a configuration file (every error at once)")
     c.add_argument("file", type=Path, metavar="FILE", help="the configuration YAML")
     c.set_defaults(func=check)
-    s = sub.add_parser("schema", help="print the JSON Schema of the configuration")
+    s = sub.add_parser("schema", help="print the JSON Schema of the configuration (--for: other files)")
+    s.add_argument(
+        "--for", dest="kind", choices=SCHEMAS, default="config",
+        help="which file: the configuration (default), a simulator scenario or a tire file",
+    )  # fmt: skip
     s.add_argument("--out", type=Path, metavar="FILE", help="write it to FILE instead of stdout")
     s.set_defaults(func=schema)
 
@@ -45,17 +49,30 @@ def check(args: argparse.Namespace) -> int:
     return 0
 
 
-def schema_document() -> dict:
-    """The JSON Schema of the configuration file."""
-    from itire.config import config_model
+SCHEMAS = ("config", "scenario", "tire")
 
-    doc = config_model().model_json_schema()
+
+def schema_document(kind: str = "config") -> dict:
+    """The JSON Schema of a configuration file (``kind`` ``config``), a scenario or a tire file."""
+    if kind == "config":
+        from itire.config import config_model
+
+        doc = config_model().model_json_schema()
+    elif kind == "scenario":
+        from itire.simulator.scenario import ScenarioSpec
+
+        doc = ScenarioSpec.model_json_schema()
+    else:
+        from itire.schema import json_schema
+        from itire.tire import TireParams
+
+        doc = json_schema(TireParams)
     doc["$schema"] = "https://json-schema.org/draft/2020-12/schema"
     return doc
 
 
 def schema(args: argparse.Namespace) -> int:
-    text = json.dumps(schema_document(), indent=1) + "\n"
+    text = json.dumps(schema_document(args.kind), indent=1) + "\n"
     if args.out is None:
         sys.stdout.write(text)
         return 0
