@@ -118,6 +118,7 @@ class WheelConfig:
     zero_ue: tuple[float, ...] = ()
     tire_path: Path | None = None
     tire: TireParams = field(default_factory=TireParams)
+    pressure: Any = None  # itire.daq.pressure.PressureConfig, None: the tire file's p0
     spec: WheelSection | None = None  # the wheel's section as validated (keys without a field here)
 
     @property
@@ -288,6 +289,9 @@ class WheelSection(_Section):
     bridge: BridgeSection = BridgeSection()
     bridge_per_channel: dict[str, BridgeSection] = Field({}, description="channel -> bridge keys that differ")
     zero: ZeroSection = ZeroSection()
+    pressure: dict[str, Any] | None = Field(
+        None, description="live pressure: {constant_bar: X} or {dbc, message, signal} (itire.daq.pressure)"
+    )
 
 
 def _section_type(ref: str):
@@ -374,12 +378,23 @@ def _wheel_checks(i: int, w: WheelSection, contract, base_dir: Path) -> tuple[li
                 tire = load_tire(tire_path)
             except ItireError as exc:
                 errors.extend(f"{where}.tire: {line}" for line in str(exc).splitlines())
+    pressure = None
+    if w.pressure is not None:
+        try:
+            from itire.daq.pressure import parse_pressure
+        except ImportError:  # pragma: no cover - the live-pressure layer is not in this build
+            errors.append(f"{where}.pressure: live pressure is not available in this build")
+        else:
+            try:
+                pressure = parse_pressure(w.pressure, f"{where}.pressure", base_dir)
+            except ConfigError as exc:
+                errors.extend(str(exc).splitlines())
     if errors:
         return errors, None
     zero_ue = tuple(float(w.zero.values_ue.get(ch, 0.0)) for ch in channels)
     wheel = WheelConfig(
         w.name or f"w{i + 1}", w.node, float(w.sample_rate_hz), layout, channels, tuple(signals),
-        tuple(bridges), w.zero.mode, w.zero.samples, zero_ue, tire_path, tire, spec=w,
+        tuple(bridges), w.zero.mode, w.zero.samples, zero_ue, tire_path, tire, pressure, spec=w,
     )  # fmt: skip
     return [], wheel
 
