@@ -41,6 +41,9 @@ def add_subparser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from itire.cli._paths import check_output_file
+
+    check_output_file(args.out)  # before any work
     from itire.cli.estimate import load_input
     from itire.estimator.calibrate import calibrate_frtm, calibrate_sbfe
     from itire.simulator.generate import read_truth_csv
@@ -50,9 +53,6 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(
             f"{len(args.input)} --input but {len(args.truth)} --truth: give one truth table per input"
         )
-    from itire.cli._paths import check_output_file
-
-    check_output_file(args.out)
     tire = load_tire(args.tire)
     runs = []
     for inp, tr in zip(args.input, args.truth, strict=True):
