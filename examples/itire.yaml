@@ -1,7 +1,9 @@
 # itire configuration: works as-is with the simulator's default node
 #   itire simulate --scenario paper-test-1 --bus virtual:itire-demo   (publishes node 0)
 #   itire estimate --input capture.blf --config examples/itire.yaml   (replays a recording)
-# Validated at start-up; an error names the key path (e.g. "bus.bitrate: expected an integer").
+# Validated at start-up; every error names its key path (e.g. "bus.bitrate: Input should be a valid
+# integer, got 'fast'"). `itire config check FILE` validates without starting; `itire config schema`
+# prints the JSON Schema for an editor (ranges of every key: docs/input-ranges.md).
 
 # python-can keyword arguments, passed straight to can.Bus(**bus). Keys left out are taken
 # from python-can's own configuration (~/can.ini, CAN_INTERFACE / CAN_CHANNEL / CAN_BITRATE).
