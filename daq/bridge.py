@@ -35,10 +35,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
 
 from itire.errors import ConfigError
+from itire.schema import Int, Num
 
 
 @dataclass(frozen=True, slots=True)
@@ -194,3 +197,36 @@ def strain_range_ue(p: BridgeParams) -> tuple[float, float]:
     a = float(strain_from_counts(p.count_max, p))  # Vr > 0: compression
     b = float(strain_from_counts(p.count_min, p))  # Vr < 0: tension
     return min(a, b), max(a, b)
+
+
+def _b(default: float, lo: float, hi: float, what: str):
+    return Field(default, ge=lo, le=hi, description=f"{what} ({lo:g} .. {hi:g})")
+
+
+class BridgeSection(BaseModel):
+    """The ``bridge:`` section of a configuration or scenario: :class:`BridgeParams` as a schema
+    (pydantic, unknown keys refused, documented ranges)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    gauge_factor: Num = Field(2.1, gt=0, le=500, description="gauge factor GF (0 .. 500)")
+    gauge_ohm: Num = _b(120.0, 1.0, 1e5, "gauge resistance at zero strain, ohm")
+    completion_ohm: Num = _b(120.0, 1.0, 1e5, "each completion resistor, ohm")
+    lead_ohm: Num = _b(0.5, 0.0, 1e4, "each of the two lead wires, ohm")
+    excitation_v: Num = Field(2.5, gt=0, le=100, description="bridge excitation, V (0 .. 100)")
+    gain: Num = Field(100.0, gt=0, le=1e6, description="amplifier gain (0 .. 1e6)")
+    adc_bits: Int = Field(16, ge=2, le=32, description="ADC resolution, bits (2 .. 32)")
+    adc_full_scale_v: Num = Field(1.5, gt=0, le=100, description="ADC input range +/- this, V (0 .. 100)")
+    shunt_cal_factor: Num = _b(1.0, 0.1, 10.0, "strain multiplier from a shunt calibration")
+
+    def params(self, base: BridgeParams | None = None) -> BridgeParams:
+        """:class:`BridgeParams` of the keys given here over ``base`` (all keys without a base)."""
+        if base is None:
+            return BridgeParams(**self.model_dump())
+        return BridgeParams(**{**_fields_of(base), **self.model_dump(exclude_unset=True)})
+
+
+def _fields_of(obj) -> dict[str, Any]:
+    from dataclasses import fields
+
+    return {f.name: getattr(obj, f.name) for f in fields(obj)}

@@ -29,6 +29,7 @@ COMMANDS: tuple[str, ...] = (
     "estimate",
     "calibrate",
     "sync",
+    "config",
     # (one line per command: add yours on its own line)
 )
 

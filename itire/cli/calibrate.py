@@ -65,6 +65,9 @@ def add_subparser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from itire.cli._paths import check_output_file
+
+    check_output_file(args.out)  # before any work
     from itire.cli.estimate import load_input
     from itire.tire import dump_tire, load_tire
 

@@ -135,6 +135,10 @@ def run(args: argparse.Namespace) -> int:
     if args.out is not None and args.format not in (None, args.out.suffix.lower().lstrip(".")):
         raise InputError(f"--format {args.format} but --out {args.out}: the suffix gives the file's format")
     fmt = args.format or "table"
+    if args.out is not None:
+        from itire.cli._paths import check_output_file
+
+        check_output_file(args.out)  # before estimating, and before --db stores anything
     tire = load_tire(args.tire)
     pb = getattr(args, "pressure_bar", None)
     if pb is not None and not (math.isfinite(pb) and pb >= 0):
