@@ -1,41 +1,77 @@
-"""FRTM-fit: per-revolution least-squares inversion of the full FRTM strain solution.
+"""FRTM-fit: per-revolution least-squares inversion of the damped, speed-dependent FRTM.
 
-For a fixed contact patch the strain of Eq. 14 (or the printed Eq. 15) is linear in the
-line loads (``../shared/notes/physics.md`` section 2). One revolution is parametrised by
+The model (``docs/estimator.md`` has the derivation and the figures)
+    For a fixed contact patch the strain of Eq. 14 (or the printed Eq. 15) is linear in the
+    line loads. One revolution is parametrised by
 
-* linear unknowns: the normal load ``Fz`` (parabolic pressure of Eq. 9, including its
-  ``1/cos(phi)`` factor, normalised so that ``R sum(q_z dphi) = Fz``), the tangential
-  stress ``tau(phi) = sum_j c_j P_j(phi / phi_r)`` (Legendre, ``n_legendre = 3`` terms; it
-  enters Eq. 9 as ``q_w += tau sin(phi)``, ``q_v = tau cos(phi)``) and a DC strain offset;
-* nonlinear unknowns: the patch half-angle ``phi_r`` and the patch-centre angle
-  ``theta_c`` (the sample angles are ``theta - theta_c`` from the patch centre).
+    * linear unknowns: the normal load ``Fz`` (parabolic pressure of Eq. 9, including its
+      ``1/cos(phi)`` factor, normalised so that ``R sum(q_z dphi) = Fz``), the tangential
+      stress ``tau(phi) = sum_j c_j P_j(phi / phi_r)`` (Legendre, :data:`N_LEGENDRE` = 5
+      terms by default; it enters Eq. 9 as ``q_w += tau sin(phi)``, ``q_v = tau cos(phi)``)
+      and a DC strain offset;
+    * nonlinear unknowns: the patch half-angle ``phi_r`` and the patch-centre angle
+      ``theta_c`` (the sample angles are ``theta - theta_c`` from the patch centre).
 
-Variable projection: for given ``(phi_r, theta_c)`` the linear unknowns come from one small
-linear least-squares problem; a Levenberg-Marquardt search on the two nonlinear unknowns
-minimises the projected residual. ``Fx = -R sum(tau dphi)`` (> 0 traction), which for the
-Legendre basis is ``-2 R phi_r c_0`` (the ``P_1``, ``P_2`` terms integrate to ~0).
+    ``Fx = -R sum(tau dphi)`` (> 0 traction), ``-2 R phi_r c_0`` for the Legendre basis.
 
-Speed: the unit strain responses (Fourier coefficients by :func:`itire.physics.frtm.strain_fourier`,
-then a fine periodic table by :func:`itire.physics.frtm.grid_from_fourier`) are computed once per
-(tire, strain model, modes) on a grid of ``phi_r`` values (:class:`FitModel`, cached by
-:func:`fit_model`), interpolated in ``phi_r`` by Catmull-Rom cubics (C1, so the search sees
-a smooth cost) and in angle linearly. A fit then costs a few hundred microseconds per
-residual evaluation; :class:`FrtmFitter` warm-starts each revolution from the previous one.
+Damping and speed
+    With damping the modal response of mode n is ``1 / (pi (D_n + i C_n))`` with
+    ``D_n = M_n - G_n`` (independent of Omega: the centrifugal Omega^2 terms of the hoop
+    force, of ``k_n`` and of the gyroscopic term cancel) and ``C_n = n Omega (cv + cw n^2)``:
+    a phase lag ``gamma_n`` and a smaller amplitude, growing with Omega. The unit responses
+    are therefore tabulated per angular speed on the nodes ``Omega_k = k h``
+    (:class:`FitModel`, built lazily, a few kept per model) and interpolated linearly in
+    Omega at the revolution's own ``Omega = 2 pi / dt_turn``. Per mode the response is
+    ``H_n(Omega) = 1 / (1 + i Omega nu_n)`` times the undamped one, ``nu_n = (C_n / Omega) / D_n``;
+    ``|d^2 H_n / d Omega^2| <= 2 nu_n^2``, so linear interpolation errs by at most
+    ``(h^2 / 4) sum_n nu_n^2 |eps_n|`` (``eps_n`` the undamped mode amplitudes of the unit
+    response). ``h`` is chosen so that this bound is :data:`SPEED_TOL` (1e-5) of the peak
+    unit strain (:func:`speed_step`); an undamped tire has one node and no interpolation.
+    The same modal table (``itire.physics.frtm.modal_table`` at the node's Omega) is what the
+    simulator uses at the segment's speed, centrifugal terms included.
 
-The model is built at ``Omega = 0``: with zero damping the deflection is independent of the
-speed (notes section 3); with damping (``cw``, ``cv`` > 0) the phase lag ``gamma_n`` depends on
-``Omega`` and a model per speed would be needed (not done: documented limitation).
+Tire and pressure
+    :func:`fit_model` caches one model per (tire, strain model, modes, Legendre terms);
+    the tire's ``p0`` is first rounded to :data:`P0_QUANTUM_PA` (0.01 bar), so a live
+    pressure maps to a small set of models; the rounding costs at most ~0.3 % of Fz
+    (half a quantum on the Table 2 tire at 1 bar, ``docs/estimator.md``).
 
-Contact length is reported as the chord ``2 R sin(phi_r)``, m.
+Search
+    Variable projection: for given ``(phi_r, theta_c)`` the linear unknowns come from one
+    small linear least-squares problem; a Levenberg-Marquardt search on the two nonlinear
+    unknowns minimises the projected residual (analytic Golub-Pereyra Jacobian). The cold
+    start searches ``theta_c`` over the whole revolution (a coarse grid plus the strain
+    maximum) and then ``phi_r``. A search that stalls without meeting its first-order test
+    or ends on a ``phi_r`` bound is not converged.
+
+Uncertainty and misfit
+    The full Jacobian ``J`` of the model with respect to all fitted parameters (Fz, tau
+    coefficients, offset, phi_r, theta_c) gives ``Cov = s^2 (J^T J)^-1`` with ``s^2`` the
+    residual variance ``RSS / (n - p)``; ``fz_sd_n`` and ``fx_sd_n`` are its Fz row and the
+    propagated Fx. The noise level ``noise_ue`` is measured from the residual away from the
+    patch (second differences, which a smooth model error barely reaches); ``misfit`` is the
+    reduced chi-square ``RSS / ((n - p) noise^2)``, against the noise level pooled over the
+    channel's recent revolutions. ``FLAG_POOR_FIT`` is set when the residual variance exceeds
+    the F-distribution's ``1 - MISFIT_ALPHA`` quantile times ``noise^2`` plus a model tolerance
+    ``(MODEL_TOL * peak-to-peak)^2`` (0.05 %: the 5-term tangential stress does not follow a
+    brush model's adhesion/sliding kink exactly, ~0.6 ue rms on paper test 1). With an
+    angle reference, a patch centre more than :data:`MOUNT_TOL_RAD` from where the layout
+    puts it (a rosette off its mount angle) sets it too.
+
+There is no fixed sample minimum: a revolution with more samples than parameters is fitted,
+and its uncertainty says what the samples support. Contact length is reported as the chord
+``2 R sin(phi_r)``, m.
 """
 
 from __future__ import annotations
 
 import math
+from collections import OrderedDict, deque
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from scipy.stats import f as f_dist
 
 from itire.errors import EstimationError
 from itire.physics import frtm
@@ -43,15 +79,25 @@ from itire.records import FLAG_NOT_CONVERGED, FLAG_POOR_FIT, FLAG_SHORT, Estimat
 from itire.tire import TireParams
 
 TWO_PI = 2.0 * math.pi
-MIN_SAMPLES = 64
-POOR_FIT_FRACTION = 0.05  # rms residual above 5 % of the signal's rms -> FLAG_POOR_FIT
+N_LEGENDRE = 5  # tangential-stress terms (docs/estimator.md: the phi_r bound against the terms)
+P0_QUANTUM_PA = 1000.0  # fit models are built for p0 rounded to 0.01 bar
+SPEED_TOL = 1e-5  # Omega-interpolation error bound, fraction of the peak unit strain
+MAX_NODES = 8  # speed nodes kept per model (least recently used dropped)
+NOISE_MARGIN_RAD = 0.25  # residual samples beyond phi_r + this from the centre measure the noise
+MISFIT_ALPHA = 0.002  # false-alarm probability of the chi-square test under a right model
+MOUNT_TOL_RAD = math.radians(2.5)  # angle-referenced patch centre farther than this: poor fit
+STALL_FRACTION = 1.0  # a search that cannot improve is converged if <= this x s^2 is left
+MODEL_TOL = 5e-4  # rms model error tolerated by the misfit test, fraction of the peak-to-peak
+NOISE_FLOOR_UE = 0.05  # the misfit test's noise level is at least this (ideal, noise-free data)
+NOISE_POOL = 32  # revolutions pooled per channel for the misfit test's noise level
 
 
 def legendre(x: np.ndarray, n_terms: int) -> np.ndarray:
     """Legendre polynomials ``P_0 .. P_{n_terms-1}`` at ``x``: (n_terms, len(x))."""
     x = np.asarray(x, float)
     out = np.empty((n_terms, len(x)))
-    out[0] = 1.0
+    if n_terms > 0:
+        out[0] = 1.0
     if n_terms > 1:
         out[1] = x
     for j in range(2, n_terms):
@@ -59,68 +105,201 @@ def legendre(x: np.ndarray, n_terms: int) -> np.ndarray:
     return out
 
 
-@dataclass(frozen=True, slots=True)
+def quantise_tire(tire: TireParams) -> TireParams:
+    """The tire with ``p0`` rounded to :data:`P0_QUANTUM_PA` (the key of :func:`fit_model`)."""
+    p0 = round(tire.p0 / P0_QUANTUM_PA) * P0_QUANTUM_PA
+    return tire if p0 == tire.p0 else tire.with_(p0=float(p0))
+
+
+def damping_rates(tire: TireParams, n_modes: int) -> np.ndarray:
+    """``nu_n = C_n / (Omega D_n)`` (s) for ``n = 0 .. n_modes``: mode n's phase is
+    ``atan(Omega nu_n)``. Zero for an undamped tire."""
+    if tire.cw == 0 and tire.cv == 0:
+        return np.zeros(n_modes + 1)
+    table = frtm.modal_table(tire, 1.0, n_modes)  # D_n > 0 for a stable ring: tan(n gamma) = C / D
+    return np.tan(table.ngamma)
+
+
+def _patch(phi_r: float, patch_points: int, R: float, n_legendre: int):
+    """Midpoints and the unit loads (Qv, Qw) (P, B) of Fz = 1 N and tau = P_j, and Fx per P_j."""
+    dphi = 2.0 * phi_r / patch_points
+    phi0 = -phi_r + (np.arange(patch_points) + 0.5) * dphi
+    c, s = np.cos(phi0), np.sin(phi0)
+    q_z = 0.75 / (R * phi_r**3) * (phi_r**2 - phi0**2)  # Eq. 9, Fz = 1 N
+    q_z /= R * dphi * np.sum(q_z)  # R sum(q_z dphi) = 1 N exactly
+    P = legendre(phi0 / phi_r, n_legendre)
+    Qv = np.empty((patch_points, 1 + n_legendre))
+    Qw = np.empty_like(Qv)
+    Qv[:, 0] = 0.0
+    Qw[:, 0] = q_z / c * dphi
+    Qv[:, 1:] = (P * c * dphi).T  # Eq. 9/11: q_v = tau cos, q_w = tau sin
+    Qw[:, 1:] = (P * s * dphi).T
+    return phi0, Qv, Qw, -R * dphi * P.sum(axis=1)
+
+
+def _fourier_many(table: frtm.ModalTable, phi0, Qv, Qw, model: str):
+    """:func:`itire.physics.frtm.strain_fourier` for B load sets at once: (N+1, B) each."""
+    a = np.outer(table.n, phi0) + table.ngamma[:, None]
+    s, c = np.sin(a), np.cos(a)
+    Sv, Cv, Sw, Cw = s @ Qv, c @ Qv, s @ Qw, c @ Qw
+    wn = (frtm.strain_weight(table.n, model) * (table.tire.y / table.tire.R**2))[:, None]
+    A1, A2 = table.A1[:, None], table.A2[:, None]
+    return wn * (A1 * Sv - A2 * Cw), wn * (-A1 * Cv - A2 * Sw)
+
+
+def _grid_many(alpha: np.ndarray, beta: np.ndarray, m: int) -> np.ndarray:
+    """Columns of :func:`itire.physics.frtm.grid_from_fourier`: (m, B)."""
+    X = np.zeros((m // 2 + 1, alpha.shape[1]), dtype=complex)
+    X[: len(alpha)] = (alpha - 1j * beta) * (m / 2.0)
+    X[0] = alpha[0] * m
+    return np.fft.irfft(X, m, axis=0)
+
+
+def speed_step(
+    tire: TireParams, strain_model: str, n_modes: int, phi_r: float = 0.15, tol: float = SPEED_TOL
+) -> tuple[float, float]:
+    """Node spacing ``h`` (rad/s) of the speed interpolation and its error bound.
+
+    Returns ``(h, bound_per_h2)``: the interpolation error of the unit-Fz strain (microstrain
+    per N) is at most ``bound_per_h2 * h^2`` (module docstring); ``h`` makes that ``tol`` times
+    the peak unit strain at ``phi_r``. ``h = inf`` for an undamped tire.
+    """
+    nu = damping_rates(tire, n_modes)
+    table0 = frtm.modal_table(tire, 0.0, n_modes)
+    phi0, Qv, Qw, _ = _patch(phi_r, 100, tire.R, 0)
+    alpha, beta = _fourier_many(table0, phi0, Qv, Qw, strain_model)
+    amp = np.hypot(alpha[:, 0], beta[:, 0]) * 1e6
+    bound_per_h2 = 0.25 * float(np.sum(nu**2 * amp))
+    if bound_per_h2 == 0:
+        return math.inf, 0.0
+    peak = float(np.max(np.abs(_grid_many(alpha, beta, 4096))) * 1e6)
+    return math.sqrt(tol * peak / bound_per_h2), bound_per_h2
+
+
 class FitModel:
-    """Precomputed unit strain responses over a ``phi_r`` grid.
+    """Precomputed unit strain responses over a ``phi_r`` grid, per speed node.
 
     Attributes
     ----------
     tire, strain_model, n_modes : the FRTM the responses belong to.
     phi_r_grid : (G,) uniform patch half-angles, rad.
-    tables : (G, m, B) strain (microstrain) on the periodic grid ``phi_j = 2 pi j / m`` of
-        each unit load: B = 1 + n_legendre (Fz = 1 N, then tau = P_j(phi/phi_r) N/m).
+    omega_step : spacing ``h`` of the speed nodes ``Omega_k = k h``, rad/s (inf: undamped,
+        one node).
+    interp_bound_per_h2 : the unit-Fz interpolation error bound is this times ``h^2``,
+        microstrain per N (:func:`speed_step`).
     fx_per_coef : (G, n_legendre) ``-R sum(P_j dphi)``: Fx (N) per unit coefficient.
-    patch_points : midpoints of the patch discretisation.
-    wrapped : (G, m + 2, B) ``tables`` followed by its first two angle rows (``tables`` is a
-        view of it), so the angle interpolation needs no index wrap-around.
+    patch_points, m, n_legendre : patch midpoints, periodic grid size, tau terms.
+
+    :meth:`node` gives node k's (G, m + 2, B) table: strain (microstrain) on the periodic
+    grid ``phi_j = 2 pi j / m`` (plus two wrap rows) of each unit load, B = 1 + n_legendre
+    (Fz = 1 N, then tau = P_j(phi/phi_r) N/m). Nodes are built on first use (~0.3 s each).
     """
 
-    tire: TireParams
-    strain_model: str
-    n_modes: int
-    phi_r_grid: np.ndarray
-    tables: np.ndarray
-    fx_per_coef: np.ndarray
-    patch_points: int
-    wrapped: np.ndarray
+    def __init__(
+        self,
+        tire: TireParams,
+        strain_model: str = "bending",
+        n_modes: int | None = None,
+        phi_r_min: float = 0.02,
+        phi_r_max: float = 0.5,
+        phi_r_step: float = 0.004,
+        m: int = 4096,
+        patch_points: int = 100,
+        n_legendre: int = N_LEGENDRE,
+    ) -> None:
+        self.tire = tire
+        self.strain_model = strain_model
+        self.n_modes = frtm.DEFAULT_MODES[strain_model] if n_modes is None else n_modes
+        grid = np.arange(phi_r_min - phi_r_step, phi_r_max + 2.5 * phi_r_step, phi_r_step)
+        self.phi_r_grid = grid[grid > 1e-3]
+        self.m = m
+        self.patch_points = patch_points
+        self.n_legendre = n_legendre
+        self.omega_step, self.interp_bound_per_h2 = speed_step(tire, strain_model, self.n_modes)
+        self._nodes: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._patches = [_patch(p, patch_points, tire.R, n_legendre) for p in self.phi_r_grid]
+        self.fx_per_coef = np.array([pt[3] for pt in self._patches])
+
+    def node_omega(self, k: int) -> float:
+        return 0.0 if k == 0 else k * self.omega_step
+
+    def node(self, k: int) -> np.ndarray:
+        """Node k's wrapped table (G, m + 2, B), built on first use."""
+        tab = self._nodes.get(k)
+        if tab is not None:
+            self._nodes.move_to_end(k)
+            return tab
+        table = frtm.modal_table(self.tire, self.node_omega(k), self.n_modes)
+        m = self.m
+        tab = np.empty((len(self.phi_r_grid), m + 2, 1 + self.n_legendre))
+        for gi, (phi0, Qv, Qw, _) in enumerate(self._patches):
+            alpha, beta = _fourier_many(table, phi0, Qv, Qw, self.strain_model)
+            tab[gi, :m] = _grid_many(alpha, beta, m) * 1e6
+        tab[:, m:] = tab[:, :2]
+        self._nodes[k] = tab
+        while len(self._nodes) > MAX_NODES:
+            self._nodes.popitem(last=False)
+        return tab
 
     @property
-    def n_legendre(self) -> int:
-        return self.tables.shape[2] - 1
+    def tables(self) -> np.ndarray:
+        """The Omega = 0 tables (G, m, B)."""
+        return self.node(0)[:, : self.m]
 
-    @property
-    def m(self) -> int:
-        return self.tables.shape[1]
+    def speed(self, omega_rad_s: float) -> tuple[np.ndarray, np.ndarray | None, float]:
+        """The node tables and weight for ``omega``: ``(lower, upper or None, fraction)``."""
+        w = abs(float(omega_rad_s)) if math.isfinite(omega_rad_s) else 0.0
+        if not math.isfinite(self.omega_step) or w == 0.0:
+            return self.node(0), None, 0.0
+        u = w / self.omega_step
+        k = int(math.floor(u))
+        a = u - k
+        if a < 1e-9:
+            return self.node(k), None, 0.0
+        return self.node(k), self.node(k + 1), a
 
-    def basis(self, phi_r: float, theta: np.ndarray, derivatives: bool = False):
-        """Unit responses at sample angles ``theta`` (rad from the patch centre).
+    def basis(self, phi_r: float, theta: np.ndarray, derivatives: bool = False, omega: float = 0.0):
+        """Unit responses at sample angles ``theta`` (rad from the patch centre) at speed ``omega``.
 
         Returns (n, B) microstrain per unit load; with ``derivatives`` also their
         derivatives with respect to ``phi_r`` and to ``theta`` (both (n, B), per rad).
-        Cubic (Catmull-Rom) in ``phi_r``, linear in angle.
+        Cubic (Catmull-Rom) in ``phi_r``, linear in angle and in Omega.
         """
-        g, w = _catmull_rom(self.phi_r_grid, phi_r)
-        m = self.m
-        x = theta * (m / TWO_PI)
-        x %= m  # [0, m]: m itself only by rounding, which the two wrap rows cover
-        i0 = x.astype(np.intp)
-        f = (x - i0)[:, None]
-        n = len(i0)
-        rows = self.wrapped[g : g + 4].take(np.concatenate([i0, i0 + 1]), axis=1)  # (4, 2n, B)
-        nb = rows.shape[2]
-        if not derivatives:
-            a = (w[0] @ rows.reshape(4, -1)).reshape(2 * n, nb)
-            a0 = a[:n]
-            return a0 + (a[n:] - a0) * f
-        both = (w @ rows.reshape(4, -1)).reshape(2, 2 * n, nb)
-        a0 = both[0, :n]
-        da = both[0, n:] - a0
-        d0 = both[1, :n]
-        return a0 + da * f, d0 + (both[1, n:] - d0) * f, da * (m / TWO_PI)
+        return _basis(self, self.speed(omega), phi_r, theta, derivatives)
 
     def fx_coefficients(self, phi_r: float) -> np.ndarray:
         g, w = _catmull_rom(self.phi_r_grid, phi_r)
         return w[0] @ self.fx_per_coef[g : g + 4]
+
+    def fx_coefficients_derivative(self, phi_r: float) -> np.ndarray:
+        g, w = _catmull_rom(self.phi_r_grid, phi_r)
+        return w[1] @ self.fx_per_coef[g : g + 4]
+
+
+def _basis(model: FitModel, spd, phi_r: float, theta: np.ndarray, derivatives: bool):
+    lower, upper, a = spd
+    g, w = _catmull_rom(model.phi_r_grid, phi_r)
+    m = model.m
+    x = theta * (m / TWO_PI)
+    x %= m  # [0, m]: m itself only by rounding, which the two wrap rows cover
+    i0 = x.astype(np.intp)
+    f = (x - i0)[:, None]
+    n = len(i0)
+    idx = np.concatenate([i0, i0 + 1])
+    rows = lower[g : g + 4].take(idx, axis=1)  # (4, 2n, B)
+    nb = rows.shape[2]
+    if upper is not None:
+        rows = rows * (1.0 - a)
+        rows += a * upper[g : g + 4].take(idx, axis=1)
+    if not derivatives:
+        a2 = (w[0] @ rows.reshape(4, -1)).reshape(2 * n, nb)
+        a0 = a2[:n]
+        return a0 + (a2[n:] - a0) * f
+    both = (w @ rows.reshape(4, -1)).reshape(2, 2 * n, nb)
+    a0 = both[0, :n]
+    da = both[0, n:] - a0
+    d0 = both[1, :n]
+    return a0 + da * f, d0 + (both[1, n:] - d0) * f, da * (m / TWO_PI)
 
 
 def _catmull_rom(grid: np.ndarray, x: float) -> tuple[int, np.ndarray]:
@@ -145,50 +324,26 @@ def _catmull_rom(grid: np.ndarray, x: float) -> tuple[int, np.ndarray]:
 
 
 def build_fit_model(
-    tire: TireParams,
-    strain_model: str = "bending",
-    n_modes: int | None = None,
-    phi_r_min: float = 0.02,
-    phi_r_max: float = 0.5,
-    phi_r_step: float = 0.004,
-    m: int = 4096,
-    patch_points: int = 100,
-    n_legendre: int = 5,
+    tire: TireParams, strain_model: str = "bending", n_modes: int | None = None, **kwargs
 ) -> FitModel:
-    """Compute the unit strain responses (see :class:`FitModel`); ~0.5 s for 400 modes."""
-    n_modes = frtm.DEFAULT_MODES[strain_model] if n_modes is None else n_modes
-    table = frtm.modal_table(tire, 0.0, n_modes)
-    grid = np.arange(phi_r_min - phi_r_step, phi_r_max + 2.5 * phi_r_step, phi_r_step)
-    grid = grid[grid > 1e-3]
-    B = 1 + n_legendre
-    wrapped = np.empty((len(grid), m + 2, B))
-    tables = wrapped[:, :m]
-    fx_per = np.empty((len(grid), n_legendre))
-    R = tire.R
-    for gi, phi_r in enumerate(grid):
-        dphi = 2.0 * phi_r / patch_points
-        phi0 = -phi_r + (np.arange(patch_points) + 0.5) * dphi
-        c, s = np.cos(phi0), np.sin(phi0)
-        q_z = 0.75 / (R * phi_r**3) * (phi_r**2 - phi0**2)  # Eq. 9, Fz = 1 N
-        q_z /= R * dphi * np.sum(q_z)  # R sum(q_z dphi) = 1 N exactly
-        loads = [(np.zeros(patch_points), q_z / c * dphi)]
-        P = legendre(phi0 / phi_r, n_legendre)
-        for j in range(n_legendre):
-            loads.append((P[j] * c * dphi, P[j] * s * dphi))  # Eq. 9/11: q_v = tau cos, q_w = tau sin
-            fx_per[gi, j] = -R * dphi * np.sum(P[j])
-        for b, (Qv, Qw) in enumerate(loads):
-            alpha, beta = frtm.strain_fourier(table, phi0, Qv, Qw, strain_model)
-            tables[gi, :, b] = frtm.grid_from_fourier(alpha, beta, m) * 1e6
-    wrapped[:, m:] = tables[:, :2]
-    return FitModel(tire, strain_model, n_modes, grid, tables, fx_per, patch_points, wrapped)
+    """A :class:`FitModel` with its Omega = 0 node built (~0.3 s for 400 modes)."""
+    model = FitModel(tire, strain_model, n_modes, **kwargs)
+    model.node(0)
+    return model
 
 
 @lru_cache(maxsize=8)
-def fit_model(
-    tire: TireParams, strain_model: str = "bending", n_modes: int | None = None, n_legendre: int = 5
-) -> FitModel:
-    """Cached :func:`build_fit_model` with default resolution."""
+def _cached_model(tire: TireParams, strain_model: str, n_modes: int | None, n_legendre: int) -> FitModel:
     return build_fit_model(tire, strain_model, n_modes, n_legendre=n_legendre)
+
+
+def fit_model(
+    tire: TireParams, strain_model: str = "bending", n_modes: int | None = None, n_legendre: int = N_LEGENDRE
+) -> FitModel:
+    """Cached :func:`build_fit_model` (default resolution) for the tire with ``p0`` rounded to
+    :data:`P0_QUANTUM_PA`: each pressure band has its own model; ``model.tire.p0`` is the
+    pressure the fit uses."""
+    return _cached_model(quantise_tire(tire), strain_model, n_modes, n_legendre)
 
 
 @dataclass(frozen=True, slots=True)
@@ -199,13 +354,20 @@ class FitResult:
     ----------
     fz_n, fx_n : road force on the tire, N (Fz > 0 load, Fx > 0 traction).
     phi_r : patch half-angle, rad.
-    theta_c : patch-centre angle in the revolution's ``theta`` frame, rad.
+    theta_c : patch-centre angle in the revolution's ``theta`` frame, rad, in [-pi, pi).
     tau_coef : (n_legendre,) Legendre coefficients of tau, N/m.
     offset_ue : fitted DC strain offset, microstrain.
     residual_ue : rms residual, microstrain.
     signal_ue : rms of the mean-removed signal, microstrain.
-    converged : the search met its tolerance inside the bounds.
+    converged : the search met its tolerance (or its first-order test) inside the bounds.
     n_eval : residual evaluations used.
+    omega_rad_s : the angular speed the model was evaluated at, rad/s.
+    fz_sd_n, fx_sd_n : 1-sigma uncertainties from ``s^2 (J^T J)^-1``, N (``s^2 = RSS/(n-p)``).
+    phi_r_sd : 1-sigma uncertainty of ``phi_r``, rad.
+    noise_ue : noise level of this revolution's residual away from the patch, microstrain rms.
+    noise_dof : number of second differences behind ``noise_ue``.
+    dof : ``n - p`` (samples minus fitted parameters).
+    rss : residual sum of squares, microstrain^2.
     """
 
     fz_n: float
@@ -218,6 +380,19 @@ class FitResult:
     signal_ue: float
     converged: bool
     n_eval: int
+    omega_rad_s: float = 0.0
+    fz_sd_n: float = math.nan
+    fx_sd_n: float = math.nan
+    phi_r_sd: float = math.nan
+    noise_ue: float = math.nan
+    noise_dof: int = 0
+    dof: int = 0
+    rss: float = math.nan
+
+    @property
+    def misfit(self) -> float:
+        """Reduced chi-square against this revolution's own noise level."""
+        return self.rss / max(self.dof, 1) / self.noise_ue**2 if self.noise_ue > 0 else math.nan
 
 
 def _solve(A: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -229,13 +404,36 @@ def _solve(A: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.linalg.solve(M * s * s[:, None], (A.T @ y) * s) * s, M
 
 
+def _wrap(a: float) -> float:
+    return (a + math.pi) % TWO_PI - math.pi
+
+
+def residual_noise(theta: np.ndarray, r: np.ndarray, theta_c: float, phi_r: float) -> tuple[float, int]:
+    """Noise level (microstrain rms) from the residual ``r`` away from the patch.
+
+    Second differences ``r[i+1] - 2 r[i] + r[i-1]`` of consecutive samples farther than
+    ``phi_r + NOISE_MARGIN_RAD`` from the patch centre: their mean square is ``6 sigma^2``
+    for white noise, while a smooth model error is suppressed by ``(n dtheta)^2``. Returns
+    ``(sigma, count)``; all samples are used when fewer than 4 triples lie outside.
+    """
+    far = np.abs((theta - theta_c + math.pi) % TWO_PI - math.pi) > phi_r + NOISE_MARGIN_RAD
+    ok = far[2:] & far[1:-1] & far[:-2]
+    if np.count_nonzero(ok) < 4:
+        ok = np.ones(len(r) - 2, bool)
+    d2 = (r[2:] - 2.0 * r[1:-1] + r[:-2])[ok]
+    if len(d2) == 0:
+        return math.nan, 0
+    return math.sqrt(float(d2 @ d2) / (6.0 * len(d2))), len(d2)
+
+
 def fit_revolution(
     model: FitModel,
     theta: np.ndarray,
     strain_ue: np.ndarray,
     start: tuple[float, float] | None = None,
+    omega_rad_s: float = 0.0,
     max_iter: int = 40,
-    theta_c_bound: float = 0.6,
+    theta_c_bound: float | None = None,
     rtol: float = 1e-6,
     xtol: float = 5e-6,
 ) -> FitResult:
@@ -250,25 +448,39 @@ def fit_revolution(
     model : the precomputed responses.
     theta : (n,) sample angles from the (nominal) patch centre, rad.
     strain_ue : (n,) measured strain, microstrain.
-    start : warm start ``(phi_r, theta_c)``; None scans ``phi_r`` coarsely first.
+    start : warm start ``(phi_r, theta_c)``; None searches ``theta_c`` over the whole
+        revolution and ``phi_r`` over its grid first (cold start).
+    omega_rad_s : the revolution's angular speed (``2 pi / dt_turn``), rad/s: selects the
+        damped model (irrelevant for an undamped tire).
     max_iter : Levenberg-Marquardt iterations.
-    theta_c_bound : ``|theta_c|`` limit, rad.
+    theta_c_bound : ``|theta_c|`` limit, rad (None: free, wrapped to [-pi, pi)); a search
+        ending on the bound is not converged.
     rtol, xtol : converged when an accepted step lowers the cost by less than ``rtol``
-        (relative) or moves both unknowns by less than ``xtol`` rad. The defaults keep Fx
-        within ~0.1 N of a tightly converged fit at 5 ue noise (1e-5 would save a third of
-        the evaluations for ~0.3 N).
+        (relative) or moves both unknowns by less than ``xtol`` rad; a step that cannot be
+        improved counts as converged only when the Gauss-Newton prediction of the remaining
+        decrease is at most :data:`STALL_FRACTION` times the residual variance (the step left
+        is within one standard error) or the step is below 1e-4 rad; else the search stalled
+        and is not converged.
+
+    Raises
+    ------
+    EstimationError : fewer samples than fitted parameters + 2.
     """
     theta = np.asarray(theta, float)
     y = np.asarray(strain_ue, float)
     n = len(y)
-    nb = model.tables.shape[2]
+    nb = 1 + model.n_legendre
+    n_par = nb + 3
+    if n < n_par + 2:
+        raise EstimationError(f"{n} samples: FRTM-fit needs > {n_par + 1} (it fits {n_par} parameters)")
     lo, hi = float(model.phi_r_grid[1]), float(model.phi_r_grid[-3])
+    spd = model.speed(omega_rad_s)
     n_eval = 0
 
     def evaluate(p: np.ndarray, derivatives: bool):
         nonlocal n_eval
         n_eval += 1
-        res = model.basis(float(p[0]), theta - float(p[1]), derivatives)
+        res = _basis(model, spd, float(p[0]), theta - float(p[1]), derivatives)
         A = np.empty((n, nb + 1))
         A[:, :nb] = res[0] if derivatives else res
         A[:, nb] = 1.0  # the DC offset
@@ -277,12 +489,13 @@ def fit_revolution(
         return float(r @ r), r, coef, A, AtA, res
 
     def clip(p: np.ndarray) -> np.ndarray:
-        return np.array([min(max(p[0], lo), hi), min(max(p[1], -theta_c_bound), theta_c_bound)])
+        phi_r = min(max(p[0], lo), hi)
+        if theta_c_bound is None:
+            return np.array([phi_r, _wrap(float(p[1]))])
+        return np.array([phi_r, min(max(p[1], -theta_c_bound), theta_c_bound)])
 
     if start is None:
-        cands = np.linspace(lo, hi, 16)
-        costs = [evaluate(np.array([c, 0.0]), False)[0] for c in cands]
-        p = np.array([cands[int(np.argmin(costs))], 0.0])
+        p = _cold_start(evaluate, theta, y, lo, hi, theta_c_bound)
     else:
         p = clip(np.asarray(start, float))
     cost, r, coef, A, AtA, (_, dphi, dth) = evaluate(p, True)
@@ -324,15 +537,45 @@ def fit_revolution(
             if lam > 1e8:
                 break
         if not improved:
-            converged = True  # no descent left at this resolution: a (local) minimum
+            # no descent found: a minimum only if the Gauss-Newton step left is within the
+            # parameters' standard error (g H^-1 g = step^T H step <= s^2) or below 1e-4 rad
+            try:
+                gn = np.linalg.solve(H + 1e-12 * np.eye(2) * (np.trace(H) + 1e-30), g)
+                pred = float(g @ gn)
+            except np.linalg.LinAlgError:
+                gn, pred = np.full(2, math.inf), math.inf
+            converged = pred <= STALL_FRACTION * cost / max(n - n_par, 1) or bool(np.all(np.abs(gn) < 1e-4))
+            break
         if converged:
             break
     phi_r, theta_c = float(p[0]), float(p[1])
-    if not (lo < phi_r < hi) or abs(theta_c) >= theta_c_bound:
+    if not (lo < phi_r < hi) or (theta_c_bound is not None and abs(theta_c) >= theta_c_bound):
         converged = False
     nl = model.n_legendre
     tau = coef[1 : 1 + nl]
-    fx = float(model.fx_coefficients(phi_r) @ tau)
+    fxc = model.fx_coefficients(phi_r)
+    fx = float(fxc @ tau)
+    # the full Jacobian over (Fz, tau_j, offset, phi_r, theta_c): [A, dA/dphi_r c, dA/dtheta_c c]
+    cb = coef[:-1]
+    Jf = np.empty((n, n_par))
+    Jf[:, : nb + 1] = A
+    Jf[:, nb + 1] = dphi @ cb
+    Jf[:, nb + 2] = -(dth @ cb)
+    dof = n - n_par
+    s2 = cost / dof
+    JtJ = Jf.T @ Jf
+    sc = 1.0 / np.sqrt(JtJ.diagonal() + 1e-300)
+    try:
+        cov = np.linalg.inv(JtJ * sc * sc[:, None]) * sc * sc[:, None] * s2
+        gfx = np.zeros(n_par)
+        gfx[1 : 1 + nl] = fxc
+        gfx[nb + 1] = float(model.fx_coefficients_derivative(phi_r) @ tau)
+        fz_sd = math.sqrt(max(cov[0, 0], 0.0))
+        fx_sd = math.sqrt(max(float(gfx @ cov @ gfx), 0.0))
+        phi_sd = math.sqrt(max(cov[nb + 1, nb + 1], 0.0))
+    except np.linalg.LinAlgError:
+        fz_sd = fx_sd = phi_sd = math.inf
+    noise, noise_dof = residual_noise(theta, r, theta_c, phi_r)
     return FitResult(
         fz_n=float(coef[0]),
         fx_n=fx,
@@ -344,7 +587,45 @@ def fit_revolution(
         signal_ue=float(np.std(y)),
         converged=converged,
         n_eval=n_eval,
+        omega_rad_s=float(omega_rad_s),
+        fz_sd_n=fz_sd,
+        fx_sd_n=fx_sd,
+        phi_r_sd=phi_sd,
+        noise_ue=noise,
+        noise_dof=noise_dof,
+        dof=dof,
+        rss=cost,
     )
+
+
+def _cold_start(evaluate, theta, y, lo, hi, theta_c_bound) -> np.ndarray:
+    """Start of a fit without a previous revolution: the patch centre over the whole revolution
+    (24 angles and the smoothed strain maximum, at a mid-range ``phi_r``), then ``phi_r`` over
+    16 values at the two best centres."""
+    bound = math.pi if theta_c_bound is None else theta_c_bound
+    cands = list(np.linspace(-bound, bound, 24, endpoint=theta_c_bound is not None))
+    k = max(1, len(y) // 60)
+    ys = np.convolve(y, np.ones(2 * k + 1) / (2 * k + 1), mode="same") if k > 1 else y
+    cands += [0.0, float(theta[int(np.argmax(ys))])]
+    cands = [c for c in cands if abs(c) <= bound]
+    mid = 0.5 * (lo + hi) * 0.6
+    costs = [evaluate(np.array([mid, c]), False)[0] for c in cands]
+    order = np.argsort(costs)[:2]
+    best = (math.inf, np.array([mid, 0.0]))
+    for c in (cands[i] for i in order):
+        for pr in np.linspace(lo, hi, 16):
+            cost = evaluate(np.array([pr, c]), False)[0]
+            if cost < best[0]:
+                best = (cost, np.array([pr, c]))
+    return best[1]
+
+
+@lru_cache(maxsize=4096)
+def misfit_limit(dof: int, noise_dof: int, alpha: float = MISFIT_ALPHA) -> float:
+    """The reduced chi-square above which a fit is poor: the ``1 - alpha`` quantile of
+    ``F(dof, noise_dof / 1.94)`` (a mean of squared second differences of white noise has
+    the variance of ``noise_dof / 1.94`` independent squares)."""
+    return float(f_dist.ppf(1.0 - alpha, max(dof, 1), max(noise_dof / 1.944, 1.0)))
 
 
 class FrtmFitter:
@@ -352,10 +633,15 @@ class FrtmFitter:
 
     Parameters
     ----------
-    tire : tire parameters.
+    tire : tire parameters (``p0`` rounded to :data:`P0_QUANTUM_PA`, see :func:`fit_model`).
     strain_model : ``"bending"`` (default) or ``"paper"``.
     n_modes : modes of the responses (default :data:`itire.physics.frtm.DEFAULT_MODES`).
     model : a prebuilt :class:`FitModel` (overrides the three above).
+    n_legendre : tangential-stress terms (default :data:`N_LEGENDRE`).
+
+    The misfit test compares each revolution's residual variance with the channel's noise
+    level pooled over its last :data:`NOISE_POOL` revolutions (median), so a revolution's
+    own model error cannot raise its reference.
     """
 
     def __init__(
@@ -364,45 +650,63 @@ class FrtmFitter:
         strain_model: str = "bending",
         n_modes: int | None = None,
         model: FitModel | None = None,
-        n_legendre: int = 5,
+        n_legendre: int = N_LEGENDRE,
     ) -> None:
         self.model = model if model is not None else fit_model(tire, strain_model, n_modes, n_legendre)
         self.tire = self.model.tire
         self._warm: dict[str, tuple[float, float, float]] = {}  # channel -> (phi_r, theta_c, residual)
+        self._noise: dict[str, deque[tuple[float, int]]] = {}
         self.last_fit: FitResult | None = None
 
     def fit(self, rev: Revolution) -> FitResult:
-        """Fit one revolution; raises EstimationError when it is too short."""
-        if len(rev.strain_ue) < MIN_SAMPLES:
-            raise EstimationError(
-                f"{rev.channel}: revolution {rev.index} has {len(rev.strain_ue)} samples; "
-                f"FRTM-fit needs >= {MIN_SAMPLES}"
-            )
+        """Fit one revolution; raises EstimationError when it has too few samples."""
         warm = self._warm.get(rev.channel)
-        res = fit_revolution(self.model, rev.theta_rad, rev.strain_ue, None if warm is None else warm[:2])
+        omega = TWO_PI / rev.dt_turn_s if rev.dt_turn_s > 0 else 0.0
+        start = None if warm is None else warm[:2]
+        res = fit_revolution(self.model, rev.theta_rad, rev.strain_ue, start, omega)
         if warm is not None and (not res.converged or res.residual_ue > 3.0 * warm[2] + 1.0):
-            cold = fit_revolution(self.model, rev.theta_rad, rev.strain_ue, None)
-            if cold.residual_ue < res.residual_ue:
+            cold = fit_revolution(self.model, rev.theta_rad, rev.strain_ue, None, omega)
+            if cold.residual_ue < res.residual_ue or (
+                cold.converged and not res.converged and cold.residual_ue <= 1.001 * res.residual_ue
+            ):
                 res = cold
         self._warm[rev.channel] = (res.phi_r, res.theta_c, res.residual_ue)
         self.last_fit = res
         return res
 
+    def pooled_noise(self, channel: str) -> tuple[float, int]:
+        """The channel's noise level (median over recent revolutions) and its pooled count."""
+        pool = self._noise.get(channel)
+        if not pool:
+            return math.nan, 0
+        return float(np.median([s for s, _ in pool])), int(sum(d for _, d in pool))
+
     def estimate(self, rev: Revolution) -> Estimate:
         """An :class:`~itire.records.Estimate` (method ``frtm-fit``) for one revolution."""
-        speed = TWO_PI * self.tire.R / rev.dt_turn_s  # Eq. 22
-        if len(rev.strain_ue) < MIN_SAMPLES:
-            nan = float("nan")
+        speed = TWO_PI * self.tire.R / rev.dt_turn_s if rev.dt_turn_s > 0 else math.nan  # Eq. 22
+        nan = math.nan
+        try:
+            res = self.fit(rev)
+        except EstimationError:
             return Estimate(
                 rev.index, rev.channel, rev.t_start_s, rev.t_end_s, nan, nan, speed, "frtm-fit",
                 flags=rev.flags | FLAG_SHORT, wheel=rev.wheel, t_peak_s=rev.t_peak_s,
+                pressure_pa=self.tire.p0,
             )  # fmt: skip
-        res = self.fit(rev)
         flags = rev.flags
         if not res.converged:
             flags |= FLAG_NOT_CONVERGED
-        if res.residual_ue > POOR_FIT_FRACTION * max(res.signal_ue, 1e-9):
+        pool = self._noise.setdefault(rev.channel, deque(maxlen=NOISE_POOL))
+        if math.isfinite(res.noise_ue) and res.noise_ue > 0:
+            pool.append((res.noise_ue, res.noise_dof))
+        noise, noise_dof = self.pooled_noise(rev.channel)
+        ref = max(noise, NOISE_FLOOR_UE) if math.isfinite(noise) else NOISE_FLOOR_UE
+        misfit = res.rss / res.dof / ref**2
+        tol = MODEL_TOL * float(np.ptp(rev.strain_ue))
+        if not res.rss / res.dof <= misfit_limit(res.dof, noise_dof) * ref**2 + tol**2:
             flags |= FLAG_POOR_FIT
+        if rev.angle_referenced and abs(res.theta_c) > MOUNT_TOL_RAD:
+            flags |= FLAG_POOR_FIT  # the patch is not where the layout's mount angle puts it
         return Estimate(
             revolution=rev.index,
             channel=rev.channel,
@@ -418,4 +722,9 @@ class FrtmFitter:
             flags=flags,
             wheel=rev.wheel,
             t_peak_s=rev.t_peak_s + res.theta_c * rev.dt_turn_s / TWO_PI,
+            fz_sd_n=res.fz_sd_n,
+            fx_sd_n=res.fx_sd_n,
+            noise_ue=noise,
+            misfit=misfit,
+            pressure_pa=self.tire.p0,
         )

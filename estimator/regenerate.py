@@ -49,10 +49,12 @@ def regenerate_strain(
     theta_c: float = 0.0,
     offset_ue: float = 0.0,
     tau_coef: np.ndarray | None = None,
+    omega_rad_s: float = 0.0,
 ) -> np.ndarray:
-    """FRTM strain (ue) at angles ``theta`` (n,) for the loads ``fz_n``, ``fx_n`` on a patch ``phi_r``."""
+    """FRTM strain (ue) at angles ``theta`` (n,) for the loads ``fz_n``, ``fx_n`` on a patch ``phi_r``
+    at angular speed ``omega_rad_s`` (the damped model)."""
     phi_r = float(min(max(phi_r, model.phi_r_grid[1]), model.phi_r_grid[-3]))
-    B = model.basis(phi_r, np.asarray(theta, float) - theta_c)  # (n, 1 + n_legendre)
+    B = model.basis(phi_r, np.asarray(theta, float) - theta_c, omega=omega_rad_s)  # (n, 1 + n_legendre)
     nl = model.n_legendre
     if tau_coef is None:
         c0 = fx_n / model.fx_coefficients(phi_r)[0]  # uniform tau with the given Fx
@@ -80,13 +82,22 @@ def regenerate_revolution(
     """
     if fit is not None:
         reg = regenerate_strain(
-            model, rev.theta_rad, fit.fz_n, fit.fx_n, fit.phi_r, fit.theta_c, fit.offset_ue, fit.tau_coef
+            model,
+            rev.theta_rad,
+            fit.fz_n,
+            fit.fx_n,
+            fit.phi_r,
+            fit.theta_c,
+            fit.offset_ue,
+            fit.tau_coef,
+            fit.omega_rad_s,
         )
     else:
         phi_r = est.patch_half_angle_rad
         if not math.isfinite(phi_r):
             phi_r = default_phi_r(est.fz_n)
-        reg = regenerate_strain(model, rev.theta_rad, est.fz_n, est.fx_n, phi_r)
+        omega = 2.0 * math.pi / rev.dt_turn_s if rev.dt_turn_s > 0 else 0.0
+        reg = regenerate_strain(model, rev.theta_rad, est.fz_n, est.fx_n, phi_r, omega_rad_s=omega)
         reg = reg + (np.mean(rev.strain_ue) - np.mean(reg))
     r2, rms = goodness_of_fit(rev.strain_ue, reg)
     return Regenerated(rev.index, rev.channel, rev.theta_rad, rev.strain_ue, reg, r2, rms)
