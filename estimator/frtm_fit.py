@@ -89,6 +89,8 @@ MOUNT_TOL_RAD = math.radians(2.5)  # angle-referenced patch centre farther than 
 STALL_FRACTION = 1.0  # a search that cannot improve is converged if <= this x s^2 is left
 MODEL_TOL = 5e-4  # rms model error tolerated by the misfit test, fraction of the peak-to-peak
 NOISE_FLOOR_UE = 0.05  # the misfit test's noise level is at least this (ideal, noise-free data)
+FEW_PATCH_SAMPLES = 4.5  # below this many samples across the patch (2 phi_r / dtheta) ...
+FEW_TERMS = 3  # ... the tangential stress gets this many Legendre terms (docs/estimator.md)
 NOISE_POOL = 32  # revolutions pooled per channel for the misfit test's noise level
 
 
@@ -436,6 +438,7 @@ def fit_revolution(
     theta_c_bound: float | None = None,
     rtol: float = 1e-6,
     xtol: float = 5e-6,
+    n_terms: int | None = None,
 ) -> FitResult:
     """Variable-projection fit of one revolution.
 
@@ -469,12 +472,17 @@ def fit_revolution(
     theta = np.asarray(theta, float)
     y = np.asarray(strain_ue, float)
     n = len(y)
-    nb = 1 + model.n_legendre
+    nl = model.n_legendre if n_terms is None else max(1, min(int(n_terms), model.n_legendre))
+    nb = 1 + nl
     n_par = nb + 3
     if n < n_par + 2:
         raise EstimationError(f"{n} samples: FRTM-fit needs > {n_par + 1} (it fits {n_par} parameters)")
     lo, hi = float(model.phi_r_grid[1]), float(model.phi_r_grid[-3])
-    spd = model.speed(omega_rad_s)
+    lower, upper, a_w = model.speed(omega_rad_s)
+    if nl < model.n_legendre:  # a leading subset of the tau terms: views of the same tables
+        lower = lower[:, :, :nb]
+        upper = None if upper is None else upper[:, :, :nb]
+    spd = (lower, upper, a_w)
     n_eval = 0
 
     def evaluate(p: np.ndarray, derivatives: bool):
@@ -551,9 +559,8 @@ def fit_revolution(
     phi_r, theta_c = float(p[0]), float(p[1])
     if not (lo < phi_r < hi) or (theta_c_bound is not None and abs(theta_c) >= theta_c_bound):
         converged = False
-    nl = model.n_legendre
     tau = coef[1 : 1 + nl]
-    fxc = model.fx_coefficients(phi_r)
+    fxc = model.fx_coefficients(phi_r)[:nl]
     fx = float(fxc @ tau)
     # the full Jacobian over (Fz, tau_j, offset, phi_r, theta_c): [A, dA/dphi_r c, dA/dtheta_c c]
     cb = coef[:-1]
@@ -569,7 +576,7 @@ def fit_revolution(
         cov = np.linalg.inv(JtJ * sc * sc[:, None]) * sc * sc[:, None] * s2
         gfx = np.zeros(n_par)
         gfx[1 : 1 + nl] = fxc
-        gfx[nb + 1] = float(model.fx_coefficients_derivative(phi_r) @ tau)
+        gfx[nb + 1] = float(model.fx_coefficients_derivative(phi_r)[:nl] @ tau)
         fz_sd = math.sqrt(max(cov[0, 0], 0.0))
         fx_sd = math.sqrt(max(float(gfx @ cov @ gfx), 0.0))
         phi_sd = math.sqrt(max(cov[nb + 1, nb + 1], 0.0))
@@ -663,9 +670,10 @@ class FrtmFitter:
         warm = self._warm.get(rev.channel)
         omega = TWO_PI / rev.dt_turn_s if rev.dt_turn_s > 0 else 0.0
         start = None if warm is None else warm[:2]
-        res = fit_revolution(self.model, rev.theta_rad, rev.strain_ue, start, omega)
+        terms = self.terms_for(rev, 0.15 if warm is None else warm[0])
+        res = fit_revolution(self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms)
         if warm is not None and (not res.converged or res.residual_ue > 3.0 * warm[2] + 1.0):
-            cold = fit_revolution(self.model, rev.theta_rad, rev.strain_ue, None, omega)
+            cold = fit_revolution(self.model, rev.theta_rad, rev.strain_ue, None, omega, n_terms=terms)
             if cold.residual_ue < res.residual_ue or (
                 cold.converged and not res.converged and cold.residual_ue <= 1.001 * res.residual_ue
             ):
@@ -673,6 +681,13 @@ class FrtmFitter:
         self._warm[rev.channel] = (res.phi_r, res.theta_c, res.residual_ue)
         self.last_fit = res
         return res
+
+    def terms_for(self, rev: Revolution, phi_r: float) -> int:
+        """Legendre terms the revolution supports: all of the model's when the patch spans at
+        least :data:`FEW_PATCH_SAMPLES` samples, else :data:`FEW_TERMS` (at 1 kHz above ~65 km/h)."""
+        n = len(rev.strain_ue)
+        across = 2.0 * phi_r * n / TWO_PI
+        return self.model.n_legendre if across >= FEW_PATCH_SAMPLES else min(FEW_TERMS, self.model.n_legendre)
 
     def pooled_noise(self, channel: str) -> tuple[float, int]:
         """The channel's noise level (median over recent revolutions) and its pooled count."""
