@@ -117,14 +117,20 @@ def test_regenerated_strain_matches_the_measurement():
     assert reg.r2 > 0.99
 
 
-def test_fitter_rejects_a_too_short_revolution():
+def test_too_few_samples_for_the_parameters_still_report_speed():
+    """No fixed sample minimum: a revolution with fewer samples than fitted parameters + 2
+    gives NaN forces flagged short, and the speed from its period all the same."""
     from itire.errors import EstimationError
-    from itire.records import Revolution
+    from itire.records import FLAG_SHORT, Revolution
 
     sc, _ = run("paper-test-1")
-    rev = Revolution(0, "r1.circ", np.arange(10.0), np.zeros(10), np.linspace(-3, 3, 10), 5.0, 10.0, True)
+    rev = Revolution(0, "r1.circ", np.arange(6.0), np.zeros(6), np.linspace(-3, 3, 6), 5.0, 0.04, True)
+    fitter = FrtmFitter(sc.tire)
     with pytest.raises(EstimationError, match="needs"):
-        FrtmFitter(sc.tire).fit(rev)
+        fitter.fit(rev)
+    est = fitter.estimate(rev)
+    assert math.isnan(est.fz_n) and est.flags & FLAG_SHORT
+    assert est.speed_mps == pytest.approx(2 * math.pi * sc.tire.R / 0.04)
 
 
 def test_legendre_basis():
