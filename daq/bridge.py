@@ -194,3 +194,10 @@ def strain_range_ue(p: BridgeParams) -> tuple[float, float]:
     a = float(strain_from_counts(p.count_max, p))  # Vr > 0: compression
     b = float(strain_from_counts(p.count_min, p))  # Vr < 0: tension
     return min(a, b), max(a, b)
+
+
+def rails_ue(p: BridgeParams) -> tuple[float, float, float]:
+    """``(lower, upper, lsb)``: the strain (microstrain) of the extreme counts and of one count,
+    for flagging samples at the rails of a strain CSV (``itire.estimator.pipeline``)."""
+    lo, hi = strain_from_counts(np.array([p.count_min, p.count_max]), p)
+    return float(min(lo, hi)), float(max(lo, hi)), float(p.ue_per_count)

@@ -47,16 +47,19 @@ Search
 Uncertainty and misfit
     The full Jacobian ``J`` of the model with respect to all fitted parameters (Fz, tau
     coefficients, offset, phi_r, theta_c) gives ``Cov = s^2 (J^T J)^-1`` with ``s^2`` the
-    residual variance ``RSS / (n - p)``; ``fz_sd_n`` and ``fx_sd_n`` are its Fz row and the
-    propagated Fx. The noise level ``noise_ue`` is measured from the residual away from the
-    patch (second differences, which a smooth model error barely reaches); ``misfit`` is the
-    reduced chi-square ``RSS / ((n - p) noise^2)``, against the noise level pooled over the
-    channel's recent revolutions. ``FLAG_POOR_FIT`` is set when the residual variance exceeds
-    the F-distribution's ``1 - MISFIT_ALPHA`` quantile times ``noise^2`` plus a model tolerance
-    ``(MODEL_TOL * peak-to-peak)^2`` (0.05 %: the 5-term tangential stress does not follow a
-    brush model's adhesion/sliding kink exactly, ~0.6 ue rms on paper test 1). With an
-    angle reference, a patch centre more than :data:`MOUNT_TOL_RAD` from where the layout
-    puts it (a rosette off its mount angle) sets it too.
+    residual variance ``RSS / (n - p)``; ``FitResult.fz_sd_n`` and ``fx_sd_n`` are its Fz row
+    and the propagated Fx. The estimate's ``fz_sd_n``, ``fx_sd_n`` add the fit's own
+    resolution in quadrature (:meth:`FrtmFitter.model_sd`). The noise level ``noise_ue`` is
+    measured from the residual away from the patch (second differences, which a smooth model
+    error barely reaches); ``misfit`` is the reduced chi-square ``RSS / ((n - p) noise^2)``
+    against the noise level pooled over the channel's recent revolutions. ``FLAG_POOR_FIT``
+    is set when the residual variance exceeds the F-distribution's ``1 - MISFIT_ALPHA``
+    quantile times ``noise^2`` plus a model tolerance ``(MODEL_TOL * peak-to-peak)^2``
+    (0.05 %: the 5-term tangential stress does not follow a brush model's adhesion/sliding
+    kink exactly, ~0.6 ue rms on paper test 1). With an angle reference, a patch centre more
+    than :data:`MOUNT_TOL_RAD` from where the layout puts it (a rosette off its mount angle)
+    sets it too, and so does a revolution flagged ``saturated`` (clipped samples break the
+    linear strain model).
 
 There is no fixed sample minimum: a revolution with more samples than parameters is fitted,
 and its uncertainty says what the samples support. Contact length is reported as the chord
@@ -75,7 +78,7 @@ from scipy.stats import f as f_dist
 
 from itire.errors import EstimationError
 from itire.physics import frtm
-from itire.records import FLAG_NOT_CONVERGED, FLAG_POOR_FIT, FLAG_SHORT, Estimate, Revolution
+from itire.records import FLAG_NOT_CONVERGED, FLAG_POOR_FIT, FLAG_SATURATED, FLAG_SHORT, Estimate, Revolution
 from itire.tire import TireParams
 
 TWO_PI = 2.0 * math.pi
@@ -91,6 +94,8 @@ MODEL_TOL = 5e-4  # rms model error tolerated by the misfit test, fraction of th
 NOISE_FLOOR_UE = 0.05  # the misfit test's noise level is at least this (ideal, noise-free data)
 FEW_PATCH_SAMPLES = 4.5  # below this many samples across the patch (2 phi_r / dtheta) ...
 FEW_TERMS = 3  # ... the tangential stress gets this many Legendre terms (docs/estimator.md)
+MODEL_REL_FLOOR = 1e-4  # the fit's own resolution, fraction of Fz: 1e-4 + MODEL_REL_FEW * ...
+MODEL_REL_FEW = 1.0e-3  # ... min(1, (6 / samples across the patch)^2) (model_sd, noise-free runs)
 NOISE_POOL = 32  # revolutions pooled per channel for the misfit test's noise level
 
 
@@ -689,6 +694,18 @@ class FrtmFitter:
         across = 2.0 * phi_r * n / TWO_PI
         return self.model.n_legendre if across >= FEW_PATCH_SAMPLES else min(FEW_TERMS, self.model.n_legendre)
 
+    def model_sd(self, rev: Revolution, res: FitResult) -> tuple[float, float]:
+        """The fit's own resolution (N, 1 sigma) for Fz and Fx, added in quadrature to the
+        statistical uncertainty: what noise-free simulated revolutions of a brush-model patch
+        show (0.01-0.02 % of Fz with many samples across the patch, ~0.1-0.15 % with 3-5;
+        Fx 1.5 times that, as a fraction of Fz). The Legendre tangential stress cannot follow the brush
+        model's adhesion/sliding kink, and the patch falls differently on the sample grid in
+        every revolution (``docs/estimator.md``)."""
+        across = max(2.0 * res.phi_r * len(rev.strain_ue) / TWO_PI, 1e-9)
+        rel = MODEL_REL_FLOOR + MODEL_REL_FEW * min(1.0, (6.0 / across) ** 2)
+        fz = abs(res.fz_n) * rel
+        return fz, 1.5 * fz
+
     def pooled_noise(self, channel: str) -> tuple[float, int]:
         """The channel's noise level (median over recent revolutions) and its pooled count."""
         pool = self._noise.get(channel)
@@ -720,6 +737,9 @@ class FrtmFitter:
         tol = MODEL_TOL * float(np.ptp(rev.strain_ue))
         if not res.rss / res.dof <= misfit_limit(res.dof, noise_dof) * ref**2 + tol**2:
             flags |= FLAG_POOR_FIT
+        mz, mx = self.model_sd(rev, res)
+        if rev.flags & FLAG_SATURATED:
+            flags |= FLAG_POOR_FIT  # clipped samples: the strain model does not hold there
         if rev.angle_referenced and abs(res.theta_c) > MOUNT_TOL_RAD:
             flags |= FLAG_POOR_FIT  # the patch is not where the layout's mount angle puts it
         return Estimate(
@@ -737,8 +757,8 @@ class FrtmFitter:
             flags=flags,
             wheel=rev.wheel,
             t_peak_s=rev.t_peak_s + res.theta_c * rev.dt_turn_s / TWO_PI,
-            fz_sd_n=res.fz_sd_n,
-            fx_sd_n=res.fx_sd_n,
+            fz_sd_n=math.hypot(res.fz_sd_n, mz),
+            fx_sd_n=math.hypot(res.fx_sd_n, mx),
             noise_ue=noise,
             misfit=misfit,
             pressure_pa=self.tire.p0,

@@ -37,9 +37,9 @@ log = logging.getLogger(__name__)
 METHODS: tuple[str, ...] = ("frtm-fit", "sbfe", "sbfe-paper")
 SMOOTHING: tuple[str, ...] = ("none", "kalman", "rts")
 FLAT_PTP_UE = 0.5  # a channel whose peak-to-peak is below this carries no signal
-SATURATION_RUN = 20  # consecutive identical samples at a channel's extreme = saturated ...
-SATURATION_FRACTION = 0.01  # ... when also >= this fraction of the record (a slow broad peak
-# quantised by the ADC can repeat its extreme value for a few tens of samples)
+SATURATION_RUN = 20  # consecutive identical samples at a channel's extreme = a stuck channel ...
+SATURATION_FRACTION = 0.01  # ... when also >= this fraction of the record (rejected); a single
+# sample at the ADC rail only flags its revolution ``saturated`` (:func:`saturation_mask`)
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,6 +98,29 @@ def check_record(record: StrainRecord, channels: Sequence[str]) -> None:
             raise DataError(f"{src}: too short for two revolutions: the angle covers {turns:.2f} revolutions")
 
 
+def saturation_mask(
+    record: StrainRecord, rails_ue: tuple[float, float, float] | None, channels: Sequence[str] | None = None
+) -> np.ndarray | None:
+    """(N, C) bool: samples at the ADC rails, or None without ``rails_ue``.
+
+    A strain CSV carries microstrain, not counts: ``rails_ue = (lower, upper, lsb)`` are the
+    strains the extreme counts convert to and one count's strain (the DAQ's bridge, e.g.
+    ``itire.daq.bridge.rails_ue``); a sample within half a count of a rail is at the rail.
+    Channels not in ``channels`` stay False.
+    """
+    if rails_ue is None:
+        return None
+    lo, hi, lsb = float(rails_ue[0]), float(rails_ue[1]), abs(float(rails_ue[2]))
+    lo, hi = min(lo, hi), max(lo, hi)
+    tol = 0.5 * lsb
+    x = record.strain_ue
+    mask = (x >= hi - tol) | (x <= lo + tol)
+    if channels is not None:
+        keep = np.array([c in set(channels) for c in record.channels])
+        mask &= keep[None, :]
+    return mask
+
+
 def _longest_run(mask: np.ndarray) -> int:
     if not mask.any():
         return 0
@@ -120,6 +143,7 @@ def run_record(
     fusion: FusionParams | None = None,
     smoother: SmootherParams | None = None,
     n_modes: int | None = None,
+    rails_ue: tuple[float, float, float] | None = None,
 ) -> RecordEstimation:
     """The pipeline with its intermediate products (see :func:`estimate_record`)."""
     if method not in METHODS:
@@ -133,7 +157,8 @@ def run_record(
         params = SegmenterParams(mode="timing", refine=False, radius_m=tire.R)
     else:
         params = SegmenterParams(mode=segmentation, radius_m=tire.R)
-    revs = segment_record(record, chans, layout, params, wheel)
+    sat = saturation_mask(record, rails_ue, chans)
+    revs = segment_record(record, chans, layout, params, wheel, saturated=sat)
     for name in chans:
         if not revs[name]:
             dur = float(record.time_s[-1] - record.time_s[0])
@@ -211,6 +236,7 @@ def estimate_record(
     fusion: FusionParams | None = None,
     smoother: SmootherParams | None = None,
     n_modes: int | None = None,
+    rails_ue: tuple[float, float, float] | None = None,
 ) -> list[Estimate]:
     """Per-revolution estimates of a strain record.
 
@@ -224,6 +250,8 @@ def estimate_record(
     layout : mounting angles of the rosettes.
     strain_model : FRTM-fit's strain model, ``bending`` (default) or ``paper``.
     segmentation : ``auto`` | ``angle`` | ``timing`` (``sbfe-paper`` always uses timing).
+    rails_ue : ``(lower, upper, lsb)`` microstrain of the ADC rails: a revolution holding
+        any sample at a rail is flagged ``saturated`` (:func:`saturation_mask`).
 
     Returns
     -------
@@ -237,5 +265,5 @@ def estimate_record(
     """
     return run_record(
         record, tire, method, channels, smooth, layout, strain_model, segmentation, wheel,
-        fusion, smoother, n_modes,
+        fusion, smoother, n_modes, rails_ue,
     ).estimates  # fmt: skip

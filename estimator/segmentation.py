@@ -615,6 +615,7 @@ def segment_record(
     layout: SensorLayout = DEFAULT_LAYOUT,
     params: SegmenterParams | None = None,
     wheel: str = "w1",
+    saturated: np.ndarray | None = None,
 ) -> dict[str, list[Revolution]]:
     """Cut a whole record into revolutions, per channel (pure; built on the segmenter).
 
@@ -622,13 +623,15 @@ def segment_record(
     ----------
     record : the strain record (its ``angle_rad``, when present, is used in ``auto`` mode).
     channels : channels to segment (default: all).
+    saturated : (N, C) bool, samples at the ADC rails: a revolution holding any of them is
+        flagged ``saturated`` (as the live path does from the DAQ's counts).
 
     Returns
     -------
     ``{channel: [Revolution, ...]}`` in time order.
     """
     seg = RevolutionSegmenter(record.channels, layout, params, wheel, select=channels)
-    revs = seg.process(record.time_s, record.strain_ue, record.angle_rad)
+    revs = seg.process(record.time_s, record.strain_ue, record.angle_rad, saturated)
     revs += seg.flush()
     out: dict[str, list[Revolution]] = {c: [] for c in (channels or record.channels)}
     for r in revs:

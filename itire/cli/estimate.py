@@ -110,6 +110,7 @@ def add_subparser(subparsers) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from itire.daq.bridge import BridgeParams, rails_ue
     from itire.estimator.metrics import format_levels, level_errors
     from itire.estimator.pipeline import estimate_record
     from itire.layout import DEFAULT_LAYOUT
@@ -133,14 +134,17 @@ def run(args: argparse.Namespace) -> int:
     for wheel, record in inputs:
         # A configured wheel brings its own tire file and rosette layout; --tire overrides the tire.
         wheel_tire, layout = tire, DEFAULT_LAYOUT
+        rails = rails_ue(BridgeParams())  # samples at the ADC rails flag their revolution
         if config is not None and any(w.name == wheel for w in config.wheels):
             wc = config.wheel(wheel)
             layout = wc.layout
+            rails = rails_ue(wc.bridges[0])
             if args.tire is None:
                 wheel_tire = wc.tire
         rows += estimate_record(
             record, wheel_tire, method=args.method, channels=args.channel, smooth=args.smooth,
             layout=layout, strain_model=args.strain_model, segmentation=args.segmentation, wheel=wheel,
+            rails_ue=rails,
         )  # fmt: skip
     if getattr(args, "db", None):
         from itire.storage.api import store_offline_run
