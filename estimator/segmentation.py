@@ -44,6 +44,7 @@ from itire.layout import DEFAULT_LAYOUT, SensorLayout
 from itire.records import FLAG_OK, FLAG_SATURATED, Revolution, SampleBlock, StrainRecord
 
 TWO_PI = 2.0 * math.pi
+EARLY_MIN_CORR = 0.85  # an early period estimate (few samples) must correlate this well
 
 
 @dataclass(frozen=True, slots=True)
@@ -146,7 +147,10 @@ def refine_peak(x: np.ndarray, i: int, half: int) -> float:
 
 
 class _ChannelState:
-    __slots__ = ("name", "col", "mount", "period", "last_peak", "next_k", "done", "half", "prev_t", "origin")
+    __slots__ = (
+        "name", "col", "mount", "period", "last_peak", "next_k", "done", "half", "prev_t", "origin", "tried",
+        "acq_len", "emitted_last",
+    )  # fmt: skip
 
     def __init__(self, name: str, col: int, mount: float) -> None:
         self.name = name
@@ -159,6 +163,9 @@ class _ChannelState:
         self.half = 1  # half-width (samples) of the peak smoothing / parabola
         self.prev_t = math.nan  # time of the peak before the pending one (acceleration model)
         self.origin = 0  # absolute sample index from which the timing detector looks (acquisition)
+        self.tried = 0  # early period estimates tried from this origin (timing mode)
+        self.acq_len = 0  # samples the period was found in (the acquisition window)
+        self.emitted_last = False  # the revolution centred on last_peak was emitted early
 
 
 class RevolutionSegmenter:
@@ -273,6 +280,7 @@ class RevolutionSegmenter:
         self._psi = self._psi[:0]
         for st in self._states:
             st.last_peak = math.nan  # re-acquire after the gap (the period is kept)
+            st.emitted_last = False
             st.prev_t = math.nan
             st.origin = self._n0
             st.next_k = None
@@ -364,42 +372,72 @@ class RevolutionSegmenter:
         hi = int(math.ceil(TWO_PI * p.radius_m / p.speed_range_mps[0] / dt))
         n_init = max(8, int(round(p.init_s / dt)) + 1)
         while not math.isfinite(st.period):
-            # the period from the first init_s of the channel's usable data (st.origin on);
-            # without a convincing period there (standstill, noise), slide by init_s / 4
+            # the period from the channel's usable data (st.origin on): first early, from the
+            # windows of _early_lengths(lo) as soon as they are filled (accepted when the
+            # autocorrelation reaches EARLY_MIN_CORR, a rolling tire's ~0.99, and the window
+            # holds two of the periods found: the first revolution within ~2 revolutions of
+            # data), then from init_s; without a convincing period there (standstill,
+            # noise), slide by init_s / 4. The windows do not depend on how data arrive.
             o = max(0, st.origin - self._n0)
             avail = n - o
+            lengths = _early_lengths(lo, n_init)
+            while st.tried < len(lengths) and lengths[st.tried] <= avail:
+                L = lengths[st.tried]
+                st.tried += 1
+                seg = x[o : o + L]
+                per = estimate_period(seg, lo, min(hi, L // 2 - 2), min_corr=EARLY_MIN_CORR)
+                if math.isfinite(per) and L >= 2.0 * per + 4:
+                    st.period, st.half, st.acq_len = per, _peak_half_width(seg, per), L
+                    break
+            if math.isfinite(st.period):
+                break
             if avail < n_init and not final:
                 return []
             seg = x[o : o + min(n_init, avail)]
             st.period = estimate_period(seg, lo, min(hi, len(seg) // 2))
             if math.isfinite(st.period):
                 st.half = _peak_half_width(seg, st.period)
+                st.acq_len = len(seg)
                 break
             if avail <= n_init:
                 return []
             st.origin = self._n0 + o + max(1, n_init // 4)
+            st.tried = 0
         x0 = max(0, st.origin - self._n0)
         out = []
         while True:
             T = st.period
             half = st.half
             if not math.isfinite(st.last_peak):
-                peaks = self._acquire(x, x0, n_init, T, half, final)
+                peaks = self._acquire(x, x0, st.acq_len or n_init, T, half, final)
                 if not peaks:
                     return out
+                got = 0
                 for p0, p1 in zip(peaks[:-1], peaks[1:], strict=True):
                     st.period = p1 - p0
                     rev = self._timing_revolution(st, p0, p1)
                     if rev is not None:
                         out.append(rev)
+                        got += 1
+                if got == 0 and len(peaks) >= 2:
+                    # the first peak's window starts before the data: the revolution centred on
+                    # the last peak, timed by the period behind it, comes out now instead of a
+                    # period later (the first estimate within ~2 revolutions of data)
+                    q0, q1 = peaks[-2], peaks[-1]
+                    rev = self._timing_revolution(st, q1, 2.0 * q1 - q0)
+                    if rev is not None:
+                        out.append(rev)
+                        st.emitted_last = True
                 st.last_peak = peaks[-1] + self._n0
                 continue
             a = int(math.floor(st.last_peak - self._n0 + 0.5 * T))
             b = int(math.ceil(st.last_peak - self._n0 + 1.5 * T))
             if b + half + 1 > n:
-                # incomplete search window: wait for data; at the end of the stream search what
-                # there is only when it reaches well past the expected peak (1.25 periods)
-                if not final or (n - 1) < st.last_peak - self._n0 + 1.25 * T + half:
+                # incomplete search window: search what there is once it reaches past the
+                # expected peak (1.1 periods; 1.25 at the end of the stream); a maximum still
+                # rising at the end of the data is at the search edge (None): wait for more
+                reach = 1.25 if final else 1.1
+                if (n - 1) < st.last_peak - self._n0 + reach * T + half:
                     break
             nxt = self._best_peak(x, a, min(b, n - 1), half)
             if nxt is None:
@@ -407,6 +445,9 @@ class RevolutionSegmenter:
             p0, p1 = st.last_peak - self._n0, nxt
             st.last_peak = p1 + self._n0
             st.period = p1 - p0
+            if st.emitted_last:  # the revolution centred on p0 is out already
+                st.emitted_last = False
+                continue
             rev = self._timing_revolution(st, p0, p1)
             if rev is not None:
                 out.append(rev)
@@ -417,7 +458,7 @@ class RevolutionSegmenter:
         (where the period was found, so the signal is there), then backwards to the start
         while the maxima stay comparable to the anchor (not noise before the wheel rolled)."""
         n = len(x)
-        if n - x0 < min(n_init, 2.5 * T) and not final:
+        if n - x0 < n_init and not final:
             return []
         end = min(n, x0 + n_init)
         anchor = self._best_peak(x, max(x0, int(end - 1.5 * T)), int(end - 0.5 * T), half)
@@ -549,6 +590,7 @@ class RevolutionSegmenter:
             for st in self._states:
                 st.next_k = None
                 st.last_peak = math.nan
+                st.emitted_last = False
                 st.prev_t = math.nan
                 st.origin = max(st.origin, self._n0 + keep_from)
         if keep_from > 0:
@@ -579,6 +621,17 @@ def _angle_time(c1: float, c2: float, theta: float) -> float:
     if c2 == 0.0 or disc <= 0:
         return theta / c1
     return 2.0 * theta / (c1 + math.sqrt(disc))
+
+
+def _early_lengths(lo: int, n_init: int) -> list[int]:
+    """Window lengths (samples) of the early period estimates: from two of the shortest
+    plausible periods, growing by 1/32, up to ``n_init``."""
+    out = []
+    L = max(16, 2 * lo + 8)
+    while L < n_init:
+        out.append(L)
+        L = int(math.ceil(L * 1.03125))
+    return out
 
 
 def _peak_half_width(x: np.ndarray, period: float) -> int:

@@ -201,3 +201,30 @@ def test_timing_on_the_noisy_broad_sinusoid():
     common = set(matched["r1.circ"]) & set(matched["r3.circ"])
     assert len(common) >= 36
     assert all(matched["r1.circ"][k] == matched["r3.circ"][k] for k in common)
+
+
+@pytest.mark.parametrize("fs", [1000.0, 2000.0])
+@pytest.mark.parametrize("speed_kmh", [10, 60, 130])
+def test_timing_mode_first_revolution_within_two_revolutions(fs, speed_kmh):
+    """Live timing mode (no angle), fed in 50-sample blocks from an arbitrary wheel phase:
+    the first revolution comes out once at most ~2 revolutions of data have arrived (the
+    autocorrelation needs two periods; the early windows grow by 1/32, one block of latency)."""
+    from itire.simulator.scenario import KMH, MeasurementParams, Scenario, Segment
+
+    for start in (-math.pi, -2.0, 0.5, 2.5):
+        seg = Segment(revolutions=6, fz_n=600.0, speed_mps=speed_kmh * KMH, slip_ratio=0.01)
+        sc = Scenario(
+            name="t", segments=(seg,), sample_rate_hz=fs, start_angle_rad=start,
+            measurement=MeasurementParams(ideal=False, noise_ue_rms=2.0),
+        )  # fmt: skip
+        rec = simulate(sc, seed=1).record
+        period_s = 2 * math.pi * sc.tire.R / seg.speed_mps
+        params = SegmenterParams(mode="timing")
+        segm = RevolutionSegmenter(rec.channels, DEFAULT_LAYOUT, params, select=["r1.circ"])
+        fed = None
+        for i in range(0, len(rec.time_s), 50):
+            if segm.process(rec.time_s[i : i + 50], rec.strain_ue[i : i + 50]):
+                fed = (i + 50) / fs
+                break
+        assert fed is not None
+        assert fed <= 2.1 * period_s + 50 / fs, (start, fed / period_s)
