@@ -1,0 +1,152 @@
+"""FRTM-fit against speed, sample rate and noise, beside the Cramer-Rao bound.
+
+    python bench/bench_estimator_speed.py            # the whole table (~2-4 min)
+    python bench/bench_estimator_speed.py --quick    # 1 kHz, 1 ue only
+
+A damped Table 2 tire (cw = cv = 100 N s/m^2) with the matching tire file, four load levels
+of 12 revolutions each (400 N / +0.01 slip, 700 N / +0.02, 1000 N / -0.015, 600 N free
+rolling), white noise through the bridge and the 16-bit ADC, angle reference. Per row:
+
+* mean trend: the paper's metric, max over the levels of ``|mean(est) - mean(applied)|``,
+  in % (Fx over the three levels with force; at free rolling the absolute error in N);
+* per-revolution rms error of Fz and Fx against the truth, N;
+* the Cramer-Rao bound of Fz and Fx, N: ``sigma sqrt(diag((J^T J)^-1))`` with ``J`` the
+  model's Jacobian over all fitted parameters at the fitted point and ``sigma`` the
+  simulated noise (rms over the revolutions); ``ratio`` = rms error / bound;
+* the estimator's own 1-sigma (median ``fz_sd_n``, ``fx_sd_n``) and the share of flagged
+  revolutions; ms per fit (noisy on a shared machine).
+
+Then the identifiability of the contact length against the number of Legendre terms of the
+tangential stress (30 and 90 km/h, 1 kHz, 5 ue, cold fits): the median bound on ``phi_r``
+(from each fit's own Jacobian) and its rms error against the truth.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+
+from itire.estimator.frtm_fit import FrtmFitter, fit_model, fit_revolution
+from itire.estimator.metrics import level_errors, match_truth, max_fx_abs_error
+from itire.estimator.segmentation import segment_record
+from itire.simulator.generate import simulate
+from itire.simulator.scenario import KMH, MeasurementParams, Scenario, Segment
+from itire.tire import TireParams
+
+TIRE = TireParams(cw=100.0, cv=100.0)
+LOADS = ((400.0, 0.01), (700.0, 0.02), (1000.0, -0.015), (600.0, 0.0))
+
+
+def scenario(speed_kmh: float, fs: float, noise: float, revolutions: int = 12) -> Scenario:
+    segs = tuple(
+        Segment(revolutions=revolutions, fz_n=fz, speed_mps=speed_kmh * KMH, slip_ratio=s, mu_s=0.8, mu_d=0.6)
+        for fz, s in LOADS
+    )
+    meas = MeasurementParams(ideal=False, noise_ue_rms=noise)
+    return Scenario(name="speed", segments=segs, sample_rate_hz=fs, tire=TIRE, measurement=meas)
+
+
+def row(speed_kmh: float, fs: float, noise: float, seed: int = 0) -> dict[str, float]:
+    sc = scenario(speed_kmh, fs, noise)
+    sim = simulate(sc, seed=seed)
+    revs = segment_record(sim.record, ["r1.circ"])["r1.circ"]
+    fitter = FrtmFitter(TIRE)
+    fitter.model.speed(2 * math.pi * speed_kmh * KMH / TIRE.R)  # build the speed nodes first
+    ests, crb, dt = [], [], 0.0
+    for r in revs:
+        t0 = time.perf_counter()
+        e = fitter.estimate(r)
+        dt += time.perf_counter() - t0
+        ests.append(e)
+        f = fitter.last_fit
+        s = math.sqrt(f.rss / f.dof) if f is not None and f.rss > 0 else math.nan
+        crb.append((f.fz_sd_n * noise / s, f.fx_sd_n * noise / s) if f is not None else (math.nan, math.nan))
+    lv = level_errors(ests, sim.truth, "r1.circ")
+    err = []
+    for e in ests:
+        t = sim.truth[match_truth(e, sim.truth)]
+        err.append((e.fz_n - t.fz_n, e.fx_n - t.fx_n))
+    err, crb = np.array(err), np.array(crb)
+    rms = np.sqrt(np.nanmean(err**2, axis=0))
+    bound = np.sqrt(np.nanmean(crb**2, axis=0))
+    return {
+        "n": len(revs[1].strain_ue),
+        "fz_trend": max(x.pct["fz_pct"] for x in lv),
+        "fx_trend": max(x.pct["fx_pct"] for x in lv if not math.isnan(x.pct["fx_pct"])),
+        "fx0": max_fx_abs_error(lv),
+        "fz_rms": rms[0],
+        "fx_rms": rms[1],
+        "fz_crb": bound[0],
+        "fx_crb": bound[1],
+        "fz_sd": float(np.median([e.fz_sd_n for e in ests])),
+        "fx_sd": float(np.median([e.fx_sd_n for e in ests])),
+        "flagged": float(np.mean([e.flags != 0 for e in ests])),
+        "ms": dt / len(revs) * 1e3,
+    }
+
+
+def table(rates, noises) -> None:
+    print("FRTM-fit vs speed x rate x noise: damped Table 2 tire, matching tire file, seed 0")
+    print(f"{'km/h':>5} {'kHz':>4} {'ue':>3} {'n/rev':>5} | {'Fz %':>6} {'Fx %':>6} {'|Fx0|N':>6} | "
+          f"{'Fz rms':>7} {'CRB':>6} {'ratio':>5} | {'Fx rms':>7} {'CRB':>6} {'ratio':>5} | "
+          f"{'sd Fz':>6} {'sd Fx':>6} {'flag':>5} {'ms':>5}")  # fmt: skip
+    for fs in rates:
+        for noise in noises:
+            for v in (10, 30, 60, 90, 120):
+                r = row(v, fs, noise)
+                print(
+                    f"{v:>5} {fs / 1000:>4.0f} {noise:>3.0f} {r['n']:>5} | {r['fz_trend']:>6.3f} "
+                    f"{r['fx_trend']:>6.2f} {r['fx0']:>6.2f} | {r['fz_rms']:>7.2f} {r['fz_crb']:>6.2f} "
+                    f"{r['fz_rms'] / r['fz_crb']:>5.2f} | {r['fx_rms']:>7.2f} {r['fx_crb']:>6.2f} "
+                    f"{r['fx_rms'] / r['fx_crb']:>5.2f} | {r['fz_sd']:>6.2f} {r['fx_sd']:>6.2f} "
+                    f"{r['flagged']:>5.2f} {r['ms']:>5.2f}"
+                )
+
+
+def legendre_table() -> None:
+    print()
+    print("contact length against the Legendre terms of tau (1 kHz, 5 ue, 700 N, +0.02 slip, seed 0)")
+    head = f"{'km/h':>5} {'terms':>5} | {'phi_r CRB %':>11} {'phi_r rms %':>11} | "
+    print(head + f"{'Fz rms N':>8} {'Fx rms N':>8}")
+    model6 = fit_model(TIRE, n_legendre=6)
+    for v in (30, 90):
+        seg = Segment(revolutions=20, fz_n=700.0, speed_mps=v * KMH, slip_ratio=0.02, mu_s=0.8, mu_d=0.6)
+        sc = Scenario(
+            name="l", segments=(seg,), tire=TIRE, measurement=MeasurementParams(ideal=False, noise_ue_rms=5.0)
+        )
+        sim = simulate(sc, seed=0)
+        t = sim.truth[0]
+        revs = segment_record(sim.record, ["r1.circ"])["r1.circ"]
+        for terms in range(1, 7):
+            out = []
+            for r in revs:
+                f = fit_revolution(
+                    model6, r.theta_rad, r.strain_ue, None, 2 * math.pi / r.dt_turn_s, n_terms=terms
+                )
+                s = math.sqrt(f.rss / f.dof)
+                out.append(
+                    (f.phi_r_sd * 5.0 / s, f.phi_r - t.patch_half_angle_rad, f.fz_n - t.fz_n, f.fx_n - t.fx_n)
+                )
+            a = np.array(out)
+            phi = t.patch_half_angle_rad
+            print(
+                f"{v:>5} {terms:>5} | {np.median(a[:, 0]) / phi * 100:>11.2f} "
+                f"{np.sqrt(np.mean(a[:, 1] ** 2)) / phi * 100:>11.2f} | "
+                f"{np.sqrt(np.mean(a[:, 2] ** 2)):>8.2f} {np.sqrt(np.mean(a[:, 3] ** 2)):>8.2f}"
+            )
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="1 kHz and 1 ue only")
+    ap.add_argument("--no-legendre", action="store_true", help="skip the Legendre-terms table")
+    args = ap.parse_args()
+    if args.quick:
+        table((1000.0,), (1.0,))
+    else:
+        table((1000.0, 2000.0), (1.0, 5.0))
+    if not args.no_legendre:
+        legendre_table()
