@@ -37,6 +37,9 @@ def estimated(test: str, noisy: bool = False, segmentation: str = "auto", model:
 def max_err(test, noisy=False, segmentation="auto", model="bending"):
     _, sim = run(test, model, noisy)
     res = estimated(test, noisy, segmentation, model)
+    finite = [e for e in res.estimates if math.isfinite(e.fz_n) and math.isfinite(e.fx_n)]
+    # every revolution the segmenter cut has a finite estimate (a level without one is inf)
+    assert len(finite) == len(res.revolutions["r1.circ"]) >= len(sim.truth) - 2
     return max_level_errors(level_errors(res.estimates, sim.truth, "r1.circ"))
 
 
@@ -57,13 +60,17 @@ def test_noise_and_offset(test):
 
 
 def test_fit_reports_patch_contact_length_residual():
+    """Patch half-angle and contact length against what the simulator applied (not against
+    the formula the estimator uses)."""
     sc, sim = run("paper-test-1")
     res = estimated("paper-test-1")
     truth = {t.revolution: t for t in sim.truth}
+    assert len(res.estimates) >= len(sim.truth) - 1
     for e in res.estimates:
         t = truth[e.revolution]
         assert e.patch_half_angle_rad == pytest.approx(t.patch_half_angle_rad, rel=0.02)
-        assert e.contact_length_m == pytest.approx(2 * sc.tire.R * math.sin(e.patch_half_angle_rad))
+        applied_chord = 2 * sc.tire.R * math.sin(t.patch_half_angle_rad)
+        assert e.contact_length_m == pytest.approx(applied_chord, rel=0.02)
         assert e.residual_ue < 0.01 * np.std(res.revolutions["r1.circ"][0].strain_ue) * 10
         assert e.flags == 0
         assert e.method == "frtm-fit"
