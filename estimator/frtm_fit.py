@@ -423,14 +423,31 @@ def residual_noise(theta: np.ndarray, r: np.ndarray, theta_c: float, phi_r: floa
     for white noise, while a smooth model error is suppressed by ``(n dtheta)^2``. Returns
     ``(sigma, count)``; all samples are used when fewer than 4 triples lie outside.
     """
-    far = np.abs((theta - theta_c + math.pi) % TWO_PI - math.pi) > phi_r + NOISE_MARGIN_RAD
-    ok = far[2:] & far[1:-1] & far[:-2]
-    if np.count_nonzero(ok) < 4:
-        ok = np.ones(len(r) - 2, bool)
-    d2 = (r[2:] - 2.0 * r[1:-1] + r[:-2])[ok]
-    if len(d2) == 0:
+    w = phi_r + NOISE_MARGIN_RAD
+    n = len(r)
+    if n > 8 and theta[0] <= theta_c - w and theta_c + w <= theta[-1] and theta[-1] > theta[0]:
+        # the usual window (increasing theta, the patch inside): two contiguous far ranges
+        i_a, i_b = np.searchsorted(theta, [theta_c - w, theta_c + w])
+        parts = [r[: int(i_a)], r[int(i_b) :]]
+    else:
+        far = np.abs((theta - theta_c + math.pi) % TWO_PI - math.pi) > w
+        ok = far[2:] & far[1:-1] & far[:-2]
+        parts = [] if np.count_nonzero(ok) < 4 else [(r[2:] - 2.0 * r[1:-1] + r[:-2])[ok]]
+        if parts:
+            d2 = parts[0]
+            return math.sqrt(float(d2 @ d2) / (6.0 * len(d2))), len(d2)
+    ss, count = 0.0, 0
+    for part in parts:
+        if len(part) >= 3:
+            d2 = part[2:] - 2.0 * part[1:-1] + part[:-2]
+            ss += float(d2 @ d2)
+            count += len(d2)
+    if count < 4:  # too few far samples: all of them
+        d2 = r[2:] - 2.0 * r[1:-1] + r[:-2]
+        ss, count = float(d2 @ d2), len(d2)
+    if count == 0:
         return math.nan, 0
-    return math.sqrt(float(d2 @ d2) / (6.0 * len(d2))), len(d2)
+    return math.sqrt(ss / (6.0 * count)), count
 
 
 def fit_revolution(
@@ -444,6 +461,7 @@ def fit_revolution(
     rtol: float = 1e-6,
     xtol: float = 5e-6,
     n_terms: int | None = None,
+    centres: tuple[float, ...] | None = None,
 ) -> FitResult:
     """Variable-projection fit of one revolution.
 
@@ -463,12 +481,15 @@ def fit_revolution(
     max_iter : Levenberg-Marquardt iterations.
     theta_c_bound : ``|theta_c|`` limit, rad (None: free, wrapped to [-pi, pi)); a search
         ending on the bound is not converged.
+    n_terms : tangential-stress terms (a leading subset of the model's; default all).
+    centres : restart: search ``phi_r`` at these patch centres and the strain maximum only
+        (instead of the whole-revolution grid of the cold start).
     rtol, xtol : converged when an accepted step lowers the cost by less than ``rtol``
         (relative) or moves both unknowns by less than ``xtol`` rad; a step that cannot be
         improved counts as converged only when the Gauss-Newton prediction of the remaining
         decrease is at most :data:`STALL_FRACTION` times the residual variance (the step left
-        is within one standard error) or the step is below 1e-4 rad; else the search stalled
-        and is not converged.
+        is within one standard error) or the step is below the tables' resolution (a quarter
+        of the ``phi_r`` step, half an angle cell); else the search stalled: not converged.
 
     Raises
     ------
@@ -483,6 +504,8 @@ def fit_revolution(
     if n < n_par + 2:
         raise EstimationError(f"{n} samples: FRTM-fit needs > {n_par + 1} (it fits {n_par} parameters)")
     lo, hi = float(model.phi_r_grid[1]), float(model.phi_r_grid[-3])
+    # a Gauss-Newton step below the tables' resolution (a quarter phi_r cell, half an angle cell)
+    resolution = np.array([0.25 * float(model.phi_r_grid[1] - model.phi_r_grid[0]), 0.5 * TWO_PI / model.m])
     lower, upper, a_w = model.speed(omega_rad_s)
     if nl < model.n_legendre:  # a leading subset of the tau terms: views of the same tables
         lower = lower[:, :, :nb]
@@ -507,8 +530,8 @@ def fit_revolution(
             return np.array([phi_r, _wrap(float(p[1]))])
         return np.array([phi_r, min(max(p[1], -theta_c_bound), theta_c_bound)])
 
-    if start is None:
-        p = _cold_start(evaluate, theta, y, lo, hi, theta_c_bound)
+    if start is None or centres is not None:
+        p = _cold_start(evaluate, theta, y, lo, hi, theta_c_bound, centres)
     else:
         p = clip(np.asarray(start, float))
     cost, r, coef, A, AtA, (_, dphi, dth) = evaluate(p, True)
@@ -551,13 +574,15 @@ def fit_revolution(
                 break
         if not improved:
             # no descent found: a minimum only if the Gauss-Newton step left is within the
-            # parameters' standard error (g H^-1 g = step^T H step <= s^2) or below 1e-4 rad
+            # parameters' standard error (g H^-1 g = step^T H step <= s^2) or below the
+            # tables' resolution (where the interpolated cost has its kinks)
             try:
                 gn = np.linalg.solve(H + 1e-12 * np.eye(2) * (np.trace(H) + 1e-30), g)
                 pred = float(g @ gn)
             except np.linalg.LinAlgError:
                 gn, pred = np.full(2, math.inf), math.inf
-            converged = pred <= STALL_FRACTION * cost / max(n - n_par, 1) or bool(np.all(np.abs(gn) < 1e-4))
+            small = bool(np.all(np.abs(gn) < resolution))
+            converged = small or pred <= STALL_FRACTION * cost / max(n - n_par, 1)
             break
         if converged:
             break
@@ -567,24 +592,28 @@ def fit_revolution(
     tau = coef[1 : 1 + nl]
     fxc = model.fx_coefficients(phi_r)[:nl]
     fx = float(fxc @ tau)
-    # the full Jacobian over (Fz, tau_j, offset, phi_r, theta_c): [A, dA/dphi_r c, dA/dtheta_c c]
+    # the full Jacobian over (Fz, tau_j, offset, phi_r, theta_c) is [A, V], V = [dA/dphi_r c,
+    # dA/dtheta_c c]: J^T J from the blocks (A^T A is at hand), three solves for the rows needed
     cb = coef[:-1]
-    Jf = np.empty((n, n_par))
-    Jf[:, : nb + 1] = A
-    Jf[:, nb + 1] = dphi @ cb
-    Jf[:, nb + 2] = -(dth @ cb)
+    V = np.column_stack([dphi @ cb, -(dth @ cb)])
+    JtJ = np.empty((n_par, n_par))
+    JtJ[: nb + 1, : nb + 1] = AtA
+    AtV = A.T @ V
+    JtJ[: nb + 1, nb + 1 :] = AtV
+    JtJ[nb + 1 :, : nb + 1] = AtV.T
+    JtJ[nb + 1 :, nb + 1 :] = V.T @ V
     dof = n - n_par
     s2 = cost / dof
-    JtJ = Jf.T @ Jf
     sc = 1.0 / np.sqrt(JtJ.diagonal() + 1e-300)
+    E = np.zeros((n_par, 3))
+    E[0, 0] = 1.0  # Fz
+    E[1 : 1 + nl, 1] = fxc  # Fx = fxc(phi_r) . tau
+    E[nb + 1, 1] = float(model.fx_coefficients_derivative(phi_r)[:nl] @ tau)
+    E[nb + 1, 2] = 1.0  # phi_r
     try:
-        cov = np.linalg.inv(JtJ * sc * sc[:, None]) * sc * sc[:, None] * s2
-        gfx = np.zeros(n_par)
-        gfx[1 : 1 + nl] = fxc
-        gfx[nb + 1] = float(model.fx_coefficients_derivative(phi_r)[:nl] @ tau)
-        fz_sd = math.sqrt(max(cov[0, 0], 0.0))
-        fx_sd = math.sqrt(max(float(gfx @ cov @ gfx), 0.0))
-        phi_sd = math.sqrt(max(cov[nb + 1, nb + 1], 0.0))
+        X = np.linalg.solve(JtJ * sc * sc[:, None], E * sc[:, None]) * sc[:, None]
+        var = np.einsum("ij,ij->j", E, X) * s2
+        fz_sd, fx_sd, phi_sd = (math.sqrt(max(float(v), 0.0)) for v in var)
     except np.linalg.LinAlgError:
         fz_sd = fx_sd = phi_sd = math.inf
     noise, noise_dof = residual_noise(theta, r, theta_c, phi_r)
@@ -610,19 +639,24 @@ def fit_revolution(
     )
 
 
-def _cold_start(evaluate, theta, y, lo, hi, theta_c_bound) -> np.ndarray:
+def _cold_start(evaluate, theta, y, lo, hi, theta_c_bound, centres=None) -> np.ndarray:
     """Start of a fit without a previous revolution: the patch centre over the whole revolution
     (24 angles and the smoothed strain maximum, at a mid-range ``phi_r``), then ``phi_r`` over
-    16 values at the two best centres."""
+    16 values at the two best centres. With ``centres`` (a restart): those and the strain
+    maximum, the best of them scanned in ``phi_r``."""
     bound = math.pi if theta_c_bound is None else theta_c_bound
-    cands = list(np.linspace(-bound, bound, 24, endpoint=theta_c_bound is not None))
     k = max(1, len(y) // 60)
     ys = np.convolve(y, np.ones(2 * k + 1) / (2 * k + 1), mode="same") if k > 1 else y
-    cands += [0.0, float(theta[int(np.argmax(ys))])]
+    peak = float(theta[int(np.argmax(ys))])
+    if centres is None:
+        cands = [*np.linspace(-bound, bound, 24, endpoint=theta_c_bound is not None), 0.0, peak]
+        keep = 2
+    else:
+        cands, keep = [*centres, peak], 1
     cands = [c for c in cands if abs(c) <= bound]
     mid = 0.5 * (lo + hi) * 0.6
     costs = [evaluate(np.array([mid, c]), False)[0] for c in cands]
-    order = np.argsort(costs)[:2]
+    order = np.argsort(costs)[:keep]
     best = (math.inf, np.array([mid, 0.0]))
     for c in (cands[i] for i in order):
         for pr in np.linspace(lo, hi, 16):
@@ -678,7 +712,9 @@ class FrtmFitter:
         terms = self.terms_for(rev, 0.15 if warm is None else warm[0])
         res = fit_revolution(self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms)
         if warm is not None and (not res.converged or res.residual_ue > 3.0 * warm[2] + 1.0):
-            cold = fit_revolution(self.model, rev.theta_rad, rev.strain_ue, None, omega, n_terms=terms)
+            cold = fit_revolution(
+                self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, centres=(warm[1],)
+            )
             if cold.residual_ue < res.residual_ue or (
                 cold.converged and not res.converged and cold.residual_ue <= 1.001 * res.residual_ue
             ):
