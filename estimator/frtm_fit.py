@@ -69,6 +69,7 @@ and its uncertainty says what the samples support. Contact length is reported as
 from __future__ import annotations
 
 import math
+import threading
 from collections import OrderedDict, deque
 from dataclasses import dataclass
 from functools import lru_cache
@@ -224,6 +225,7 @@ class FitModel:
         self.n_legendre = n_legendre
         self.omega_step, self.interp_bound_per_h2 = speed_step(tire, strain_model, self.n_modes)
         self._nodes: OrderedDict[int, np.ndarray] = OrderedDict()
+        self._local = threading.local()
         self._patches = [_patch(p, patch_points, tire.R, n_legendre) for p in self.phi_r_grid]
         self.fx_per_coef = np.array([pt[3] for pt in self._patches])
 
@@ -247,6 +249,14 @@ class FitModel:
         while len(self._nodes) > MAX_NODES:
             self._nodes.popitem(last=False)
         return tab
+
+    def blender(self) -> _Blender:
+        """This thread's :class:`_Blender` (created on first use)."""
+        b = getattr(self._local, "blender", None)
+        if b is None:
+            b = _Blender((len(self.phi_r_grid), self.m + 2, 1 + self.n_legendre))
+            self._local.blender = b
+        return b
 
     @property
     def tables(self) -> np.ndarray:
@@ -328,6 +338,38 @@ def _catmull_rom(grid: np.ndarray, x: float) -> tuple[int, np.ndarray]:
              (1.5 * t2 - t) / h],
         ]
     )  # fmt: skip
+
+
+class _Blender:
+    """The Omega-interpolated table of one revolution, blended row by row as the search touches
+    ``phi_r`` cells (a few rows per revolution instead of two gathers per evaluation). One per
+    model and thread; the scratch table is reused from revolution to revolution."""
+
+    def __init__(self, shape: tuple[int, ...]) -> None:
+        self.table = np.empty(shape)
+        self.stamp = np.zeros(shape[0], np.int64)
+        self.token = 0
+        self.lower = self.upper = self.table
+        self.a = 0.0
+
+    def begin(self, lower: np.ndarray, upper: np.ndarray, a: float) -> None:
+        self.token += 1
+        self.lower, self.upper, self.a = lower, upper, a
+
+    def ensure(self, g0: int) -> None:
+        for g in range(g0, g0 + 4):
+            if self.stamp[g] != self.token:
+                row = self.table[g]
+                np.subtract(self.upper[g], self.lower[g], out=row)
+                row *= self.a
+                row += self.lower[g]
+                self.stamp[g] = self.token
+
+
+def _cell(grid: np.ndarray, x: float) -> int:
+    """First of the four ``phi_r`` grid rows :func:`_catmull_rom` uses at ``x``."""
+    i = int(math.floor((x - float(grid[0])) / (float(grid[1]) - float(grid[0]))))
+    return min(max(i, 1), len(grid) - 3) - 1
 
 
 def build_fit_model(
@@ -507,15 +549,22 @@ def fit_revolution(
     # a Gauss-Newton step below the tables' resolution (a quarter phi_r cell, half an angle cell)
     resolution = np.array([0.25 * float(model.phi_r_grid[1] - model.phi_r_grid[0]), 0.5 * TWO_PI / model.m])
     lower, upper, a_w = model.speed(omega_rad_s)
+    blender = None
+    if upper is not None:  # between two speed nodes: blend the rows the search touches
+        blender = model.blender()
+        blender.begin(lower, upper, a_w)
+        lower = blender.table
     if nl < model.n_legendre:  # a leading subset of the tau terms: views of the same tables
         lower = lower[:, :, :nb]
-        upper = None if upper is None else upper[:, :, :nb]
-    spd = (lower, upper, a_w)
+    spd = (lower, None, 0.0)
+    grid = model.phi_r_grid
     n_eval = 0
 
     def evaluate(p: np.ndarray, derivatives: bool):
         nonlocal n_eval
         n_eval += 1
+        if blender is not None:
+            blender.ensure(_cell(grid, float(p[0])))
         res = _basis(model, spd, float(p[0]), theta - float(p[1]), derivatives)
         A = np.empty((n, nb + 1))
         A[:, :nb] = res[0] if derivatives else res
