@@ -17,8 +17,9 @@ rolling), white noise through the bridge and the 16-bit ADC, angle reference. Pe
   revolutions; ms per fit (noisy on a shared machine).
 
 Then the identifiability of the contact length against the number of Legendre terms of the
-tangential stress (30 and 90 km/h, 1 kHz, 5 ue, cold fits): the median bound on ``phi_r``
-(from each fit's own Jacobian) and its rms error against the truth.
+tangential stress (30 and 90 km/h, 1 kHz, 5 ue, fits warm-started from the previous
+revolution as FrtmFitter does): the median bound on ``phi_r`` (each fit's own Jacobian)
+and its rms error against the truth.
 """
 
 from __future__ import annotations

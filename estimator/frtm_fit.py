@@ -62,8 +62,10 @@ Uncertainty and misfit
     linear strain model).
 
 There is no fixed sample minimum: a revolution with more samples than parameters is fitted,
-and its uncertainty says what the samples support. Contact length is reported as the chord
-``2 R sin(phi_r)``, m.
+and its uncertainty says what the samples support. The contact length (the chord
+``2 R sin(phi_r)``, m) comes from a fit in which ``phi_r`` is identifiable: the full one
+with many samples across the patch, else a refit with a uniform tangential stress
+(:meth:`FrtmFitter.contact`); the forces always from the full basis.
 """
 
 from __future__ import annotations
@@ -97,6 +99,7 @@ FEW_PATCH_SAMPLES = 4.5  # below this many samples across the patch (2 phi_r / d
 FEW_TERMS = 3  # ... the tangential stress gets this many Legendre terms (docs/estimator.md)
 MODEL_REL_FLOOR = 1e-4  # the fit's own resolution, fraction of Fz: 1e-4 + MODEL_REL_FEW * ...
 MODEL_REL_FEW = 1.0e-3  # ... min(1, (6 / samples across the patch)^2) (model_sd, noise-free runs)
+CONTACT_TERMS = 1  # few samples across the patch: the contact length from a refit with 1 tau term
 NOISE_POOL = 32  # revolutions pooled per channel for the misfit test's noise level
 
 
@@ -752,6 +755,7 @@ class FrtmFitter:
         self._warm: dict[str, tuple[float, float, float]] = {}  # channel -> (phi_r, theta_c, residual)
         self._noise: dict[str, deque[tuple[float, int]]] = {}
         self.last_fit: FitResult | None = None
+        self.last_contact: FitResult | None = None
 
     def fit(self, rev: Revolution) -> FitResult:
         """Fit one revolution; raises EstimationError when it has too few samples."""
@@ -770,7 +774,29 @@ class FrtmFitter:
                 res = cold
         self._warm[rev.channel] = (res.phi_r, res.theta_c, res.residual_ue)
         self.last_fit = res
+        self.last_contact = None
         return res
+
+    def contact(self, rev: Revolution, res: FitResult) -> FitResult:
+        """The fit the patch (``phi_r``, contact length) is read from. With at least
+        :data:`FEW_PATCH_SAMPLES` samples across the patch, ``res`` itself (``phi_r`` within
+        ~1 % rms at 5 ue); with fewer, ``phi_r`` trades off against the tau terms (~5 % rms at
+        90 km/h, 1 kHz) and a refit with :data:`CONTACT_TERMS` uniform tangential stress, warm
+        from ``res``, gives it within ~1.4 % (a ~1 % bias for ~0.2 % of bound:
+        ``bench/bench_estimator_speed.py``, contact-length table).
+        """
+        if self.terms_for(rev, res.phi_r) == self.model.n_legendre:
+            return res
+        omega = TWO_PI / rev.dt_turn_s if rev.dt_turn_s > 0 else 0.0
+        start = (res.phi_r, res.theta_c)
+        try:
+            c = fit_revolution(
+                self.model, rev.theta_rad, rev.strain_ue, start, omega, max_iter=8, n_terms=CONTACT_TERMS
+            )
+        except EstimationError:
+            return res
+        self.last_contact = c
+        return c
 
     def terms_for(self, rev: Revolution, phi_r: float) -> int:
         """Legendre terms the revolution supports: all of the model's when the patch spans at
@@ -823,6 +849,7 @@ class FrtmFitter:
         if not res.rss / res.dof <= misfit_limit(res.dof, noise_dof) * ref**2 + tol**2:
             flags |= FLAG_POOR_FIT
         mz, mx = self.model_sd(rev, res)
+        patch = self.contact(rev, res)
         if rev.flags & FLAG_SATURATED:
             flags |= FLAG_POOR_FIT  # clipped samples: the strain model does not hold there
         if rev.angle_referenced and abs(res.theta_c) > MOUNT_TOL_RAD:
@@ -836,8 +863,8 @@ class FrtmFitter:
             fx_n=res.fx_n,
             speed_mps=speed,
             method="frtm-fit",
-            patch_half_angle_rad=res.phi_r,
-            contact_length_m=2.0 * self.tire.R * math.sin(res.phi_r),
+            patch_half_angle_rad=patch.phi_r,
+            contact_length_m=2.0 * self.tire.R * math.sin(patch.phi_r),
             residual_ue=res.residual_ue,
             flags=flags,
             wheel=rev.wheel,

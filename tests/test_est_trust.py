@@ -118,3 +118,18 @@ def test_matching_tire_file_rarely_flagged(fs, noise):
     ]
     print(fs, noise, rates)
     assert np.mean(rates) <= 0.05
+
+
+@pytest.mark.parametrize(("speed_kmh", "bound"), [(30, 0.015), (90, 0.025)])
+def test_contact_length_is_identified(speed_kmh, bound):
+    """5 ue, 1 kHz: the reported contact length against the applied patch (rms over the
+    revolutions). At 90 km/h the patch spans ~3 samples and the full basis would give ~5 %
+    rms: the contact length comes from the uniform-tau refit there (FrtmFitter.contact)."""
+    sc = scenario(TABLE2_DAMPED, 1000.0, speed_kmh, 5.0, revolutions=16, loads=((700, 0.02),))
+    sim, ests = estimates(sc, TABLE2_DAMPED, 4)
+    rel = []
+    for e in ests:
+        t = sim.truth[match_truth(e, sim.truth)]
+        rel.append(e.contact_length_m / (2 * sc.tire.R * math.sin(t.patch_half_angle_rad)) - 1)
+    assert len(rel) >= 14
+    assert float(np.sqrt(np.mean(np.square(rel)))) < bound
