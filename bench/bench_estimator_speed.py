@@ -2,6 +2,7 @@
 
     python bench/bench_estimator_speed.py            # the whole table (~2-4 min)
     python bench/bench_estimator_speed.py --quick    # 1 kHz, 1 ue only
+    python bench/bench_estimator_speed.py --must-show  # 20-130 km/h, 1 kHz, 1-2 ue, with bounds
 
 A damped Table 2 tire (cw = cv = 100 N s/m^2) with the matching tire file, four load levels
 of 12 revolutions each (400 N / +0.01 slip, 700 N / +0.02, 1000 N / -0.015, 600 N free
@@ -107,6 +108,23 @@ def table(rates, noises) -> None:
                 )
 
 
+def must_show() -> None:
+    """Issue 9's figure: 20-130 km/h at 1 kHz, 1 and 2 ue, mean trend beside what the bound
+    allows for a level's mean (2 sigma of the mean of its revolutions, from the CRB)."""
+    print("mean trend, damped tire, correct tire file, 1 kHz; 'allows' = 2 CRB / sqrt(revs) of the level")
+    head = f"{'km/h':>5} {'ue':>3} {'n/rev':>5} | {'Fz %':>6} {'allows':>6} | "
+    print(head + f"{'Fx %':>6} {'allows':>6} | flag")
+    for noise in (1.0, 2.0):
+        for v in (20, 40, 60, 80, 90, 100, 110, 120, 130):
+            r = row(v, 1000.0, noise)
+            fz_allow = 2 * r["fz_crb"] / math.sqrt(12) / 400.0 * 100  # the lightest level, 400 N
+            fx_allow = 2 * r["fx_crb"] / math.sqrt(12) / 55.5 * 100  # its 55.5 N of traction
+            print(
+                f"{v:>5} {noise:>3.0f} {r['n']:>5} | {r['fz_trend']:>6.3f} {fz_allow:>6.3f} | "
+                f"{r['fx_trend']:>6.2f} {fx_allow:>6.2f} | {r['flagged']:.2f}"
+            )
+
+
 def legendre_table() -> None:
     print()
     print("contact length against the Legendre terms of tau (1 kHz, 5 ue, 700 N, +0.02 slip, seed 0)")
@@ -144,7 +162,11 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="1 kHz and 1 ue only")
     ap.add_argument("--no-legendre", action="store_true", help="skip the Legendre-terms table")
+    ap.add_argument("--must-show", action="store_true", help="issue 9's 20-130 km/h, 1 kHz table only")
     args = ap.parse_args()
+    if args.must_show:
+        must_show()
+        raise SystemExit(0)
     if args.quick:
         table((1000.0,), (1.0,))
     else:
