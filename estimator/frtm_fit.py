@@ -32,9 +32,11 @@ Damping and speed
 
 Tire and pressure
     :func:`fit_model` caches one model per (tire, strain model, modes, Legendre terms);
-    the tire's ``p0`` is first rounded to :data:`P0_QUANTUM_PA` (0.01 bar), so a live
-    pressure maps to a small set of models; the rounding costs at most ~0.3 % of Fz
-    (half a quantum on the Table 2 tire at 1 bar, ``docs/estimator.md``).
+    the tire's ``p0`` is first rounded to :data:`P0_QUANTUM_PA` (0.005 bar), so a live
+    pressure maps to a small set of models; the rounding costs at most ~0.2 % of Fz and
+    ~0.03 % of Fx (half a quantum, 250 Pa, on the Table 2 tire at 1 bar: 500 Pa measured
+    -0.42 % Fz, -0.06 % Fx; ``docs/estimator.md``). A model node holds ~24 MB (float64,
+    5 terms); :data:`MAX_NODES` per model and six models are kept.
 
 Search
     Variable projection: for given ``(phi_r, theta_c)`` the linear unknowns come from one
@@ -86,9 +88,9 @@ from itire.tire import TireParams
 
 TWO_PI = 2.0 * math.pi
 N_LEGENDRE = 5  # tangential-stress terms (docs/estimator.md: the phi_r bound against the terms)
-P0_QUANTUM_PA = 1000.0  # fit models are built for p0 rounded to 0.01 bar
+P0_QUANTUM_PA = 500.0  # fit models are built for p0 rounded to 0.005 bar
 SPEED_TOL = 1e-5  # Omega-interpolation error bound, fraction of the peak unit strain
-MAX_NODES = 8  # speed nodes kept per model (least recently used dropped)
+MAX_NODES = 4  # speed nodes kept per model (least recently used dropped)
 NOISE_MARGIN_RAD = 0.25  # residual samples beyond phi_r + this from the centre measure the noise
 MISFIT_ALPHA = 0.002  # false-alarm probability of the chi-square test under a right model
 MOUNT_TOL_RAD = math.radians(2.5)  # angle-referenced patch centre farther than this: poor fit
@@ -384,7 +386,7 @@ def build_fit_model(
     return model
 
 
-@lru_cache(maxsize=8)
+@lru_cache(maxsize=6)
 def _cached_model(tire: TireParams, strain_model: str, n_modes: int | None, n_legendre: int) -> FitModel:
     return build_fit_model(tire, strain_model, n_modes, n_legendre=n_legendre)
 

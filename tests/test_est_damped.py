@@ -76,6 +76,8 @@ def test_fit_agrees_with_the_damped_simulator_at_every_speed(speed_kmh):
         assert e.fz_n == pytest.approx(700.0, rel=2e-3)
         assert e.fx_n == pytest.approx(fx_true, rel=5e-3)
         assert e.flags == 0
+        assert e.pressure_pa == sc.tire.p0  # the pressure the fit used
+        assert 0 < e.fz_sd_n < 1.0 and 0 < e.fx_sd_n < 2.0 and math.isfinite(e.misfit)
     # the undamped (Omega = 0) model reads the damping lag as tangential stress
     r = revs[1]
     still = fit_revolution(fitter.model, r.theta_rad, r.strain_ue, None, omega_rad_s=0.0)
@@ -85,13 +87,13 @@ def test_fit_agrees_with_the_damped_simulator_at_every_speed(speed_kmh):
 
 
 def test_models_per_pressure_band():
-    """fit_model is cached per tire with p0 rounded to 0.01 bar: 1.004 bar shares the 1 bar
+    """fit_model is cached per tire with p0 rounded to 0.005 bar: 1.002 bar shares the 1 bar
     model, 1.2 bar gets its own (different strain), and the estimate records the p0 used."""
     a = fit_model(TireParams(p0=1.0e5))
-    assert fit_model(TireParams(p0=1.004e5)) is a
+    assert fit_model(TireParams(p0=1.002e5)) is a
     b = fit_model(TireParams(p0=1.2e5))
     assert b is not a and b.tire.p0 == 1.2e5
-    assert quantise_tire(TireParams(p0=1.0061e5)).p0 == 1.01e5
-    assert P0_QUANTUM_PA == 1000.0
+    assert quantise_tire(TireParams(p0=1.0061e5)).p0 == 1.005e5
+    assert P0_QUANTUM_PA == 500.0
     theta = np.linspace(-0.5, 0.5, 11)
     assert not np.allclose(a.basis(0.15, theta), b.basis(0.15, theta), rtol=1e-3)
