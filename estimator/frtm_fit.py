@@ -65,9 +65,12 @@ Uncertainty and misfit
 
 There is no fixed sample minimum: a revolution with more samples than parameters is fitted,
 and its uncertainty says what the samples support. The contact length (the chord
-``2 R sin(phi_r)``, m) comes from a fit in which ``phi_r`` is identifiable: the full one
-with many samples across the patch, else a refit with a uniform tangential stress
-(:meth:`FrtmFitter.contact`); the forces always from the full basis.
+``2 R sin(phi_r)``, m) comes from a fit in which ``phi_r`` is identifiable: with many
+samples across the patch the full one (5 tau terms, ~1 % rms at 5 ue); with fewer than
+:data:`FEW_PATCH_SAMPLES`, where ``phi_r`` trades off against the tau terms (5 % rms at
+90 km/h with 3 terms), the nonlinear search first uses a uniform tau (:data:`CONTACT_TERMS`,
+``search_terms``): the contact length comes from there, and the 3-term search continues
+from that patch for the forces (it also keeps the search out of the wrong basin).
 """
 
 from __future__ import annotations
@@ -101,7 +104,7 @@ FEW_PATCH_SAMPLES = 4.5  # below this many samples across the patch (2 phi_r / d
 FEW_TERMS = 3  # ... the tangential stress gets this many Legendre terms (docs/estimator.md)
 MODEL_REL_FLOOR = 1e-4  # the fit's own resolution, fraction of Fz: 1e-4 + MODEL_REL_FEW * ...
 MODEL_REL_FEW = 1.0e-3  # ... min(1, (6 / samples across the patch)^2) (model_sd, noise-free runs)
-CONTACT_TERMS = 1  # few samples across the patch: the contact length from a refit with 1 tau term
+CONTACT_TERMS = 1  # few samples across the patch: the search for phi_r, theta_c uses 1 tau term
 NOISE_POOL = 32  # revolutions pooled per channel for the misfit test's noise level
 
 
@@ -422,6 +425,8 @@ class FitResult:
     noise_dof : number of second differences behind ``noise_ue``.
     dof : ``n - p`` (samples minus fitted parameters).
     rss : residual sum of squares, microstrain^2.
+    contact_phi_r : the patch half-angle the contact length is read from: ``phi_r`` of the
+        search with ``search_terms`` (identifiable) when given, else ``phi_r``.
     """
 
     fz_n: float
@@ -442,6 +447,7 @@ class FitResult:
     noise_dof: int = 0
     dof: int = 0
     rss: float = math.nan
+    contact_phi_r: float = math.nan
 
     @property
     def misfit(self) -> float:
@@ -509,6 +515,7 @@ def fit_revolution(
     xtol: float = 5e-6,
     n_terms: int | None = None,
     centres: tuple[float, ...] | None = None,
+    search_terms: int | None = None,
 ) -> FitResult:
     """Variable-projection fit of one revolution.
 
@@ -531,6 +538,9 @@ def fit_revolution(
     n_terms : tangential-stress terms (a leading subset of the model's; default all).
     centres : restart: search ``phi_r`` at these patch centres and the strain maximum only
         (instead of the whole-revolution grid of the cold start).
+    search_terms : the nonlinear search on ``(phi_r, theta_c)`` uses only this many tau terms
+        (where ``phi_r`` is identifiable), then the linear unknowns, the residual and the
+        uncertainty come from all ``n_terms`` at that point.
     rtol, xtol : converged when an accepted step lowers the cost by less than ``rtol``
         (relative) or moves both unknowns by less than ``xtol`` rad; a step that cannot be
         improved counts as converged only when the Gauss-Newton prediction of the remaining
@@ -559,9 +569,9 @@ def fit_revolution(
         blender = model.blender()
         blender.begin(lower, upper, a_w)
         lower = blender.table
-    if nl < model.n_legendre:  # a leading subset of the tau terms: views of the same tables
-        lower = lower[:, :, :nb]
-    spd = (lower, None, 0.0)
+    full = lower[:, :, :nb] if nl < model.n_legendre else lower  # leading tau terms: views
+    snb = nb if search_terms is None else 1 + max(1, min(int(search_terms), nl))
+    cur = [full[:, :, :snb] if snb < nb else full, snb]  # the tables and B of the search
     grid = model.phi_r_grid
     n_eval = 0
 
@@ -570,10 +580,11 @@ def fit_revolution(
         n_eval += 1
         if blender is not None:
             blender.ensure(_cell(grid, float(p[0])))
-        res = _basis(model, spd, float(p[0]), theta - float(p[1]), derivatives)
-        A = np.empty((n, nb + 1))
-        A[:, :nb] = res[0] if derivatives else res
-        A[:, nb] = 1.0  # the DC offset
+        tab, cnb = cur
+        res = _basis(model, (tab, None, 0.0), float(p[0]), theta - float(p[1]), derivatives)
+        A = np.empty((n, cnb + 1))
+        A[:, :cnb] = res[0] if derivatives else res
+        A[:, cnb] = 1.0  # the DC offset
         coef, AtA = _solve(A, y)
         r = y - A @ coef
         return float(r @ r), r, coef, A, AtA, res
@@ -588,58 +599,67 @@ def fit_revolution(
         p = _cold_start(evaluate, theta, y, lo, hi, theta_c_bound, centres)
     else:
         p = clip(np.asarray(start, float))
-    cost, r, coef, A, AtA, (_, dphi, dth) = evaluate(p, True)
-    lam = 1e-3
-    converged = False
-    ridge = 1e-12 * np.eye(nb + 1)
-    rhs = np.zeros((nb + 1, 4))
-    for _ in range(max_iter):
-        cb = coef[:-1]
-        # Golub-Pereyra: J_k = -[(I - A A+) dA_k c + (A+)^T dA_k^T r]; dA/dtheta_c = -dB/dtheta
-        V = np.column_stack([dphi @ cb, -(dth @ cb)])
-        rhs[:, :2] = A.T @ V
-        rhs[:nb, 2] = dphi.T @ r  # dA_k^T r (the DC column's derivative is 0)
-        rhs[:nb, 3] = -(dth.T @ r)
-        G = np.linalg.solve(AtA + ridge, rhs)
-        J = A @ (G[:, :2] - G[:, 2:]) - V
-        g = J.T @ r
-        H = J.T @ J
-        improved = False
-        for _ in range(10):
-            try:
-                delta = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), g)
-            except np.linalg.LinAlgError:
-                lam *= 10.0
-                continue
-            q = clip(p + delta)
-            c_new, r_new, coef_new, A_new, AtA_new, res_new = evaluate(q, True)
-            if c_new <= cost:
-                step = np.abs(q - p)
-                rel = (cost - c_new) / max(cost, 1e-30)
-                p, cost, r, coef, A, AtA = q, c_new, r_new, coef_new, A_new, AtA_new
-                _, dphi, dth = res_new
-                lam = max(lam / 4.0, 1e-9)
-                improved = True
-                if rel < rtol or np.all(step < xtol):
-                    converged = True
+    def lm(p: np.ndarray, max_iter: int):
+        cnb = cur[1]
+        cost, r, coef, A, AtA, (_, dphi, dth) = evaluate(p, True)
+        lam = 1e-3
+        converged = False
+        ridge = 1e-12 * np.eye(cnb + 1)
+        rhs = np.zeros((cnb + 1, 4))
+        for _ in range(max_iter):
+            cb = coef[:-1]
+            # Golub-Pereyra: J_k = -[(I - A A+) dA_k c + (A+)^T dA_k^T r]; dA/dtheta_c = -dB/dtheta
+            V = np.column_stack([dphi @ cb, -(dth @ cb)])
+            rhs[:, :2] = A.T @ V
+            rhs[:cnb, 2] = dphi.T @ r  # dA_k^T r (the DC column's derivative is 0)
+            rhs[:cnb, 3] = -(dth.T @ r)
+            G = np.linalg.solve(AtA + ridge, rhs)
+            J = A @ (G[:, :2] - G[:, 2:]) - V
+            g = J.T @ r
+            H = J.T @ J
+            improved = False
+            for _ in range(10):
+                try:
+                    delta = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), g)
+                except np.linalg.LinAlgError:
+                    lam *= 10.0
+                    continue
+                q = clip(p + delta)
+                c_new, r_new, coef_new, A_new, AtA_new, res_new = evaluate(q, True)
+                if c_new <= cost:
+                    step = np.abs(q - p)
+                    rel = (cost - c_new) / max(cost, 1e-30)
+                    p, cost, r, coef, A, AtA = q, c_new, r_new, coef_new, A_new, AtA_new
+                    _, dphi, dth = res_new
+                    lam = max(lam / 4.0, 1e-9)
+                    improved = True
+                    if rel < rtol or np.all(step < xtol):
+                        converged = True
+                    break
+                lam *= 4.0
+                if lam > 1e8:
+                    break
+            if not improved:
+                # no descent found: a minimum only if the Gauss-Newton step left is within the
+                # parameters' standard error (g H^-1 g = step^T H step <= s^2) or below the
+                # tables' resolution (where the interpolated cost has its kinks)
+                try:
+                    gn = np.linalg.solve(H + 1e-12 * np.eye(2) * (np.trace(H) + 1e-30), g)
+                    pred = float(g @ gn)
+                except np.linalg.LinAlgError:
+                    gn, pred = np.full(2, math.inf), math.inf
+                small = bool(np.all(np.abs(gn) < resolution))
+                converged = small or pred <= STALL_FRACTION * cost / max(n - n_par, 1)
                 break
-            lam *= 4.0
-            if lam > 1e8:
+            if converged:
                 break
-        if not improved:
-            # no descent found: a minimum only if the Gauss-Newton step left is within the
-            # parameters' standard error (g H^-1 g = step^T H step <= s^2) or below the
-            # tables' resolution (where the interpolated cost has its kinks)
-            try:
-                gn = np.linalg.solve(H + 1e-12 * np.eye(2) * (np.trace(H) + 1e-30), g)
-                pred = float(g @ gn)
-            except np.linalg.LinAlgError:
-                gn, pred = np.full(2, math.inf), math.inf
-            small = bool(np.all(np.abs(gn) < resolution))
-            converged = small or pred <= STALL_FRACTION * cost / max(n - n_par, 1)
-            break
-        if converged:
-            break
+        return p, cost, r, coef, A, AtA, dphi, dth, converged
+
+    p, cost, r, coef, A, AtA, dphi, dth, converged = lm(p, max_iter)
+    contact_phi_r = float(p[0])
+    if snb < nb:  # the patch found with few terms (identifiable); all terms polish from there
+        cur[:] = [full, nb]
+        p, cost, r, coef, A, AtA, dphi, dth, converged = lm(p, max_iter)
     phi_r, theta_c = float(p[0]), float(p[1])
     if not (lo < phi_r < hi) or (theta_c_bound is not None and abs(theta_c) >= theta_c_bound):
         converged = False
@@ -690,6 +710,7 @@ def fit_revolution(
         noise_dof=noise_dof,
         dof=dof,
         rss=cost,
+        contact_phi_r=contact_phi_r if snb < nb else phi_r,
     )
 
 
@@ -757,7 +778,6 @@ class FrtmFitter:
         self._warm: dict[str, tuple[float, float, float]] = {}  # channel -> (phi_r, theta_c, residual)
         self._noise: dict[str, deque[tuple[float, int]]] = {}
         self.last_fit: FitResult | None = None
-        self.last_contact: FitResult | None = None
 
     def fit(self, rev: Revolution) -> FitResult:
         """Fit one revolution; raises EstimationError when it has too few samples."""
@@ -765,40 +785,23 @@ class FrtmFitter:
         omega = TWO_PI / rev.dt_turn_s if rev.dt_turn_s > 0 else 0.0
         start = None if warm is None else warm[:2]
         terms = self.terms_for(rev, 0.15 if warm is None else warm[0])
-        res = fit_revolution(self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms)
+        few = terms < self.model.n_legendre
+        search = CONTACT_TERMS if few else None  # few samples: the patch from a 1-term search
+        res = fit_revolution(
+            self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, search_terms=search
+        )
         if warm is not None and (not res.converged or res.residual_ue > 3.0 * warm[2] + 1.0):
             cold = fit_revolution(
-                self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, centres=(warm[1],)
-            )
+                self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, centres=(warm[1],),
+                search_terms=search,
+            )  # fmt: skip
             if cold.residual_ue < res.residual_ue or (
                 cold.converged and not res.converged and cold.residual_ue <= 1.001 * res.residual_ue
             ):
                 res = cold
         self._warm[rev.channel] = (res.phi_r, res.theta_c, res.residual_ue)
         self.last_fit = res
-        self.last_contact = None
         return res
-
-    def contact(self, rev: Revolution, res: FitResult) -> FitResult:
-        """The fit the patch (``phi_r``, contact length) is read from. With at least
-        :data:`FEW_PATCH_SAMPLES` samples across the patch, ``res`` itself (``phi_r`` within
-        ~1 % rms at 5 ue); with fewer, ``phi_r`` trades off against the tau terms (~5 % rms at
-        90 km/h, 1 kHz) and a refit with :data:`CONTACT_TERMS` uniform tangential stress, warm
-        from ``res``, gives it within ~1.4 % (a ~1 % bias for ~0.2 % of bound:
-        ``bench/bench_estimator_speed.py``, contact-length table).
-        """
-        if self.terms_for(rev, res.phi_r) == self.model.n_legendre:
-            return res
-        omega = TWO_PI / rev.dt_turn_s if rev.dt_turn_s > 0 else 0.0
-        start = (res.phi_r, res.theta_c)
-        try:
-            c = fit_revolution(
-                self.model, rev.theta_rad, rev.strain_ue, start, omega, max_iter=8, n_terms=CONTACT_TERMS
-            )
-        except EstimationError:
-            return res
-        self.last_contact = c
-        return c
 
     def terms_for(self, rev: Revolution, phi_r: float) -> int:
         """Legendre terms the revolution supports: all of the model's when the patch spans at
@@ -851,7 +854,6 @@ class FrtmFitter:
         if not res.rss / res.dof <= misfit_limit(res.dof, noise_dof) * ref**2 + tol**2:
             flags |= FLAG_POOR_FIT
         mz, mx = self.model_sd(rev, res)
-        patch = self.contact(rev, res)
         if rev.flags & FLAG_SATURATED:
             flags |= FLAG_POOR_FIT  # clipped samples: the strain model does not hold there
         if rev.angle_referenced and abs(res.theta_c) > MOUNT_TOL_RAD:
@@ -865,8 +867,8 @@ class FrtmFitter:
             fx_n=res.fx_n,
             speed_mps=speed,
             method="frtm-fit",
-            patch_half_angle_rad=patch.phi_r,
-            contact_length_m=2.0 * self.tire.R * math.sin(patch.phi_r),
+            patch_half_angle_rad=res.contact_phi_r,
+            contact_length_m=2.0 * self.tire.R * math.sin(res.contact_phi_r),
             residual_ue=res.residual_ue,
             flags=flags,
             wheel=rev.wheel,
