@@ -69,7 +69,8 @@ def test_frtm_stiffness_calibration_recovers_kw_kv_and_y():
     one: on a 9-revolution run it came out 14 % off."""
     sc, sim = run("bending", False)
     start = sc.tire.with_(kw=sc.tire.kw * 1.3, y=sc.tire.y * 1.1)
-    res = calibrate_frtm([(sim.record, sim.truth)], start, channels=["r1.circ"], stiffness=True, max_evals=30)
+    # 45 Nelder-Mead evaluations: with the damped, per-speed fit 30 left kv 5.7 % off (45: 1.4 %)
+    res = calibrate_frtm([(sim.record, sim.truth)], start, channels=["r1.circ"], stiffness=True, max_evals=45)
     assert res.tire.kw == pytest.approx(sc.tire.kw, rel=0.02)
     assert res.tire.kv == pytest.approx(sc.tire.kv, rel=0.05)
     assert res.tire.y == pytest.approx(sc.tire.y, rel=0.01)
