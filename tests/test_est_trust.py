@@ -16,7 +16,7 @@ from itire.estimator.metrics import match_truth
 from itire.estimator.pipeline import run_record
 from itire.estimator.segmentation import segment_record
 from itire.layout import Rosette, SensorLayout
-from itire.records import FLAG_POOR_FIT
+from itire.records import FLAG_POOR_FIT, FLAG_SATURATED
 from itire.simulator.generate import simulate
 from itire.simulator.scenario import KMH, MeasurementParams, Scenario, Segment
 from itire.tire import TireParams
@@ -133,3 +133,24 @@ def test_contact_length_is_identified(speed_kmh, bound):
         rel.append(e.contact_length_m / (2 * sc.tire.R * math.sin(t.patch_half_angle_rad)) - 1)
     assert len(rel) >= 14
     assert float(np.sqrt(np.mean(np.square(rel)))) < bound
+
+
+def test_one_sample_at_the_rail_flags_its_revolution_saturated():
+    """Offline (a strain CSV has no counts): one sample within half a count of the ADC rail
+    flags the revolution holding it saturated (and poor_fit), no other."""
+    sc = scenario(TABLE2_DAMPED, 1000.0, 30, 2.0)
+    sim = simulate(sc, seed=9)
+    rec = sim.record
+    rails = rails_ue(BridgeParams())
+    j = rec.channels.index("r1.circ")
+    strain = rec.strain_ue.copy()
+    k = int(np.searchsorted(rec.time_s, 0.5 * (sim.truth[5].t_start_s + sim.truth[5].t_end_s)))
+    strain[k + 40, j] = rails[1]  # a single sample at the upper rail, away from the peak
+    rec = replace(rec, strain_ue=strain)
+    ests = run_record(rec, TABLE2_DAMPED, channels=["r1.circ"], rails_ue=rails).estimates
+    hit = [e for e in ests if e.t_start_s <= rec.time_s[k + 40] <= e.t_end_s]
+    assert len(hit) == 1 and hit[0].flags & FLAG_SATURATED and hit[0].flags & FLAG_POOR_FIT
+    assert not any(e.flags & FLAG_SATURATED for e in ests if e is not hit[0])
+    # without the rails (no bridge known) nothing is flagged saturated
+    ests = run_record(rec, TABLE2_DAMPED, channels=["r1.circ"]).estimates
+    assert not any(e.flags & FLAG_SATURATED for e in ests)
