@@ -599,6 +599,7 @@ def fit_revolution(
         p = _cold_start(evaluate, theta, y, lo, hi, theta_c_bound, centres)
     else:
         p = clip(np.asarray(start, float))
+
     def lm(p: np.ndarray, max_iter: int):
         cnb = cur[1]
         cost, r, coef, A, AtA, (_, dphi, dth) = evaluate(p, True)
