@@ -619,7 +619,7 @@ def fit_revolution(
             g = J.T @ r
             H = J.T @ J
             improved = False
-            for _ in range(10):
+            for _ in range(40):  # until lam > 1e8: a step that fails to descend is no minimum
                 try:
                     delta = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), g)
                 except np.linalg.LinAlgError:
@@ -717,22 +717,23 @@ def fit_revolution(
 
 def _cold_start(evaluate, theta, y, lo, hi, theta_c_bound, centres=None) -> np.ndarray:
     """Start of a fit without a previous revolution: the patch centre over the whole revolution
-    (24 angles and the smoothed strain maximum, at a mid-range ``phi_r``), then ``phi_r`` over
-    16 values at the two best centres. With ``centres`` (a restart): those and the strain
-    maximum, the best of them scanned in ``phi_r``."""
+    (16 angles, 0 and the smoothed strain maximum, at a mid-range ``phi_r``), then ``phi_r``
+    over 16 values at the best centre (and at the second best when its cost is within 1.5
+    times). With ``centres`` (a restart): those and the strain maximum."""
     bound = math.pi if theta_c_bound is None else theta_c_bound
     k = max(1, len(y) // 60)
     ys = np.convolve(y, np.ones(2 * k + 1) / (2 * k + 1), mode="same") if k > 1 else y
     peak = float(theta[int(np.argmax(ys))])
     if centres is None:
-        cands = [*np.linspace(-bound, bound, 24, endpoint=theta_c_bound is not None), 0.0, peak]
+        cands = [*np.linspace(-bound, bound, 16, endpoint=theta_c_bound is not None), 0.0, peak]
         keep = 2
     else:
         cands, keep = [*centres, peak], 1
     cands = [c for c in cands if abs(c) <= bound]
     mid = 0.5 * (lo + hi) * 0.6
     costs = [evaluate(np.array([mid, c]), False)[0] for c in cands]
-    order = np.argsort(costs)[:keep]
+    order = [int(i) for i in np.argsort(costs)[:keep]]
+    order = [i for i in order if costs[i] <= 1.5 * costs[order[0]]]
     best = (math.inf, np.array([mid, 0.0]))
     for c in (cands[i] for i in order):
         for pr in np.linspace(lo, hi, 16):

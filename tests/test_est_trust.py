@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from itire.daq.bridge import BridgeParams, rails_ue
-from itire.estimator.frtm_fit import FrtmFitter
+from itire.estimator.frtm_fit import FrtmFitter, fit_revolution
 from itire.estimator.metrics import match_truth
 from itire.estimator.pipeline import run_record
 from itire.estimator.segmentation import segment_record
@@ -154,3 +154,22 @@ def test_one_sample_at_the_rail_flags_its_revolution_saturated():
     # without the rails (no bridge known) nothing is flagged saturated
     ests = run_record(rec, TABLE2_DAMPED, channels=["r1.circ"]).estimates
     assert not any(e.flags & FLAG_SATURATED for e in ests)
+
+
+@pytest.mark.parametrize("offset_deg", [10.0, 15.0, 60.0, 170.0])
+def test_cold_start_finds_the_patch_anywhere(offset_deg):
+    """A rosette mounted far from where the layout says: the cold start searches the patch
+    centre over the whole revolution, so the forces stay right (the mount check flags it)."""
+    lay = SensorLayout((Rosette("r1", math.radians(offset_deg)),))
+    sc = scenario(TABLE2_DAMPED, 1000.0, 30, 2.0, revolutions=6, loads=((700, 0.02),), layout=lay)
+    sim = simulate(sc, seed=1)
+    revs = segment_record(sim.record, ["r1.circ"])["r1.circ"]
+    fitter = FrtmFitter(TABLE2_DAMPED)
+    fx_true = sim.truth[0].fx_n
+    for r in revs[1:]:
+        cold = fit_revolution(fitter.model, r.theta_rad, r.strain_ue, None, 2 * math.pi / r.dt_turn_s)
+        assert cold.converged
+        assert cold.fz_n == pytest.approx(700.0, rel=0.005)
+        assert abs(cold.fx_n - fx_true) < 0.02 * 700.0
+        assert abs(math.degrees(cold.theta_c) + offset_deg) < 1.0  # the patch is offset_deg behind
+        assert fitter.estimate(r).flags & FLAG_POOR_FIT  # the mount check
