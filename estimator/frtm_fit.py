@@ -619,38 +619,47 @@ def fit_revolution(
             g = J.T @ r
             H = J.T @ J
             improved = False
-            for _ in range(40):  # until lam > 1e8: a step that fails to descend is no minimum
+            tries = 0
+            at_minimum = None  # the stall test, made once 10 steps have failed to descend
+            while True:
+                tries += 1
                 try:
                     delta = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), g)
                 except np.linalg.LinAlgError:
                     lam *= 10.0
-                    continue
-                q = clip(p + delta)
-                c_new, r_new, coef_new, A_new, AtA_new, res_new = evaluate(q, True)
-                if c_new <= cost:
-                    step = np.abs(q - p)
-                    rel = (cost - c_new) / max(cost, 1e-30)
-                    p, cost, r, coef, A, AtA = q, c_new, r_new, coef_new, A_new, AtA_new
-                    _, dphi, dth = res_new
-                    lam = max(lam / 4.0, 1e-9)
-                    improved = True
-                    if rel < rtol or np.all(step < xtol):
-                        converged = True
-                    break
-                lam *= 4.0
+                    delta = None
+                if delta is not None:
+                    q = clip(p + delta)
+                    c_new, r_new, coef_new, A_new, AtA_new, res_new = evaluate(q, True)
+                    if c_new <= cost:
+                        step = np.abs(q - p)
+                        rel = (cost - c_new) / max(cost, 1e-30)
+                        p, cost, r, coef, A, AtA = q, c_new, r_new, coef_new, A_new, AtA_new
+                        _, dphi, dth = res_new
+                        lam = max(lam / 4.0, 1e-9)
+                        improved = True
+                        if rel < rtol or np.all(step < xtol):
+                            converged = True
+                        break
+                    lam *= 4.0
                 if lam > 1e8:
                     break
+                if tries == 10:
+                    # no descent in 10 steps: a minimum if the Gauss-Newton step left is within
+                    # the parameters' standard error (g H^-1 g = step^T H step <= s^2) or below
+                    # the tables' resolution (where the interpolated cost has its kinks); else
+                    # keep raising lambda (to 1e8) before calling the search stalled
+                    try:
+                        gn = np.linalg.solve(H + 1e-12 * np.eye(2) * (np.trace(H) + 1e-30), g)
+                        pred = float(g @ gn)
+                    except np.linalg.LinAlgError:
+                        gn, pred = np.full(2, math.inf), math.inf
+                    small = bool(np.all(np.abs(gn) < resolution))
+                    at_minimum = small or pred <= STALL_FRACTION * cost / max(n - n_par, 1)
+                    if at_minimum:
+                        break
             if not improved:
-                # no descent found: a minimum only if the Gauss-Newton step left is within the
-                # parameters' standard error (g H^-1 g = step^T H step <= s^2) or below the
-                # tables' resolution (where the interpolated cost has its kinks)
-                try:
-                    gn = np.linalg.solve(H + 1e-12 * np.eye(2) * (np.trace(H) + 1e-30), g)
-                    pred = float(g @ gn)
-                except np.linalg.LinAlgError:
-                    gn, pred = np.full(2, math.inf), math.inf
-                small = bool(np.all(np.abs(gn) < resolution))
-                converged = small or pred <= STALL_FRACTION * cost / max(n - n_par, 1)
+                converged = bool(at_minimum)
                 break
             if converged:
                 break
