@@ -37,6 +37,9 @@ def estimated(test: str, noisy: bool = False, segmentation: str = "auto", model:
 def max_err(test, noisy=False, segmentation="auto", model="bending"):
     _, sim = run(test, model, noisy)
     res = estimated(test, noisy, segmentation, model)
+    finite = [e for e in res.estimates if math.isfinite(e.fz_n) and math.isfinite(e.fx_n)]
+    # every revolution the segmenter cut has a finite estimate (a level without one is inf)
+    assert len(finite) == len(res.revolutions["r1.circ"]) >= len(sim.truth) - 2
     return max_level_errors(level_errors(res.estimates, sim.truth, "r1.circ"))
 
 
@@ -57,13 +60,17 @@ def test_noise_and_offset(test):
 
 
 def test_fit_reports_patch_contact_length_residual():
+    """Patch half-angle and contact length against what the simulator applied (not against
+    the formula the estimator uses)."""
     sc, sim = run("paper-test-1")
     res = estimated("paper-test-1")
     truth = {t.revolution: t for t in sim.truth}
+    assert len(res.estimates) >= len(sim.truth) - 1
     for e in res.estimates:
         t = truth[e.revolution]
         assert e.patch_half_angle_rad == pytest.approx(t.patch_half_angle_rad, rel=0.02)
-        assert e.contact_length_m == pytest.approx(2 * sc.tire.R * math.sin(e.patch_half_angle_rad))
+        applied_chord = 2 * sc.tire.R * math.sin(t.patch_half_angle_rad)
+        assert e.contact_length_m == pytest.approx(applied_chord, rel=0.02)
         assert e.residual_ue < 0.01 * np.std(res.revolutions["r1.circ"][0].strain_ue) * 10
         assert e.flags == 0
         assert e.method == "frtm-fit"
@@ -117,14 +124,20 @@ def test_regenerated_strain_matches_the_measurement():
     assert reg.r2 > 0.99
 
 
-def test_fitter_rejects_a_too_short_revolution():
+def test_too_few_samples_for_the_parameters_still_report_speed():
+    """No fixed sample minimum: a revolution with fewer samples than fitted parameters + 2
+    gives NaN forces flagged short, and the speed from its period all the same."""
     from itire.errors import EstimationError
-    from itire.records import Revolution
+    from itire.records import FLAG_SHORT, Revolution
 
     sc, _ = run("paper-test-1")
-    rev = Revolution(0, "r1.circ", np.arange(10.0), np.zeros(10), np.linspace(-3, 3, 10), 5.0, 10.0, True)
+    rev = Revolution(0, "r1.circ", np.arange(6.0), np.zeros(6), np.linspace(-3, 3, 6), 5.0, 0.04, True)
+    fitter = FrtmFitter(sc.tire)
     with pytest.raises(EstimationError, match="needs"):
-        FrtmFitter(sc.tire).fit(rev)
+        fitter.fit(rev)
+    est = fitter.estimate(rev)
+    assert math.isnan(est.fz_n) and est.flags & FLAG_SHORT
+    assert est.speed_mps == pytest.approx(2 * math.pi * sc.tire.R / 0.04)
 
 
 def test_legendre_basis():

@@ -19,7 +19,7 @@ def add_subparser(subparsers) -> None:
     p = subparsers.add_parser(
         "config",
         help="check a configuration file or print its JSON Schema",
-        description="itire config: check a configuration file, or print the JSON Schema of the configuration.",
+        description="itire config: check a configuration file, or print its JSON Schema.",
     )
     sub = p.add_subparsers(dest="config_command", metavar="ACTION", help="check | schema")
     sub.required = True
