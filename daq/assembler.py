@@ -15,8 +15,17 @@ to its wheel's :class:`WheelAssembler`, which
 * splits the output at every missing run: a :class:`~itire.records.SampleBlock` never spans a
   gap and the one after a gap has ``gap_before=True``; each gap is a ``"gap"`` event with its
   missing-sample count;
-* treats a counter that goes back by more than ``reset_threshold`` samples as a node reset
-  (``"counter_reset"``: everything pending is flushed and the time anchor restarts);
+* judges every counter jump with the host's arrival time (strain and angle frames together,
+  in arrival order): a frame more than the reorder window away from the stream is held until
+  ``confirm_frames`` frames agree with it or with the stream. A lone frame is a *stray*
+  (``"stray"`` event; dropped, or handled as late/duplicate when it lies behind), never the new
+  reference. A confirmed jump is a forward gap when the counter advance matches the elapsed
+  arrival time times the sample rate (within ``time_slack_s``; several counter wraps are
+  resolved this way too), otherwise a node restart (``"node_restart"``: everything pending is
+  flushed, the counter and time references and the angle points restart at the new frame, and
+  nothing after it is lost). A stream whose arrival time jumps ``time_slack_s`` further than its
+  counter (a node that froze and resumed) is a ``"node_stall"``: the time anchor restarts and
+  the next block has ``gap_before``;
 * converts counts to microstrain (:mod:`itire.daq.conversion`), flags saturated samples;
 * times samples from the counter: ``t = t_anchor + (u - u_anchor) / fs``, the anchor from
   the host timestamps by a robust low-quantile fit (host timestamps jitter ~1 ms and are
@@ -43,6 +52,64 @@ from itire.records import DaqEvent, SampleBlock
 
 TWO_PI = 2.0 * math.pi
 CAN_ERR_BUSOFF = 0x40  # SocketCAN error class bit in an error frame's ID
+STRAIN, ANGLE = 0, 1  # Frames.kind
+
+
+@dataclass(frozen=True, slots=True)
+class Frames:
+    """One node's counter-carrying frames in arrival order (strain and angle rows interleaved).
+
+    ``kind`` (n,) STRAIN or ANGLE; ``counter`` (n,) uint16; ``ts`` (n,) host arrival time, s;
+    strain rows: ``rosette`` (n,) 0..2, ``counts`` (n, 3) int16; angle rows: ``angle_rad`` (n,)
+    rad, ``index_count`` (n,) revolutions (uint16), ``omega`` (n,) rad/s (NaN: unknown). The
+    fields of the other kind hold zeros.
+    """
+
+    kind: np.ndarray
+    counter: np.ndarray
+    ts: np.ndarray
+    rosette: np.ndarray
+    counts: np.ndarray
+    angle_rad: np.ndarray
+    index_count: np.ndarray
+    omega: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.kind.shape[0])
+
+    def take(self, sel) -> Frames:
+        return Frames(*(getattr(self, f)[sel] for f in self.__slots__))
+
+    @classmethod
+    def concat(cls, parts: Sequence[Frames]) -> Frames:
+        return cls(*(np.concatenate([getattr(p, f) for p in parts]) for f in cls.__slots__))
+
+    @classmethod
+    def build(cls, s_order, s_rosette, s_counter, s_counts, s_ts, a_order=None, a_counter=None,
+              a_angle=None, a_index=None, a_omega=None, a_ts=None) -> Frames:  # fmt: skip
+        """Strain rows and angle rows, each with its arrival rank (``*_order``), merged in arrival order."""
+        ns = s_counter.shape[0]
+        na = 0 if a_counter is None else a_counter.shape[0]
+        n = ns + na
+        kind = np.zeros(n, np.int8)
+        kind[ns:] = ANGLE
+        counter = np.zeros(n, np.uint16)
+        ts = np.zeros(n, np.float64)
+        rosette = np.zeros(n, np.int64)
+        counts = np.zeros((n, 3), np.int16)
+        angle = np.zeros(n, np.float64)
+        index = np.zeros(n, np.uint16)
+        omega = np.zeros(n, np.float64)
+        counter[:ns], ts[:ns], rosette[:ns], counts[:ns] = s_counter, s_ts, s_rosette, s_counts
+        order = np.asarray(s_order)
+        if na:
+            counter[ns:], ts[ns:], angle[ns:] = a_counter, a_ts, a_angle
+            index[ns:], omega[ns:] = a_index, a_omega
+            order = np.concatenate([order, np.asarray(a_order)])
+        fr = cls(kind, counter, ts, rosette, counts, angle, index, omega)
+        if na and ns:
+            fr = fr.take(np.argsort(order, kind="stable"))
+        return fr
 
 
 class EventLog(deque):
@@ -104,11 +171,15 @@ class WheelAssembler:
     CHUNK = 8192  # rows per internal step (<< 32768 samples of counter ambiguity)
 
     def __init__(
-        self, spec: WheelSpec, reorder_window: int = 32, reset_threshold: int = 2048, events=None, stats=None
-    ) -> None:
+        self, spec: WheelSpec, reorder_window: int = 32, events=None, stats=None, time_slack_s: float = 1.0,
+        confirm_frames: int = 8,
+    ) -> None:  # fmt: skip
         self.spec = spec
         self.window = int(reorder_window)
-        self.reset_threshold = int(reset_threshold)
+        #: largest disagreement, s, between a counter jump and the arrival time that is still a gap
+        self.time_slack_s = float(time_slack_s)
+        #: frames that must agree with a jumped counter before it is believed (else: a stray frame)
+        self.confirm_frames = int(confirm_frames)
         self.period = 1.0 / spec.sample_rate_hz
         self.expected = np.array(spec.rosettes, dtype=np.int64)
         self.n_expected = len(spec.rosettes)
@@ -116,6 +187,8 @@ class WheelAssembler:
         self.stats: Counter = stats if stats is not None else Counter()
         self._zero_pending: list[tuple] | None = [] if spec.zero_mode == "startup" else None
         self._conv = spec.conversion
+        self._held: Frames | None = None  # frames after an unconfirmed jump (decided by later frames)
+        self.t_last: float | None = None  # arrival time of the newest accepted frame
         self._reset_state(initial=True)
 
     # ------------------------------------------------------------------ state
@@ -147,6 +220,169 @@ class WheelAssembler:
 
         rosette (n,) 0..2, counter (n,) uint16, counts (n, 3) int16, ts (n,) host time, s.
         """
+        n = counter.shape[0]
+        fr = Frames.build(np.arange(n), np.asarray(rosette, np.int64), counter, counts, ts)
+        return self.feed_frames(fr)
+
+    def feed_angle(
+        self, counter: np.ndarray, angle_rad: np.ndarray, index_count: np.ndarray, omega: np.ndarray,
+        ts: np.ndarray | None = None,
+    ) -> list[SampleBlock]:  # fmt: skip
+        """Angle points in arrival order.
+
+        counter uint16, angle rad in [-pi, pi), index_count uint16 revolutions, omega rad/s (NaN:
+        unknown), ts host arrival time, s (default: the newest arrival time seen).
+        """
+        n = counter.shape[0]
+        if ts is None:
+            ts = np.full(n, self.t_last if self.t_last is not None else 0.0)
+        e = np.zeros(0, np.int64)
+        return self.feed_frames(Frames.build(e, e, e.astype(np.uint16), np.zeros((0, 3), np.int16),
+                                             np.zeros(0), np.arange(n), counter, angle_rad, index_count,
+                                             omega, ts))  # fmt: skip
+
+    def feed_frames(self, fr: Frames) -> list[SampleBlock]:
+        """Feed one node's strain and angle frames in arrival order (see the module docstring)."""
+        if self._held is not None:
+            fr = Frames.concat([self._held, fr])
+            self._held = None
+        out: list[SampleBlock] = []
+        while len(fr):
+            j, stall = self._first_off_track(fr)
+            if j is None:
+                out += self._feed_on_track(fr)
+                break
+            if j:
+                out += self._feed_on_track(fr.take(slice(0, j)))
+                fr = fr.take(slice(j, None))
+            if stall:
+                out += self._stall(fr)
+                out += self._feed_on_track(fr.take(slice(0, 1)))
+                fr = fr.take(slice(1, None))
+                continue
+            verdict, advance = self._judge(fr)
+            if verdict == "undecided":
+                self._held = fr
+                break
+            if verdict == "stray":
+                out += self._stray(fr.take(slice(0, 1)))
+                fr = fr.take(slice(1, None))
+            elif verdict == "restart":
+                out += self._restart(fr)
+            else:  # a forward gap (or a stall with lost samples): accept the jump
+                if verdict == "stall":
+                    out += self._stall(fr)
+                self.high = self.high + advance
+                out += self._feed_on_track(fr.take(slice(0, 1)))
+                fr = fr.take(slice(1, None))
+        return out
+
+    # ------------------------------------------------------------------ jump arbitration
+    def _first_off_track(self, fr: Frames) -> tuple[int | None, bool]:
+        """Index of the first frame off the stream (a counter jump beyond the reorder window, or
+        an arrival-time jump beyond ``time_slack_s`` the counter does not follow), and whether it
+        is such a stall."""
+        if self.high is None:
+            self.high = int(fr.counter[0])
+        if self.t_last is None:
+            self.t_last = float(fr.ts[0])
+        u = _unwrap(fr.counter, self.high)
+        rh = np.maximum.accumulate(np.concatenate([[self.high], u]))[:-1]
+        off = (u > rh + self.window) | (u < rh - self.window)
+        t_prev = np.maximum.accumulate(np.concatenate([[self.t_last], fr.ts]))[:-1]
+        stall = (fr.ts - t_prev) * self.spec.sample_rate_hz - np.maximum(u - rh, 0) > self._slack()
+        bad = off | stall
+        if not bad.any():
+            return None, False
+        j = int(np.argmax(bad))
+        return j, bool(stall[j] and not off[j])
+
+    def _slack(self) -> float:
+        return self.time_slack_s * self.spec.sample_rate_hz
+
+    def _judge(self, fr: Frames) -> tuple[str, int]:
+        """Frame 0 of ``fr`` jumped off the stream: ``("stray"|"restart"|"gap"|"stall", advance)``
+        once later frames decide, ``("undecided", 0)`` when they do not yet."""
+        h = self.high
+        c = int(fr.counter[0])  # the candidate stream, unwrapped around its own first counter
+        agree = 1
+        w = self.window
+        limit = 4 * self.confirm_frames
+        for i in range(1, min(len(fr), limit)):
+            if agree >= self.confirm_frames:
+                break
+            raw = int(fr.counter[i])
+            uo = int(_unwrap(np.array([raw]), h)[0])
+            if h - w <= uo <= h + w:
+                return "stray", 0
+            uc = int(_unwrap(np.array([raw]), c)[0])
+            if c - w <= uc <= c + w:
+                agree += 1
+                c = max(c, uc)
+                if agree >= self.confirm_frames:
+                    break
+        if agree < self.confirm_frames:
+            return ("undecided", 0) if len(fr) < limit else ("stray", 0)
+        return self._arbitrate(fr)
+
+    def _arbitrate(self, fr: Frames) -> tuple[str, int]:
+        """A confirmed jump of frame 0: a gap when the counter advance matches the arrival time."""
+        fs = self.spec.sample_rate_hz
+        d = (int(fr.counter[0]) - self.high) % 65536  # forward distance, 0..65535
+        e = max(0.0, float(fr.ts[0]) - (self.t_last if self.t_last is not None else float(fr.ts[0]))) * fs
+        m = max(0, round((e - d) / 65536))  # whole counter wraps the elapsed time allows
+        advance = d + 65536 * m
+        if d <= 32767 or m > 0:  # forward (backward jumps are never gaps)
+            if advance - e <= self._slack():
+                return ("stall" if e - advance > self._slack() else "gap"), advance
+        return "restart", 0
+
+    def _stray(self, fr: Frames) -> list[SampleBlock]:
+        """A lone frame off the stream: one behind it is late or a duplicate (the usual path
+        decides); one ahead is dropped and counted."""
+        u = int(_unwrap(fr.counter, self.high)[0])
+        if u < self.high:
+            return self._feed_on_track(fr)
+        self.stats["stray_frames"] += 1
+        self._event(fr.ts[0], "stray", 1, f"counter {int(fr.counter[0])} while the stream is at "
+                    f"{self.high & 0xFFFF}: dropped")  # fmt: skip
+        return []
+
+    def _restart(self, fr: Frames) -> list[SampleBlock]:
+        """The node restarted at frame 0 of ``fr``: flush, then restart every reference there."""
+        out = self.flush()
+        lag = float(fr.ts[0]) - (self.t_last if self.t_last is not None else float(fr.ts[0]))
+        self._event(fr.ts[0], "node_restart", 1, f"counter {int(fr.counter[0])} after {self.high & 0xFFFF}, "
+                    f"{lag:.3f} s after the previous frame")  # fmt: skip
+        self.stats["node_restarts"] += 1
+        self._reset_state()
+        self.t_last = float(fr.ts[0])
+        return out
+
+    def _stall(self, fr: Frames) -> list[SampleBlock]:
+        """Arrival time jumped further than the counter (the node froze): flush, re-anchor time."""
+        out = self.flush()
+        lag = float(fr.ts[0]) - self.t_last
+        self._event(fr.ts[0], "node_stall", 1, f"{lag:.3f} s without a frame, the counter moved on by "
+                    f"{(int(fr.counter[0]) - self.high) % 65536}: time re-anchored")  # fmt: skip
+        self.stats["node_stalls"] += 1
+        self.t_anchor = None
+        self.gap_next = True
+        self.t_last = float(fr.ts[0])
+        return out
+
+    def _feed_on_track(self, fr: Frames) -> list[SampleBlock]:
+        """Frames on the stream: angle points first (sorted by counter anyway), then strain rows."""
+        if not len(fr):
+            return []
+        self.t_last = max(self.t_last, float(fr.ts.max())) if self.t_last is not None else float(fr.ts.max())
+        a = fr.kind == ANGLE
+        if a.any():
+            self._angle_points(fr.counter[a], fr.angle_rad[a], fr.index_count[a], fr.omega[a])
+            if a.all():
+                return []
+            fr = fr.take(~a)
+        rosette, counter, counts, ts = fr.rosette, fr.counter, fr.counts, fr.ts
         out: list[SampleBlock] = []
         keep = np.isin(rosette, self.expected) if self.n_expected < 3 else np.ones(rosette.shape[0], bool)
         if not keep.all():
@@ -165,18 +401,6 @@ class WheelAssembler:
         if self.high is None:
             self.high = int(raw[0])
         u = _unwrap(raw, self.high)
-        # node reset: the counter went back further than any reordering could explain
-        running_high = np.maximum.accumulate(np.concatenate([[self.high], u]))[:-1]
-        back = np.flatnonzero(u < running_high - self.reset_threshold)
-        if back.size:
-            j = int(back[0])
-            self.stats["frames"] -= n  # the two recursive calls count them
-            out = self._feed_chunk(k[:j], raw[:j], counts[:j], ts[:j]) if j else []
-            out += self.flush()
-            self._event(ts[j], "counter_reset", 1, f"counter {int(raw[j])} after {self.high & 0xFFFF}")
-            self.stats["counter_resets"] += 1
-            self._reset_state()
-            return out + self._feed_chunk(k[j:], raw[j:], counts[j:], ts[j:])
         # late: the sample was already final when the frame arrived (its counter is at least the
         # reorder window below the highest counter seen before it, or at/below the last emitted one);
         # decided per frame, so the outcome does not depend on how frames were batched
@@ -249,13 +473,9 @@ class WheelAssembler:
             self.high = max(self.high, int(u.max()))
         return self._finalise(self.high - self.window)
 
-    def feed_angle(
+    def _angle_points(
         self, counter: np.ndarray, angle_rad: np.ndarray, index_count: np.ndarray, omega: np.ndarray
     ) -> None:
-        """Angle points in arrival order.
-
-        counter uint16, angle rad in [-pi, pi), index_count uint16 revolutions, omega rad/s (NaN: unknown).
-        """
         if counter.shape[0] == 0:
             return
         if self.high is None:
@@ -275,7 +495,23 @@ class WheelAssembler:
 
     # ------------------------------------------------------------------ output
     def flush(self) -> list[SampleBlock]:
-        """Finalise everything pending (end of stream, silence, reset)."""
+        """Finalise everything pending (end of stream, silence, reset). Frames held after an
+        unconfirmed jump are decided with what there is (a jump at least two frames agree with is
+        believed)."""
+        if self._held is not None:
+            out: list[SampleBlock] = []
+            saved, self.confirm_frames = self.confirm_frames, 2
+            try:
+                while self._held is not None:
+                    held, self._held = self._held, None
+                    out += self.feed_frames(held)
+                    if self._held is not None:  # no second frame agrees: not believed
+                        held, self._held = self._held, None
+                        out += self._stray(held.take(slice(0, 1)))
+                        out += self.feed_frames(held.take(slice(1, None)))
+            finally:
+                self.confirm_frames = saved
+            return out + self.flush()
         if self.high is None:
             return self._release_zero(force=True)
         return self._finalise(self.high) + self._release_zero(force=True)
@@ -521,11 +757,13 @@ class FrameProcessor:
             seen = t_last if now is None else now
             self.last_seen[node] = max(self.last_seen.get(node, seen), seen)
             sa = d.a_node == node
-            if sa.any():
-                asm.feed_angle(d.a_counter[sa], d.a_angle_rad[sa], d.a_index_count[sa], d.a_omega[sa])
             ss = d.s_node == node
-            if ss.any():
-                out += asm.feed(d.s_rosette[ss], d.s_counter[ss], d.s_counts[ss], ts[d.s_index[ss]])
+            if sa.any() or ss.any():  # strain and angle frames together, in arrival order
+                si, ai = d.s_index[ss], d.a_index[sa]
+                out += asm.feed_frames(Frames.build(
+                    si, d.s_rosette[ss].astype(np.int64), d.s_counter[ss], d.s_counts[ss], ts[si],
+                    ai, d.a_counter[sa], d.a_angle_rad[sa], d.a_index_count[sa], d.a_omega[sa], ts[ai],
+                ))  # fmt: skip
             st = d.st_node == node
             if st.any():
                 self._status(node, name, d.st_state[st], d.st_sat_flags[st], ts[d.st_index[st]],

@@ -204,6 +204,7 @@ class RevolutionSegmenter:
         self._n0 = 0  # absolute index of the buffer's first sample
         self._passages: dict[int, float] = {}  # revolution index -> reference-equivalent patch time
         self._last_psi: tuple[float, float, float] | None = None  # (t, psi, rate) at buffer end
+        self.blocks_without_angle = 0  # angle mode: blocks that came without the angle (skipped)
 
     @property
     def mode(self) -> str | None:
@@ -228,7 +229,12 @@ class RevolutionSegmenter:
         if self._mode is None:
             self._mode = "angle" if angle_rad is not None else "timing"
         if self._mode == "angle" and angle_rad is None:
-            raise EstimationError("angle segmentation needs the angle reference (angle_rad)")
+            # a live block without the angle (e.g. just after a node restart): like a gap, the
+            # buffered revolutions are closed and the block is not segmented (counted)
+            self.blocks_without_angle += 1
+            closed = self._close_before_gap() if len(self._t) else []
+            self._drop_buffer()
+            return closed
         sat = np.zeros(strain_ue.shape, bool) if saturated is None else np.asarray(saturated, bool)
         closed: list[Revolution] = []
         if gap_before and len(self._t):
@@ -628,6 +634,9 @@ def segment_record(
     ``{channel: [Revolution, ...]}`` in time order.
     """
     seg = RevolutionSegmenter(record.channels, layout, params, wheel, select=channels)
+    if seg.mode == "angle" and record.angle_rad is None:
+        where = record.source or "record"
+        raise EstimationError(f"{where}: angle segmentation needs the angle reference (angle_rad)")
     revs = seg.process(record.time_s, record.strain_ue, record.angle_rad)
     revs += seg.flush()
     out: dict[str, list[Revolution]] = {c: [] for c in (channels or record.channels)}

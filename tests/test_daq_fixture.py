@@ -25,7 +25,7 @@ def _check(counters):
     assert counters["w1.samples"] == 294
     assert counters["w1.gaps"] == 2 and counters["w1.missing_samples"] == 6
     assert counters["w1.duplicates"] == 1 and counters["malformed"] == 1
-    assert counters.get("w1.counter_resets", 0) == 0  # the wrap at sample 136 is not a reset
+    assert counters.get("w1.node_restarts", 0) == 0  # the wrap at sample 136 is not a restart
 
 
 def test_fixture_offline():

@@ -210,14 +210,14 @@ def test_counter_wrap_is_continuous():
     np.testing.assert_array_equal(r.strain(), expected(counts))
 
 
-def test_counter_reset_detected():
+def test_node_restart_detected():
     a, ca = strain_frames(1000, counter0=30000)
     b, cb = strain_frames(1000, counter0=0, seed=1, t0=1002.0)
     with Run() as r:
         r.send(a + b)
         c = r.finish()
-    assert c["w1.counter_resets"] == 1 and c["w1.samples"] == 2000
-    assert "counter_reset" in r.kinds()
+    assert c["w1.node_restarts"] == 1 and c["w1.samples"] == 2000
+    assert "node_restart" in r.kinds()
     after = [blk for blk in r.blocks if blk.counter0 == 0]
     assert after and after[0].gap_before
     np.testing.assert_array_equal(r.strain(), expected(np.concatenate([ca, cb])))

@@ -73,7 +73,7 @@ log = logging.getLogger("itire.service")
 
 _STOP = object()
 #: DAQ events after which a wheel's incomplete revolutions are emitted at once (they cannot complete)
-FLUSH_EVENTS = ("silent", "gap", "counter_reset")
+FLUSH_EVENTS = ("silent", "gap", "node_restart", "node_stall")
 
 
 # --------------------------------------------------------------------------- settings

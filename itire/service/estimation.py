@@ -49,6 +49,7 @@ from itire.errors import ConfigError, EstimationError
 from itire.records import (
     FLAG_NOT_CONVERGED,
     FLAG_SMOOTHED,
+    DaqEvent,
     Estimate,
     Revolution,
     SampleBlock,
@@ -188,7 +189,9 @@ class EstimationStage:
         self.revolutions = 0  # sensor revolutions estimated
         self.fresh: list[Estimate] = []  # sensor estimates not yet handed on (drained by take_fresh)
         self.estimate_errors = 0
+        self.segmentation_errors = 0
         self.last_error: str | None = None
+        self.events: list[DaqEvent] = []  # what the stage itself noticed (drained by _dispatch)
 
     def channels(self, wheel: str) -> tuple[str, ...]:
         return self.wheels[wheel].channels
@@ -212,8 +215,22 @@ class EstimationStage:
         if w is None:
             return []
         out = self.flush_pending(block.wheel) if block.gap_before else []
-        revs = w.segmenter.process_block(block)
-        return out + self._estimate(w, revs, final=False)
+        skipped = w.segmenter.blocks_without_angle
+        try:
+            revs = w.segmenter.process_block(block)
+        except (EstimationError, ArithmeticError, ValueError) as exc:  # never the end of the stage
+            self.segmentation_errors += 1
+            self.last_error = f"{block.wheel} segmentation: {exc}"
+            t0 = float(block.time_s[0])
+            self.events.append(DaqEvent(t0, "segmentation_error", block.wheel, 1, str(exc)))
+            return out + self.flush_pending(block.wheel)
+        out += self._estimate(w, revs, final=False)
+        if w.segmenter.blocks_without_angle > skipped:  # a gap-like event: nothing joined across it
+            n = int(block.time_s.shape[0])
+            self.events.append(DaqEvent(float(block.time_s[0]), "no_angle", block.wheel, n,
+                                        "block without the angle reference: not segmented"))  # fmt: skip
+            out += self.flush_pending(block.wheel)
+        return out
 
     def flush_pending(self, wheel: str) -> list[RevolutionResult]:
         """Emit the wheel's incomplete groups now (before a gap or silence: they cannot complete)."""
@@ -310,6 +327,9 @@ def _dispatch(stage: EstimationStage, kind: str, obj) -> list[tuple[str, object]
         raise ValueError(f"unknown stage command {kind!r}")
     out: list[tuple[str, object]] = [("estimate", e) for e in stage.take_fresh()]
     out += [("result", r) for r in results]
+    if stage.events:
+        out += [("event", e) for e in stage.events]
+        stage.events = []
     if kind == "flush":
         out.append(("done", None))
     return out
