@@ -1,4 +1,5 @@
-"""Replay a CAN capture (BLF, ASC, candump .log, MF4, ... via ``can.LogReader``) through the live decode path.
+"""Replay a CAN capture (every format ``can.LogReader`` reads: BLF, ASC, candump .log, MF4, PEAK
+.trc, python-can's CSV and SQLite, and each gzip-compressed) through the live decode path.
 
 The frames go, in batches of ``daq.batch_size``, through the same
 :class:`itire.daq.assembler.FrameProcessor` as live acquisition (decode, gap/duplicate/order
@@ -17,7 +18,24 @@ from itire.daq.assembler import FrameProcessor
 from itire.errors import DataError
 from itire.records import DaqEvent, SampleBlock, StrainRecord
 
-CAPTURE_SUFFIXES = (".blf", ".asc", ".log", ".mf4", ".trc", ".csv")
+
+def capture_suffixes() -> tuple[str, ...]:
+    """The capture suffixes python-can's ``can.LogReader`` reads (``.asc``, ``.blf``, ``.csv``,
+    ``.db``, ``.log``, ``.mf4``, ``.trc``, plugins), each also gzip-compressed (``.asc.gz``)."""
+    from can.io.player import MESSAGE_READERS
+
+    plain = tuple(sorted(MESSAGE_READERS))
+    return plain + tuple(s + ".gz" for s in plain)
+
+
+def capture_suffix(path: str | Path) -> str | None:
+    """The capture suffix of ``path`` (``".blf"``, ``".log.gz"``; lower case) when python-can
+    reads it, else None."""
+    suffixes = [x.lower() for x in Path(path).suffixes]
+    if not suffixes:
+        return None
+    key = "".join(suffixes[-2:]) if suffixes[-1] == ".gz" else suffixes[-1]
+    return key if key in capture_suffixes() else None
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,8 +104,8 @@ def _read_file(p: Path, run, size: int) -> None:
     batch: list[tuple] = []
     try:
         reader = can.LogReader(str(p))
-    except (ValueError, OSError) as exc:
-        raise DataError(f"{p}: cannot read the capture: {exc}") from None
+    except Exception as exc:  # the readers check headers here: BLFParseError, struct.error, OSError, ...
+        raise DataError(f"{p}: cannot read the capture: {_what(exc)}") from None
     try:
         for msg in reader:
             batch.append((msg.timestamp, msg.arbitration_id, msg.dlc, bytes(msg.data), msg.is_error_frame))
@@ -97,12 +115,19 @@ def _read_file(p: Path, run, size: int) -> None:
     except DataError:
         raise
     except Exception as exc:  # a corrupt log: the readers raise assorted types
-        raise DataError(f"{p}: cannot read the capture: {type(exc).__name__}: {exc}") from None
+        raise DataError(f"{p}: cannot read the capture: {_what(exc)}") from None
     finally:
         stop = getattr(reader, "stop", None)
         if stop is not None:
             stop()
     run(batch)
+
+
+def _what(exc: BaseException) -> str:
+    name = type(exc).__name__
+    if name == "error":  # struct.error, zlib.error: say whose
+        name = f"{type(exc).__module__}.error"
+    return f"{name}: {exc}"
 
 
 def read_capture(path: str | Path, config) -> dict[str, StrainRecord]:
@@ -132,26 +157,3 @@ def capture_segments(path: str | Path, config) -> list[tuple[str, StrainRecord]]
     if not out:
         raise DataError(f"{path}: no frames of the configured nodes ({', '.join(rep.blocks)}) in the capture")
     return out
-
-
-# --------------------------------------------------------------------------- itire estimate glue
-def _add_arguments(p) -> None:
-    p.add_argument("--config", metavar="ITIRE.yaml",
-                   help="itire configuration (wheels, nodes, bridges) to decode a CAN-log input")  # fmt: skip
-
-
-def _load_capture(path: Path, args) -> list[tuple[str, StrainRecord]]:
-    from itire.config import load_config
-    from itire.errors import InputError
-
-    if not getattr(args, "config", None):
-        raise InputError(f"{path}: a CAN log needs --config (the wheels, node ids and bridge parameters)")
-    return capture_segments(path, load_config(args.config))
-
-
-def register_cli(loaders: dict, extra_arguments: list) -> None:
-    """Add the CAN-log loaders (``.blf/.asc/.log/.mf4``) and ``--config`` to ``itire estimate``."""
-    for suffix in (".blf", ".asc", ".log", ".mf4"):
-        loaders.setdefault(suffix, _load_capture)
-    if _add_arguments not in extra_arguments:
-        extra_arguments.append(_add_arguments)

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from itire.cli import main
+from itire.cli._bus import parse_bus_spec
 from itire.config import load_config
 from itire.daq.assembler import WheelAssembler, WheelSpec
 from itire.daq.bridge import BridgeParams
@@ -18,7 +19,7 @@ from itire.daq.codec import default_contract
 from itire.daq.conversion import Conversion
 from itire.daq.reader import Reader
 from itire.simulator.generate import simulate
-from itire.simulator.node import FrameSet, node_frames, parse_bus_spec, publish
+from itire.simulator.node import FrameSet, node_frames, publish
 from itire.simulator.scenario import load_scenario
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "itire.yaml"

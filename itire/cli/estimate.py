@@ -1,9 +1,10 @@
 """``itire estimate``: per-revolution Fz, Fx and speed from a strain record.
 
-Input loading is one function, :func:`load_input`, dispatching on the file suffix through
-:data:`LOADERS` (``suffix -> loader(path, args) -> [(wheel, StrainRecord), ...]``); extra
-options go in :data:`EXTRA_ARGUMENTS` (``callable(parser)``). So CAN logs (``.blf/.asc/
-.log/.mf4`` + ``--config``) can be added by the DAQ layer without touching the rest.
+Input loading is one function, :func:`load_input`, dispatching on the file suffix (a double
+one such as ``.asc.gz`` first) through :data:`LOADERS` (``suffix -> loader(path, args) ->
+[(wheel, StrainRecord), ...]``); extra options go in :data:`EXTRA_ARGUMENTS`
+(``callable(parser)``). CAN captures (every format python-can's ``LogReader`` reads, gzip
+too, + ``--config``) are registered below.
 
 Output: ``--out FILE.csv`` or ``FILE.json`` (atomic: never a half-written file; nothing is
 written when anything fails), otherwise a table on stdout. ``--truth`` adds the paper's
@@ -42,16 +43,43 @@ EXTRA_ARGUMENTS: list[Callable[[argparse.ArgumentParser], None]] = []
 
 OUTPUTS = (".csv", ".json")
 
-# CAN logs (.blf/.asc/.log/.mf4) + --config: decoded through the DAQ's live path (itire.daq.replay)
-from itire.daq import replay as _daq_replay  # noqa: E402
 
-_daq_replay.register_cli(LOADERS, EXTRA_ARGUMENTS)
+
+# CAN captures (every format python-can's LogReader reads, gzip too) + --config: decoded through
+# the DAQ's live decode path (itire.daq.replay); a .csv stays the strain CSV
+def _load_capture(path: Path, args: argparse.Namespace) -> list[tuple[str, StrainRecord]]:
+    from itire.config import load_config
+    from itire.daq.replay import capture_segments, capture_suffix
+
+    if capture_suffix(path) is None:  # pragma: no cover (load_input picked the loader by suffix)
+        raise InputError(f"{path}: unsupported input type {''.join(path.suffixes[-2:])!r}")
+    if not getattr(args, "config", None):
+        raise InputError(f"{path}: a CAN log needs --config (the wheels, node ids and bridge parameters)")
+    return capture_segments(path, load_config(args.config))
+
+
+def _capture_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="ITIRE.yaml",
+                   help="itire configuration (wheels, nodes, bridges) to decode a CAN-log input")  # fmt: skip
+
+
+def _register_captures() -> None:
+    from itire.daq.replay import capture_suffixes
+
+    for suffix in capture_suffixes():
+        LOADERS.setdefault(suffix, _load_capture)
+    EXTRA_ARGUMENTS.append(_capture_arguments)
+
+
+_register_captures()
 
 
 def load_input(path: str | Path, args: argparse.Namespace) -> list[tuple[str, StrainRecord]]:
     """``[(wheel, record), ...]`` from an input file, by its suffix (:data:`LOADERS`)."""
     p = Path(path)
-    loader = LOADERS.get(p.suffix.lower())
+    sfx = [x.lower() for x in p.suffixes]
+    loader = LOADERS.get("".join(sfx[-2:])) if len(sfx) >= 2 else None  # e.g. .asc.gz
+    loader = loader or LOADERS.get(p.suffix.lower())
     if loader is None:
         raise InputError(
             f"{p}: unsupported input type {p.suffix!r} (expected one of {', '.join(sorted(LOADERS))})"

@@ -3,6 +3,8 @@
 ``itire run --config FILE [--db PATH|URL] [--status FILE]`` opens the configured bus, logs every
 configured wheel into a new database session and runs until SIGTERM/SIGINT (exit 0 after a
 graceful stop), or until a worker thread dies (exit 1: systemd restarts the service). With
+python-can's bus options (``-i/--interface``, ``-c/--channel``, ``-b/--bitrate``, ``--fd``,
+``--data-bitrate``, ``--bus-kwargs``) override the configuration's ``bus:`` section. With
 ``--simulate SCENARIO`` the simulator publishes a sensor node per wheel on a second bus of the
 same channel in this process (a bench setup without hardware: e.g. the ``virtual`` interface);
 ``--until-done`` then stops once the simulated drive has been sent.
@@ -34,18 +36,18 @@ def add_subparser(subparsers) -> None:
     p.add_argument("--speed", type=float, default=1.0, metavar="X", help="simulation speed, x real time")
     p.add_argument("--until-done", action="store_true", help="stop when the simulated drive was sent")
     p.add_argument("--duration", type=float, metavar="S", help="stop after S seconds")
+    from itire.cli._bus import add_bus_arguments
+
+    add_bus_arguments(p, "bus arguments (python-can; override the configuration's bus: section)")
     p.set_defaults(func=run)
 
 
-def make_bus_factory(config):
-    import can
+def make_bus_factory(config, args: argparse.Namespace | None = None):
+    """Buses of the configuration's ``bus:`` section (with :func:`itire.cli._bus.with_bus_options`
+    the command line's bus options are already in it; ``--timing`` is added here)."""
+    from itire.cli._bus import bus_factory
 
-    kwargs = config.bus.bus_kwargs()
-
-    def factory():
-        return can.Bus(**kwargs)
-
-    return factory
+    return bus_factory(args if args is not None else argparse.Namespace(), config.bus.bus_kwargs())
 
 
 def run(args: argparse.Namespace) -> int:
@@ -54,13 +56,15 @@ def run(args: argparse.Namespace) -> int:
     from itire.service import LoggerService, ServiceOptions, setup_logging
 
     setup_logging(getattr(args, "verbose", 0))
-    config = load_config(args.config)
+    from itire.cli._bus import with_bus_options
+
+    config = with_bus_options(load_config(args.config), args)  # -i/-c/-b/... override bus:
     if args.speed <= 0:
         raise InputError(f"--speed: must be > 0, got {args.speed}")
     if args.until_done and not args.simulate:
         raise InputError("--until-done needs --simulate")
     opts = ServiceOptions(status_path=args.status)
-    factory = make_bus_factory(config)
+    factory = make_bus_factory(config, args)
     service = LoggerService(config, args.db, bus_factory=factory, options=opts)
     sim = None
     if args.simulate:

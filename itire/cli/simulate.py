@@ -7,8 +7,9 @@ every file is written atomically.
 
 Extending: another output format is one entry in :data:`WRITERS` mapping a suffix to a
 ``writer(result, path, args)`` function; extra options go in :data:`EXTRA_ARGUMENTS`
-(``callable(parser)``), so e.g. a CAN-log writer and ``--bus`` can be added without
-touching the rest of this module.
+(``callable(parser)``). The CAN-log writers (``.blf/.asc/.log/.mf4``) and the sensor node on a
+bus (python-can's bus options, :mod:`itire.cli._bus`; ``--bus INTERFACE:CHANNEL`` as a
+shorthand) are registered below: the simulator library takes typed parameters only.
 """
 
 from __future__ import annotations
@@ -36,10 +37,77 @@ WRITERS: dict[str, Writer] = {".csv": _write_csv}
 #: extra argument hooks: each is called with the subparser (e.g. to add ``--bus``)
 EXTRA_ARGUMENTS: list[Callable[[argparse.ArgumentParser], None]] = []
 
-# CAN logs (.blf/.asc/.log/.mf4) and --bus/--as-fast-as-possible/--node/--fd: the simulated sensor node
-from itire.simulator import node as _can_node  # noqa: E402
 
-_can_node.register_cli(WRITERS, EXTRA_ARGUMENTS)
+
+# --------------------------------------------------------------------------- the simulated sensor node
+def _write_can_log(result, path: Path, args: argparse.Namespace) -> None:
+    from itire.simulator.node import node_frames, write_log
+
+    try:
+        frames = node_frames(result, node=args.node, fd=getattr(args, "fd", False))
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    write_log(frames, path)
+
+
+def _node_arguments(p: argparse.ArgumentParser) -> None:
+    from itire.cli._bus import add_bus_arguments
+
+    g = p.add_argument_group("sensor node (CAN)")
+    g.add_argument("--bus", metavar="INTERFACE:CHANNEL",
+                   help="publish on a bus: -i INTERFACE -c CHANNEL in one (e.g. socketcan:can0)")  # fmt: skip
+    g.add_argument("--as-fast-as-possible", action="store_true",
+                   help="do not pace the frames to the sample clock")  # fmt: skip
+    g.add_argument("--node", type=int, default=0, help="node id in the CAN ID (default 0)")
+    add_bus_arguments(p, "bus arguments (python-can; any of them publishes on the bus; --fd also sends "
+                         "ITIRE_STRAIN_FD frames, 3 sample instants of all 9 channels each)")  # fmt: skip
+
+
+def _publish(result, args: argparse.Namespace) -> None:
+    """Publish the node's frames on the bus the options select; one summary line on stderr."""
+    import can
+
+    from itire.cli._bus import bus_factory, describe, given, parse_bus_spec
+    from itire.simulator.node import node_frames, publish
+
+    if args.bus:
+        try:
+            spec = parse_bus_spec(args.bus)
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
+        for k, v in spec.items():
+            if k not in given(args):
+                setattr(args, k, v)
+    fd = getattr(args, "fd", False)
+    name = describe(args)
+    try:
+        frames = node_frames(result, node=args.node, fd=fd)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    try:
+        bus = bus_factory(args)()
+    except (can.CanError, OSError, ValueError, ImportError) as exc:
+        raise InputError(f"bus {name}: cannot open the bus: {exc}") from None
+    try:
+        stats = publish(bus, frames, paced=not args.as_fast_as_possible)
+    except can.CanError as exc:
+        raise InputError(f"bus {name}: sending failed: {exc}") from None
+    finally:
+        bus.shutdown()
+    print(f"published {stats.frames - stats.dropped} of {stats.frames} frames on {name} in "
+          f"{stats.seconds:.2f} s ({stats.retries} retries on a full transmit buffer, {stats.dropped} lost "
+          f"while the interface was down)", file=sys.stderr)  # fmt: skip
+
+
+def _wants_bus(args: argparse.Namespace) -> bool:
+    from itire.cli._bus import given
+
+    return bool(args.bus) or "interface" in args or "channel" in args or "bus_kwargs" in given(args)
+
+
+for _suffix in (".blf", ".asc", ".log", ".mf4"):  # python-can's writers
+    WRITERS[_suffix] = _write_can_log
+EXTRA_ARGUMENTS.append(_node_arguments)
 
 
 def truth_path(out: Path) -> Path:
@@ -93,8 +161,8 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if not args.scenario:
         raise InputError("--scenario is required (a built-in name or a YAML file; see --list)")
-    if args.out is None and not getattr(args, "bus", None):
-        raise InputError("--out is required (or --bus)")
+    if args.out is None and not _wants_bus(args):
+        raise InputError("--out is required (or a bus: --bus INTERFACE:CHANNEL, -i/-c)")
     out: Path | None = args.out
     writer = WRITERS.get(out.suffix.lower()) if out is not None else None
     if out is not None and writer is None:
@@ -118,8 +186,8 @@ def run(args: argparse.Namespace) -> int:
         scenario = dataclasses.replace(scenario, measurement=m)
     progress = not args.no_progress and sys.stderr.isatty()
     result = simulate(scenario, seed=args.seed, progress=progress)
-    if getattr(args, "bus", None):
-        _can_node.publish_from_args(result, args)
+    if _wants_bus(args):
+        _publish(result, args)
     if out is None:
         return 0
     writer(result, out, args)
