@@ -112,19 +112,66 @@ class Frames:
         return fr
 
 
-class EventLog(deque):
-    """A bounded deque of DaqEvents that counts every event and calls ``listener`` on append."""
+#: event kinds a stream of garbage frames can raise once per frame: rate-limited per wheel and kind
+LIMITED_KINDS = frozenset(
+    {"node_state", "node_saturation", "excitation", "excitation_ok", "status_lost", "stray", "malformed",
+     "error_frame", "bus_off", "duplicate", "late", "out_of_order", "saturated"}
+)  # fmt: skip
 
-    def __init__(self, maxlen: int = 100_000) -> None:
+
+class EventLog(deque):
+    """A bounded deque of DaqEvents that counts every event and calls ``listener`` on append.
+
+    Rate limit per cause: of the :data:`LIMITED_KINDS`, at most ``burst`` events per wheel and
+    kind pass in ``interval_s`` (event time); the rest are held back and summed into one event
+    of that kind when the interval is over (or at :meth:`release`), whose ``count`` is the sum of
+    their counts and whose ``detail`` says how many were merged. So garbage status frames give a
+    few lines a second, not one per frame, and no count is lost. ``burst=None``: no limit.
+    """
+
+    def __init__(self, maxlen: int = 100_000, burst: int | None = 5, interval_s: float = 1.0) -> None:
         super().__init__(maxlen=maxlen)
         self.total = 0
         self.listener = None
+        self.burst = burst
+        self.interval_s = float(interval_s)
+        self.suppressed = 0  # events merged into summaries
+        self._windows: dict[tuple, list] = {}  # (wheel, kind) -> [t0, passed, held events, held count]
 
     def append(self, event: DaqEvent) -> None:
+        if self.burst is not None and event.kind in LIMITED_KINDS:
+            key = (event.wheel, event.kind)
+            w = self._windows.get(key)
+            if w is None or event.time_s - w[0] >= self.interval_s or event.time_s < w[0]:
+                if w is not None:
+                    self._summary(key, w, event.time_s)
+                w = self._windows[key] = [event.time_s, 0, 0, 0]
+            if w[1] >= self.burst:
+                w[2] += 1
+                w[3] += event.count
+                self.suppressed += 1
+                return
+            w[1] += 1
+        self._add(event)
+
+    def _add(self, event: DaqEvent) -> None:
         super().append(event)
         self.total += 1
         if self.listener is not None:
             self.listener(event)
+
+    def _summary(self, key: tuple, w: list, t: float) -> None:
+        if w[2]:
+            wheel, kind = key
+            detail = f"{w[2]} further {kind} events in {self.interval_s:g} s merged (rate limit)"
+            self._add(DaqEvent(float(t), kind, wheel, int(w[3]), detail))
+            w[2] = w[3] = 0
+
+    def release(self, t: float | None = None) -> None:
+        """Emit the summaries still held back (end of stream)."""
+        for key, w in list(self._windows.items()):
+            self._summary(key, w, w[0] + self.interval_s if t is None else t)
+        self._windows.clear()
 
 
 def _low_quantile(x: np.ndarray, q: float = 0.1) -> float:
@@ -830,6 +877,7 @@ class FrameProcessor:
         out: list[SampleBlock] = []
         for asm in self.assemblers.values():
             out += asm.flush()
+        self.events.release()
         return out
 
     def counters(self) -> dict[str, int]:

@@ -16,6 +16,11 @@ Threads
     timing). SampleBlocks go to ``on_block`` (a callable) or, by default, a bounded queue
     (:attr:`Reader.blocks`; when full the block is dropped and counted as ``blocks_dropped``).
 
+Filters
+    Each configured node's ID block is set as a kernel/hardware filter on buses that filter
+    there (:func:`filters_in_hardware`: socketcan); software-filtering buses get none, so their
+    error frames are counted (python-can's software filter would drop them).
+
 Failures
     Nothing a frame contains can raise in the worker (the codec only flags). Any other
     exception in either thread is kept; :meth:`Reader.check` re-raises it (as
@@ -83,6 +88,19 @@ def enlarge_receive_buffer(bus, size: int) -> int | None:
         return int(sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
     except OSError:
         return None
+
+
+def filters_in_hardware(bus: can.BusABC) -> bool:
+    """Whether ``bus`` filters IDs in the kernel or the hardware (its interface implements
+    ``BusABC._apply_filters``, e.g. socketcan, which passes error frames through
+    ``CAN_RAW_ERR_FILTER`` whatever the ID filters).
+
+    Other buses (``virtual``, ``udp_multicast``, ...) filter in ``recv`` in Python, where a
+    filter drops error frames (their IDs are error classes) before anyone counts them; the
+    reader gives those no filter: the decode path counts other nodes' and unknown frames itself,
+    vectorised, faster than python-can's per-frame check.
+    """
+    return type(bus)._apply_filters is not can.BusABC._apply_filters
 
 
 class Reader:
@@ -225,7 +243,8 @@ class Reader:
             self._stop.set()
 
     def _apply_filters(self, bus: can.BusABC) -> None:
-        bus.set_filters(self.processor.filters())
+        if filters_in_hardware(bus):
+            bus.set_filters(self.processor.filters())
         enlarge_receive_buffer(bus, self.settings.socket_rcvbuf_bytes)
 
     def _rx_loop(self) -> None:

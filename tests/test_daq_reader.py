@@ -370,19 +370,43 @@ def test_fuzzed_frames_never_crash():
         c = r.finish()  # check() inside: no exception in either thread
     assert c["w1.frames"] >= 900
     assert c.get("unknown_ids", 0) + c.get("malformed", 0) > 0
-    in_block = sum(1 for m in junk if 0x100 <= m.arbitration_id <= 0x10F)  # node 0's filter
-    assert c["frames_received"] == len(msgs) + in_block
+    assert c["frames_received"] == len(mixed)  # the virtual bus: no filter, everything counted
 
 
-def test_other_node_ignored_by_filters_and_counted():
+def test_other_node_ignored_and_counted():
     a, ca = strain_frames(300, node=0)
     b, cb = strain_frames(300, node=5, seed=2)
     unknown = can.Message(arbitration_id=0x10F, data=bytes(8), is_extended_id=False)  # in node 0's block
     with Run() as r:
         r.send(a + b + [unknown])
         c = r.finish()
-    assert c["frames_received"] == 901  # node 5 is not in the filter; 0x10F is
+    # the virtual bus filters in software: no filter is set, the decode path counts node 5 itself
+    assert c["frames_received"] == 1801 and c["other_nodes"] == 900
     assert c["unknown_ids"] == 1 and c["w1.samples"] == 300
+
+
+def test_error_frames_on_the_plain_virtual_bus_are_counted():
+    """Issue 10 item 11: python-can's software filter dropped them before anyone counted them."""
+    msgs, counts = strain_frames(600)
+    err = can.Message(arbitration_id=0x40, is_error_frame=True, dlc=8, data=bytes(8))  # CAN_ERR_BUSOFF
+    err2 = can.Message(arbitration_id=0x04, is_error_frame=True, dlc=8, data=bytes(8))
+    with Run() as r:
+        assert r.reader.bus.filters is None
+        r.send(msgs[:300] + [err, err2] + msgs[300:])
+        c = r.finish()
+    assert c["error_frames"] == 2 and c["bus_off"] == 1 and c["w1.samples"] == 600
+
+
+def test_filters_set_where_the_bus_filters_in_hardware():
+    class KernelFiltered(FlakyBus):
+        def _apply_filters(self, filters):
+            self.applied = filters
+
+    ch = channel()
+    bus = KernelFiltered(ch)
+    with Run(bus=bus) as r:
+        c = r.finish()
+    assert [f["can_id"] for f in bus.applied] == [0x100] and c["frames_received"] == 0
 
 
 def test_worker_exception_surfaced():
@@ -527,3 +551,31 @@ def test_frames_stamped_by_another_clock_do_not_look_silent():
     assert "silent" not in [e.kind for e in events]
     tx.shutdown()
     rx.shutdown()
+
+
+def test_garbage_status_frames_are_rate_limited_per_cause_and_no_count_is_lost():
+    """Issue 10 item 11: random status payloads changed NODE_STATE/SAT_FLAGS on every frame, one
+    event (and one log line) per frame. Now at most 5 per cause and second pass, the rest are
+    merged into one event per second whose count carries theirs."""
+    from itire.daq.assembler import FrameProcessor
+
+    rng = np.random.default_rng(5)
+    n = 2000
+    frames = [(100.0 + i * 1e-3, 0x104, 8, rng.bytes(8), False) for i in range(n)]  # 2 s of garbage
+    cfg = make_config()
+
+    def run(burst):
+        proc = FrameProcessor(cfg.wheels, C)
+        proc.events.burst = burst
+        for i in range(0, n, 250):
+            proc.process(frames[i : i + 250])
+        proc.flush()
+        return list(proc.events)
+
+    raw, limited = run(None), run(5)
+    for kind in ("node_state", "node_saturation"):
+        a = [e for e in raw if e.kind == kind]
+        b = [e for e in limited if e.kind == kind]
+        assert len(a) > 50, kind  # the garbage really raised one per frame or so
+        assert len(b) <= 2 * (5 + 1) + 1, kind  # two seconds: 5 + one merged event each
+        assert sum(e.count for e in b) == sum(e.count for e in a), kind
