@@ -20,12 +20,13 @@ to its wheel's :class:`WheelAssembler`, which
   ``confirm_frames`` frames agree with it or with the stream. A lone frame is a *stray*
   (``"stray"`` event; dropped, or handled as late/duplicate when it lies behind), never the new
   reference. A confirmed jump is a forward gap when the counter advance matches the elapsed
-  arrival time times the sample rate (within ``time_slack_s``; several counter wraps are
-  resolved this way too), otherwise a node restart (``"node_restart"``: everything pending is
-  flushed, the counter and time references and the angle points restart at the new frame, and
-  nothing after it is lost). A stream whose arrival time jumps ``time_slack_s`` further than its
-  counter (a node that froze and resumed) is a ``"node_stall"``: the time anchor restarts and
-  the next block has ``gap_before``;
+  arrival time times the sample rate (the counter may not run ahead of the arrival time by more
+  than ``time_slack_s``; several counter wraps are resolved this way too; when they disagree by
+  more than 20 ms the time anchor restarts after the gap), otherwise a node restart
+  (``"node_restart"``: everything pending is flushed, the counter and time references and the
+  angle points restart at the new frame, and nothing after it is lost). A stream whose arrival
+  time jumps ``stall_slack_s`` further than its counter (a node that froze and resumed) is a
+  ``"node_stall"``: the time anchor restarts and the next block has ``gap_before``;
 * converts counts to microstrain (:mod:`itire.daq.conversion`), flags saturated samples;
 * times samples from the counter: ``t = t_anchor + (u - u_anchor) / fs``, the anchor from
   the host timestamps by a robust low-quantile fit (host timestamps jitter ~1 ms and are
@@ -218,13 +219,17 @@ class WheelAssembler:
     CHUNK = 8192  # rows per internal step (<< 32768 samples of counter ambiguity)
 
     def __init__(
-        self, spec: WheelSpec, reorder_window: int = 32, events=None, stats=None, time_slack_s: float = 1.0,
-        confirm_frames: int = 8,
+        self, spec: WheelSpec, reorder_window: int = 32, events=None, stats=None, time_slack_s: float = 0.25,
+        confirm_frames: int = 8, stall_slack_s: float = 1.0,
     ) -> None:  # fmt: skip
         self.spec = spec
         self.window = int(reorder_window)
         #: largest disagreement, s, between a counter jump and the arrival time that is still a gap
         self.time_slack_s = float(time_slack_s)
+        #: arrival-time jump, s, beyond the counter's that is a stall (host latency jitter under load)
+        self.stall_slack_s = float(stall_slack_s)
+        #: a confirmed gap whose counter advance and arrival time disagree by more (s) re-anchors time
+        self.reanchor_s = 0.02
         #: frames that must agree with a jumped counter before it is believed (else: a stray frame)
         self.confirm_frames = int(confirm_frames)
         self.period = 1.0 / spec.sample_rate_hz
@@ -319,6 +324,9 @@ class WheelAssembler:
             else:  # a forward gap (or a stall with lost samples): accept the jump
                 if verdict == "stall":
                     out += self._stall(fr)
+                elif verdict == "gap_reanchor":  # what is pending keeps the old anchor's times
+                    out += self._finalise(self.high)
+                    self.t_anchor = None
                 self.high = self.high + advance
                 out += self._feed_on_track(fr.take(slice(0, 1)))
                 fr = fr.take(slice(1, None))
@@ -327,7 +335,7 @@ class WheelAssembler:
     # ------------------------------------------------------------------ jump arbitration
     def _first_off_track(self, fr: Frames) -> tuple[int | None, bool]:
         """Index of the first frame off the stream (a counter jump beyond the reorder window, or
-        an arrival-time jump beyond ``time_slack_s`` the counter does not follow), and whether it
+        an arrival-time jump beyond ``stall_slack_s`` the counter does not follow), and whether it
         is such a stall."""
         if self.high is None:
             self.high = int(fr.counter[0])
@@ -337,7 +345,8 @@ class WheelAssembler:
         rh = np.maximum.accumulate(np.concatenate([[self.high], u]))[:-1]
         off = (u > rh + self.window) | (u < rh - self.window)
         t_prev = np.maximum.accumulate(np.concatenate([[self.t_last], fr.ts]))[:-1]
-        stall = (fr.ts - t_prev) * self.spec.sample_rate_hz - np.maximum(u - rh, 0) > self._slack()
+        fs = self.spec.sample_rate_hz
+        stall = (fr.ts - t_prev) * fs - np.maximum(u - rh, 0) > self.stall_slack_s * fs
         bad = off | stall
         if not bad.any():
             return None, False
@@ -381,7 +390,11 @@ class WheelAssembler:
         advance = d + 65536 * m
         if d <= 32767 or m > 0:  # forward (backward jumps are never gaps)
             if advance - e <= self._slack():
-                return ("stall" if e - advance > self._slack() else "gap"), advance
+                if e - advance > self.stall_slack_s * fs:
+                    return "stall", advance
+                if abs(e - advance) > self.reanchor_s * fs:  # a gap, but the clocks disagree: re-anchor
+                    return "gap_reanchor", advance
+                return "gap", advance
         return "restart", 0
 
     def _stray(self, fr: Frames) -> list[SampleBlock]:
@@ -825,7 +838,8 @@ class FrameProcessor:
         prev = self._heartbeat.get(node)
         seq = np.concatenate([[prev], hb]) if prev is not None else hb
         step = np.diff(seq) % 65536
-        lost = int(np.where(step > 0, step - 1, 0).sum())
+        # a step "back" (> half the range: 54 min of status frames at 10 Hz) is a node restart
+        lost = int(np.where((step > 0) & (step <= 32768), step - 1, 0).sum())
         if lost:
             st["status_lost"] += lost
             self._event(ts[0], "status_lost", name, lost, "heartbeat counter jumped")

@@ -203,3 +203,17 @@ def test_estimation_stage_takes_a_block_without_angle_as_a_gap():
     after = [e for e in ests if e.t_start_s > t_hole]
     assert before and after and all(np.isfinite(e.fz_n) for e in before + after)
     assert not any(e.t_start_s < t_hole < e.t_end_s for e in ests)  # nothing joined across it
+
+
+def test_restart_landing_where_the_stream_would_be_is_a_gap_with_the_right_times():
+    """A restart whose counter lands within 0.25 s ahead of where the stream would be cannot be
+    told from a gap: it is taken as one, but the time anchor restarts (the clocks disagree), so
+    the sample times stay right and nothing is dropped."""
+    a, ca, ta = node_segment(3000, 0, 10.0)
+    b, cb, tb = node_segment(2000, 3200, ta[-1] + 0.05, seed=1)  # 200 counts ahead after 50 ms
+    proc, blocks = decode(a + b)
+    c = proc.counters()
+    assert c.get("w1.node_restarts", 0) == 0 and c["w1.gaps"] == 1 and c["w1.samples"] == 5000
+    t, s = concat(blocks)
+    np.testing.assert_array_equal(s, strain_from_counts(np.concatenate([ca, cb]), BRIDGE))
+    assert np.abs(t - np.concatenate([ta, tb])).max() < 1e-3
