@@ -4,6 +4,7 @@ listed in --help, and they override the configuration's ``bus:`` section."""
 from __future__ import annotations
 
 import json
+import signal
 import sqlite3
 from pathlib import Path
 
@@ -60,8 +61,13 @@ def test_run_bus_options_override_the_configuration(tmp_path):
     scen = tmp_path / "s.yaml"
     scen.write_text(SCENARIO)
     db = tmp_path / "t.db"
-    code = main(["run", "--config", str(cfg), "--db", str(db), "--simulate", str(scen), "--until-done",
-                 "--speed", "4", "-c", "from-the-command-line", "-i", "virtual"])  # fmt: skip
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:  # itire run installs its SIGTERM/SIGINT handlers: give pytest its own back
+        code = main(["run", "--config", str(cfg), "--db", str(db), "--simulate", str(scen), "--until-done",
+                     "--speed", "4", "-c", "from-the-command-line", "-i", "virtual"])  # fmt: skip
+    finally:
+        for sig, h in saved.items():
+            signal.signal(sig, h)
     assert code == 0
     with sqlite3.connect(db) as c:
         (config,) = c.execute("SELECT config FROM sessions").fetchone()
