@@ -75,3 +75,10 @@ def test_run_bus_options_override_the_configuration(tmp_path):
     bus = json.loads(config)["bus"] if isinstance(config, str) else config["bus"]
     assert bus["channel"] == "from-the-command-line" and bus["interface"] == "virtual"
     assert n >= 1  # the drive went over the overriding channel
+
+
+@pytest.mark.parametrize("command", ["run", "simulate"])
+def test_bus_help_is_plain_text(command, capsys):
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    assert "`" not in capsys.readouterr().out  # python-can's help quotes RST-style

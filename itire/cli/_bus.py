@@ -19,9 +19,14 @@ BUS_OPTIONS = ("channel", "interface", "bitrate", "fd", "data_bitrate", "timing"
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser, title: str) -> None:
+    """python-can's bus group; its help texts' reStructuredText quotes become plain quotes."""
     import can.cli
 
+    before = set(map(id, parser._actions))
     can.cli.add_bus_arguments(parser, group_title=title)
+    for action in parser._actions:
+        if id(action) not in before and action.help:
+            action.help = action.help.replace("`", "'")
 
 
 def given(args: argparse.Namespace) -> dict[str, Any]:
