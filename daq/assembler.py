@@ -437,12 +437,13 @@ class WheelAssembler:
             return []
         self.t_last = max(self.t_last, float(fr.ts.max())) if self.t_last is not None else float(fr.ts.max())
         a = fr.kind == ANGLE
+        rosette, counter, counts, ts = fr.rosette, fr.counter, fr.counts, fr.ts
         if a.any():
             self._angle_points(fr.counter[a], fr.angle_rad[a], fr.index_count[a], fr.omega[a])
             if a.all():
                 return []
-            fr = fr.take(~a)
-        rosette, counter, counts, ts = fr.rosette, fr.counter, fr.counts, fr.ts
+            sel = ~a  # only the strain rows' fields (the common path: no Frames copy)
+            rosette, counter, counts, ts = rosette[sel], counter[sel], counts[sel], ts[sel]
         out: list[SampleBlock] = []
         keep = np.isin(rosette, self.expected) if self.n_expected < 3 else np.ones(rosette.shape[0], bool)
         if not keep.all():
