@@ -278,8 +278,7 @@ def test_fuzz_report_arguments(session, out_name, small_db):
     [
         ".asc",
         ".log",
-        pytest.param(".blf", marks=pytest.mark.xfail(reason="the BLF reader's errors are the daq engineer's "
-                                                     "(issue 10 item 8)", strict=False)),  # fmt: skip
+        ".blf",
     ],
 )
 def test_fuzz_capture_files_through_the_cli(suffix):
