@@ -9,7 +9,9 @@ migration scripts ship inside this package.
 
 from __future__ import annotations
 
+import errno
 import logging
+import sqlite3
 from pathlib import Path
 
 from sqlalchemy import Engine, create_engine, event, inspect
@@ -41,10 +43,102 @@ def database_url(target: str | Path) -> str:
 
 
 def _redact(url: str) -> str:
+    from itire.redact import redact_url
+
+    return redact_url(url)
+
+
+# --------------------------------------------------------------------------- error classification
+#: SQLite primary result codes (https://sqlite.org/rescode.html) after which the same write may
+#: succeed later: busy/locked (another writer), out of memory, I/O error, disk full, cannot
+#: open, lock protocol, read-only (media remounted), so the batch is kept and retried.
+#: BUSY LOCKED NOMEM READONLY IOERR FULL CANTOPEN PROTOCOL
+SQLITE_RETRYABLE = frozenset({5, 6, 7, 8, 10, 13, 14, 15})
+#: SQLite codes that the same data meets again: TOOBIG CONSTRAINT MISMATCH RANGE
+SQLITE_PERMANENT = frozenset({18, 19, 20, 25})
+#: PostgreSQL SQLSTATE classes (first two characters) and codes worth a retry: connection
+#: exception, transaction rollback (serialization, deadlock), insufficient resources (disk full,
+#: out of memory, too many connections), operator intervention (shutdown, cannot connect now,
+#: query cancelled), system error (I/O), lock not available, read-only transaction (a standby
+#: after a fail-over).
+PG_RETRYABLE_CLASSES = frozenset({"08", "40", "53", "57", "58"})
+PG_RETRYABLE_CODES = frozenset({"55P03", "25006"})
+#: errno values of an OSError under the driver's exception (socket or file) worth a retry.
+ERRNO_RETRYABLE = frozenset(
+    {errno.ENOSPC, errno.EDQUOT, errno.EIO, errno.EROFS, errno.EAGAIN, errno.EINTR, errno.ECONNREFUSED,
+     errno.ECONNRESET, errno.ECONNABORTED, errno.ETIMEDOUT, errno.EHOSTUNREACH, errno.ENETUNREACH,
+     errno.ENETDOWN, errno.EPIPE, errno.ENOBUFS}
+)  # fmt: skip
+
+
+def _causes(exc: BaseException | None):
+    seen = set()
+    while exc is not None and id(exc) not in seen:
+        seen.add(id(exc))
+        yield exc
+        exc = exc.__cause__ or exc.__context__
+
+
+def error_code(exc: BaseException) -> str | None:
+    """A short name of the database error's code for messages: ``SQLITE_FULL``, ``sqlstate 53100``,
+    ``ENOSPC``, or None when the driver gave none."""
+    orig = getattr(exc, "orig", None) or exc
+    for e in _causes(orig):
+        if isinstance(e, sqlite3.Error) and getattr(e, "sqlite_errorname", None):
+            return e.sqlite_errorname
+        state = getattr(e, "sqlstate", None)
+        if isinstance(state, str) and state:
+            return f"sqlstate {state}"
+        if isinstance(e, OSError) and e.errno:
+            return errno.errorcode.get(e.errno, str(e.errno))
+    return None
+
+
+def is_retryable(exc: BaseException) -> bool:
+    """Whether a failed database write may succeed if retried later (the data kept meanwhile).
+
+    Decided by the driver's codes, never by the message text: SQLite's ``sqlite_errorcode``
+    (its primary code, the low byte), psycopg's ``sqlstate`` (None when the connection was lost
+    before the server answered), the ``errno`` of an ``OSError`` in the cause chain, and
+    SQLAlchemy's ``connection_invalidated``. Without any code, a DBAPI ``OperationalError`` is
+    retried (the database's state, not the data, is at fault) and anything else is not.
+    """
+    if getattr(exc, "connection_invalidated", False):
+        return True
+    orig = getattr(exc, "orig", None) or exc
+    for e in _causes(orig):
+        if isinstance(e, sqlite3.Error):
+            code = getattr(e, "sqlite_errorcode", None)
+            if code is not None:
+                primary = code & 0xFF
+                if primary in SQLITE_RETRYABLE:
+                    return True
+                if primary in SQLITE_PERMANENT:
+                    return False
+            break
+        state = getattr(e, "sqlstate", None)
+        if isinstance(state, str) and state:
+            return state[:2] in PG_RETRYABLE_CLASSES or state in PG_RETRYABLE_CODES
+        if _is_psycopg_error(e):
+            # no SQLSTATE: the server never answered (connection refused, lost, timed out)
+            return _is_psycopg_operational(e)
+        if isinstance(e, OSError) and e.errno is not None:
+            return e.errno in ERRNO_RETRYABLE
+    from sqlalchemy.exc import OperationalError as SAOperationalError
+
+    return isinstance(exc, SAOperationalError) or isinstance(orig, sqlite3.OperationalError)
+
+
+def _is_psycopg_error(e: BaseException) -> bool:
+    return type(e).__module__.startswith("psycopg")
+
+
+def _is_psycopg_operational(e: BaseException) -> bool:
     try:
-        return make_url(url).render_as_string(hide_password=True)
-    except ArgumentError:
-        return url
+        import psycopg
+    except ImportError:  # pragma: no cover
+        return False
+    return isinstance(e, psycopg.OperationalError | psycopg.InterfaceError)
 
 
 def _sqlite_pragmas(busy_timeout_ms: int):

@@ -11,6 +11,13 @@ of the revolutions (a DBAPI executemany of positional tuples, about twice the sp
 before (:class:`FlagUpdate`), the DAQ events, the alert upserts.
 So a batch is committed whole or not at all, and ``write_batches`` says what was committed.
 
+A COMMIT whose reply is lost (the connection drops after the server committed) leaves the
+writer in doubt: the next attempt of the same batch first looks up its ``(session, seq)`` row in
+``write_batches``. Found with the batch's row counts, the batch is counted as committed (not
+written twice) and the next batch takes the next number; found with other counts (a number
+taken by someone else), the batch takes a fresh number after the highest one stored. Errors are
+classified by the driver's codes (:func:`itire.storage.db.is_retryable`), never by their text.
+
 When the database is locked, unreachable or full, the batch stays in the writer, the
 transaction is retried with exponential backoff, producers go on filling the buffer, and a
 ``storage`` :class:`~itire.records.Alert` is raised through ``on_alert`` (and cleared, and
@@ -29,12 +36,14 @@ from typing import Any
 
 import numpy as np
 from sqlalchemy import Engine, bindparam, insert, update
-from sqlalchemy.exc import DBAPIError, OperationalError, SQLAlchemyError
+from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 
 from itire.errors import StorageError
 from itire.records import Alert, DaqEvent, Estimate
+from itire.redact import redact_text
 from itire.storage import models as m
 from itire.storage.api import REVOLUTION_INSERT_COLUMNS, apply_alert, estimate_tuple, event_row, insert_sql
+from itire.storage.db import error_code, is_retryable
 
 log = logging.getLogger(__name__)
 
@@ -150,6 +159,8 @@ class StorageWriter:
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
         self._seq = first_seq
+        self._in_doubt = False  # an attempt of the current batch failed: it may have been committed
+        self.recovered_commits = 0  # batches found committed after a lost COMMIT reply
         self._urgent = False  # a flush() is waiting: do not wait for the batch to fill
         # counters (guarded by _lock)
         self._accepted = 0
@@ -335,18 +346,16 @@ class StorageWriter:
                 batch = self._take()
             try:
                 self._write(batch)
-            except (OperationalError, DBAPIError) as exc:
-                if isinstance(exc, DBAPIError) and not isinstance(exc, OperationalError):
-                    if not exc.connection_invalidated and not _retryable(exc):
-                        self._reject(batch, exc)
-                        batch = []
-                        continue
-                self._failed(exc)
-                if self._abort.wait(delay):
-                    return
-                delay = min(delay * 2.0, self.retry_max_s)
-                continue
-            except SQLAlchemyError as exc:  # refused for good (constraint, bad data): do not block the rest
+            except SQLAlchemyError as exc:
+                if is_retryable(exc):
+                    self._in_doubt = True
+                    self._failed(exc)
+                    if self._abort.wait(delay):
+                        return
+                    delay = min(delay * 2.0, self.retry_max_s)
+                    continue
+                # refused for good (constraint, bad data): do not block the rest
+                self._in_doubt = False
                 self._reject(batch, exc)
                 batch = []
                 continue
@@ -391,14 +400,54 @@ class StorageWriter:
             else:
                 raise TypeError(f"storage writer: cannot store {type(it).__name__}")
         own = list(self._own_alerts)
+        counts = (len(revs), len(events), len(alerts) + len(own))
+        if self._in_doubt:  # the last attempt may have committed before its reply was lost
+            stored = self._stored_counts(seq)
+            if stored == counts:
+                log.warning("storage: batch %d was committed by an earlier attempt whose reply was lost", seq)
+                self.recovered_commits += 1
+                self._committed(batch, seq, revs, events, alerts, own)
+                return
+            if stored is not None:  # the number is taken by other rows: take a fresh one
+                seq = self._seq = self._next_seq()
+                revs = [(r[0], seq, *r[2:]) for r in revs]
+        try:
+            self._insert_batch(seq, counts, revs, flag_updates, events, raws, alerts + own)
+        except IntegrityError as exc:
+            stored = self._stored_counts(seq)
+            if stored is None:
+                raise
+            if stored == counts:  # ours, committed before (a reply lost without an error seen)
+                self.recovered_commits += 1
+                self._committed(batch, seq, revs, events, alerts, own)
+                return
+            log.warning("storage: batch number %d is taken (%s): renumbering", seq, _one_line(exc))
+            seq = self._seq = self._next_seq()
+            revs = [(r[0], seq, *r[2:]) for r in revs]
+            self._insert_batch(seq, counts, revs, flag_updates, events, raws, alerts + own)
+        self._committed(batch, seq, revs, events, alerts, own)
+
+    def _stored_counts(self, seq: int) -> tuple[int, int, int] | None:
+        """The (revolutions, events, alerts) of the stored ``write_batches`` row ``seq``, None if none."""
+        from sqlalchemy import select
+
+        with self.engine.connect() as conn:
+            row = conn.execute(
+                select(m.WriteBatch.revolutions, m.WriteBatch.events, m.WriteBatch.alerts).where(
+                    (m.WriteBatch.session_id == self.session_id) & (m.WriteBatch.seq == seq)
+                )
+            ).first()
+        return None if row is None else (int(row[0]), int(row[1]), int(row[2]))
+
+    def _insert_batch(self, seq, counts, revs, flag_updates, events, raws, alerts) -> None:
         with self.engine.begin() as conn:
             conn.execute(
                 insert(m.WriteBatch).values(
-                    session_id=sid,
+                    session_id=self.session_id,
                     seq=seq,
-                    revolutions=len(revs),
-                    events=len(events),
-                    alerts=len(alerts) + len(own),
+                    revolutions=counts[0],
+                    events=counts[1],
+                    alerts=counts[2],
                     committed_s=time.time(),
                 )
             )
@@ -410,9 +459,11 @@ class StorageWriter:
                 conn.execute(insert(m.DaqEventRow), events)
             if raws:
                 conn.execute(insert(m.RawStrain), raws)
-            for a in alerts + own:
-                apply_alert(conn, sid, a)
-        # committed
+            for a in alerts:
+                apply_alert(conn, self.session_id, a)
+
+    def _committed(self, batch, seq, revs, events, alerts, own) -> None:
+        self._in_doubt = False
         self._seq = seq + 1
         del self._own_alerts[: len(own)]
         was_failing = self._failing
@@ -532,12 +583,10 @@ def _insert_revolutions(conn, rows: list[tuple]) -> None:
     conn.exec_driver_sql(insert_sql(conn, "revolutions", REVOLUTION_INSERT_COLUMNS), rows)
 
 
-def _retryable(exc: DBAPIError) -> bool:
-    text = str(exc.orig).lower()
-    return any(s in text for s in ("locked", "full", "connection", "timeout", "i/o", "server closed"))
-
-
 def _one_line(exc: BaseException) -> str:
+    """The error's first line, with its code (``SQLITE_FULL``, ``sqlstate 08006``) and no secret."""
     orig = getattr(exc, "orig", None) or exc
     lines = [ln.strip() for ln in str(orig).splitlines() if ln.strip()]
-    return lines[0] if lines else type(orig).__name__
+    text = redact_text(lines[0] if lines else type(orig).__name__)
+    code = error_code(exc)
+    return f"{text} [{code}]" if code else text
