@@ -69,7 +69,15 @@ def redact_text(text: str) -> str:
     s = str(text)
     if "://" not in s:
         return s
-    return _URL.sub(_redact_match, s)
+    return _URL.sub(_redact_in_text, s)
+
+
+def _redact_in_text(m: re.Match) -> str:
+    """A URL inside prose: trailing punctuation (``:``, ``,``, ``.``, ``)`` ...) is not part of it."""
+    whole = m.group(0)
+    core = whole.rstrip(".,;:)]}!")
+    inner = _URL.fullmatch(core)
+    return (_redact_match(inner) if inner else core) + whole[len(core) :]
 
 
 def redact_mapping(obj: Any) -> Any:

@@ -15,11 +15,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from sqlalchemy import Engine, insert, select, update
+from sqlalchemy import Engine, delete, func, insert, select, update
 
 from itire import __version__
 from itire.errors import InputError
 from itire.records import FLAG_SMOOTHED, Alert, DaqEvent, Estimate
+from itire.redact import redact_mapping, redact_url
 from itire.storage import models as m
 from itire.storage.db import open_database
 
@@ -187,7 +188,8 @@ def start_session(
     ----------
     source : bus description (``socketcan:can0``) or file path.
     source_kind : ``"live"`` or ``"file"``.
-    config : configuration snapshot (JSON-able mapping).
+    config : configuration snapshot (JSON-able mapping); stored with its secrets masked
+        (:func:`itire.redact.redact_mapping`: URL passwords, ``password``/``token``/... keys).
     tire : a :class:`itire.tire.TireParams` (stored as JSON) or None.
     tire_id : the tire's identity (serial, DOT code) for ``compare``.
     wheels : wheel names, or ``{name: {"tire_id": ..., "sensor_id": ..., "channels": [...]}}``.
@@ -210,11 +212,11 @@ def start_session(
                 started_s=float(time.time() if started_s is None else started_s),
                 time_origin_s=float(time_origin_s),
                 source_kind=source_kind,
-                source=str(source),
+                source=redact_url(str(source)),
                 status="open",
                 software_version=software_version,
                 tire_id=tire_id,
-                config=_jsonable(config) if config is not None else None,
+                config=redact_mapping(_jsonable(config)) if config is not None else None,
                 tire_params=tire_params,
                 notes=notes,
             )
@@ -245,6 +247,49 @@ def ensure_wheels(engine: Engine, session_id: int, names: Iterable[str]) -> None
         tire_id = conn.execute(select(m.Session.tire_id).where(m.Session.id == session_id)).scalar_one()
         for name in sorted(set(names) - have):
             _add_wheel(conn, session_id, name, {}, tire_id)
+
+
+def name_width_problems(wheels: Mapping[str, Iterable[str]]) -> list[str]:
+    """The wheel and channel names (``{wheel: channels}``) too long for their ``String(N)`` columns.
+
+    PostgreSQL refuses a longer value (every batch would fail for good); SQLite would store it.
+    Checked at start-up so that a long rosette name is a configuration error, not lost rows.
+    """
+    widths = {
+        "wheel": min(t.c.wheel.type.length for t in (m.RevolutionRow.__table__, m.AlertRow.__table__,
+                                                      m.DaqEventRow.__table__, m.RawStrain.__table__)),
+        "channel": min(t.c.channel.type.length for t in (m.RevolutionRow.__table__, m.RawStrain.__table__)),
+    }  # fmt: skip
+    widths["wheel"] = min(widths["wheel"], m.Wheel.__table__.c.name.type.length)
+    problems = []
+    for wheel, channels in wheels.items():
+        if len(wheel) > widths["wheel"]:
+            n = len(wheel)
+            problems.append(f"wheel name {wheel!r} is {n} characters long (at most {widths['wheel']})")
+        for ch in channels:
+            if len(ch) > widths["channel"]:
+                problems.append(
+                    f"wheel {wheel}: channel name {ch!r} is {len(ch)} characters long"
+                    f" (at most {widths['channel']}: shorten the rosette name)"
+                )
+    return problems
+
+
+def discard_session(engine: Engine, session_id: int) -> bool:
+    """After a failed start: delete the session when nothing was committed into it (no
+    ``write_batches`` row), else mark it ``aborted``. Returns True when the session was kept."""
+    with engine.begin() as conn:
+        n = conn.execute(
+            select(func.count()).select_from(m.WriteBatch).where(m.WriteBatch.session_id == session_id)
+        ).scalar_one()
+        if n:
+            aborted = {"status": "aborted", "ended_s": time.time()}
+            conn.execute(update(m.Session).where(m.Session.id == session_id).values(**aborted))
+            return True
+        for table in (m.Wheel, m.AlertRow, m.DaqEventRow, m.Recording, m.RawStrain, m.RevolutionRow):
+            conn.execute(delete(table).where(table.session_id == session_id))
+        conn.execute(delete(m.Session).where(m.Session.id == session_id))
+    return False
 
 
 def end_session(

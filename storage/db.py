@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import errno
 import logging
+import os
 import sqlite3
 from pathlib import Path
 
@@ -141,11 +142,14 @@ def _is_psycopg_operational(e: BaseException) -> bool:
     return isinstance(e, psycopg.OperationalError | psycopg.InterfaceError)
 
 
-def _sqlite_pragmas(busy_timeout_ms: int):
+def _sqlite_pragmas(busy_timeout_ms: int, readonly: bool = False):
     def on_connect(dbapi_conn, _record) -> None:
         cur = dbapi_conn.cursor()
-        cur.execute("PRAGMA journal_mode=WAL")
-        cur.execute("PRAGMA synchronous=NORMAL")
+        if readonly:
+            cur.execute("PRAGMA query_only=ON")
+        else:
+            cur.execute("PRAGMA journal_mode=WAL")
+            cur.execute("PRAGMA synchronous=NORMAL")
         cur.execute("PRAGMA foreign_keys=ON")
         cur.execute(f"PRAGMA busy_timeout={int(busy_timeout_ms)}")
         cur.close()
@@ -153,8 +157,46 @@ def _sqlite_pragmas(busy_timeout_ms: int):
     return on_connect
 
 
-def create_db_engine(target: str | Path, *, busy_timeout_ms: int = DEFAULT_BUSY_TIMEOUT_MS) -> Engine:
-    """An engine for ``target`` without touching the database (no connection yet).
+def _pg_readonly(dbapi_conn, _record) -> None:
+    """Every transaction of this PostgreSQL session is read-only (the server refuses writes)."""
+    autocommit = dbapi_conn.autocommit
+    dbapi_conn.autocommit = True
+    try:
+        with dbapi_conn.cursor() as cur:
+            cur.execute("SET SESSION CHARACTERISTICS AS TRANSACTION READ ONLY")
+    finally:
+        dbapi_conn.autocommit = autocommit
+
+
+def _sqlite_creator(path: str, *, readonly: bool = False, immutable: bool = False):
+    """Connections that never create the file (``mode=rw``/``mode=ro``): a database file deleted
+    while in use is not silently replaced by an empty one (see :class:`SqliteFileGuard`)."""
+    from urllib.parse import quote
+
+    mode = "ro" if readonly else "rw"
+    uri = f"file:{quote(path)}?mode={mode}" + ("&immutable=1" if immutable else "")
+
+    def creator():
+        return sqlite3.connect(uri, uri=True, check_same_thread=False)
+
+    return creator
+
+
+def create_db_engine(
+    target: str | Path,
+    *,
+    busy_timeout_ms: int = DEFAULT_BUSY_TIMEOUT_MS,
+    readonly: bool = False,
+    immutable: bool = False,
+) -> Engine:
+    """An engine for ``target`` (no connection yet; a missing SQLite file is created empty unless
+    ``readonly``).
+
+    ``readonly``: SQLite connections open with ``mode=ro`` (``immutable=1`` too with
+    ``immutable``: media that cannot change, nothing is locked or written, not even ``-shm``);
+    PostgreSQL sessions are ``default_transaction_read_only``. Writable SQLite connections use
+    ``mode=rw``: they never create the file (a file deleted while in use is noticed, not
+    replaced by an empty one).
 
     Raises
     ------
@@ -165,10 +207,19 @@ def create_db_engine(target: str | Path, *, busy_timeout_ms: int = DEFAULT_BUSY_
     try:
         parsed = make_url(url)
         if parsed.get_backend_name() == "sqlite":
-            engine = create_engine(url, connect_args={"check_same_thread": False})
-            event.listen(engine, "connect", _sqlite_pragmas(busy_timeout_ms))
+            path = parsed.database
+            if path in (None, "", ":memory:") or path.startswith("file:") or parsed.query:
+                engine = create_engine(url, connect_args={"check_same_thread": False})
+            else:
+                if not readonly and not Path(path).exists() and Path(path).parent.is_dir():
+                    sqlite3.connect(path).close()  # the one place a database file is created
+                creator = _sqlite_creator(path, readonly=readonly, immutable=immutable)
+                engine = create_engine(url, creator=creator)
+            event.listen(engine, "connect", _sqlite_pragmas(busy_timeout_ms, readonly=readonly))
         elif parsed.get_backend_name() == "postgresql":
             engine = create_engine(url, connect_args={"connect_timeout": 5}, pool_pre_ping=True)
+            if readonly:
+                event.listen(engine, "connect", _pg_readonly)
         else:
             engine = create_engine(url)
     except (ArgumentError, NoSuchModuleError, ImportError) as exc:
@@ -182,32 +233,58 @@ def _first_line(exc: BaseException) -> str:
     return lines[0] if lines else type(orig).__name__
 
 
+def _readonly_media(path: Path) -> bool:
+    """Whether ``path``'s directory cannot be written (a read-only mount, or no write permission):
+    SQLite must then open the file ``immutable`` (it cannot create the ``-shm`` file)."""
+    try:
+        if os.statvfs(path.parent).f_flag & os.ST_RDONLY:
+            return True
+    except OSError:
+        pass
+    return not os.access(path.parent, os.W_OK)
+
+
 def open_database(
-    target: str | Path, *, create: bool = True, busy_timeout_ms: int = DEFAULT_BUSY_TIMEOUT_MS
+    target: str | Path,
+    *,
+    create: bool = True,
+    busy_timeout_ms: int = DEFAULT_BUSY_TIMEOUT_MS,
 ) -> Engine:
-    """Connect to ``target`` and bring its schema to the head revision.
+    """Connect to ``target``; with ``create`` (the default) create it or bring its schema to head.
 
     Parameters
     ----------
     target : a SQLite file path or a SQLAlchemy URL.
-    create : create (or upgrade) the schema. When False (queries), the database must exist
-        and already carry the itire schema.
+    create : create (or upgrade) the schema. When False (queries, reports: every reader), the
+        database is opened **read-only** and never migrated: SQLite with ``mode=ro`` (and
+        ``immutable=1`` on read-only media or in a directory this process cannot write),
+        PostgreSQL with read-only transactions. It must exist and carry this itire's schema
+        revision; an older revision is refused with a message saying how to upgrade it (any
+        writing command, e.g. ``itire run`` or ``itire estimate --db``, or
+        :func:`upgrade_database`), a newer one as written by a newer itire.
 
     Raises
     ------
     DatabaseUnavailable
         One line naming the database when it cannot be connected to, is missing (``create``
-        False) or is not an itire database.
+        False) or is not an itire database of this schema revision.
     """
     url = database_url(target)
     parsed = make_url(url)
+    immutable = False
     if parsed.get_backend_name() == "sqlite" and parsed.database not in (None, "", ":memory:"):
         path = Path(parsed.database)
         if not create and not path.exists():
             raise DatabaseUnavailable(f"{path}: no such database file")
         if create and not path.parent.is_dir():
             raise DatabaseUnavailable(f"{path}: directory {path.parent} does not exist")
-    engine = create_db_engine(url, busy_timeout_ms=busy_timeout_ms)
+        if not create and _readonly_media(path):
+            immutable = True
+            wal = path.with_name(path.name + "-wal")
+            if wal.exists() and wal.stat().st_size > 0:
+                log.warning("%s: on read-only media its -wal file is not read: the last transactions"
+                            " may be missing (close the logger cleanly before unmounting)", path)  # fmt: skip
+    engine = create_db_engine(url, busy_timeout_ms=busy_timeout_ms, readonly=not create, immutable=immutable)
     try:
         with engine.connect() as conn:
             tables = set(inspect(conn).get_table_names())
@@ -226,12 +303,21 @@ def open_database(
         if "sessions" not in tables or "alembic_version" not in tables:
             engine.dispose()
             raise DatabaseUnavailable(f"{_redact(url)}: not an itire database (no sessions table)")
-        _bring_to_head(engine, url)
+        _check_revision(engine, url)
     return engine
 
 
-def _bring_to_head(engine: Engine, url: str) -> None:
-    """An existing database: upgrade an older schema (migrations only add); refuse a newer one."""
+def upgrade_database(target: str | Path) -> str:
+    """Bring an existing database's schema to this itire's head (migrations only add); returns the head."""
+    engine = open_database(target, create=True)
+    try:
+        return current_revision(engine) or head_revision()
+    finally:
+        engine.dispose()
+
+
+def _check_revision(engine: Engine, url: str) -> None:
+    """A read-only open: the schema must be at this itire's head; never migrated here."""
     from alembic.script import ScriptDirectory
 
     rev = current_revision(engine)
@@ -240,21 +326,146 @@ def _bring_to_head(engine: Engine, url: str) -> None:
     if rev == head:
         return
     known = {r.revision for r in script.walk_revisions()}
+    engine.dispose()
     if rev not in known:
-        engine.dispose()
         raise DatabaseUnavailable(
             f"{_redact(url)}: schema revision {rev!r} is unknown to this itire (head {head}):"
-            " written by a newer version?"
+            " written by a newer version? Read it with that version."
         )
-    log.warning("%s: upgrading the schema from revision %s to %s", _redact(url), rev, head)
-    try:
-        upgrade(engine)
-    except (OperationalError, DBAPIError) as exc:
-        engine.dispose()
-        raise DatabaseUnavailable(
-            f"{_redact(url)}: schema revision {rev} needs an upgrade to {head},"
-            f" which failed: {_first_line(exc)}"
-        ) from None
+    raise DatabaseUnavailable(
+        f"{_redact(url)}: schema revision {rev} is older than this itire's ({head}); read-only"
+        " commands never upgrade a database: upgrade it with a writing command on it (itire run,"
+        " itire estimate --db) or itire.storage.db.upgrade_database(), or read it with the itire"
+        " that wrote it"
+    )
+
+
+# --------------------------------------------------------------------------- file identity
+class DatabaseFileLost(StorageError):
+    """The SQLite file was replaced by another file while in use: the writer stops (exit 1)."""
+
+
+class DatabaseFileMissing(StorageError):
+    """The SQLite file vanished and could not be recreated yet (retried, like a full disk)."""
+
+
+class SqliteFileGuard:
+    """Notices a SQLite database file deleted or renamed while the logger writes to it.
+
+    Design: SQLite connections keep using the open file (inode) whatever happens to its name,
+    so a deleted file goes on taking commits that vanish with the process, and a renamed one
+    goes on filling the file under its new name while the configured path stays empty. The
+    guard keeps one extra read connection on the file it opened (so that inode and its WAL
+    stay readable) and compares ``(st_dev, st_ino)`` of the path with it before every batch
+    (one ``stat``):
+
+    * same file: nothing to do;
+    * no file at the path (deleted or renamed): the database is rebuilt at the path from the
+      still-open file with ``VACUUM INTO`` (a consistent copy including every committed
+      transaction, WAL included; written to a temporary name, then ``link``-ed into place, so
+      never over a file that appeared meanwhile), the pool is disposed (its connections still
+      point at the old file), stale ``-wal``/``-shm`` of the old file are removed, and writing
+      goes on into the rebuilt file: nothing is lost, a ``storage`` alert says what happened.
+      When the copy cannot be made (disk full, directory gone) :class:`DatabaseFileMissing`
+      is raised and retried like any storage failure (the rows stay buffered);
+    * another file at the path (replaced by someone): writing into either would mix
+      sessions, so :class:`DatabaseFileLost` is raised, the writer thread fails and the
+      service exits 1 for systemd (the rows buffered in memory are reported as lost).
+
+    Writable connections are opened with ``mode=rw`` (:func:`create_db_engine`), so a new
+    connection never creates an empty file at the path before the guard looks.
+    """
+
+    def __init__(self, engine: Engine) -> None:
+        self.engine = engine
+        self.path = Path(engine.url.database)
+        self._keeper: sqlite3.Connection | None = None
+        self.ident: tuple[int, int] | None = None
+        self.rebuilt = 0
+        self._open_keeper()
+
+    @classmethod
+    def for_engine(cls, engine: Engine) -> SqliteFileGuard | None:
+        """A guard for a writable engine on a SQLite file, None for anything else."""
+        url = engine.url
+        if url.get_backend_name() != "sqlite" or url.database in (None, "", ":memory:"):
+            return None
+        if str(url.database).startswith("file:") or not Path(url.database).exists():
+            return None
+        return cls(engine)
+
+    def _open_keeper(self) -> None:
+        from urllib.parse import quote
+
+        st = os.stat(self.path)
+        uri = f"file:{quote(str(self.path))}?mode=ro"
+        self._keeper = sqlite3.connect(uri, uri=True, check_same_thread=False)
+        self._keeper.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()  # open it now
+        self.ident = (st.st_dev, st.st_ino)
+
+    def _where_now(self) -> str:
+        """Where the open file is now ("deleted", or its new name), from /proc/self/fd (Linux)."""
+        try:
+            for fd in os.listdir("/proc/self/fd"):
+                link = f"/proc/self/fd/{fd}"
+                try:
+                    st = os.stat(link)
+                except OSError:
+                    continue
+                if (st.st_dev, st.st_ino) == self.ident:
+                    target = os.readlink(link)
+                    gone = st.st_nlink == 0 or target.endswith(" (deleted)")
+                    return "deleted" if gone else f"renamed to {target}"
+        except OSError:
+            pass
+        return "deleted or renamed"
+
+    def check(self) -> str | None:
+        """None when the file at the path is the one in use; else a description of the rebuild."""
+        try:
+            st = os.stat(self.path)
+        except FileNotFoundError:
+            st = None
+        if st is not None and (st.st_dev, st.st_ino) == self.ident:
+            return None
+        where = self._where_now()
+        if st is not None:
+            raise DatabaseFileLost(
+                f"{self.path}: the database file was replaced by another file while in use (the one in"
+                f" use was {where}); stopping rather than mixing sessions"
+            )
+        tmp = self.path.with_name(f".{self.path.name}.rebuild-{os.getpid()}")
+        try:
+            tmp.unlink(missing_ok=True)
+            assert self._keeper is not None
+            self._keeper.execute("VACUUM INTO ?", (str(tmp),))
+        except (sqlite3.Error, OSError) as exc:
+            tmp.unlink(missing_ok=True)
+            raise DatabaseFileMissing(
+                f"{self.path}: the database file was {where} while in use and cannot be rebuilt yet:"
+                f" {exc}"
+            ) from exc
+        self.engine.dispose()  # pooled connections point at the old file
+        self._keeper.close()
+        self._keeper = None
+        for suffix in ("-wal", "-shm"):  # the old file's: never to be applied to the rebuilt one
+            self.path.with_name(self.path.name + suffix).unlink(missing_ok=True)
+        try:
+            os.link(tmp, self.path)
+        except FileExistsError:
+            tmp.unlink(missing_ok=True)
+            raise DatabaseFileLost(f"{self.path}: another file appeared during the rebuild") from None
+        tmp.unlink()
+        self._open_keeper()
+        self.rebuilt += 1
+        msg = f"database file {self.path} was {where} while in use: rebuilt from the open file, nothing lost"
+        log.warning("storage: %s", msg)
+        return msg
+
+    def close(self) -> None:
+        if self._keeper is not None:
+            self._keeper.close()
+            self._keeper = None
 
 
 def alembic_config(engine: Engine | None = None):

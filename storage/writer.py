@@ -27,6 +27,7 @@ stored, once a write succeeds again). :meth:`stop` flushes everything that was a
 from __future__ import annotations
 
 import logging
+import sqlite3
 import threading
 import time
 from collections import deque
@@ -43,7 +44,7 @@ from itire.records import Alert, DaqEvent, Estimate
 from itire.redact import redact_text
 from itire.storage import models as m
 from itire.storage.api import REVOLUTION_INSERT_COLUMNS, apply_alert, estimate_tuple, event_row, insert_sql
-from itire.storage.db import error_code, is_retryable
+from itire.storage.db import DatabaseFileMissing, SqliteFileGuard, error_code, is_retryable
 
 log = logging.getLogger(__name__)
 
@@ -159,6 +160,7 @@ class StorageWriter:
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
         self._seq = first_seq
+        self._guard: SqliteFileGuard | None = None  # a SQLite file deleted/renamed while in use
         self._in_doubt = False  # an attempt of the current batch failed: it may have been committed
         self.recovered_commits = 0  # batches found committed after a lost COMMIT reply
         self._urgent = False  # a flush() is waiting: do not wait for the batch to fill
@@ -177,7 +179,7 @@ class StorageWriter:
         self._failing = False
         self._last_error: str | None = None
         self._own_alerts: list[Alert] = []  # the storage alert, stored with the next batch
-        self._episode: dict[str, float] | None = None
+        self._episode: dict[str, Any] | None = None
 
     # ------------------------------------------------------------------ producer side
     def submit(self, item: Estimate | DaqEvent | Alert | RawStrainItem | FlagUpdate) -> bool:
@@ -219,6 +221,10 @@ class StorageWriter:
             raise RuntimeError("writer already started")
         if self._seq is None:
             self._seq = self._next_seq()
+        try:
+            self._guard = SqliteFileGuard.for_engine(self.engine)
+        except (OSError, sqlite3.Error) as exc:
+            log.warning("storage: cannot watch the database file: %s", exc)
         self._thread = threading.Thread(
             target=self._run, name=f"storage-writer-{self.session_id}", daemon=True
         )
@@ -266,7 +272,15 @@ class StorageWriter:
         if self._thread.is_alive():
             self._abort.set()
             self._wake.set()
-            self._thread.join()
+            # a write in progress ends with its driver's timeout (busy_timeout, connect_timeout);
+            # past that the (daemon) thread is left behind rather than blocking the stop
+            self._thread.join(min(5.0, max(1.0, timeout or 0.0)))
+        if self._guard is not None:  # the file may have gone after the last batch
+            try:
+                self._check_file()
+            except Exception as exc:
+                log.error("storage: %s", exc)
+            self._guard.close()
         with self._lock:
             left = len(self._buf) + self._pending
         if left:
@@ -346,8 +360,8 @@ class StorageWriter:
                 batch = self._take()
             try:
                 self._write(batch)
-            except SQLAlchemyError as exc:
-                if is_retryable(exc):
+            except (SQLAlchemyError, DatabaseFileMissing) as exc:
+                if isinstance(exc, DatabaseFileMissing) or is_retryable(exc):
                     self._in_doubt = True
                     self._failed(exc)
                     if self._abort.wait(delay):
@@ -362,7 +376,27 @@ class StorageWriter:
             batch = []
             delay = self.retry_initial_s
 
+    def _check_file(self) -> None:
+        """The SQLite file still in place (else rebuilt, with a ``storage`` alert): see SqliteFileGuard."""
+        assert self._guard is not None
+        msg = self._guard.check()
+        if msg is None:
+            return
+        now = time.time()
+        alert = Alert(rule=STORAGE_RULE, wheel=STORAGE_WHEEL, severity="critical", state="open",
+                      first_seen_s=now, last_seen_s=now, count=1, value=0.0, message=msg)  # fmt: skip
+        self._own_alerts.append(alert)  # stored in the rebuilt file with the next batch ...
+        self._emit(alert)
+        with self._lock:
+            self._failing = True  # ... and cleared once that batch is committed
+            self._last_error = msg
+        st = self.status()
+        self._episode = {"first": time.time(), "failures": 1, "dropped0": st.dropped, "refused0": st.refused,
+                         "cause": msg}  # fmt: skip
+
     def _write(self, batch: list[Any]) -> None:
+        if self._guard is not None:
+            self._check_file()
         sid = self.session_id
         seq = self._seq
         assert seq is not None
@@ -516,6 +550,7 @@ class StorageWriter:
                 "failures": 0,
                 "dropped0": st.dropped,
                 "refused0": st.refused,
+                "cause": msg,
             }
         assert self._episode is not None
         self._episode["failures"] += 1
@@ -524,8 +559,11 @@ class StorageWriter:
             self._emit(self._storage_alert("open", f"database write failed, buffering and retrying: {msg}"))
 
     def _recovered(self) -> None:
+        cause = (self._episode or {}).get("cause")
         alert = self._storage_alert(
-            "cleared", f"database writes recovered after {self._episode_failures()} failures"
+            "cleared",
+            f"database writes recovered after {self._episode_failures()} failures"
+            + (f" ({cause})" if cause else ""),
         )
         log.warning("storage: %s", alert.message)
         self._episode = None

@@ -238,6 +238,9 @@ def test_in_process_watchdog_pings_while_healthy(tmp_path, dgram, monkeypatch):
         while True:
             try:
                 got.append(s.recv(1024).decode())
+            except TimeoutError:  # a slow start (spawning the estimator under load) is no end
+                if "END" in got:
+                    return
             except OSError:
                 return
 

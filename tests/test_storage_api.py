@@ -77,7 +77,7 @@ def test_store_offline_run(db_url, tmp_path):
     e.append(Estimate(30, "fused", 3.0, 3.1, 3000.0, 1.0, 14.0, "rts", flags=FLAG_SMOOTHED, wheel="w1"))
     events = [DaqEvent(0.5, "gap", "w1", 4, "4 frames")]
     sid = store_offline_run(db_url, src, e, events, config={"k": 1}, tire=TireParams(), tire_id="T9")
-    engine = open_database(db_url, create=False)
+    engine = open_database(db_url)  # writes more below (a read-only open would refuse)
     with engine.connect() as conn:
         s = conn.execute(select(m.Session).where(m.Session.id == sid)).one()
         assert (s.status, s.source_kind, s.source, s.tire_id) == ("closed", "file", str(src), "T9")

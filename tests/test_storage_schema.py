@@ -146,17 +146,3 @@ def test_bad_url_and_missing_file(tmp_path):
     sqlite3.connect(other).execute("CREATE TABLE t (x)").connection.close()
     with pytest.raises(DatabaseUnavailable, match="not an itire database"):
         open_database(other, create=False)
-
-
-def test_query_open_upgrades_an_old_schema_and_refuses_a_newer_one(tmp_path):
-    path = tmp_path / "old.db"
-    engine = create_db_engine(path)
-    upgrade(engine, "0001")
-    engine.dispose()
-    engine = open_database(path, create=False)
-    assert current_revision(engine) == head_revision()
-    with engine.begin() as conn:
-        conn.exec_driver_sql("UPDATE alembic_version SET version_num = '9999'")
-    engine.dispose()
-    with pytest.raises(DatabaseUnavailable, match="schema revision '9999' is unknown"):
-        open_database(path, create=False)

@@ -59,7 +59,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ItireError as exc:
         if args.debug:
             raise
-        print(f"itire {args.command}: error: {exc}", file=sys.stderr)
+        from itire.redact import redact_text
+
+        print(f"itire {args.command}: error: {redact_text(str(exc))}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print(f"itire {args.command}: interrupted", file=sys.stderr)

@@ -150,7 +150,9 @@ def run(args: argparse.Namespace) -> int:
             args.db, args.input, rows, config=snapshot, tire=tire, tire_id=args.tire_id,
             config_file=getattr(args, "config", None),
         )  # fmt: skip
-        print(f"stored session {sid} ({len(rows)} rows) in {args.db}", file=sys.stderr)
+        from itire.redact import redact_url
+
+        print(f"stored session {sid} ({len(rows)} rows) in {redact_url(str(args.db))}", file=sys.stderr)
     if args.out is not None:
         write_estimates(rows, args.out)
         print(f"wrote {len(rows)} rows to {args.out}", file=sys.stderr)

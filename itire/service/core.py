@@ -27,18 +27,44 @@ Threads
       ``aborted``) and returns exit code 1, so systemd restarts the service.
 
 Life cycle
-    :meth:`start`: open the database (schema upgraded), mark sessions of this source left
-    ``open`` by a killed predecessor as ``aborted``, open a new session, start the writer,
-    the estimation worker and the reader (the bus is opened here), then ``READY=1``.
+    :meth:`start`: check the configured names against the database's column widths (a
+    :class:`~itire.errors.ConfigError` before anything is written), open the database (schema
+    upgraded), mark sessions of this source left ``open`` by a killed predecessor as
+    ``aborted``, open a new session, start the writer, the estimation worker and the reader
+    (the bus is opened here), then ``READY=1``. A start that fails on the way (the bus cannot
+    be opened, the estimator does not start) tears down what it started and removes its
+    session again when nothing was committed into it, so a crash loop under systemd does not
+    leave an aborted session per restart.
     :meth:`run` until the stop event (SIGTERM/SIGINT via :meth:`install_signal_handlers`);
     :meth:`stop`: ``STOPPING=1``, stop acquiring (the reader flushes its pending samples),
     estimate what is complete (segmenter flush), evaluate the last alerts, flush the writer,
     close the session. After SIGKILL the database holds whole batches only (one transaction
     each) and the next start opens a new session.
 
+Bounded stop
+    The whole stop (every teardown step together) fits ``stop_timeout_s`` (30 s by default,
+    ``$ITIRE_STOP_TIMEOUT_S`` overrides it; the unit's ``TimeoutStopSec`` is 45 s): each step
+    gets what is left of one deadline, the estimator child is terminated and then killed when
+    it does not exit in time, a writer that cannot reach its database gives up (and says how
+    many rows it lost), and the session is marked ``closed`` (or ``aborted``) with retries
+    until the deadline. A stop that could not store everything exits 1. An exception in the
+    main loop itself is a failure (exit 1), never a hang: SIGTERM always works.
+
+Full disk
+    A status file that cannot be written (``ENOSPC``, read-only) is logged once per episode and
+    retried every interval; the logger goes on. A full database is the writer's business (it
+    buffers, retries and raises the ``storage`` alert).
+
 Test hooks (environment ``ITIRE_FAULT``, off by default): ``worker-crash@S`` makes the
 estimation worker raise ``S`` seconds after READY (a dead worker); ``hang@S`` makes the main
-loop stop pinging the watchdog and stall (systemd's watchdog then kills and restarts it).
+loop stop pinging the watchdog and stall (systemd's watchdog then kills and restarts it);
+``clock-step@S:+3600`` steps the process's wall clock (``time.time``/``time_ns``, seen by every
+Python reader: python-can's timestamps, the writer, the session times) by the given seconds,
+``S`` seconds after READY, as an NTP step would. The service's timing (ticks, watchdog, rates,
+the stop deadline) uses the monotonic clock only, so a step changes timestamps, never timing.
+
+Secrets: the database URL and the configuration are rendered through :mod:`itire.redact`
+everywhere they leave the process (session row, status file, log lines, errors).
 
 Logging: one line per event to stdout (``level=... event=... key=value``; with a ``<N>``
 syslog prefix when journald is the stdout, ``$JOURNAL_STREAM``); never per frame.
@@ -62,6 +88,7 @@ from typing import TYPE_CHECKING, Any
 from itire import __version__
 from itire.errors import ConfigError, DaqError
 from itire.records import Alert, DaqEvent, SampleBlock
+from itire.redact import redact_mapping, redact_text, redact_url
 from itire.service.estimation import InlineBackend, ProcessBackend, RevolutionResult, parse_estimator_settings
 from itire.service.notify import Notifier, watchdog_interval
 from itire.service.status import STATUS_VERSION, default_status_path, write_status
@@ -137,7 +164,7 @@ class ServiceOptions:
     status_interval_s: float = 1.0
     tick_s: float = 0.1
     estimation_queue: int = 4096
-    stop_timeout_s: float = 30.0
+    stop_timeout_s: float = 30.0  # the whole stop, every step together (< TimeoutStopSec)
     recv_timeout_s: float = 0.05
     fault: str | None = None  # see the module docstring (ITIRE_FAULT)
 
@@ -168,9 +195,9 @@ class _StdoutFormatter(logging.Formatter):
         self.journal = journal
 
     def format(self, record: logging.LogRecord) -> str:
-        msg = record.getMessage()
+        msg = redact_text(record.getMessage())
         if record.exc_info:
-            msg += " exc=" + _fmt(self.formatException(record.exc_info).splitlines()[-1])
+            msg += " exc=" + _fmt(redact_text(self.formatException(record.exc_info).splitlines()[-1]))
         line = f"level={record.levelname.lower()} logger={record.name} {msg}"
         if self.journal:
             return f"<{self.PRIO.get(record.levelno, 6)}>{line}"
@@ -219,6 +246,15 @@ def abort_stale_sessions(engine, source: str, now: float) -> list[int]:
                 .values(status="aborted", ended_s=float(last if last is not None else started or now))
             )
     return ids
+
+
+def check_name_lengths(config, wheels: dict[str, dict[str, Any]], source: str = "") -> None:
+    """A :class:`ConfigError` naming every wheel/channel name too long for the database's columns."""
+    from itire.storage.api import name_width_problems
+
+    problems = name_width_problems({name: info.get("channels", ()) for name, info in wheels.items()})
+    if problems:
+        raise ConfigError(f"{config.source}: wheels: " + "; ".join(problems))
 
 
 class _WheelStatus:
@@ -290,6 +326,12 @@ class LoggerService:
         self.monotonic = monotonic
         self.notifier = notifier if notifier is not None else Notifier()
         self.options = options or ServiceOptions()
+        env_stop = os.environ.get("ITIRE_STOP_TIMEOUT_S")
+        if env_stop:
+            try:
+                self.options = replace(self.options, stop_timeout_s=float(env_stop))
+            except ValueError:
+                raise ConfigError(f"ITIRE_STOP_TIMEOUT_S: expected seconds, got {env_stop!r}") from None
         self.source = source or describe_bus(config)
         self.status_path = self.options.status_path or default_status_path(self.database)
         self.fault = self.options.fault if self.options.fault is not None else os.environ.get("ITIRE_FAULT")
@@ -315,6 +357,8 @@ class LoggerService:
         self._worker_exc: BaseException | None = None
         self._t_ready: float | None = None
         self._t_start = monotonic()
+        self._status_failing = False
+        self.stop_duration_s: float | None = None
         self._state = "starting"
         # counters
         self.blocks_dropped = 0
@@ -329,14 +373,39 @@ class LoggerService:
 
     # ------------------------------------------------------------------ start
     def start(self) -> LoggerService:
-        from itire.daq.reader import Reader
-        from itire.health import AlertEngine
-        from itire.storage.api import start_session
+        """Open everything and send ``READY=1`` (see the module docstring); on failure nothing is left
+        running and no empty session is left behind."""
         from itire.storage.db import open_database
-        from itire.storage.writer import StorageWriter
 
         self.status_path.parent.mkdir(parents=True, exist_ok=True)
         self.engine = open_database(self.database)
+        try:
+            self._start()
+        except BaseException:
+            self._discard_failed_start()
+            raise
+        self._t_ready = self.monotonic()
+        self._state = "running"
+        self.notifier.ready(f"logging session {self.session_id} from {self.source}")
+        self._write_status_safely()
+        log_event(
+            logging.INFO,
+            "ready",
+            session=self.session_id,
+            source=self.source,
+            database=redact_url(self.database),
+            wheels=",".join(w.name for w in self.config.wheels),
+            method=self.estimator_settings.method,
+            version=__version__,
+        )
+        return self
+
+    def _start(self) -> None:
+        from itire.daq.reader import Reader
+        from itire.health import AlertEngine
+        from itire.storage.api import start_session
+        from itire.storage.writer import StorageWriter
+
         self.stale_aborted = abort_stale_sessions(self.engine, self.source, self.clock())
         if self.stale_aborted:
             ids = ",".join(map(str, self.stale_aborted))
@@ -350,6 +419,7 @@ class LoggerService:
             w.name: {"sensor_id": f"node{w.node}", "channels": list(self.backend.channels(w.name))}
             for w in self.config.wheels
         }
+        check_name_lengths(self.config, wheels, self.source)
         self.session_id = start_session(
             self.engine,
             source=self.source,
@@ -386,23 +456,31 @@ class LoggerService:
                 logging.ERROR, "bus_open_failed", source=self.source, reason=f"{type(exc).__name__}: {exc}"
             )
             self.reader = None
-            self._teardown(status="aborted", timeout=5.0)
             raise DaqError(f"{self.source}: cannot open the CAN bus: {exc}") from exc
-        self._t_ready = self.monotonic()
-        self._state = "running"
-        self.notifier.ready(f"logging session {self.session_id} from {self.source}")
-        self._write_status()
-        log_event(
-            logging.INFO,
-            "ready",
-            session=self.session_id,
-            source=self.source,
-            database=_redact(self.database),
-            wheels=",".join(w.name for w in self.config.wheels),
-            method=self.estimator_settings.method,
-            version=__version__,
-        )
-        return self
+
+    def _discard_failed_start(self) -> None:
+        """Tear down a failed start; its session goes away again if nothing was committed into it."""
+        from itire.storage.api import discard_session
+
+        sid = self.session_id
+        engine = self.engine
+        self.engine = None  # _teardown must not close the session: done here
+        try:
+            self._teardown(status="aborted", timeout=min(5.0, self.options.stop_timeout_s))
+        finally:
+            self.engine = engine
+        if engine is not None and sid is not None:
+            try:
+                kept = discard_session(engine, sid)
+            except Exception as exc:
+                log_event(logging.ERROR, "end_session_failed", reason=_one_line(exc))
+            else:
+                if kept:
+                    log_event(logging.WARNING, "start_failed", session=sid, status="aborted")
+                else:
+                    log_event(logging.WARNING, "start_failed", session=sid, status="removed (empty)")
+        if engine is not None:
+            engine.dispose()
 
     # ------------------------------------------------------------------ producer side (daq worker thread)
     def _put(self, item, wheel: str | None) -> bool:
@@ -574,12 +652,19 @@ class LoggerService:
         """The main loop; returns the exit code (0 after a graceful stop, 1 when a thread died).
 
         Ends when ``stop`` (default :attr:`stop_event`) is set or ``until()`` returns True, then
-        calls :meth:`stop`.
+        calls :meth:`stop`. An exception in the loop itself is a failure (exit 1), not an escape.
         """
-        stop = stop or self.stop_event
+        try:
+            return self._run(stop or self.stop_event, until)
+        except Exception as exc:
+            log.exception("event=thread_failed thread=main")
+            return self._fail(f"main loop failed: {_one_line(exc)}")
+
+    def _run(self, stop: threading.Event, until: Callable[[], bool] | None) -> int:
         opts = self.options
         wd = watchdog_interval()
         hang_at = _fault_time(self.fault, "hang")
+        step = _clock_step(self.fault)
         next_ping = self.monotonic()
         next_status = self.monotonic() + opts.status_interval_s
         if wd is not None:
@@ -591,6 +676,12 @@ class LoggerService:
                 while not stop.wait(0.5):
                     pass
                 break
+            if step is not None and self._t_ready is not None and now - self._t_ready >= step[0]:
+                _step_wall_clock(step[1])
+                if self.clock is _REAL_TIME:
+                    self.clock = time.time
+                log_event(logging.WARNING, "fault_injected", fault="clock-step", offset_s=step[1])
+                step = None
             failure = self.check_threads()
             if failure is not None:
                 return self._fail(failure)
@@ -599,7 +690,7 @@ class LoggerService:
                     self.watchdog_pings += 1
                 next_ping = now + wd
             if now >= next_status:
-                self._write_status()
+                self._write_status_safely()
                 next_status = now + opts.status_interval_s
             if until is not None and until():
                 break
@@ -607,11 +698,13 @@ class LoggerService:
         return self.stop()
 
     def _fail(self, failure: str) -> int:
+        if self.exit_code is not None:
+            return self.exit_code
         self.failure = failure
         self._state = "failed"
         log_event(logging.ERROR, "failed", reason=failure, note="watchdog pings stopped")
         self.notifier.status(f"failed: {failure}")
-        self._teardown(status="aborted", timeout=5.0)
+        self._teardown(status="aborted", timeout=min(10.0, self.options.stop_timeout_s))
         self.exit_code = 1
         return 1
 
@@ -622,54 +715,73 @@ class LoggerService:
         self._state = "stopping"
         self.notifier.stopping(f"stopping session {self.session_id}")
         log_event(logging.INFO, "stopping", session=self.session_id)
+        t0 = time.monotonic()
         ok = self._teardown(status="closed", timeout=self.options.stop_timeout_s)
+        self.stop_duration_s = time.monotonic() - t0
         self.exit_code = 0 if ok else 1
         return self.exit_code
 
     def _teardown(self, status: str, timeout: float) -> bool:
+        """Stop every part within ``timeout`` seconds in all (one deadline shared by the steps)."""
         from itire.storage.api import end_session
+
+        deadline = time.monotonic() + timeout
+
+        def left(floor: float = 0.1) -> float:
+            return max(floor, deadline - time.monotonic())
 
         ok = True
         self._stopping = True
         if self.reader is not None:
             # flushes pending samples into the queue; a publishing logger keeps the bus for the last frames
-            self.reader.stop(timeout, close_bus=self.publisher is None)
+            try:
+                self.reader.stop(left() / 4, close_bus=self.publisher is None)
+            except Exception as exc:
+                log_event(logging.ERROR, "reader_stop_failed", reason=_one_line(exc))
+                ok = False
             if self.reader.exception is not None:
                 ok = False
         if self._worker is not None and self._worker.is_alive():
             try:
-                self._queue.put(_STOP, timeout=timeout)
+                self._queue.put(_STOP, timeout=left() / 3)
             except queue.Full:
                 ok = False
-            self._worker.join(timeout)
+            self._worker.join(left() / 3)
             if self._worker.is_alive() or self._worker_exc is not None:
                 ok = False
         if self.backend is not None:
-            if self._worker_exc is None and not self.backend.join(timeout):
-                ok = False
-            if getattr(self.backend, "exception", None) is not None:
-                ok = False
-            self.backend.close()
+            try:
+                if self._worker_exc is None and not self.backend.join(left() / 2):
+                    ok = False
+                if getattr(self.backend, "exception", None) is not None:
+                    ok = False
+            finally:
+                self.backend.close()  # the child terminated, then killed (bounded)
         if self.reader is not None:
             self.reader.close_bus()
         if self.writer is not None:
             try:
-                ok = self.writer.stop(timeout) and ok
+                ok = self.writer.stop(left() * 0.8) and ok
             except Exception as exc:
-                log_event(logging.ERROR, "writer_failed", reason=str(exc))
+                log_event(logging.ERROR, "writer_failed", reason=_one_line(exc))
                 ok = False
         if self.engine is not None and self.session_id is not None:
             final = status if ok or status == "aborted" else "aborted"
-            try:
-                end_session(self.engine, self.session_id, status=final, ended_s=self.clock())
-            except Exception as exc:
-                log_event(logging.ERROR, "end_session_failed", reason=str(exc))
-                ok = False
+            delay = 0.05
+            while True:  # the session must not stay "open": retry until the deadline
+                try:
+                    end_session(self.engine, self.session_id, status=final, ended_s=self.clock())
+                    break
+                except Exception as exc:
+                    if time.monotonic() + delay >= deadline:
+                        log_event(logging.ERROR, "end_session_failed", reason=_one_line(exc),
+                                  note="the next start marks the session aborted")  # fmt: skip
+                        ok = False
+                        break
+                    time.sleep(delay)  # backoff between attempts against a failing database
+                    delay = min(delay * 2, 1.0)
         self._state = "stopped" if status == "closed" and ok else "failed"
-        try:
-            self._write_status()
-        except OSError as exc:
-            log_event(logging.WARNING, "status_write_failed", reason=str(exc))
+        self._write_status_safely()
         ws = self.writer.status() if self.writer is not None else None
         log_event(
             logging.INFO if ok else logging.ERROR,
@@ -680,6 +792,7 @@ class LoggerService:
             committed_rows=ws.committed_revolutions if ws else 0,
             dropped=(ws.dropped if ws else 0) + self.blocks_dropped,
             alerts_raised=self.alerts_raised,
+            stop_s=timeout - (deadline - time.monotonic()),
         )
         if self.engine is not None:
             self.engine.dispose()
@@ -742,7 +855,7 @@ class LoggerService:
                     "alerts": [_alert_doc(a) for a in open_alerts if a.wheel == name],
                 }
         self._status_t = now_m
-        return {
+        return redact_mapping({
             "version": STATUS_VERSION,
             "time": self.clock(),
             "pid": os.getpid(),
@@ -750,13 +863,27 @@ class LoggerService:
             "session": self.session_id,
             "uptime_s": now_m - self._t_start,
             "source": self.source,
-            "database": _redact(self.database),
+            "database": redact_url(self.database),
             "counters": counters,
             "writer": writer,
             "wheels": wheels,
             "alerts": [_alert_doc(a) for a in open_alerts],
             "message": self.failure or "",
-        }
+        })
+
+    def _write_status_safely(self) -> None:
+        """Write the status file; a failure (disk full, read-only) is logged once per episode, not fatal."""
+        try:
+            self._write_status()
+        except OSError as exc:
+            if not self._status_failing:
+                self._status_failing = True
+                log_event(logging.WARNING, "status_write_failed", path=str(self.status_path),
+                          reason=_one_line(exc), note="retried every interval")  # fmt: skip
+            return
+        if self._status_failing:
+            self._status_failing = False
+            log_event(logging.INFO, "status_write_recovered", path=str(self.status_path))
 
     def _write_status(self) -> None:
         doc = self.status()
@@ -798,20 +925,41 @@ def _fault_time(fault: str | None, kind: str) -> float | None:
     return None
 
 
-def _redact(url: str) -> str:
-    if "://" not in url:
-        return url
-    try:
-        from sqlalchemy.engine import make_url
+_REAL_TIME = time.time
+_REAL_TIME_NS = time.time_ns
 
-        return make_url(url).render_as_string(hide_password=True)
-    except Exception:
-        return url
+
+def _clock_step(fault: str | None) -> tuple[float, float] | None:
+    """``clock-step@S:+OFFSET`` of ``ITIRE_FAULT``: (S, OFFSET) seconds, or None."""
+    if not fault:
+        return None
+    for part in fault.split(","):
+        name, _, arg = part.strip().partition("@")
+        if name == "clock-step":
+            at, _, off = arg.partition(":")
+            try:
+                return float(at or 0.0), float(off)
+            except ValueError:
+                raise ConfigError(f"ITIRE_FAULT: {part!r}: expected clock-step@SECONDS:+OFFSET") from None
+    return None
+
+
+def _step_wall_clock(offset_s: float) -> None:
+    """Test hook: every later ``time.time()``/``time.time_ns()`` of this process is ``offset_s`` off."""
+    off_ns = int(offset_s * 1e9)
+    time.time = lambda: _REAL_TIME() + offset_s  # type: ignore[assignment]
+    time.time_ns = lambda: _REAL_TIME_NS() + off_ns  # type: ignore[assignment]
+
+
+def _one_line(exc: BaseException) -> str:
+    """An exception as one line without secrets: ``Type: first line``."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    return redact_text(f"{type(exc).__name__}: {lines[0]}" if lines else type(exc).__name__)
 
 
 def _config_snapshot(config) -> dict[str, Any]:
-    """A JSON-able snapshot of the configuration for the session row."""
-    return {
+    """A JSON-able snapshot of the configuration for the session row (secrets masked)."""
+    return redact_mapping({
         "source": config.source,
         "bus": dict(config.bus.kwargs),
         "wheels": [
@@ -832,7 +980,7 @@ def _config_snapshot(config) -> dict[str, Any]:
         "alerts": _plain(config.alerts),
         "estimator": _plain(config.estimator),
         "publish": _plain(config.publish),
-    }
+    })
 
 
 def _plain(obj: Any) -> Any:

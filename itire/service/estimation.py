@@ -420,7 +420,13 @@ class ProcessBackend:
         return self._channels[wheel]
 
     def start(self) -> None:
+        import atexit
+
         self.proc.start()
+        # multiprocessing's own exit handler joins daemonic children after a SIGTERM, which this
+        # child ignores: a main thread that ends without close() would wait for ever. Registered
+        # later, this runs first and kills the child.
+        atexit.register(self.close)
         self._down_r.close()
         self._up_w.close()
         if not self._up_r.poll(self.start_timeout_s):
@@ -460,12 +466,19 @@ class ProcessBackend:
         self.proc.join(max(0.1, timeout / 10))
         return not self._thread.is_alive()
 
-    def close(self) -> None:
+    def close(self, timeout: float = 2.0) -> None:
+        """Close the pipes and end the child: it exits on EOF; after ``timeout`` it is killed (bounded)."""
+        import atexit
+
+        atexit.unregister(self.close)
         for c in (self._down_w, self._up_r):
             try:
                 c.close()
             except OSError:
                 pass
+        if self.proc.pid is None:  # never started
+            return
+        self.proc.join(timeout)
         if self.proc.is_alive():
             self.proc.kill()
             self.proc.join(5)

@@ -10,10 +10,17 @@ non-zero for systemd; it stops within the unit's ``TimeoutStopSec`` -- and recor
 
 from __future__ import annotations
 
+import json
+import os
+import re
+import signal
 import socket
 import sqlite3
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 from sqlalchemy import create_engine, func, select
@@ -212,3 +219,280 @@ def test_lost_commit_reply_postgres(pg_database_url, campaign):
         max(recover),
     )
 
+
+
+# --------------------------------------------------------------------------- the logger as a process
+TIMEOUT_STOP_S = 45.0  # systemd/itire-logger.service TimeoutStopSec
+DEADLINE_S = 60.0
+
+DRIVE = """
+name: fault-drive
+sample_rate_hz: 1000.0
+strain_model: bending
+measurement: {ideal: false, noise_ue_rms: 2.0, offset_ue: 20.0}
+segments:
+  - {revolutions: %d, fz_n: 500.0, speed_kmh: 20.0, slip_ratio: 0.0}
+"""
+
+CONFIG = """
+bus: {interface: virtual, channel: %s}
+wheels:
+  - {name: w1, node: 0}
+daq: {silence_timeout_s: 5.0}
+storage: {flush_interval_s: 0.05, batch_size: 50}
+"""
+
+
+class Logger:
+    """``python -m itire run --simulate`` in a child process; its stdout collected by a thread."""
+
+    def __init__(self, tmp: Path, db: str, *extra: str, revolutions: int = 24, speed: float = 1.0,
+                 env: dict | None = None, status: Path | None = None,
+                 channel: str | None = None) -> None:  # fmt: skip
+        self.channel = channel or f"fault-{os.getpid()}-{time.monotonic_ns()}"  # the session's source
+        (tmp / "drive.yaml").write_text(DRIVE % revolutions)
+        (tmp / "itire.yaml").write_text(CONFIG % self.channel)
+        self.status_path = status or tmp / "status.json"
+        e = {k: v for k, v in os.environ.items()
+             if k not in ("WATCHDOG_USEC", "WATCHDOG_PID", "ITIRE_FAULT", "NOTIFY_SOCKET")}  # fmt: skip
+        e.update(PYTHONUNBUFFERED="1", **(env or {}))
+        cmd = [sys.executable, "-m", "itire", "run", "--config", str(tmp / "itire.yaml"), "--db", db,
+               "--status", str(self.status_path), "--simulate", str(tmp / "drive.yaml"),
+               "--speed", str(speed), *extra]  # fmt: skip
+        self.lines: list[tuple[float, str]] = []
+        self._cond = threading.Condition()
+        self.proc = subprocess.Popen(cmd, cwd=tmp, env=e, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     text=True)  # fmt: skip
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            with self._cond:
+                self.lines.append((time.monotonic(), line.rstrip("\n")))
+                self._cond.notify_all()
+        with self._cond:
+            self._cond.notify_all()
+
+    @property
+    def output(self) -> str:
+        with self._cond:
+            return "\n".join(ln for _, ln in self.lines)
+
+    def wait_line(self, pattern: str, deadline_s: float = DEADLINE_S) -> float:
+        """The monotonic time the first line matching ``pattern`` was read (waits for it)."""
+        rx = re.compile(pattern)
+        deadline = time.monotonic() + deadline_s
+        with self._cond:
+            while True:
+                for t, ln in self.lines:
+                    if rx.search(ln):
+                        return t
+                if self.proc.poll() is not None and not self._reader.is_alive():
+                    rc = self.proc.returncode
+                    raise AssertionError(f"no line /{pattern}/; exited {rc}:\n{self.output}")
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise AssertionError(f"no line /{pattern}/ within {deadline_s} s:\n{self.output}")
+                self._cond.wait(min(left, 0.2))
+
+    def status(self) -> dict | None:
+        try:
+            return json.loads(self.status_path.read_text())
+        except (OSError, ValueError):
+            return None
+
+    def wait_status(self, predicate, deadline_s: float = DEADLINE_S) -> dict:
+        deadline = time.monotonic() + deadline_s
+        while time.monotonic() < deadline:
+            doc = self.status()
+            if doc is not None and predicate(doc):
+                return doc
+            if self.proc.poll() is not None:
+                raise AssertionError(f"itire run exited early ({self.proc.returncode}):\n{self.output}")
+            time.sleep(0.05)  # polling interval of an observable file, not a wait for an event
+        raise AssertionError(f"status never matched; last: {self.status()}\n{self.output}")
+
+    def signal(self, sig: int) -> float:
+        t = time.monotonic()
+        self.proc.send_signal(sig)
+        return t
+
+    def finish(self, timeout: float = TIMEOUT_STOP_S) -> int:
+        try:
+            rc = self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            raise AssertionError(f"itire run did not exit within {timeout} s:\n{self.output}") from None
+        self._reader.join(5)
+        return rc
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+
+
+def rows(db: Path, sql: str, *args):
+    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+    try:
+        return con.execute(sql, args).fetchall()
+    finally:
+        con.close()
+
+
+def fused_revolutions(db: Path, session: int = 1) -> list[int]:
+    q = "SELECT revolution FROM revolutions WHERE session_id=? AND channel='fused' ORDER BY revolution"
+    return [r for (r,) in rows(db, q, session)]
+
+
+def whole_batches(db: Path, session: int) -> bool:
+    for seq, n in rows(db, "SELECT seq, revolutions FROM write_batches WHERE session_id=?", session):
+        q = "SELECT COUNT(*) FROM revolutions WHERE session_id=? AND batch=?"
+        if rows(db, q, session, seq)[0][0] != n:
+            return False
+    return True
+
+
+@pytest.fixture
+def logger_factory():
+    started: list[Logger] = []
+
+    def make(*args, **kw) -> Logger:
+        lg = Logger(*args, **kw)
+        started.append(lg)
+        return lg
+
+    yield make
+    for lg in started:
+        lg.kill()
+
+
+def _file_gone_mid_drive(tmp_path, logger_factory, campaign, how: str):
+    db = tmp_path / "t.db"
+    lg = logger_factory(tmp_path, str(db), "--until-done", revolutions=24, speed=1.0)
+    lg.wait_status(lambda d: d["writer"].get("committed_revolutions", 0) >= 12)
+    t_fault = time.monotonic()
+    if how == "deleted":
+        db.unlink()
+    else:
+        db.rename(tmp_path / "moved.db")
+    t_rebuilt = lg.wait_line(r"rebuilt from the open file")
+    rc = lg.finish(DEADLINE_S)
+    assert rc == 0, lg.output
+    assert db.exists() and rows(db, "PRAGMA integrity_check") == [("ok",)]
+    assert rows(db, "SELECT id, status FROM sessions") == [(1, "closed")]
+    fused = fused_revolutions(db)
+    final = json.loads(lg.status_path.read_text())
+    assert fused == list(range(24)), fused  # every revolution of the drive, before and after the fault
+    assert final["counters"]["revolutions"] == len(fused)
+    n_rows = rows(db, "SELECT COUNT(*) FROM revolutions")[0][0]
+    assert final["writer"]["committed_revolutions"] == n_rows and whole_batches(db, 1)
+    msgs = [m for (m,) in rows(db, "SELECT message FROM alerts WHERE rule='storage'")]
+    assert msgs and how in msgs[0], msgs
+    campaign.row(
+        f"SQLite file {how} mid-drive",
+        "noticed at the next batch (inode changed), rebuilt the file from the open connection "
+        "(VACUUM INTO), storage alert, went on; exit 0",
+        f"nothing ({len(fused)} of 24 revolutions, {n_rows} rows in the rebuilt file)",
+        t_rebuilt - t_fault,
+    )
+
+
+def test_sqlite_file_deleted_mid_drive(tmp_path, logger_factory, campaign):
+    _file_gone_mid_drive(tmp_path, logger_factory, campaign, "deleted")
+
+
+def test_sqlite_file_renamed_mid_drive(tmp_path, logger_factory, campaign):
+    _file_gone_mid_drive(tmp_path, logger_factory, campaign, "renamed")
+
+
+# --------------------------------------------------------------------------- full disk
+@pytest.fixture
+def tiny_fs(tmp_path):
+    """A 2 MiB tmpfs (root only): real ENOSPC for the database and the status file."""
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root")
+    mnt = tmp_path / "mnt"
+    mnt.mkdir()
+    cmd = ["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(mnt)]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        pytest.fail(f"this machine refuses a tmpfs mount as root: {r.stderr.strip()}")
+    yield mnt
+    subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+def fill(directory: Path) -> Path:
+    """Fill the filesystem of ``directory`` up to ENOSPC with a ballast file."""
+    import errno
+
+    ballast = directory / "ballast"
+    fd = os.open(ballast, os.O_WRONLY | os.O_CREAT | os.O_APPEND)
+    try:
+        while True:
+            os.write(fd, b"\0" * 4096)
+    except OSError as exc:
+        assert exc.errno == errno.ENOSPC
+    finally:
+        os.close(fd)
+    return ballast
+
+
+def test_disk_full_then_freed(tmp_path, tiny_fs, logger_factory, campaign):
+    db = tiny_fs / "t.db"
+    lg = logger_factory(tmp_path, str(db), "--until-done", revolutions=30, speed=1.0,
+                        status=tiny_fs / "status.json")  # fmt: skip
+    lg.wait_status(lambda d: d["writer"].get("committed_revolutions", 0) >= 6)
+    ballast = fill(tiny_fs)
+    lg.wait_line(r"write failed, buffering and retrying.*SQLITE_FULL")
+    lg.wait_line(r"event=status_write_failed .*ENOSPC|event=status_write_failed .*No space")
+    assert lg.proc.poll() is None  # still running, disk full
+    t_freed = time.monotonic()
+    ballast.unlink()
+    t_rec = lg.wait_line(r"database writes recovered")
+    rc = lg.finish(DEADLINE_S)
+    assert rc == 0, lg.output
+    fused = fused_revolutions(db)
+    final = json.loads(lg.status_path.read_text())
+    assert fused == list(range(30)) and final["counters"]["revolutions"] == 30, (fused, lg.output)
+    assert rows(db, "SELECT status FROM sessions") == [("closed",)] and whole_batches(db, 1)
+    assert final["writer"]["dropped"] == 0
+    campaign.row(
+        "disk full (2 MiB tmpfs: database and status file), then freed",
+        "storage alert, rows buffered and retried, status file skipped (logged once); went on; exit 0",
+        f"nothing ({len(fused)} of 30 revolutions stored)",
+        t_rec - t_freed,
+    )
+
+
+def test_disk_full_until_the_stop(tmp_path, tiny_fs, logger_factory, campaign):
+    """The disk stays full through SIGTERM: a bounded stop, exit 1, the next start aborts the session."""
+    db = tiny_fs / "t.db"
+    env = {"ITIRE_STOP_TIMEOUT_S": "8"}
+    lg = logger_factory(tmp_path, str(db), revolutions=60, speed=1.0, env=env,
+                        status=tiny_fs / "status.json")  # fmt: skip
+    doc = lg.wait_status(lambda d: d["writer"].get("committed_revolutions", 0) >= 6)
+    ballast = fill(tiny_fs)
+    lg.wait_line(r"write failed, buffering and retrying")
+    t_sig = lg.signal(signal.SIGTERM)
+    rc = lg.finish(TIMEOUT_STOP_S)
+    stop_s = time.monotonic() - t_sig
+    assert rc == 1, lg.output  # not everything could be stored: systemd sees a failure
+    assert stop_s < TIMEOUT_STOP_S and "event=stopped" in lg.output
+    n_est = int(re.findall(r"event=stopped .*revolutions=(\d+)", lg.output)[-1])
+    ballast.unlink()
+    committed = fused_revolutions(db)
+    # what was committed before the fault stays
+    assert len(committed) >= doc["wheels"]["w1"]["revolutions"] - 1
+    assert committed == list(range(len(committed)))
+    lg2 = logger_factory(tmp_path, str(db), "--until-done", revolutions=3, speed=2.0, channel=lg.channel)
+    assert lg2.finish(DEADLINE_S) == 0, lg2.output
+    assert rows(db, "SELECT id, status FROM sessions ORDER BY id") == [(1, "aborted"), (2, "closed")]
+    campaign.row(
+        "disk full through SIGTERM (never freed)",
+        f"bounded stop ({stop_s:.1f} s with ITIRE_STOP_TIMEOUT_S=8), exit 1;"
+        " the next start marked the session aborted",
+        f"the {n_est - len(committed)} of {n_est} revolutions estimated while the disk was full",
+        None,
+    )
