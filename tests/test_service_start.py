@@ -1,0 +1,90 @@
+"""Start-up failures: names too long for the database, a bus that does not open, and an
+estimator child that must never keep the process alive."""
+
+from __future__ import annotations
+
+import sqlite3
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from itire.config import config_from_dict
+from itire.errors import ConfigError, DaqError
+from itire.service import LoggerService, ServiceOptions
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def config(tmp_path, **wheel):
+    data = {
+        "bus": {"interface": "virtual", "channel": "start-test"},
+        "wheels": [{"name": "w1", "node": 0, **wheel}],
+        "storage": {"database": str(tmp_path / "t.db")},
+        "estimator": {"workers": 0},
+    }
+    return config_from_dict(data, source="start.yaml", base_dir=tmp_path)
+
+
+def sessions(db: Path):
+    if not db.exists():
+        return []
+    con = sqlite3.connect(db)
+    try:
+        return con.execute("SELECT id, status FROM sessions").fetchall()
+    except sqlite3.OperationalError:  # no schema yet
+        return []
+    finally:
+        con.close()
+
+
+def test_a_rosette_name_too_long_for_the_columns_is_a_config_error(tmp_path):
+    long = "front_left_inner_liner_rosette_A"  # 32 characters: its channel "<name>.circ" needs 37
+    cfg = config(tmp_path, rosettes=[{"name": long, "mount_angle_deg": 0.0}])
+    svc = LoggerService(cfg, bus_factory=lambda: pytest.fail("the bus must not be opened"),
+                        options=ServiceOptions(status_path=tmp_path / "status.json"))  # fmt: skip
+    with pytest.raises(ConfigError, match=r"channel name '.*\.circ' is 37 characters long \(at most 32"):
+        svc.start()
+    assert sessions(tmp_path / "t.db") == []  # no session, no batch failing later
+
+
+def test_a_failed_start_leaves_no_session_per_restart(tmp_path):
+    def broken_bus():
+        raise OSError(19, "No such device")
+
+    for _ in range(3):  # three restarts by systemd
+        svc = LoggerService(config(tmp_path), bus_factory=broken_bus,
+                            options=ServiceOptions(status_path=tmp_path / "status.json"))  # fmt: skip
+        with pytest.raises(DaqError, match="cannot open the CAN bus"):
+            svc.start()
+    assert sessions(tmp_path / "t.db") == []
+
+
+CHILD = textwrap.dedent(
+    """
+    import sys
+    from itire.config import config_from_dict
+    from itire.service.estimation import ProcessBackend, parse_estimator_settings
+    cfg = config_from_dict({"bus": {"interface": "virtual", "channel": "x"},
+                            "wheels": [{"name": "w1", "node": 0}], "storage": {"database": "x.db"}},
+                           source="c.yaml")
+    b = ProcessBackend(cfg, parse_estimator_settings({}), lambda *a: None)
+    b.start()
+    print(b.proc.pid, flush=True)
+    raise OSError(28, "No space left on device")  # the main thread dies without closing the backend
+    """
+)
+
+
+def test_the_estimator_child_never_keeps_the_process_alive(tmp_path):
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-c", CHILD], capture_output=True, text=True, cwd=tmp_path,
+                       timeout=90)  # fmt: skip
+    took = time.monotonic() - t0
+    assert r.returncode == 1 and "No space left on device" in r.stderr
+    pid = int(r.stdout.split()[0])
+    assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text()
+    assert took < 60, took  # it ended (multiprocessing's exit handler would wait for ever)
