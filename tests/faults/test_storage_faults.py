@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import signal
 import socket
 import sqlite3
@@ -33,6 +34,7 @@ from itire.storage.db import open_database
 from itire.storage.writer import StorageWriter
 
 WAIT = 30.0  # deadlines for events (never a sleep)
+REPO = Path(__file__).resolve().parents[2]
 
 
 def est(i: int) -> Estimate:
@@ -496,3 +498,214 @@ def test_disk_full_until_the_stop(tmp_path, tiny_fs, logger_factory, campaign):
         f"the {n_est - len(committed)} of {n_est} revolutions estimated while the disk was full",
         None,
     )
+
+
+# --------------------------------------------------------------------------- signals
+def children(pid: int) -> list[int]:
+    try:
+        return [int(k) for k in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+def estimator_child(pid: int) -> int | None:
+    for k in children(pid):
+        try:
+            if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes():
+                return k
+        except OSError:
+            continue
+    return None
+
+
+def _check_closed_and_complete(db: Path, lg: Logger) -> list[int]:
+    assert rows(db, "SELECT id, status FROM sessions") == [(1, "closed")], lg.output
+    fused = fused_revolutions(db)
+    final = json.loads(lg.status_path.read_text())
+    assert final["state"] == "stopped"
+    assert final["counters"]["revolutions"] == len(fused)  # every estimated revolution was stored
+    assert fused == list(range(len(fused)))  # no hole
+    assert whole_batches(db, 1)
+    return fused
+
+
+def test_sigterm_during_start(tmp_path, logger_factory, campaign):
+    db = tmp_path / "t.db"
+    lg = logger_factory(tmp_path, str(db), revolutions=10)
+    deadline = time.monotonic() + DEADLINE_S
+    while estimator_child(lg.proc.pid) is None:  # start() is spawning the estimator: before READY
+        assert time.monotonic() < deadline and lg.proc.poll() is None, lg.output
+        time.sleep(0.01)  # polling /proc for the child, not waiting for an event
+    assert "event=ready" not in lg.output
+    t_sig = lg.signal(signal.SIGTERM)
+    rc = lg.finish()
+    stop_s = time.monotonic() - t_sig
+    assert rc == 0, lg.output
+    fused = _check_closed_and_complete(db, lg)
+    assert stop_s < TIMEOUT_STOP_S
+    campaign.row("SIGTERM during start (estimator spawning, before READY)",
+                 f"finished the start, stopped at once, session closed; exit 0 in {stop_s:.1f} s",
+                 f"nothing ({len(fused)} revolutions estimated and stored)", None)  # fmt: skip
+
+
+def test_sigterm_mid_drive(tmp_path, logger_factory, campaign):
+    db = tmp_path / "t.db"
+    lg = logger_factory(tmp_path, str(db), revolutions=30)
+    lg.wait_status(lambda d: d["wheels"]["w1"]["revolutions"] >= 6)
+    t_sig = lg.signal(signal.SIGTERM)
+    rc = lg.finish()
+    stop_s = time.monotonic() - t_sig
+    assert rc == 0, lg.output
+    fused = _check_closed_and_complete(db, lg)
+    assert 6 <= len(fused) < 30 and stop_s < TIMEOUT_STOP_S
+    campaign.row("SIGTERM mid-drive", f"flushed and closed the session; exit 0 in {stop_s:.1f} s",
+                 f"nothing ({len(fused)} of {len(fused)} estimated revolutions stored)", None)  # fmt: skip
+
+
+def test_sigterm_again_during_the_stop_flush(tmp_path, logger_factory, campaign):
+    db = tmp_path / "t.db"
+    lg = logger_factory(tmp_path, str(db), revolutions=30)
+    lg.wait_status(lambda d: d["wheels"]["w1"]["revolutions"] >= 6)
+    t_sig = lg.signal(signal.SIGTERM)
+    lg.wait_line(r"event=stopping")
+    lg.signal(signal.SIGTERM)  # systemd (or an impatient user) again while the stop flushes
+    lg.signal(signal.SIGINT)
+    rc = lg.finish()
+    stop_s = time.monotonic() - t_sig
+    assert rc == 0, lg.output
+    fused = _check_closed_and_complete(db, lg)
+    assert stop_s < TIMEOUT_STOP_S
+    campaign.row("SIGTERM + SIGINT again during the stop flush", f"kept flushing, session closed; exit 0 in"
+                 f" {stop_s:.1f} s", f"nothing ({len(fused)} of {len(fused)} estimated revolutions stored)",
+                 None)  # fmt: skip
+
+
+@pytest.mark.slow
+def test_sigkill_mid_batch_then_restart(tmp_path, logger_factory, campaign):
+    db = tmp_path / "t.db"
+    lg = logger_factory(tmp_path, str(db), revolutions=30)
+    lg.wait_status(lambda d: d["writer"].get("committed_revolutions", 0) >= 8)
+    lg.signal(signal.SIGKILL)
+    assert lg.finish() == -signal.SIGKILL
+    assert rows(db, "PRAGMA integrity_check") == [("ok",)]
+    assert whole_batches(db, 1)  # whole batches only
+    kept = fused_revolutions(db)
+    assert kept == list(range(len(kept)))
+    t0 = time.monotonic()
+    lg2 = logger_factory(tmp_path, str(db), "--until-done", revolutions=4, speed=2.0, channel=lg.channel)
+    t_ready = lg2.wait_line(r"event=ready")
+    assert lg2.finish(DEADLINE_S) == 0, lg2.output
+    assert "event=stale_sessions_aborted sessions=1" in lg2.output
+    assert rows(db, "SELECT id, status, ended_s IS NOT NULL FROM sessions ORDER BY id") == [
+        (1, "aborted", 1), (2, "closed", 1)]  # fmt: skip
+    assert fused_revolutions(db, 2) == list(range(4))
+    campaign.row("SIGKILL mid-batch, then restart",
+                 "database intact, whole batches only; the next start marked the session aborted,"
+                 " opened a new one",
+                 f"the batch in flight only ({len(kept)} revolutions kept)", t_ready - t0)  # fmt: skip
+
+
+def test_estimator_child_killed(tmp_path, logger_factory, campaign):
+    """Design: the estimator child's death is a failure of the service: it stops pinging the
+    watchdog, stores what it has, marks the session aborted and exits 1; systemd restarts it
+    (Restart=on-failure) with a fresh child and a new session."""
+    db = tmp_path / "t.db"
+    lg = logger_factory(tmp_path, str(db), revolutions=40)
+    doc = lg.wait_status(lambda d: d["wheels"]["w1"]["revolutions"] >= 4)
+    child = estimator_child(lg.proc.pid)
+    assert child is not None
+    t_kill = time.monotonic()
+    os.kill(child, signal.SIGKILL)
+    rc = lg.finish()
+    exit_s = time.monotonic() - t_kill
+    assert rc == 1, lg.output
+    assert "estimator process died" in lg.output and "event=failed" in lg.output
+    assert rows(db, "SELECT status FROM sessions") == [("aborted",)]
+    fused = fused_revolutions(db)
+    assert len(fused) >= doc["wheels"]["w1"]["revolutions"] and fused == list(range(len(fused)))
+    assert whole_batches(db, 1) and exit_s < TIMEOUT_STOP_S
+    campaign.row("estimator child killed (SIGKILL)",
+                 f"failure noticed, watchdog pings stopped, session aborted, exit 1 in {exit_s:.1f} s"
+                 " (systemd restarts it)",
+                 f"only what the child held (in its pipe, unfitted); {len(fused)} revolutions stored",
+                 None)  # fmt: skip
+
+
+@pytest.mark.parametrize("offset", [+3600, -3600])
+def test_wall_clock_step_mid_drive(tmp_path, logger_factory, campaign, offset):
+    db = tmp_path / "t.db"
+    lg = logger_factory(tmp_path, str(db), "--until-done", revolutions=16, speed=1.0,
+                        env={"ITIRE_FAULT": f"clock-step@1.5:{offset:+d}"})  # fmt: skip
+    t_step = lg.wait_line(r"event=fault_injected fault=clock-step")
+    rc = lg.finish(DEADLINE_S)
+    assert rc == 0, lg.output
+    fused = _check_closed_and_complete(db, lg)
+    assert fused == list(range(16)), (fused, lg.output)
+    events = rows(db, "SELECT kind, COUNT(*) FROM daq_events GROUP BY kind")
+    started, ended = rows(db, "SELECT started_s, ended_s FROM sessions")[0]
+    assert abs((ended - started) - offset) < 600  # the step shows in the timestamps only
+    campaign.row(f"wall clock stepped {offset:+d} s mid-drive (ITIRE_FAULT=clock-step)",
+                 "timing on the monotonic clock: went on, session closed; exit 0",
+                 f"nothing ({len(fused)} of 16 revolutions; DAQ events {dict(events) or 'none'})",
+                 None)  # fmt: skip
+    _ = t_step
+
+
+# --------------------------------------------------------------------------- PostgreSQL restarted
+def _pgbin() -> Path | None:
+    found = sorted(Path("/usr/lib/postgresql").glob("*/bin/pg_ctl"))
+    return found[-1].parent if found else None
+
+
+@pytest.mark.postgres
+@pytest.mark.slow
+def test_postgres_restarted_mid_drive(pg_url, tmp_path, logger_factory, campaign):
+    """A private server (scripts/pg-start), restarted with pg_ctl while the logger drives."""
+    import tempfile
+
+    import sqlalchemy as sa
+
+    if _pgbin() is None:
+        pytest.fail("ITIRE_TEST_PG_URL is set but no PostgreSQL server binaries are installed")
+    top = Path(tempfile.mkdtemp(prefix="itpg", dir="/tmp"))  # short: the server's socket lives there
+    top.chmod(0o755)  # the server runs as user postgres
+    d = top / "pg"
+    # the server inherits the script's output: files, not pipes (a pipe would never reach EOF)
+    with open(top / "out", "w+") as out, open(top / "err", "w+") as err:
+        pg_start = [str(REPO / "scripts" / "pg-start"), str(d)]
+        r = subprocess.run(["bash", *pg_start], stdout=out, stderr=err, timeout=120)
+        out.seek(0)
+        err.seek(0)
+        url, log_text = out.read().strip(), err.read()
+    assert r.returncode == 0, log_text
+    as_pg = ["runuser", "-u", "postgres", "--"] if os.geteuid() == 0 else []
+    try:
+        lg = logger_factory(tmp_path, url, "--until-done", revolutions=30, speed=1.0)
+        lg.wait_status(lambda doc: doc["writer"].get("committed_revolutions", 0) >= 8)
+        t_fault = time.monotonic()
+        pg_ctl = str(_pgbin() / "pg_ctl")
+        restart = [pg_ctl, "-D", str(d / "data"), "-l", str(d / "server.log"), "-m", "fast", "-w", "-t", "60"]
+        subprocess.run([*as_pg, *restart, "restart"], check=True, stdout=subprocess.DEVNULL,
+                       stderr=subprocess.DEVNULL, timeout=120)  # fmt: skip
+        rc = lg.finish(DEADLINE_S)
+        assert rc == 0, lg.output
+        restarted = "write failed" in lg.output
+        t_rec = next((t for t, ln in lg.lines if "database writes recovered" in ln), None)
+        engine = sa.create_engine(url)
+        with engine.connect() as conn:
+            fused = list(conn.execute(sa.text("SELECT revolution FROM revolutions WHERE channel='fused'"
+                                              " ORDER BY revolution")).scalars())  # fmt: skip
+            status = conn.execute(sa.text("SELECT status FROM sessions")).scalars().all()
+            doubled = conn.execute(sa.text("SELECT COUNT(*) - COUNT(DISTINCT (wheel, channel, revolution))"
+                                           " FROM revolutions")).scalar_one()  # fmt: skip
+        engine.dispose()
+    finally:
+        subprocess.run(["bash", str(REPO / "scripts" / "pg-stop"), str(d)], stdout=subprocess.DEVNULL,
+                       stderr=subprocess.DEVNULL, timeout=120)  # fmt: skip
+        shutil.rmtree(top, ignore_errors=True)
+    assert fused == list(range(30)) and status == ["closed"] and doubled == 0
+    campaign.row("PostgreSQL restarted mid-drive (pg_ctl restart -m fast)",
+                 ("storage alert, rows buffered, reconnected" if restarted else "reconnected (pre-ping)")
+                 + "; exit 0", f"nothing ({len(fused)} of 30 revolutions, {doubled} doubled)",
+                 None if t_rec is None else t_rec - t_fault)  # fmt: skip
+
