@@ -47,6 +47,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from itire.daq.clock import WallClockSteps
 from itire.daq.codec import Contract, pack_payloads
 from itire.daq.conversion import Conversion, measure_zero
 from itire.records import DaqEvent, SampleBlock
@@ -747,6 +748,7 @@ class FrameProcessor:
 
         self.pressure = PressureDecoder([(w.name, getattr(w, "pressure", None)) for w in wheels])
         self.temperature_c: dict[str, float] = {}
+        self.wallclock = WallClockSteps()  # live: steps of the host's wall clock removed
 
     def filters(self) -> list[dict]:
         """python-can filters passing each configured node's ID block."""
@@ -763,16 +765,33 @@ class FrameProcessor:
     def _event(self, t, kind, wheel=None, count=1, detail=""):
         self.events.append(DaqEvent(float(t), kind, wheel, int(count), detail))
 
-    def process(self, frames: Sequence[tuple], now: float | None = None) -> list[SampleBlock]:
+    def host_now(self, wall: float, mono: float) -> float:
+        """Live: the host time of a clock read (``time.time()``, ``time.monotonic()``) on the DAQ's
+        time base, with steps of the wall clock removed (:mod:`itire.daq.clock`; a step is a
+        ``clock_step`` event)."""
+        step = self.wallclock.observe(wall, mono)
+        now = wall - self.wallclock.correction
+        if step is not None:
+            self.stats["clock_steps"] += 1
+            self._event(now, "clock_step", None, 1, f"host wall clock stepped {step:+.3f} s; time base kept")
+        return now
+
+    def process(
+        self, frames: Sequence[tuple], now: float | None = None, mono: float | None = None
+    ) -> list[SampleBlock]:
         """Decode a batch of ``(timestamp, arbitration_id, dlc, data, is_error_frame)`` tuples.
 
-        ``now``: the host clock of :meth:`check_silence` (live); a node's last-seen time is then
-        ``now`` rather than its frames' timestamps (which may come from another clock).
+        ``now``: the host clock of :meth:`check_silence` (live, from :meth:`host_now`); a node's
+        last-seen time is then ``now`` rather than its frames' timestamps (which may come from
+        another clock). ``mono``: the monotonic time of the batch (live): the timestamps are then
+        put on the time base :meth:`host_now` keeps across wall-clock steps.
         """
         if not frames:
             return []
         ts, ids, _dlc, payloads, err = zip(*frames, strict=True)
         ts = np.asarray(ts, dtype=np.float64)
+        if mono is not None:
+            ts = self.wallclock.correct(ts, mono)
         ids = np.asarray(ids, dtype=np.int64)
         err = np.asarray(err, dtype=bool)
         if err.any():

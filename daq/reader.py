@@ -161,7 +161,9 @@ class Reader:
         self._worker = threading.Thread(
             target=self._guard, args=(self._work_loop,), name="itire-daq-worker", daemon=True
         )
-        self.clock: Callable[[], float] = time.time  # host clock of the silence check (bus time base)
+        # host clock of the silence check: the wall clock of the frames' timestamps, looked up at
+        # each call (a process-wide change of time.time, such as a test's clock step, is seen)
+        self.clock: Callable[[], float] = lambda: time.time()
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> Reader:
@@ -351,8 +353,9 @@ class Reader:
                 last_batch = time.monotonic()
                 if self._recording is not None:
                     self._record(batch)
-                self._deliver(proc.process(batch, self.clock()))
-            now = self.clock()
+                mono = time.monotonic()
+                self._deliver(proc.process(batch, proc.host_now(self.clock(), mono), mono))
+            now = proc.host_now(self.clock(), time.monotonic())
             if now >= next_check:
                 self._deliver(proc.check_silence(now, silence))
                 next_check = now + min(0.1, silence / 4)

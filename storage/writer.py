@@ -11,6 +11,13 @@ of the revolutions (a DBAPI executemany of positional tuples, about twice the sp
 before (:class:`FlagUpdate`), the DAQ events, the alert upserts.
 So a batch is committed whole or not at all, and ``write_batches`` says what was committed.
 
+A COMMIT whose reply is lost (the connection drops after the server committed) leaves the
+writer in doubt: the next attempt of the same batch first looks up its ``(session, seq)`` row in
+``write_batches``. Found with the batch's row counts, the batch is counted as committed (not
+written twice) and the next batch takes the next number; found with other counts (a number
+taken by someone else), the batch takes a fresh number after the highest one stored. Errors are
+classified by the driver's codes (:func:`itire.storage.db.is_retryable`), never by their text.
+
 When the database is locked, unreachable or full, the batch stays in the writer, the
 transaction is retried with exponential backoff, producers go on filling the buffer, and a
 ``storage`` :class:`~itire.records.Alert` is raised through ``on_alert`` (and cleared, and
@@ -20,6 +27,7 @@ stored, once a write succeeds again). :meth:`stop` flushes everything that was a
 from __future__ import annotations
 
 import logging
+import sqlite3
 import threading
 import time
 from collections import deque
@@ -29,12 +37,14 @@ from typing import Any
 
 import numpy as np
 from sqlalchemy import Engine, bindparam, insert, update
-from sqlalchemy.exc import DBAPIError, OperationalError, SQLAlchemyError
+from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 
 from itire.errors import StorageError
 from itire.records import Alert, DaqEvent, Estimate
+from itire.redact import redact_text
 from itire.storage import models as m
 from itire.storage.api import REVOLUTION_INSERT_COLUMNS, apply_alert, estimate_tuple, event_row, insert_sql
+from itire.storage.db import DatabaseFileMissing, SqliteFileGuard, error_code, is_retryable
 
 log = logging.getLogger(__name__)
 
@@ -150,6 +160,9 @@ class StorageWriter:
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
         self._seq = first_seq
+        self._guard: SqliteFileGuard | None = None  # a SQLite file deleted/renamed while in use
+        self._in_doubt = False  # an attempt of the current batch failed: it may have been committed
+        self.recovered_commits = 0  # batches found committed after a lost COMMIT reply
         self._urgent = False  # a flush() is waiting: do not wait for the batch to fill
         # counters (guarded by _lock)
         self._accepted = 0
@@ -166,7 +179,7 @@ class StorageWriter:
         self._failing = False
         self._last_error: str | None = None
         self._own_alerts: list[Alert] = []  # the storage alert, stored with the next batch
-        self._episode: dict[str, float] | None = None
+        self._episode: dict[str, Any] | None = None
 
     # ------------------------------------------------------------------ producer side
     def submit(self, item: Estimate | DaqEvent | Alert | RawStrainItem | FlagUpdate) -> bool:
@@ -208,6 +221,10 @@ class StorageWriter:
             raise RuntimeError("writer already started")
         if self._seq is None:
             self._seq = self._next_seq()
+        try:
+            self._guard = SqliteFileGuard.for_engine(self.engine)
+        except (OSError, sqlite3.Error) as exc:
+            log.warning("storage: cannot watch the database file: %s", exc)
         self._thread = threading.Thread(
             target=self._run, name=f"storage-writer-{self.session_id}", daemon=True
         )
@@ -255,7 +272,15 @@ class StorageWriter:
         if self._thread.is_alive():
             self._abort.set()
             self._wake.set()
-            self._thread.join()
+            # a write in progress ends with its driver's timeout (busy_timeout, connect_timeout);
+            # past that the (daemon) thread is left behind rather than blocking the stop
+            self._thread.join(min(5.0, max(1.0, timeout or 0.0)))
+        if self._guard is not None:  # the file may have gone after the last batch
+            try:
+                self._check_file()
+            except Exception as exc:
+                log.error("storage: %s", exc)
+            self._guard.close()
         with self._lock:
             left = len(self._buf) + self._pending
         if left:
@@ -335,25 +360,43 @@ class StorageWriter:
                 batch = self._take()
             try:
                 self._write(batch)
-            except (OperationalError, DBAPIError) as exc:
-                if isinstance(exc, DBAPIError) and not isinstance(exc, OperationalError):
-                    if not exc.connection_invalidated and not _retryable(exc):
-                        self._reject(batch, exc)
-                        batch = []
-                        continue
-                self._failed(exc)
-                if self._abort.wait(delay):
-                    return
-                delay = min(delay * 2.0, self.retry_max_s)
-                continue
-            except SQLAlchemyError as exc:  # refused for good (constraint, bad data): do not block the rest
+            except (SQLAlchemyError, DatabaseFileMissing) as exc:
+                if isinstance(exc, DatabaseFileMissing) or is_retryable(exc):
+                    self._in_doubt = True
+                    self._failed(exc)
+                    if self._abort.wait(delay):
+                        return
+                    delay = min(delay * 2.0, self.retry_max_s)
+                    continue
+                # refused for good (constraint, bad data): do not block the rest
+                self._in_doubt = False
                 self._reject(batch, exc)
                 batch = []
                 continue
             batch = []
             delay = self.retry_initial_s
 
+    def _check_file(self) -> None:
+        """The SQLite file still in place (else rebuilt, with a ``storage`` alert): see SqliteFileGuard."""
+        assert self._guard is not None
+        msg = self._guard.check()
+        if msg is None:
+            return
+        now = time.time()
+        alert = Alert(rule=STORAGE_RULE, wheel=STORAGE_WHEEL, severity="critical", state="open",
+                      first_seen_s=now, last_seen_s=now, count=1, value=0.0, message=msg)  # fmt: skip
+        self._own_alerts.append(alert)  # stored in the rebuilt file with the next batch ...
+        self._emit(alert)
+        with self._lock:
+            self._failing = True  # ... and cleared once that batch is committed
+            self._last_error = msg
+        st = self.status()
+        self._episode = {"first": time.time(), "failures": 1, "dropped0": st.dropped, "refused0": st.refused,
+                         "cause": msg}  # fmt: skip
+
     def _write(self, batch: list[Any]) -> None:
+        if self._guard is not None:
+            self._check_file()
         sid = self.session_id
         seq = self._seq
         assert seq is not None
@@ -391,14 +434,54 @@ class StorageWriter:
             else:
                 raise TypeError(f"storage writer: cannot store {type(it).__name__}")
         own = list(self._own_alerts)
+        counts = (len(revs), len(events), len(alerts) + len(own))
+        if self._in_doubt:  # the last attempt may have committed before its reply was lost
+            stored = self._stored_counts(seq)
+            if stored == counts:
+                log.warning("storage: batch %d was committed by an earlier attempt whose reply was lost", seq)
+                self.recovered_commits += 1
+                self._committed(batch, seq, revs, events, alerts, own)
+                return
+            if stored is not None:  # the number is taken by other rows: take a fresh one
+                seq = self._seq = self._next_seq()
+                revs = [(r[0], seq, *r[2:]) for r in revs]
+        try:
+            self._insert_batch(seq, counts, revs, flag_updates, events, raws, alerts + own)
+        except IntegrityError as exc:
+            stored = self._stored_counts(seq)
+            if stored is None:
+                raise
+            if stored == counts:  # ours, committed before (a reply lost without an error seen)
+                self.recovered_commits += 1
+                self._committed(batch, seq, revs, events, alerts, own)
+                return
+            log.warning("storage: batch number %d is taken (%s): renumbering", seq, _one_line(exc))
+            seq = self._seq = self._next_seq()
+            revs = [(r[0], seq, *r[2:]) for r in revs]
+            self._insert_batch(seq, counts, revs, flag_updates, events, raws, alerts + own)
+        self._committed(batch, seq, revs, events, alerts, own)
+
+    def _stored_counts(self, seq: int) -> tuple[int, int, int] | None:
+        """The (revolutions, events, alerts) of the stored ``write_batches`` row ``seq``, None if none."""
+        from sqlalchemy import select
+
+        with self.engine.connect() as conn:
+            row = conn.execute(
+                select(m.WriteBatch.revolutions, m.WriteBatch.events, m.WriteBatch.alerts).where(
+                    (m.WriteBatch.session_id == self.session_id) & (m.WriteBatch.seq == seq)
+                )
+            ).first()
+        return None if row is None else (int(row[0]), int(row[1]), int(row[2]))
+
+    def _insert_batch(self, seq, counts, revs, flag_updates, events, raws, alerts) -> None:
         with self.engine.begin() as conn:
             conn.execute(
                 insert(m.WriteBatch).values(
-                    session_id=sid,
+                    session_id=self.session_id,
                     seq=seq,
-                    revolutions=len(revs),
-                    events=len(events),
-                    alerts=len(alerts) + len(own),
+                    revolutions=counts[0],
+                    events=counts[1],
+                    alerts=counts[2],
                     committed_s=time.time(),
                 )
             )
@@ -410,9 +493,11 @@ class StorageWriter:
                 conn.execute(insert(m.DaqEventRow), events)
             if raws:
                 conn.execute(insert(m.RawStrain), raws)
-            for a in alerts + own:
-                apply_alert(conn, sid, a)
-        # committed
+            for a in alerts:
+                apply_alert(conn, self.session_id, a)
+
+    def _committed(self, batch, seq, revs, events, alerts, own) -> None:
+        self._in_doubt = False
         self._seq = seq + 1
         del self._own_alerts[: len(own)]
         was_failing = self._failing
@@ -465,6 +550,7 @@ class StorageWriter:
                 "failures": 0,
                 "dropped0": st.dropped,
                 "refused0": st.refused,
+                "cause": msg,
             }
         assert self._episode is not None
         self._episode["failures"] += 1
@@ -473,8 +559,11 @@ class StorageWriter:
             self._emit(self._storage_alert("open", f"database write failed, buffering and retrying: {msg}"))
 
     def _recovered(self) -> None:
+        cause = (self._episode or {}).get("cause")
         alert = self._storage_alert(
-            "cleared", f"database writes recovered after {self._episode_failures()} failures"
+            "cleared",
+            f"database writes recovered after {self._episode_failures()} failures"
+            + (f" ({cause})" if cause else ""),
         )
         log.warning("storage: %s", alert.message)
         self._episode = None
@@ -532,12 +621,10 @@ def _insert_revolutions(conn, rows: list[tuple]) -> None:
     conn.exec_driver_sql(insert_sql(conn, "revolutions", REVOLUTION_INSERT_COLUMNS), rows)
 
 
-def _retryable(exc: DBAPIError) -> bool:
-    text = str(exc.orig).lower()
-    return any(s in text for s in ("locked", "full", "connection", "timeout", "i/o", "server closed"))
-
-
 def _one_line(exc: BaseException) -> str:
+    """The error's first line, with its code (``SQLITE_FULL``, ``sqlstate 08006``) and no secret."""
     orig = getattr(exc, "orig", None) or exc
     lines = [ln.strip() for ln in str(orig).splitlines() if ln.strip()]
-    return lines[0] if lines else type(orig).__name__
+    text = redact_text(lines[0] if lines else type(orig).__name__)
+    code = error_code(exc)
+    return f"{text} [{code}]" if code else text

@@ -81,7 +81,7 @@ def test_store_offline_run(db_url, tmp_path):
     sid = store_offline_run(
         db_url, src, e, events, config={"k": 1}, tire=TireParams(), tire_id="T9", alerts=alerts
     )
-    engine = open_database(db_url, create=False)
+    engine = open_database(db_url)  # writes more below (a read-only open would refuse)
     with engine.connect() as conn:
         s = conn.execute(select(m.Session).where(m.Session.id == sid)).one()
         assert (s.status, s.source_kind, s.source, s.tire_id) == ("closed", "file", str(src), "T9")
