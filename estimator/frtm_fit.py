@@ -109,16 +109,11 @@ NOISE_POOL = 32  # revolutions pooled per channel for the misfit test's noise le
 
 
 def legendre(x: np.ndarray, n_terms: int) -> np.ndarray:
-    """Legendre polynomials ``P_0 .. P_{n_terms-1}`` at ``x``: (n_terms, len(x))."""
+    """Legendre polynomials ``P_0 .. P_{n_terms-1}`` at ``x``: (n_terms, len(x)) (numpy's legvander)."""
     x = np.asarray(x, float)
-    out = np.empty((n_terms, len(x)))
-    if n_terms > 0:
-        out[0] = 1.0
-    if n_terms > 1:
-        out[1] = x
-    for j in range(2, n_terms):
-        out[j] = ((2 * j - 1) * x * out[j - 1] - (j - 1) * out[j - 2]) / j
-    return out
+    if n_terms < 1:
+        return np.empty((0, x.size))
+    return np.polynomial.legendre.legvander(x, n_terms - 1).T
 
 
 def quantise_tire(tire: TireParams) -> TireParams:
