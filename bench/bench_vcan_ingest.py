@@ -69,8 +69,10 @@ def write_stream(path: Path, wheels: int, rate_hz: float, seconds: float, channe
         ids, data = c.encode_strain(base.astype(np.int64) + node, 0, node)
         sel = np.flatnonzero(j % 10 == 0)
         aids, adata = c.encode_angle(j[sel], np.zeros(sel.size), np.zeros(sel.size), np.zeros(sel.size), node)
-        ts = np.concatenate([np.repeat(t, 3), t[sel]]) + node * 1e-5 + 1e-6 * np.concatenate(
-            [np.tile(np.arange(3), n), np.full(sel.size, 3)]
+        ts = (
+            np.concatenate([np.repeat(t, 3), t[sel]])
+            + node * 1e-5
+            + 1e-6 * np.concatenate([np.tile(np.arange(3), n), np.full(sel.size, 3)])
         )
         rows.append((ts, np.concatenate([ids, aids]), np.concatenate([data, adata])))
     ts = np.concatenate([r[0] for r in rows])

@@ -94,9 +94,7 @@ def default_channels(record: StrainRecord) -> list[str]:
     return circ or list(record.channels)
 
 
-def check_record(
-    record: StrainRecord, channels: Sequence[str], layout: SensorLayout | None = None
-) -> None:
+def check_record(record: StrainRecord, channels: Sequence[str], layout: SensorLayout | None = None) -> None:
     """Reject channels that cannot be estimated: flat, saturated (stuck at a rail), or of a
     rosette that ``layout`` does not have (its mount angle would be unknown).
 
@@ -282,7 +280,11 @@ def smooth_estimates(
         sm = smooth_series_sd(col["fz_n"], col["fx_n"], p, method, col["fz_sd_n"], col["fx_sd_n"])
         out.extend(
             replace(
-                e, fz_n=float(a), fx_n=float(b), fz_sd_n=float(sa), fx_sd_n=float(sb),
+                e,
+                fz_n=float(a),
+                fx_n=float(b),
+                fz_sd_n=float(sa),
+                fx_sd_n=float(sb),
                 flags=e.flags | FLAG_SMOOTHED,
             )  # fmt: skip
             for e, a, b, sa, sb in zip(series, sm.fz_n, sm.fx_n, sm.fz_sd_n, sm.fx_sd_n, strict=True)

@@ -84,6 +84,7 @@ ZERO_MODES = ("none", "config", "startup")
 #: the wheel's sample clock, Hz (the same range as a strain CSV's)
 SAMPLE_RATE_RANGE_HZ = (10.0, 200_000.0)
 
+
 @dataclass(frozen=True, slots=True)
 class BusConfig:
     """python-can keyword arguments (read-only)."""
@@ -189,8 +190,6 @@ class Config:
         from itire.daq.codec import Contract, default_contract
 
         return default_contract() if self.dbc_path is None else Contract(self.dbc_path)
-
-
 
 
 # --------------------------------------------------------------------------- the YAML sections

@@ -442,8 +442,7 @@ class SqliteFileGuard:
         except (sqlite3.Error, OSError) as exc:
             tmp.unlink(missing_ok=True)
             raise DatabaseFileMissing(
-                f"{self.path}: the database file was {where} while in use and cannot be rebuilt yet:"
-                f" {exc}"
+                f"{self.path}: the database file was {where} while in use and cannot be rebuilt yet: {exc}"
             ) from exc
         self.engine.dispose()  # pooled connections point at the old file
         self._keeper.close()

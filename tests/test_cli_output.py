@@ -21,8 +21,13 @@ from itire.storage.api import store_offline_run
 def test_table_names_columns_by_the_data_and_right_aligns_numbers():
     rows = [
         {"wheel": "w1", "revolution": 0, "speed_mps": 2.5, "residual_ue": math.nan, "flag_names": ""},
-        {"wheel": "front-left", "revolution": 12, "speed_mps": 13.25, "residual_ue": 0.5,
-         "flag_names": "gap"},
+        {
+            "wheel": "front-left",
+            "revolution": 12,
+            "speed_mps": 13.25,
+            "residual_ue": 0.5,
+            "flag_names": "gap",
+        },
     ]
     lines = format_table(rows).splitlines()
     assert lines[0].split() == ["wheel", "revolution", "speed_mps", "residual_ue", "flag_names"]

@@ -240,8 +240,13 @@ def test_fuzz_status_file(data):
         _cli("monitor", "--status", d / "status.json", "--count", "1", "--interval", "0.01")
 
 
-query_value = st.one_of(st.text(max_size=8), st.integers(-(10**12), 10**12).map(str), st.sampled_from(
-    ["1", "0", "-1", "2026-01-01", "2026-13-45T99:00", "nan", "1e309", "' OR 1=1 --", "w1", "fused"]))
+query_value = st.one_of(
+    st.text(max_size=8),
+    st.integers(-(10**12), 10**12).map(str),
+    st.sampled_from(
+        ["1", "0", "-1", "2026-01-01", "2026-13-45T99:00", "nan", "1e309", "' OR 1=1 --", "w1", "fused"]
+    ),
+)
 
 
 QUERY_OPTIONS = ["--session", "--wheel", "--channel", "--tire", "--since", "--until", "--state", "--kind",

@@ -28,7 +28,11 @@ segments:
 def test_redaction_helpers():
     url = "postgresql+psycopg://car:Pa55:w/rd@db.example:5432/itire?sslmode=require&password=Q2"
     out = redact_url(url)
-    assert "Pa55" not in out and "Q2" not in out and out.startswith(f"postgresql+psycopg://car:{MASK}@db.example")
+    assert (
+        "Pa55" not in out
+        and "Q2" not in out
+        and out.startswith(f"postgresql+psycopg://car:{MASK}@db.example")
+    )
     assert "sslmode=require" in out
     assert redact_url("/var/lib/itire/itire.db") == "/var/lib/itire/itire.db"
     assert redact_url("postgresql://car@host/db") == "postgresql://car@host/db"

@@ -43,12 +43,11 @@ def sessions(db: Path):
 
 def test_a_rosette_name_too_long_for_the_columns_is_a_config_error(tmp_path):
     long = "front_left_inner_liner_rosette_A"  # 32 characters: its channel "<name>.circ" needs 37
-    cfg = config(tmp_path, rosettes=[{"name": long, "mount_angle_deg": 0.0}])
-    svc = LoggerService(cfg, bus_factory=lambda: pytest.fail("the bus must not be opened"),
-                        options=ServiceOptions(status_path=tmp_path / "status.json"))  # fmt: skip
-    with pytest.raises(ConfigError, match=r"channel name '.*\.circ' is 37 characters long \(at most 32"):
-        svc.start()
-    assert sessions(tmp_path / "t.db") == []  # no session, no batch failing later
+    # refused where the configuration is read (the schema bounds a rosette name so that its
+    # channel names fit the 32-character columns), before any service, bus or database exists
+    with pytest.raises(ConfigError, match=r"wheels\.0\.rosettes\.0\.name: String should have at most 27"):
+        config(tmp_path, rosettes=[{"name": long, "mount_angle_deg": 0.0}])
+    assert not (tmp_path / "t.db").exists()
 
 
 def test_a_failed_start_leaves_no_session_per_restart(tmp_path):

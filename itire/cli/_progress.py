@@ -26,9 +26,7 @@ from typing import Any, TextIO, TypeVar
 
 T = TypeVar("T")
 
-NO_PROGRESS_HELP = (
-    "no progress bar (one is shown on stderr only when it is a terminal, never under systemd)"
-)
+NO_PROGRESS_HELP = "no progress bar (one is shown on stderr only when it is a terminal, never under systemd)"
 
 
 def add_argument(parser: argparse.ArgumentParser) -> None:

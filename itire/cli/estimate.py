@@ -47,7 +47,6 @@ EXTRA_ARGUMENTS: list[Callable[[argparse.ArgumentParser], None]] = []
 OUTPUTS = (".csv", ".json")
 
 
-
 # CAN captures (every format python-can's LogReader reads, gzip too) + --config: decoded through
 # the DAQ's live decode path (itire.daq.replay); a .csv stays the strain CSV
 def _load_capture(path: Path, args: argparse.Namespace) -> list[tuple[str, StrainRecord]]:

@@ -171,6 +171,7 @@ def render(doc: dict | None, path: Path, now: float, stale_s: float, colour: boo
 
 def run(args: argparse.Namespace) -> int:
     from itire.errors import InputError
+
     if not args.interval > 0:
         raise InputError(f"--interval: must be > 0, got {args.interval}")
     path = args.status or default_path()

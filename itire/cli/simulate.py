@@ -39,7 +39,6 @@ WRITERS: dict[str, Writer] = {".csv": _write_csv}
 EXTRA_ARGUMENTS: list[Callable[[argparse.ArgumentParser], None]] = []
 
 
-
 # --------------------------------------------------------------------------- the simulated sensor node
 def _write_can_log(result, path: Path, args: argparse.Namespace) -> None:
     from itire.simulator.node import node_frames, write_log

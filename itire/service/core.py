@@ -840,21 +840,23 @@ class LoggerService:
                     "alerts": [_alert_doc(a) for a in open_alerts if a.wheel == name],
                 }
         self._status_t = now_m
-        return redact_mapping({
-            "version": STATUS_VERSION,
-            "time": self.clock(),
-            "pid": os.getpid(),
-            "state": self._state,
-            "session": self.session_id,
-            "uptime_s": now_m - self._t_start,
-            "source": self.source,
-            "database": redact_url(self.database),
-            "counters": counters,
-            "writer": writer,
-            "wheels": wheels,
-            "alerts": [_alert_doc(a) for a in open_alerts],
-            "message": self.failure or "",
-        })
+        return redact_mapping(
+            {
+                "version": STATUS_VERSION,
+                "time": self.clock(),
+                "pid": os.getpid(),
+                "state": self._state,
+                "session": self.session_id,
+                "uptime_s": now_m - self._t_start,
+                "source": self.source,
+                "database": redact_url(self.database),
+                "counters": counters,
+                "writer": writer,
+                "wheels": wheels,
+                "alerts": [_alert_doc(a) for a in open_alerts],
+                "message": self.failure or "",
+            }
+        )
 
     def _write_status_safely(self) -> None:
         """Write the status file; a failure (disk full, read-only) is logged once per episode, not fatal."""
@@ -944,28 +946,30 @@ def _one_line(exc: BaseException) -> str:
 
 def _config_snapshot(config) -> dict[str, Any]:
     """A JSON-able snapshot of the configuration for the session row (secrets masked)."""
-    return redact_mapping({
-        "source": config.source,
-        "bus": dict(config.bus.kwargs),
-        "wheels": [
-            {
-                "name": w.name,
-                "node": w.node,
-                "sample_rate_hz": w.sample_rate_hz,
-                "channels": list(w.channels),
-                "signals": list(w.signals),
-                "tire": None if w.tire_path is None else str(w.tire_path),
-                "rosettes": [
-                    {"name": r.name, "mount_angle_rad": r.mount_angle_rad} for r in w.layout.rosettes
-                ],
-            }
-            for w in config.wheels
-        ],
-        "storage": dict(config.storage),
-        "alerts": _plain(config.alerts),
-        "estimator": _plain(config.estimator),
-        "publish": _plain(config.publish),
-    })
+    return redact_mapping(
+        {
+            "source": config.source,
+            "bus": dict(config.bus.kwargs),
+            "wheels": [
+                {
+                    "name": w.name,
+                    "node": w.node,
+                    "sample_rate_hz": w.sample_rate_hz,
+                    "channels": list(w.channels),
+                    "signals": list(w.signals),
+                    "tire": None if w.tire_path is None else str(w.tire_path),
+                    "rosettes": [
+                        {"name": r.name, "mount_angle_rad": r.mount_angle_rad} for r in w.layout.rosettes
+                    ],
+                }
+                for w in config.wheels
+            ],
+            "storage": dict(config.storage),
+            "alerts": _plain(config.alerts),
+            "estimator": _plain(config.estimator),
+            "publish": _plain(config.publish),
+        }
+    )
 
 
 def _plain(obj: Any) -> Any:

@@ -222,7 +222,6 @@ def test_lost_commit_reply_postgres(pg_database_url, campaign):
     )
 
 
-
 # --------------------------------------------------------------------------- the logger as a process
 TIMEOUT_STOP_S = 45.0  # systemd/itire-logger.service TimeoutStopSec
 DEADLINE_S = 60.0
@@ -709,4 +708,3 @@ def test_postgres_restarted_mid_drive(pg_url, tmp_path, logger_factory, campaign
                  ("storage alert, rows buffered, reconnected" if restarted else "reconnected (pre-ping)")
                  + "; exit 0", f"nothing ({len(fused)} of 30 revolutions, {doubled} doubled)",
                  None if t_rec is None else t_rec - t_fault)  # fmt: skip
-

@@ -115,8 +115,10 @@ def test_bus_off_error_frames_are_counted_and_acquisition_goes_on(vcan_channel, 
     assert "gap" not in kinds and "node_restart" not in kinds
     after = [r for r in revs if r[0] > box["t"]]
     assert after, "no revolution after the bus-off"
-    print(f"CAMPAIGN | bus-off error frame (SocketCAN vcan0) | bus_off + error_frame events, kept reading; "
-          f"exit {code} | nothing ({len(revs)} revolutions, no gap) | {after[0][1] - box['t']:.2f} s")
+    print(
+        f"CAMPAIGN | bus-off error frame (SocketCAN vcan0) | bus_off + error_frame events, kept reading; "
+        f"exit {code} | nothing ({len(revs)} revolutions, no gap) | {after[0][1] - box['t']:.2f} s"
+    )
 
 
 def test_interface_down_and_up(vcan_channel, tmp_path):
@@ -146,6 +148,8 @@ def test_interface_down_and_up(vcan_channel, tmp_path):
     missing = sum(n for k, n, _ in events if k == "gap")
     after = [r for r in revs if r[0] > box["up"]]
     assert after, "no revolution after the interface came back"
-    print(f"CAMPAIGN | interface down then up (ip link, vcan0) | bus_error, reconnect with backoff, gap; "
-          f"exit {code} | {missing} samples while down ({box['up'] - box['down']:.2f} s), {len(revs)} "
-          f"revolutions stored | {after[0][1] - box['up']:.2f} s")
+    print(
+        f"CAMPAIGN | interface down then up (ip link, vcan0) | bus_error, reconnect with backoff, gap; "
+        f"exit {code} | {missing} samples while down ({box['up'] - box['down']:.2f} s), {len(revs)} "
+        f"revolutions stored | {after[0][1] - box['up']:.2f} s"
+    )
