@@ -87,3 +87,17 @@ def test_the_estimator_child_never_keeps_the_process_alive(tmp_path):
     pid = int(r.stdout.split()[0])
     assert not Path(f"/proc/{pid}").exists() or "zombie" in Path(f"/proc/{pid}/status").read_text()
     assert took < 60, took  # it ended (multiprocessing's exit handler would wait for ever)
+
+
+def test_the_schema_name_bounds_fit_the_storage_columns(tmp_path):
+    """The longest wheel and rosette names the configuration accepts fit the storage columns
+    (the start-up check finds nothing); one character more is refused by the schema."""
+    from itire.storage.api import name_width_problems
+
+    wheel, rosette = "w" * 32, "r" * 27
+    cfg = config(tmp_path, name=wheel, rosettes=[{"name": rosette, "mount_angle_deg": 0.0}])
+    (w,) = cfg.wheels
+    assert name_width_problems({w.name: list(w.channels)}) == []
+    for kw in ({"name": wheel + "w"}, {"rosettes": [{"name": rosette + "r", "mount_angle_deg": 0.0}]}):
+        with pytest.raises(ConfigError, match="String should have at most"):
+            config(tmp_path, **kw)
