@@ -142,6 +142,13 @@ class Estimate:
     misfit: float = float("nan")  # reduced chi-square of the residual against noise_ue (~1: model fits)
     pressure_pa: float = float("nan")  # inflation pressure the estimate used, Pa (gauge)
     temperature_c: float = float("nan")  # tire/node temperature beside it, degrees Celsius
+    # Lateral (ISO 8855: x forward, y left, z up), NaN until the lateral fit fills them:
+    fy_n: float = float("nan")  # lateral force, N, > 0 to the left
+    fy_sd_n: float = float("nan")  # 1-sigma uncertainty of fy_n, N
+    mz_nm: float = float("nan")  # aligning moment, N m, > 0 counter-clockwise seen from above
+    mz_sd_nm: float = float("nan")  # 1-sigma uncertainty of mz_nm, N m
+    slip_angle_rad: float = float("nan")  # ISO slip angle, rad (NaN where not identifiable)
+    slip_angle_sd_rad: float = float("nan")  # 1-sigma uncertainty of slip_angle_rad, rad
 
     def as_row(self) -> dict[str, object]:
         """A flat dict for CSV/JSON output (the ``itire estimate`` contract)."""
@@ -165,6 +172,12 @@ class Estimate:
             "misfit": self.misfit,
             "pressure_pa": self.pressure_pa,
             "temperature_c": self.temperature_c,
+            "fy_n": self.fy_n,
+            "fy_sd_n": self.fy_sd_n,
+            "mz_nm": self.mz_nm,
+            "mz_sd_nm": self.mz_sd_nm,
+            "slip_angle_rad": self.slip_angle_rad,
+            "slip_angle_sd_rad": self.slip_angle_sd_rad,
             "flags": self.flags,
             "flag_names": flag_names(self.flags),
         }
@@ -184,6 +197,9 @@ class TruthRevolution:
     fx_n: float
     speed_mps: float
     patch_half_angle_rad: float
+    slip_angle_rad: float = 0.0  # ISO slip angle applied, rad
+    fy_n: float = 0.0  # lateral force applied, N, > 0 to the left (ISO 8855)
+    mz_nm: float = 0.0  # aligning moment of the model, N m, > 0 counter-clockwise from above
 
 
 @dataclass(frozen=True, slots=True)

@@ -56,6 +56,8 @@ from itire.simulator.scenario import Scenario, Segment
 from itire.strain_csv import write_table_atomic
 
 TRUTH_COLUMNS: tuple[str, ...] = tuple(f.name for f in fields(TruthRevolution))
+# Columns a truth table may lack (files written before the lateral model): read as 0.
+TRUTH_OPTIONAL: frozenset[str] = frozenset({"slip_angle_rad", "fy_n", "mz_nm"})
 
 
 @dataclass(frozen=True, slots=True)
@@ -303,11 +305,11 @@ def simulate(scenario: Scenario, seed: int | None = 0, progress: bool = False) -
 
 def write_truth_csv(truth: tuple[TruthRevolution, ...] | list[TruthRevolution], path: str | Path) -> None:
     """Write the truth table (``revolution, t_start_s, t_end_s, fz_n, fx_n, speed_mps,
-    patch_half_angle_rad``) atomically."""
+    patch_half_angle_rad, slip_angle_rad, fy_n, mz_nm``) atomically."""
     data = np.array([[getattr(r, c) for c in TRUTH_COLUMNS] for r in truth], dtype=float).reshape(
         -1, len(TRUTH_COLUMNS)
     )
-    fmt = ["%d", "%.9f", "%.9f", "%.9g", "%.9g", "%.9g", "%.9g"]
+    fmt = ["%d", "%.9f", "%.9f"] + ["%.9g"] * (len(TRUTH_COLUMNS) - 3)
     write_table_atomic(path, TRUTH_COLUMNS, data, fmt)
 
 
@@ -322,10 +324,10 @@ def read_truth_csv(path: str | Path) -> tuple[TruthRevolution, ...]:
     if not rows:
         raise DataError(f"{p}: empty file (expected a header {','.join(TRUTH_COLUMNS)})")
     header = [h.strip() for h in rows[0]]
-    missing = [c for c in TRUTH_COLUMNS if c not in header]
+    missing = [c for c in TRUTH_COLUMNS if c not in header and c not in TRUTH_OPTIONAL]
     if missing:
         raise DataError(f"{p}: missing column(s) {', '.join(missing)}")
-    idx = [header.index(c) for c in TRUTH_COLUMNS]
+    idx = [header.index(c) if c in header else -1 for c in TRUTH_COLUMNS]
     out = []
     for k, row in enumerate(rows[1:], start=1):
         if not row or all(not c.strip() for c in row):
@@ -334,6 +336,9 @@ def read_truth_csv(path: str | Path) -> tuple[TruthRevolution, ...]:
             raise DataError(f"{p}: row {k}: {len(row)} fields, expected {len(header)}")
         vals = []
         for c, j in zip(TRUTH_COLUMNS, idx, strict=True):
+            if j < 0:
+                vals.append(0.0)
+                continue
             try:
                 v = float(row[j])
             except ValueError:

@@ -215,8 +215,20 @@ def test_truth_csv_round_trip(tmp_path, test1):
         assert a.fx_n == pytest.approx(b.fx_n, rel=1e-8)
         assert a.patch_half_angle_rad == pytest.approx(b.patch_half_angle_rad, rel=1e-8)
     assert p.read_text().splitlines()[0] == (
-        "revolution,t_start_s,t_end_s,fz_n,fx_n,speed_mps,patch_half_angle_rad"
+        "revolution,t_start_s,t_end_s,fz_n,fx_n,speed_mps,patch_half_angle_rad,slip_angle_rad,fy_n,mz_nm"
     )
+
+
+def test_truth_csv_without_lateral_columns_reads_them_as_zero(tmp_path, test1):
+    """A truth table written before the lateral model (seven columns) still reads."""
+    p = tmp_path / "old.truth.csv"
+    write_truth_csv(test1.truth, p)
+    lines = [",".join(line.split(",")[:7]) for line in p.read_text().splitlines()]
+    p.write_text("\n".join(lines) + "\n")
+    back = read_truth_csv(p)
+    assert len(back) == len(test1.truth)
+    assert all(r.fy_n == 0.0 and r.slip_angle_rad == 0.0 and r.mz_nm == 0.0 for r in back)
+    assert back[3].fz_n == pytest.approx(test1.truth[3].fz_n, rel=1e-8)
 
 
 @pytest.mark.parametrize("points", [100, 101])
