@@ -55,19 +55,13 @@ Full disk
     retried every interval; the logger goes on. A full database is the writer's business (it
     buffers, retries and raises the ``storage`` alert).
 
-Test hooks (environment ``ITIRE_FAULT``, off by default): ``worker-crash@S`` makes the
-estimation worker raise ``S`` seconds after READY (a dead worker); ``hang@S`` makes the main
-loop stop pinging the watchdog and stall (systemd's watchdog then kills and restarts it);
-``clock-step@S:+3600`` steps the process's wall clock (``time.time``/``time_ns``, seen by every
-Python reader: python-can's timestamps, the writer, the session times) by the given seconds,
-``S`` seconds after READY, as an NTP step would. The service's timing (ticks, watchdog, rates,
-the stop deadline) uses the monotonic clock only, so a step changes timestamps, never timing.
+Test hooks: ``ITIRE_FAULT`` (off by default) injects a dead worker, a hung main loop or a
+wall-clock step for the fault campaign; :mod:`itire.service.faults` parses it.
 
 Secrets: the database URL and the configuration are rendered through :mod:`itire.redact`
 everywhere they leave the process (session row, status file, log lines, errors).
 
-Logging: one line per event to stdout (``level=... event=... key=value``; with a ``<N>``
-syslog prefix when journald is the stdout, ``$JOURNAL_STREAM``); never per frame.
+Logging: one line per event to stdout, never per frame (:mod:`itire.service.logs`).
 """
 
 from __future__ import annotations
@@ -77,7 +71,6 @@ import math
 import os
 import queue
 import signal
-import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -91,9 +84,12 @@ from pydantic import dataclasses as pdc
 from itire import __version__
 from itire.errors import ConfigError, DaqError
 from itire.records import Alert, DaqEvent, SampleBlock
-from itire.redact import redact_mapping, redact_text, redact_url
+from itire.redact import redact_mapping, redact_url
 from itire.schema import SETTINGS, Num, PosInt, validate
 from itire.service.estimation import InlineBackend, ProcessBackend, RevolutionResult, parse_estimator_settings
+from itire.service.faults import REAL_TIME, parse_faults, step_wall_clock
+from itire.service.logs import log_event
+from itire.service.logs import one_line as _one_line
 from itire.service.notify import Notifier, watchdog_interval
 from itire.service.status import STATUS_VERSION, default_status_path, write_status
 
@@ -157,47 +153,6 @@ class ServiceOptions:
 def describe_bus(config) -> str:
     kw = config.bus.kwargs
     return f"{kw.get('interface', 'default')}:{kw.get('channel', '')}"
-
-
-def _fmt(v: Any) -> str:
-    if isinstance(v, float):
-        return f"{v:.6g}"
-    s = str(v)
-    return f'"{s}"' if (" " in s or not s) else s
-
-
-def log_event(level: int, event: str, **fields: Any) -> None:
-    """One structured log line: ``event=NAME key=value ...``."""
-    if log.isEnabledFor(level):
-        log.log(level, " ".join([f"event={event}"] + [f"{k}={_fmt(v)}" for k, v in fields.items()]))
-
-
-class _StdoutFormatter(logging.Formatter):
-    PRIO = {logging.DEBUG: 7, logging.INFO: 6, logging.WARNING: 4, logging.ERROR: 3, logging.CRITICAL: 2}
-
-    def __init__(self, journal: bool) -> None:
-        super().__init__()
-        self.journal = journal
-
-    def format(self, record: logging.LogRecord) -> str:
-        msg = redact_text(record.getMessage())
-        if record.exc_info:
-            msg += " exc=" + _fmt(redact_text(self.formatException(record.exc_info).splitlines()[-1]))
-        line = f"level={record.levelname.lower()} logger={record.name} {msg}"
-        if self.journal:
-            return f"<{self.PRIO.get(record.levelno, 6)}>{line}"
-        ts = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(record.created))
-        return f"{ts}.{int(record.msecs):03d}Z {line}"
-
-
-def setup_logging(verbose: int = 0, stream=None) -> None:
-    """Structured lines on stdout for the ``itire`` and layer loggers (INFO, -v DEBUG)."""
-    handler = logging.StreamHandler(stream or sys.stdout)
-    handler.setFormatter(_StdoutFormatter(bool(os.environ.get("JOURNAL_STREAM"))))
-    lg = logging.getLogger("itire")  # every layer logs under itire.* (itire.daq.reader, ...)
-    lg.handlers[:] = [handler]
-    lg.setLevel(logging.DEBUG if verbose else logging.INFO)
-    lg.propagate = False
 
 
 # --------------------------------------------------------------------------- session helpers
@@ -320,6 +275,7 @@ class LoggerService:
         self.source = source or describe_bus(config)
         self.status_path = self.options.status_path or default_status_path(self.database)
         self.fault = self.options.fault if self.options.fault is not None else os.environ.get("ITIRE_FAULT")
+        self.faults = parse_faults(self.fault)
 
         self.engine = None
         self.session_id: int | None = None
@@ -508,7 +464,7 @@ class LoggerService:
 
     def _work_loop(self) -> None:
         """Forward queued blocks and events, in order, to the estimation backend."""
-        crash_at = _fault_time(self.fault, "worker-crash")
+        crash_at = self.faults.worker_crash_s
         get = self._queue.get
         send = self.backend.send
         while True:
@@ -648,8 +604,8 @@ class LoggerService:
     def _run(self, stop: threading.Event, until: Callable[[], bool] | None) -> int:
         opts = self.options
         wd = watchdog_interval()
-        hang_at = _fault_time(self.fault, "hang")
-        step = _clock_step(self.fault)
+        hang_at = self.faults.hang_s
+        step = self.faults.clock_step
         next_ping = self.monotonic()
         next_status = self.monotonic() + opts.status_interval_s
         if wd is not None:
@@ -662,8 +618,8 @@ class LoggerService:
                     pass
                 break
             if step is not None and self._t_ready is not None and now - self._t_ready >= step[0]:
-                _step_wall_clock(step[1])
-                if self.clock is _REAL_TIME:
+                step_wall_clock(step[1])
+                if self.clock is REAL_TIME:
                     self.clock = time.time
                 log_event(logging.WARNING, "fault_injected", fault="clock-step", offset_s=step[1])
                 step = None
@@ -897,51 +853,6 @@ def _alert_doc(a: Alert) -> dict[str, Any]:
         "last_seen_s": a.last_seen_s,
         "message": a.message,
     }
-
-
-def _fault_time(fault: str | None, kind: str) -> float | None:
-    if not fault:
-        return None
-    for part in fault.split(","):
-        name, _, at = part.strip().partition("@")
-        if name == kind:
-            try:
-                return float(at or 0.0)
-            except ValueError:
-                raise ConfigError(f"ITIRE_FAULT: {part!r}: expected {kind}@SECONDS") from None
-    return None
-
-
-_REAL_TIME = time.time
-_REAL_TIME_NS = time.time_ns
-
-
-def _clock_step(fault: str | None) -> tuple[float, float] | None:
-    """``clock-step@S:+OFFSET`` of ``ITIRE_FAULT``: (S, OFFSET) seconds, or None."""
-    if not fault:
-        return None
-    for part in fault.split(","):
-        name, _, arg = part.strip().partition("@")
-        if name == "clock-step":
-            at, _, off = arg.partition(":")
-            try:
-                return float(at or 0.0), float(off)
-            except ValueError:
-                raise ConfigError(f"ITIRE_FAULT: {part!r}: expected clock-step@SECONDS:+OFFSET") from None
-    return None
-
-
-def _step_wall_clock(offset_s: float) -> None:
-    """Test hook: every later ``time.time()``/``time.time_ns()`` of this process is ``offset_s`` off."""
-    off_ns = int(offset_s * 1e9)
-    time.time = lambda: _REAL_TIME() + offset_s  # type: ignore[assignment]
-    time.time_ns = lambda: _REAL_TIME_NS() + off_ns  # type: ignore[assignment]
-
-
-def _one_line(exc: BaseException) -> str:
-    """An exception as one line without secrets: ``Type: first line``."""
-    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-    return redact_text(f"{type(exc).__name__}: {lines[0]}" if lines else type(exc).__name__)
 
 
 def _config_snapshot(config) -> dict[str, Any]:
