@@ -33,11 +33,23 @@ rule                         observation (per revolution unless noted)          
 ``frame_gap_rate``           DAQ ``gap`` events per minute over ``window_s``       above
 ``silent_node``              1 on a DAQ ``silent`` event, 0 on each newer          above
                              revolution of that wheel
+``model_mismatch``           share of the wheel's sensor estimates flagged         above
+                             ``poor_fit`` over its last ``window_revolutions``
+                             revolutions (saturated ones left out: ``saturation``
+                             speaks for them); observed once the window is full
 ============================ ===================================================== =========
 
 "Fz of the wheel" is the ``fused`` estimate when there is one, else the median of the
 sensors'. The DAQ event kinds each rule listens to are the DAQ's own names
 (``itire.records.DaqEvent.kind``, listed in ``daq/README.md``) and are configurable (``kinds``).
+
+Flagged estimates and the load rules: the load rules (:data:`LOAD_RULES`: ``overload``, ``lift``,
+``friction``, ``contact_length``) leave out every estimate carrying one of the flags of
+``alerts.load_exclude_flags`` (default ``[poor_fit]``: a revolution the model does not explain
+says nothing reliable about the load), the ``fused`` one included (fusion ORs its inliers'
+flags); ``load_exclude_flags: []`` keeps them. The other rules see every estimate.
+``model_mismatch`` then says that the wheel's estimates are being left out: a wrong tire file,
+a rosette off its mount angle, a pressure far from the file's.
 """
 
 from __future__ import annotations
@@ -52,7 +64,7 @@ import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field
 
 from itire.errors import ConfigError
-from itire.records import FLAG_SATURATED, Alert, DaqEvent, Estimate
+from itire.records import FLAG_NAMES, FLAG_POOR_FIT, FLAG_SATURATED, Alert, DaqEvent, Estimate
 from itire.schema import NonNegNum, Num, PosInt, PosNum, validate
 
 SEVERITIES = ("info", "warning", "critical")
@@ -80,6 +92,7 @@ class RuleSpec:
     baseline_revolutions: int = 50  # contact_length
     window_s: float = 60.0  # frame_gap_rate
     hold_s: float = 5.0  # saturation / flat_channel
+    window_revolutions: int = 20  # model_mismatch
     kinds: tuple[str, ...] = ()  # DAQ event kinds
 
     def beyond(self, v: float) -> bool:
@@ -129,8 +142,20 @@ DEFAULT_RULES: dict[str, RuleSpec] = {
             severity="critical",
             kinds=("silent",),
         ),
+        RuleSpec(
+            "model_mismatch",
+            0.5,
+            0.25,
+            label="poor_fit share",
+            min_revolutions=5,
+            clear_revolutions=5,
+            window_revolutions=20,
+        ),
     )
 }
+
+#: the rules that judge the load (they leave out estimates with ``load_exclude_flags``)
+LOAD_RULES = frozenset({"overload", "lift", "friction", "contact_length"})
 
 FIELD_OF = {"raise_": "raise_at", "clear": "clear_at"}
 
@@ -142,6 +167,7 @@ class AlertConfig:
     rules: Mapping[str, RuleSpec] = field(default_factory=lambda: dict(DEFAULT_RULES))
     update_interval_s: float = 10.0  # an open alert is re-emitted (count, last seen) at most this often
     source: str = ""
+    load_exclude_flags: int = FLAG_POOR_FIT  # estimates with any of these flags: out of LOAD_RULES
 
     def rule(self, name: str) -> RuleSpec:
         return self.rules[name]
@@ -199,6 +225,13 @@ class GapRuleKeys(EventRuleKeys):
     window_s: PosNum | None = Field(None, description="events per minute over this window")
 
 
+class MismatchRuleKeys(RuleKeys):
+    window_revolutions: PosInt | None = Field(None, description="revolutions the share is taken over")
+
+
+_FlagName = Literal[tuple(sorted(FLAG_NAMES.values()))]  # type: ignore[valid-type]
+
+
 def _rule(keys: type[RuleKeys]):
     return Annotated[keys, BeforeValidator(_rule_body)]
 
@@ -219,6 +252,10 @@ class AlertsSection(BaseModel):
     flat_channel: _rule(HoldRuleKeys) = HoldRuleKeys()
     frame_gap_rate: _rule(GapRuleKeys) = GapRuleKeys()
     silent_node: _rule(EventRuleKeys) = EventRuleKeys()
+    model_mismatch: _rule(MismatchRuleKeys) = MismatchRuleKeys()
+    load_exclude_flags: tuple[_FlagName, ...] = Field(
+        ("poor_fit",), description="estimates with any of these flags are left out of the load rules"
+    )
 
 
 def parse_alert_config(raw: Mapping[str, Any] | None, source: str = "") -> AlertConfig:
@@ -251,7 +288,16 @@ def parse_alert_config(raw: Mapping[str, Any] | None, source: str = "") -> Alert
         rules[name] = spec
     if errors:
         raise ConfigError("\n".join(errors))
-    return AlertConfig(rules=rules, update_interval_s=float(section.update_interval_s), source=source)
+    exclude = 0
+    for bit, flag in FLAG_NAMES.items():
+        if flag in section.load_exclude_flags:
+            exclude |= bit
+    return AlertConfig(
+        rules=rules,
+        update_interval_s=float(section.update_interval_s),
+        source=source,
+        load_exclude_flags=exclude,
+    )
 
 
 # --------------------------------------------------------------------------- the step function
@@ -440,6 +486,44 @@ def contact_length_step(
     return state, length_m / (coef * fz_n**spec.exponent)
 
 
+def without_flags(group: Sequence[Estimate], mask: int) -> list[Estimate]:
+    """The estimates of ``group`` carrying none of the flags in ``mask`` (all of them for 0)."""
+    return list(group) if not mask else [e for e in group if not e.flags & mask]
+
+
+def count_poor_fit(group: Sequence[Estimate]) -> tuple[int, int]:
+    """(flagged ``poor_fit``, fitted) sensor estimates of one revolution of one wheel.
+
+    Fitted: a sensor estimate (not ``fused``/``smoothed``) with a finite Fz that is not
+    ``saturated`` (clipping sets ``poor_fit`` too, and has its own rule).
+    """
+    fitted = [
+        e
+        for e in split_group(group)[1]
+        if e.channel != "smoothed" and math.isfinite(e.fz_n) and not e.flags & FLAG_SATURATED
+    ]
+    return sum(1 for e in fitted if e.flags & FLAG_POOR_FIT), len(fitted)
+
+
+def mismatch_step(
+    spec: RuleSpec, window: tuple[tuple[int, int], ...], group: Sequence[Estimate]
+) -> tuple[tuple[tuple[int, int], ...], float | None]:
+    """(new window, poor_fit share) for one revolution: the ``model_mismatch`` observation.
+
+    ``window`` holds the (poor_fit, fitted) counts of the wheel's last revolutions with a fitted
+    sensor (:func:`count_poor_fit`), at most ``spec.window_revolutions``; the share is the
+    flagged fraction of all the window's fitted estimates, None until the window is full (the
+    first revolutions alone do not make a share) and for a revolution without a fitted sensor.
+    """
+    poor, fitted = count_poor_fit(group)
+    if fitted == 0:
+        return window, None
+    window = (window + ((poor, fitted),))[-spec.window_revolutions :]
+    if len(window) < spec.window_revolutions:
+        return window, None
+    return window, sum(p for p, _ in window) / sum(n for _, n in window)
+
+
 def gap_rate_per_min(times: Sequence[float], t: float, window_s: float) -> float:
     """Gap events per minute in ``(t - window_s, t]``."""
     n = sum(1 for x in times if t - window_s < x <= t)
@@ -471,6 +555,7 @@ class AlertEngine:
         self.config = config or AlertConfig()
         self.states: dict[tuple[str, str], RuleState] = {}
         self.contact: dict[str, ContactLawState] = {}
+        self.mismatch: dict[str, tuple[tuple[int, int], ...]] = {}
         self.event_times: dict[tuple[str, str], deque[float]] = {}
         self._groups: dict[str, tuple[int, list[Estimate]]] = {}
 
@@ -500,15 +585,16 @@ class AlertEngine:
         ref = fused or group[0]
         t = ref.t_peak_s if math.isfinite(ref.t_peak_s) else ref.t_end_s
         out: list[Alert | None] = []
+        loads = without_flags(group, self.config.load_exclude_flags)
         for rule, observe in REVOLUTION_RULES.items():
-            out.append(self._step(rule, wheel, t, observe(group)))
+            out.append(self._step(rule, wheel, t, observe(loads if rule in LOAD_RULES else group)))
         spec = self.config.rules["contact_length"]
         if spec.enabled:
             cst, ratio = contact_length_step(
                 spec,
                 self.contact.get(wheel, ContactLawState()),
-                observe_fz(group),
-                wheel_value(group, "contact_length_m"),
+                observe_fz(loads),
+                wheel_value(loads, "contact_length_m"),
             )
             self.contact[wheel] = cst
             out.append(self._step("contact_length", wheel, t, ratio))
@@ -529,6 +615,10 @@ class AlertEngine:
                 gap_rate_per_min(self._recent("frame_gap_rate", wheel, t, gspec.window_s), t, gspec.window_s),
             )
         )
+        mspec = self.config.rules["model_mismatch"]
+        if mspec.enabled:
+            self.mismatch[wheel], share = mismatch_step(mspec, self.mismatch.get(wheel, ()), group)
+            out.append(self._step("model_mismatch", wheel, t, share))
         sil = self.states.get(("silent_node", wheel))
         if sil is None or not sil.open or not t <= sil.last_seen_s:  # svc: only data newer than the silence
             out.append(self._step("silent_node", wheel, t, 0.0))  # the node speaks
