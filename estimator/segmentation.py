@@ -26,14 +26,19 @@ the reference-equivalent patch time (``t_peak + a / Omega``, the time the refere
 ``r1`` passes the patch centre in the same turn), so ``r3`` (mounted 123.75 deg ahead)
 gets the index of the ``r1`` revolution it belongs to.
 
-:class:`RevolutionSegmenter` is incremental (the live service feeds it DAQ blocks) and
-:func:`segment_record` is the pure whole-record function built on it. A gap (a DAQ block
-with ``gap_before``) splits the revolution it falls in: that revolution is not emitted.
+The two are strategies behind one interface, :class:`SegmentationStrategy`
+(:class:`AngleStrategy`, :class:`TimingStrategy`; :func:`make_strategy` builds one by name).
+:class:`RevolutionSegmenter` holds the wheel's :class:`SampleBuffer` and one strategy (by
+``SegmenterParams.mode``; ``auto``: angle when the first block carries it, else timing); it is
+incremental (the live service feeds it DAQ blocks) and :func:`segment_record` is the pure
+whole-record function built on it. A gap (a DAQ block with ``gap_before``) splits the
+revolution it falls in: that revolution is not emitted.
 """
 
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -146,150 +151,158 @@ def refine_peak(x: np.ndarray, i: int, half: int) -> float:
     return float(i + d)
 
 
-class _ChannelState:
-    __slots__ = (
-        "name", "col", "mount", "period", "last_peak", "next_k", "done", "half", "prev_t", "origin", "tried",
-        "acq_len", "emitted_last",
-    )  # fmt: skip
+class SampleBuffer:
+    """The wheel's buffered samples, shared by the channels and read by the strategy.
+
+    Attributes
+    ----------
+    t : (N,) time, s.
+    x : (N, C) strain, microstrain, one column per channel of the blocks.
+    sat : (N, C) bool, samples at the ADC rails.
+    n0 : absolute sample index of ``t[0]`` (samples dropped so far).
+    """
+
+    __slots__ = ("t", "x", "sat", "n0")
+
+    def __init__(self, n_channels: int) -> None:
+        self.t = np.empty(0)
+        self.x = np.empty((0, n_channels))
+        self.sat = np.zeros((0, n_channels), bool)
+        self.n0 = 0
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def append(self, t: np.ndarray, x: np.ndarray, sat: np.ndarray) -> None:
+        self.t = np.concatenate([self.t, t])
+        self.x = np.concatenate([self.x, x])
+        self.sat = np.concatenate([self.sat, sat])
+
+    def drop(self, k: int) -> None:
+        """Forget the first ``k`` samples."""
+        self.t, self.x, self.sat = self.t[k:], self.x[k:], self.sat[k:]
+        self.n0 += k
+
+
+class _Channel:
+    """A segmented channel: its column in the blocks, its mounting angle (rad) and its count."""
+
+    __slots__ = ("name", "col", "mount", "done")
 
     def __init__(self, name: str, col: int, mount: float) -> None:
         self.name = name
         self.col = col
         self.mount = mount
-        self.period = math.nan  # samples (timing mode)
-        self.last_peak = math.nan  # absolute fractional sample index of the pending peak
-        self.next_k: int | None = None  # angle mode: next revolution to emit
         self.done = 0
-        self.half = 1  # half-width (samples) of the peak smoothing / parabola
-        self.prev_t = math.nan  # time of the peak before the pending one (acceleration model)
-        self.origin = 0  # absolute sample index from which the timing detector looks (acquisition)
-        self.tried = 0  # early period estimates tried from this origin (timing mode)
-        self.acq_len = 0  # samples the period was found in (the acquisition window)
-        self.emitted_last = False  # the revolution centred on last_peak was emitted early
 
 
-class RevolutionSegmenter:
-    """Incremental segmenter of the channels of one wheel.
-
-    Feed it blocks with :meth:`process` (or :meth:`process_block` for a
-    :class:`~itire.records.SampleBlock`); each call returns the revolutions completed so
-    far (all channels, in time order of completion). :meth:`flush` ends the stream.
+class SegmentationStrategy(ABC):
+    """One way of knowing where a revolution is (see the module docstring), for the channels of
+    one wheel. :class:`RevolutionSegmenter` owns the :class:`SampleBuffer` and calls these; a
+    strategy keeps only its own per-channel state.
 
     Parameters
     ----------
-    channels : names of the columns of the blocks.
-    layout : gives each channel's mounting angle (rad).
+    channels : (name, column, mount angle in rad) of the channels to segment.
     params : detector settings.
     wheel : label copied into the revolutions.
-    select : the channels to segment (default: all).
     """
 
+    name: str = ""
+    needs_angle: bool = False  # a block without the angle reference cannot be segmented
+
     def __init__(
-        self,
-        channels: Sequence[str],
-        layout: SensorLayout = DEFAULT_LAYOUT,
-        params: SegmenterParams | None = None,
-        wheel: str = "w1",
-        select: Sequence[str] | None = None,
+        self, channels: Sequence[tuple[str, int, float]], params: SegmenterParams, wheel: str
     ) -> None:
-        self.channels = tuple(channels)
-        self.params = params or SegmenterParams()
+        self.params = params
         self.wheel = wheel
-        names = self.channels if select is None else tuple(select)
-        self._states = []
-        for name in names:
-            try:
-                mount = layout.mount_angle(name)
-            except KeyError:
-                mount = 0.0
-            self._states.append(_ChannelState(name, self.channels.index(name), mount))
-        self._mode: str | None = None if self.params.mode == "auto" else self.params.mode
-        self._t = np.empty(0)
-        self._x = np.empty((0, len(self.channels)))
-        self._sat = np.zeros((0, len(self.channels)), bool)
-        self._psi = np.empty(0)  # unwrapped reference angle (angle mode)
-        self._n0 = 0  # absolute index of the buffer's first sample
-        self._passages: dict[int, float] = {}  # revolution index -> reference-equivalent patch time
-        self._last_psi: tuple[float, float, float] | None = None  # (t, psi, rate) at buffer end
-        self.blocks_without_angle = 0  # angle mode: blocks that came without the angle (skipped)
+        self.channels = [self._channel(*c) for c in channels]
 
-    @property
-    def mode(self) -> str | None:
-        """``"angle"`` or ``"timing"`` once known."""
-        return self._mode
+    def _channel(self, name: str, col: int, mount: float) -> _Channel:
+        return _Channel(name, col, mount)
 
-    # ------------------------------------------------------------------ input
-    def process_block(self, block: SampleBlock) -> list[Revolution]:
-        return self.process(block.time_s, block.strain_ue, block.angle_rad, block.saturated, block.gap_before)
+    @abstractmethod
+    def append(self, time_s: np.ndarray, angle_rad: np.ndarray | None) -> None:
+        """A block is about to join the buffer (the angle strategy unwraps its angle)."""
 
-    def process(
+    @abstractmethod
+    def emit(self, buf: SampleBuffer, final: bool) -> list[Revolution]:
+        """The revolutions of every channel that the buffer now completes."""
+
+    @abstractmethod
+    def close_before_gap(self, buf: SampleBuffer) -> list[Revolution]:
+        """A gap follows the buffer: the revolutions that are complete without what comes next."""
+
+    @abstractmethod
+    def reset(self, buf: SampleBuffer) -> None:
+        """The buffer was dropped (gap, missing angle): acquire again from ``buf.n0``."""
+
+    @abstractmethod
+    def keep_from(self, buf: SampleBuffer) -> int:
+        """Index of the first buffered sample a pending revolution still needs."""
+
+    @abstractmethod
+    def abandon(self, buf: SampleBuffer, keep_from: int) -> None:
+        """The pending revolutions are given up; the buffer keeps samples from ``keep_from`` on."""
+
+    @abstractmethod
+    def dropped(self, k: int) -> None:
+        """The buffer forgot its first ``k`` samples."""
+
+    def _revolution(
         self,
-        time_s: np.ndarray,
-        strain_ue: np.ndarray,
-        angle_rad: np.ndarray | None = None,
-        saturated: np.ndarray | None = None,
-        gap_before: bool = False,
-    ) -> list[Revolution]:
-        """Append samples ``(N,)`` times and ``(N, C)`` strain; return completed revolutions."""
-        time_s = np.asarray(time_s, float)
-        strain_ue = np.asarray(strain_ue, float).reshape(len(time_s), len(self.channels))
-        if self._mode is None:
-            self._mode = "angle" if angle_rad is not None else "timing"
-        if self._mode == "angle" and angle_rad is None:
-            # a live block without the angle (e.g. just after a node restart): like a gap, the
-            # buffered revolutions are closed and the block is not segmented (counted)
-            self.blocks_without_angle += 1
-            closed = self._close_before_gap() if len(self._t) else []
-            self._drop_buffer()
-            return closed
-        sat = np.zeros(strain_ue.shape, bool) if saturated is None else np.asarray(saturated, bool)
-        closed: list[Revolution] = []
-        if gap_before and len(self._t):
-            closed = self._close_before_gap()
-            self._drop_buffer()
-        if self._mode == "angle":
-            psi = self._unwrap(time_s, np.asarray(angle_rad, float))
-            self._psi = np.concatenate([self._psi, psi])
-        self._t = np.concatenate([self._t, time_s])
-        self._x = np.concatenate([self._x, strain_ue])
-        self._sat = np.concatenate([self._sat, sat])
-        return closed + self._emit(final=False)
+        buf: SampleBuffer,
+        st: _Channel,
+        k: int,
+        i0: int,
+        i1: int,
+        theta: np.ndarray,
+        t_pk: float,
+        dt_turn: float,
+        referenced: bool,
+    ) -> Revolution:
+        flags = FLAG_SATURATED if buf.sat[i0:i1, st.col].any() else FLAG_OK
+        st.done += 1
+        return Revolution(
+            index=k,
+            channel=st.name,
+            time_s=buf.t[i0:i1].copy(),
+            strain_ue=buf.x[i0:i1, st.col].copy(),
+            theta_rad=np.asarray(theta, float).copy(),
+            t_peak_s=float(t_pk),
+            dt_turn_s=float(dt_turn),
+            angle_referenced=referenced,
+            wheel=self.wheel,
+            flags=flags,
+        )
 
-    def flush(self) -> list[Revolution]:
-        """End of stream: emit what the buffered data still complete."""
-        return self._emit(final=True)
 
-    # ------------------------------------------------------------------ internals
-    def _close_before_gap(self) -> list[Revolution]:
-        """Timing mode: a pending peak whose whole window precedes the gap is emitted with the
-        last period (its closing maximum fell in or after the gap)."""
-        out = self._emit(final=True) if self._mode == "angle" else []
-        if self._mode != "timing":
-            return out
-        n = len(self._t)
-        for st in self._states:
-            if not (math.isfinite(st.last_peak) and math.isfinite(st.period)):
-                continue
-            p0 = st.last_peak - self._n0
-            if p0 + 0.5 * st.period + 1 < n:
-                rev = self._timing_revolution(st, p0, p0 + st.period)
-                if rev is not None:
-                    out.append(rev)
-        return out
+class _AngleChannel(_Channel):
+    __slots__ = ("next_k",)
 
-    def _drop_buffer(self) -> None:
-        n = len(self._t)
-        self._n0 += n
-        self._t = self._t[:0]
-        self._x = self._x[:0]
-        self._sat = self._sat[:0]
-        self._psi = self._psi[:0]
-        for st in self._states:
-            st.last_peak = math.nan  # re-acquire after the gap (the period is kept)
-            st.emitted_last = False
-            st.prev_t = math.nan
-            st.origin = self._n0
-            st.next_k = None
+    def __init__(self, name: str, col: int, mount: float) -> None:
+        super().__init__(name, col, mount)
+        self.next_k: int | None = None  # next revolution to emit
+
+
+class AngleStrategy(SegmentationStrategy):
+    """``angle``: revolutions cut at exact turns of the reference angle (``angle_rad``)."""
+
+    name = "angle"
+    needs_angle = True
+
+    def __init__(
+        self, channels: Sequence[tuple[str, int, float]], params: SegmenterParams, wheel: str
+    ) -> None:
+        super().__init__(channels, params, wheel)
+        self._psi = np.empty(0)  # unwrapped reference angle of the buffered samples
+        self._last_psi: tuple[float, float, float] | None = None  # (t, psi, rate) at buffer end
+
+    def _channel(self, name: str, col: int, mount: float) -> _AngleChannel:
+        return _AngleChannel(name, col, mount)
+
+    def append(self, time_s: np.ndarray, angle_rad: np.ndarray | None) -> None:
+        self._psi = np.concatenate([self._psi, self._unwrap(time_s, np.asarray(angle_rad, float))])
 
     def _unwrap(self, t: np.ndarray, angle: np.ndarray) -> np.ndarray:
         psi = np.unwrap(angle)
@@ -306,8 +319,109 @@ class RevolutionSegmenter:
         self._last_psi = (float(t[-1]), float(psi[-1]), rate)
         return psi
 
+    def emit(self, buf: SampleBuffer, final: bool) -> list[Revolution]:
+        out: list[Revolution] = []
+        for st in self.channels:
+            out.extend(self._emit_channel(buf, st, final))
+        return out
+
+    def _emit_channel(self, buf: SampleBuffer, st: _AngleChannel, final: bool) -> list[Revolution]:
+        theta_u = self._psi + st.mount  # unwrapped gauge angle
+        out = []
+        if st.next_k is None:
+            st.next_k = int(math.ceil((theta_u[0] + math.pi - 1e-9) / TWO_PI))  # first window fully inside
+        step = float(theta_u[-1] - theta_u[-2]) if len(theta_u) >= 2 else 0.0
+        t = buf.t
+        while True:
+            k = st.next_k
+            lo, hi = TWO_PI * k - math.pi, TWO_PI * k + math.pi
+            if theta_u[-1] < hi:
+                # at the end of the stream a window missing less than one sample step is complete
+                if not (final and step > 0 and hi - theta_u[-1] < step):
+                    break
+            st.next_k = k + 1
+            i0 = int(np.searchsorted(theta_u, lo, "left"))
+            i1 = int(np.searchsorted(theta_u, hi, "left"))
+            if i1 - i0 < 8:
+                continue
+            t_lo = _cross(t, theta_u, i0, lo)
+            if i1 >= len(theta_u):  # extrapolate the last crossing by one step (end of stream)
+                t_hi = float(t[-1] + (hi - theta_u[-1]) / step * (t[-1] - t[-2]))
+            else:
+                t_hi = _cross(t, theta_u, i1, hi)
+            ic = int(np.searchsorted(theta_u, TWO_PI * k, "left"))
+            t_pk = _cross(t, theta_u, ic, TWO_PI * k)
+            dt_turn = t_hi - t_lo
+            # reference-equivalent index: r1 passes the centre at theta_u - mount = 2 pi k' ...
+            k_ref = int(round((TWO_PI * k - st.mount) / TWO_PI))
+            out.append(
+                self._revolution(buf, st, k_ref, i0, i1, theta_u[i0:i1] - TWO_PI * k, t_pk, dt_turn, True)
+            )
+        return out
+
+    def close_before_gap(self, buf: SampleBuffer) -> list[Revolution]:
+        """Every window the buffer holds whole (as at the end of the stream)."""
+        return _in_completion_order(self.emit(buf, final=True)) if len(buf) >= 3 else []
+
+    def reset(self, buf: SampleBuffer) -> None:
+        self._psi = self._psi[:0]
+        for st in self.channels:
+            st.next_k = None
+
+    def keep_from(self, buf: SampleBuffer) -> int:
+        keep = len(buf)
+        for st in self.channels:
+            if st.next_k is None:
+                return 0
+            lo = TWO_PI * st.next_k - math.pi - st.mount
+            keep = min(keep, int(np.searchsorted(self._psi, lo, "left")) - 2)
+        return keep
+
+    def abandon(self, buf: SampleBuffer, keep_from: int) -> None:
+        for st in self.channels:
+            st.next_k = None
+
+    def dropped(self, k: int) -> None:
+        self._psi = self._psi[k:]
+
+
+class _TimingChannel(_Channel):
+    __slots__ = ("period", "last_peak", "half", "prev_t", "origin", "tried", "acq_len", "emitted_last")
+
+    def __init__(self, name: str, col: int, mount: float) -> None:
+        super().__init__(name, col, mount)
+        self.period = math.nan  # samples
+        self.last_peak = math.nan  # absolute fractional sample index of the pending peak
+        self.half = 1  # half-width (samples) of the peak smoothing / parabola
+        self.prev_t = math.nan  # time of the peak before the pending one (acceleration model)
+        self.origin = 0  # absolute sample index from which the detector looks (acquisition)
+        self.tried = 0  # early period estimates tried from this origin
+        self.acq_len = 0  # samples the period was found in (the acquisition window)
+        self.emitted_last = False  # the revolution centred on last_peak was emitted early
+
+
+class TimingStrategy(SegmentationStrategy):
+    """``timing``: revolutions between consecutive strain maxima (period-tracking peak detector)."""
+
+    name = "timing"
+
+    def __init__(
+        self, channels: Sequence[tuple[str, int, float]], params: SegmenterParams, wheel: str
+    ) -> None:
+        super().__init__(channels, params, wheel)
+        self._passages: dict[int, float] = {}  # revolution index -> reference-equivalent patch time
+
+    def _channel(self, name: str, col: int, mount: float) -> _TimingChannel:
+        return _TimingChannel(name, col, mount)
+
+    def append(self, time_s: np.ndarray, angle_rad: np.ndarray | None) -> None:
+        pass  # the strain alone says where the revolutions are
+
+    def dropped(self, k: int) -> None:
+        pass  # the channels' positions are absolute sample indices
+
     def _index(self, t_ref: float, dt_turn: float) -> int:
-        """Index of the turn whose reference passage is at ``t_ref`` (timing mode).
+        """Index of the turn whose reference passage is at ``t_ref``.
 
         The nearest known passage (any channel) gives the index: the same one within half a
         turn, else extrapolated by whole turns from it (at most a few turns away), so a
@@ -325,53 +439,54 @@ class RevolutionSegmenter:
                     del self._passages[old]
         return k
 
-    def _emit(self, final: bool) -> list[Revolution]:
-        if len(self._t) < 3:
-            return []
+    def emit(self, buf: SampleBuffer, final: bool) -> list[Revolution]:
         out: list[Revolution] = []
-        for st in self._states:
-            if self._mode == "angle":
-                out.extend(self._emit_angle(st, final))
-            else:
-                out.extend(self._emit_timing(st, final))
-        out.sort(key=lambda r: (r.t_end_s, r.channel))
-        self._trim()
+        for st in self.channels:
+            out.extend(self._emit_channel(buf, st, final))
         return out
 
-    def _emit_angle(self, st: _ChannelState, final: bool = False) -> list[Revolution]:
-        theta_u = self._psi + st.mount  # unwrapped gauge angle
+    def close_before_gap(self, buf: SampleBuffer) -> list[Revolution]:
+        """A pending peak whose whole window precedes the gap is emitted with the last period
+        (its closing maximum fell in or after the gap)."""
         out = []
-        if st.next_k is None:
-            st.next_k = int(math.ceil((theta_u[0] + math.pi - 1e-9) / TWO_PI))  # first window fully inside
-        step = float(theta_u[-1] - theta_u[-2]) if len(theta_u) >= 2 else 0.0
-        while True:
-            k = st.next_k
-            lo, hi = TWO_PI * k - math.pi, TWO_PI * k + math.pi
-            if theta_u[-1] < hi:
-                # at the end of the stream a window missing less than one sample step is complete
-                if not (final and step > 0 and hi - theta_u[-1] < step):
-                    break
-            st.next_k = k + 1
-            i0 = int(np.searchsorted(theta_u, lo, "left"))
-            i1 = int(np.searchsorted(theta_u, hi, "left"))
-            if i1 - i0 < 8:
+        n = len(buf)
+        for st in self.channels:
+            if not (math.isfinite(st.last_peak) and math.isfinite(st.period)):
                 continue
-            t_lo = _cross(self._t, theta_u, i0, lo)
-            if i1 >= len(theta_u):  # extrapolate the last crossing by one step (end of stream)
-                t_hi = float(self._t[-1] + (hi - theta_u[-1]) / step * (self._t[-1] - self._t[-2]))
-            else:
-                t_hi = _cross(self._t, theta_u, i1, hi)
-            ic = int(np.searchsorted(theta_u, TWO_PI * k, "left"))
-            t_pk = _cross(self._t, theta_u, ic, TWO_PI * k)
-            dt_turn = t_hi - t_lo
-            # reference-equivalent index: r1 passes the centre at theta_u - mount = 2 pi k' ...
-            k_ref = int(round((TWO_PI * k - st.mount) / TWO_PI))
-            out.append(self._revolution(st, k_ref, i0, i1, theta_u[i0:i1] - TWO_PI * k, t_pk, dt_turn, True))
+            p0 = st.last_peak - buf.n0
+            if p0 + 0.5 * st.period + 1 < n:
+                rev = self._timing_revolution(buf, st, p0, p0 + st.period)
+                if rev is not None:
+                    out.append(rev)
         return out
 
-    def _emit_timing(self, st: _ChannelState, final: bool) -> list[Revolution]:
+    def reset(self, buf: SampleBuffer) -> None:
+        for st in self.channels:
+            st.last_peak = math.nan  # re-acquire after the gap (the period is kept)
+            st.emitted_last = False
+            st.prev_t = math.nan
+            st.origin = buf.n0
+
+    def keep_from(self, buf: SampleBuffer) -> int:
+        keep = len(buf)
+        for st in self.channels:
+            if not math.isfinite(st.last_peak) or not math.isfinite(st.period):
+                i = st.origin - buf.n0 - 2  # still acquiring: keep from its origin
+            else:
+                i = int(math.floor(st.last_peak - buf.n0 - 0.8 * st.period)) - 2
+            keep = min(keep, i)
+        return keep
+
+    def abandon(self, buf: SampleBuffer, keep_from: int) -> None:
+        for st in self.channels:
+            st.last_peak = math.nan
+            st.emitted_last = False
+            st.prev_t = math.nan
+            st.origin = max(st.origin, buf.n0 + keep_from)
+
+    def _emit_channel(self, buf: SampleBuffer, st: _TimingChannel, final: bool) -> list[Revolution]:
         p = self.params
-        t, x = self._t, self._x[:, st.col]
+        t, x = buf.t, buf.x[:, st.col]
         n = len(t)
         dt = float((t[-1] - t[0]) / (n - 1))
         lo = max(3, int(TWO_PI * p.radius_m / p.speed_range_mps[1] / dt))
@@ -384,7 +499,7 @@ class RevolutionSegmenter:
             # holds two of the periods found: the first revolution within ~2 revolutions of
             # data), then from init_s; without a convincing period there (standstill,
             # noise), slide by init_s / 4. The windows do not depend on how data arrive.
-            o = max(0, st.origin - self._n0)
+            o = max(0, st.origin - buf.n0)
             avail = n - o
             lengths = _early_lengths(lo, n_init)
             while st.tried < len(lengths) and lengths[st.tried] <= avail:
@@ -407,9 +522,9 @@ class RevolutionSegmenter:
                 break
             if avail <= n_init:
                 return []
-            st.origin = self._n0 + o + max(1, n_init // 4)
+            st.origin = buf.n0 + o + max(1, n_init // 4)
             st.tried = 0
-        x0 = max(0, st.origin - self._n0)
+        x0 = max(0, st.origin - buf.n0)
         out = []
         while True:
             T = st.period
@@ -421,7 +536,7 @@ class RevolutionSegmenter:
                 got = 0
                 for p0, p1 in zip(peaks[:-1], peaks[1:], strict=True):
                     st.period = p1 - p0
-                    rev = self._timing_revolution(st, p0, p1)
+                    rev = self._timing_revolution(buf, st, p0, p1)
                     if rev is not None:
                         out.append(rev)
                         got += 1
@@ -430,31 +545,31 @@ class RevolutionSegmenter:
                     # the last peak, timed by the period behind it, comes out now instead of a
                     # period later (the first estimate within ~2 revolutions of data)
                     q0, q1 = peaks[-2], peaks[-1]
-                    rev = self._timing_revolution(st, q1, 2.0 * q1 - q0)
+                    rev = self._timing_revolution(buf, st, q1, 2.0 * q1 - q0)
                     if rev is not None:
                         out.append(rev)
                         st.emitted_last = True
-                st.last_peak = peaks[-1] + self._n0
+                st.last_peak = peaks[-1] + buf.n0
                 continue
-            a = int(math.floor(st.last_peak - self._n0 + 0.5 * T))
-            b = int(math.ceil(st.last_peak - self._n0 + 1.5 * T))
+            a = int(math.floor(st.last_peak - buf.n0 + 0.5 * T))
+            b = int(math.ceil(st.last_peak - buf.n0 + 1.5 * T))
             if b + half + 1 > n:
                 # incomplete search window: search what there is once it reaches past the
                 # expected peak (1.1 periods; 1.25 at the end of the stream); a maximum still
                 # rising at the end of the data is at the search edge (None): wait for more
                 reach = 1.25 if final else 1.1
-                if (n - 1) < st.last_peak - self._n0 + reach * T + half:
+                if (n - 1) < st.last_peak - buf.n0 + reach * T + half:
                     break
             nxt = self._best_peak(x, a, min(b, n - 1), half)
             if nxt is None:
                 break
-            p0, p1 = st.last_peak - self._n0, nxt
-            st.last_peak = p1 + self._n0
+            p0, p1 = st.last_peak - buf.n0, nxt
+            st.last_peak = p1 + buf.n0
             st.period = p1 - p0
             if st.emitted_last:  # the revolution centred on p0 is out already
                 st.emitted_last = False
                 continue
-            rev = self._timing_revolution(st, p0, p1)
+            rev = self._timing_revolution(buf, st, p0, p1)
             if rev is not None:
                 out.append(rev)
         return out
@@ -509,8 +624,10 @@ class RevolutionSegmenter:
             return float(k0 + int(np.argmax(x[k0:k1])))
         return refine_peak(x, j, half)
 
-    def _timing_revolution(self, st: _ChannelState, p0: float, p1: float) -> Revolution | None:
-        t = self._t
+    def _timing_revolution(
+        self, buf: SampleBuffer, st: _TimingChannel, p0: float, p1: float
+    ) -> Revolution | None:
+        t = buf.t
         idx = np.arange(len(t), dtype=float)
         if self.params.refine:
             t0 = float(np.interp(p0, idx, t))
@@ -543,69 +660,154 @@ class RevolutionSegmenter:
         if i1 - i0 < 8:
             return None
         k = self._index(t_pk + st.mount * dt_turn / TWO_PI, dt_turn)
-        return self._revolution(st, k, i0, i1, theta, t_pk, dt_turn, False)
+        return self._revolution(buf, st, k, i0, i1, theta, t_pk, dt_turn, False)
 
-    def _revolution(
+
+def _in_completion_order(revs: list[Revolution]) -> list[Revolution]:
+    revs.sort(key=lambda r: (r.t_end_s, r.channel))
+    return revs
+
+
+#: the strategies by ``SegmenterParams.mode`` (``auto`` picks one from the first block)
+STRATEGIES: dict[str, type[SegmentationStrategy]] = {"angle": AngleStrategy, "timing": TimingStrategy}
+
+
+def make_strategy(
+    mode: str, channels: Sequence[tuple[str, int, float]], params: SegmenterParams, wheel: str = "w1"
+) -> SegmentationStrategy:
+    """The strategy named ``mode`` (``angle`` or ``timing``) for ``channels`` (name, column, mount)."""
+    try:
+        cls = STRATEGIES[mode]
+    except KeyError:
+        raise EstimationError(f"segmentation mode {mode!r}: expected auto, angle or timing") from None
+    return cls(channels, params, wheel)
+
+
+class RevolutionSegmenter:
+    """Incremental segmenter of the channels of one wheel.
+
+    Feed it blocks with :meth:`process` (or :meth:`process_block` for a
+    :class:`~itire.records.SampleBlock`); each call returns the revolutions completed so
+    far (all channels, in time order of completion). :meth:`flush` ends the stream. It holds
+    the :class:`SampleBuffer` (trimmed to what pending revolutions need, at most
+    ``params.max_buffer_s``) and a :class:`SegmentationStrategy` that cuts it: the one of
+    ``params.mode`` (:func:`make_strategy`), or with ``auto`` the angle strategy when the first
+    block carries the angle reference, else the timing one.
+
+    Parameters
+    ----------
+    channels : names of the columns of the blocks.
+    layout : gives each channel's mounting angle (rad).
+    params : detector settings.
+    wheel : label copied into the revolutions.
+    select : the channels to segment (default: all).
+    """
+
+    def __init__(
         self,
-        st: _ChannelState,
-        k: int,
-        i0: int,
-        i1: int,
-        theta: np.ndarray,
-        t_pk: float,
-        dt_turn: float,
-        referenced: bool,
-    ) -> Revolution:
-        flags = FLAG_SATURATED if self._sat[i0:i1, st.col].any() else FLAG_OK
-        st.done += 1
-        return Revolution(
-            index=k,
-            channel=st.name,
-            time_s=self._t[i0:i1].copy(),
-            strain_ue=self._x[i0:i1, st.col].copy(),
-            theta_rad=np.asarray(theta, float).copy(),
-            t_peak_s=float(t_pk),
-            dt_turn_s=float(dt_turn),
-            angle_referenced=referenced,
-            wheel=self.wheel,
-            flags=flags,
-        )
+        channels: Sequence[str],
+        layout: SensorLayout = DEFAULT_LAYOUT,
+        params: SegmenterParams | None = None,
+        wheel: str = "w1",
+        select: Sequence[str] | None = None,
+    ) -> None:
+        self.channels = tuple(channels)
+        self.params = params or SegmenterParams()
+        self.wheel = wheel
+        names = self.channels if select is None else tuple(select)
+        self._selected = []
+        for name in names:
+            try:
+                mount = layout.mount_angle(name)
+            except KeyError:
+                mount = 0.0
+            self._selected.append((name, self.channels.index(name), mount))
+        self.strategy: SegmentationStrategy | None = None
+        if self.params.mode != "auto":
+            self.strategy = make_strategy(self.params.mode, self._selected, self.params, wheel)
+        self.buffer = SampleBuffer(len(self.channels))
+        self.blocks_without_angle = 0  # angle mode: blocks that came without the angle (skipped)
+
+    @property
+    def mode(self) -> str | None:
+        """``"angle"`` or ``"timing"`` once known."""
+        return None if self.strategy is None else self.strategy.name
+
+    @property
+    def buffered(self) -> int:
+        """Samples held now."""
+        return len(self.buffer)
+
+    # ------------------------------------------------------------------ input
+    def process_block(self, block: SampleBlock) -> list[Revolution]:
+        return self.process(block.time_s, block.strain_ue, block.angle_rad, block.saturated, block.gap_before)
+
+    def process(
+        self,
+        time_s: np.ndarray,
+        strain_ue: np.ndarray,
+        angle_rad: np.ndarray | None = None,
+        saturated: np.ndarray | None = None,
+        gap_before: bool = False,
+    ) -> list[Revolution]:
+        """Append samples ``(N,)`` times and ``(N, C)`` strain; return completed revolutions."""
+        time_s = np.asarray(time_s, float)
+        strain_ue = np.asarray(strain_ue, float).reshape(len(time_s), len(self.channels))
+        if self.strategy is None:
+            mode = "angle" if angle_rad is not None else "timing"
+            self.strategy = make_strategy(mode, self._selected, self.params, self.wheel)
+        strategy, buf = self.strategy, self.buffer
+        if strategy.needs_angle and angle_rad is None:
+            # a live block without the angle (e.g. just after a node restart): like a gap, the
+            # buffered revolutions are closed and the block is not segmented (counted)
+            self.blocks_without_angle += 1
+            closed = self._close_before_gap() if len(buf) else []
+            self._drop_buffer()
+            return closed
+        sat = np.zeros(strain_ue.shape, bool) if saturated is None else np.asarray(saturated, bool)
+        closed: list[Revolution] = []
+        if gap_before and len(buf):
+            closed = self._close_before_gap()
+            self._drop_buffer()
+        strategy.append(time_s, angle_rad)
+        buf.append(time_s, strain_ue, sat)
+        return closed + self._emit(final=False)
+
+    def flush(self) -> list[Revolution]:
+        """End of stream: emit what the buffered data still complete."""
+        return self._emit(final=True)
+
+    # ------------------------------------------------------------------ internals
+    def _close_before_gap(self) -> list[Revolution]:
+        return self.strategy.close_before_gap(self.buffer)
+
+    def _drop_buffer(self) -> None:
+        buf = self.buffer
+        n = len(buf)
+        buf.drop(n)
+        self.strategy.dropped(n)
+        self.strategy.reset(buf)
+
+    def _emit(self, final: bool) -> list[Revolution]:
+        if self.strategy is None or len(self.buffer) < 3:
+            return []
+        out = _in_completion_order(self.strategy.emit(self.buffer, final))
+        self._trim()
+        return out
 
     def _trim(self) -> None:
-        n = len(self._t)
-        keep_from = n
-        for st in self._states:
-            if self._mode == "angle":
-                if st.next_k is None:
-                    keep_from = 0
-                    break
-                lo = TWO_PI * st.next_k - math.pi - st.mount
-                i = int(np.searchsorted(self._psi, lo, "left")) - 2
-            else:
-                if not math.isfinite(st.last_peak) or not math.isfinite(st.period):
-                    i = st.origin - self._n0 - 2  # still acquiring: keep from its origin
-                else:
-                    i = int(math.floor(st.last_peak - self._n0 - 0.8 * st.period)) - 2
-            keep_from = min(keep_from, i)
-        keep_from = max(0, keep_from)
+        buf, strategy = self.buffer, self.strategy
+        n = len(buf)
+        keep_from = max(0, min(n, strategy.keep_from(buf)))
         span = self.params.max_buffer_s
-        if n and self._t[-1] - self._t[keep_from] > span:
+        if n and buf.t[-1] - buf.t[keep_from] > span:
             # a revolution longer than max_buffer_s (standstill, no periodic signal): abandon the
             # pending ones and keep the newest half of the buffer (bounded memory)
-            keep_from = int(np.searchsorted(self._t, self._t[-1] - 0.5 * span, "left"))
-            for st in self._states:
-                st.next_k = None
-                st.last_peak = math.nan
-                st.emitted_last = False
-                st.prev_t = math.nan
-                st.origin = max(st.origin, self._n0 + keep_from)
+            keep_from = int(np.searchsorted(buf.t, buf.t[-1] - 0.5 * span, "left"))
+            strategy.abandon(buf, keep_from)
         if keep_from > 0:
-            self._t = self._t[keep_from:]
-            self._x = self._x[keep_from:]
-            self._sat = self._sat[keep_from:]
-            if self._mode == "angle":
-                self._psi = self._psi[keep_from:]
-            self._n0 += keep_from
+            buf.drop(keep_from)
+            strategy.dropped(keep_from)
 
 
 def _angle_model(t_prev: float, t0: float, t1: float) -> tuple[float, float]:

@@ -9,6 +9,7 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
+from itire.errors import EstimationError
 from itire.estimator.segmentation import RevolutionSegmenter, SegmenterParams, estimate_period, segment_record
 from itire.layout import DEFAULT_LAYOUT
 from itire.simulator.generate import simulate
@@ -169,7 +170,7 @@ def test_standstill_keeps_memory_bounded_and_recovers(mode):
         x = rng.normal(0.0, 5.0, (100, len(chans)))
         ang = None if mode == "timing" else np.full(100, 1.0)
         assert seg.process(tb, x, ang) == []
-        assert len(seg._t) <= 10_100  # never more than max_buffer_s of samples
+        assert seg.buffered <= 10_100  # never more than max_buffer_s of samples
         t += 0.1
     revs = []
     for i in range(0, len(rec.time_s), 250):
@@ -228,3 +229,28 @@ def test_timing_mode_first_revolution_within_two_revolutions(fs, speed_kmh):
                 break
         assert fed is not None
         assert fed <= 2.1 * period_s + 50 / fs, (start, fed / period_s)
+
+
+def test_two_strategies_behind_one_interface():
+    from itire.estimator.segmentation import (
+        AngleStrategy,
+        SegmentationStrategy,
+        TimingStrategy,
+        make_strategy,
+    )
+
+    chans = [("r1.circ", 0, 0.0)]
+    assert isinstance(make_strategy("angle", chans, SegmenterParams()), AngleStrategy)
+    assert isinstance(make_strategy("timing", chans, SegmenterParams()), TimingStrategy)
+    assert all(issubclass(c, SegmentationStrategy) for c in (AngleStrategy, TimingStrategy))
+    with pytest.raises(EstimationError, match="segmentation mode 'peaks': expected auto, angle or timing"):
+        RevolutionSegmenter(["r1.circ"], DEFAULT_LAYOUT, SegmenterParams(mode="peaks"))
+    sim = simulate(load_scenario("paper-test-1"))
+    rec = sim.record
+    auto = RevolutionSegmenter(rec.channels, DEFAULT_LAYOUT)
+    assert auto.mode is None  # chosen by the first block
+    auto.process(rec.time_s[:50], rec.strain_ue[:50], rec.angle_rad[:50])
+    assert isinstance(auto.strategy, AngleStrategy) and auto.mode == "angle"
+    timing = RevolutionSegmenter(rec.channels, DEFAULT_LAYOUT)
+    timing.process(rec.time_s[:50], rec.strain_ue[:50])
+    assert isinstance(timing.strategy, TimingStrategy) and timing.mode == "timing"
