@@ -99,3 +99,29 @@ def test_the_estimator_reports_every_revolution(method):
     before = sink.done_n
     estimate_record(sim.record, sc.tire, method=method, channels=["r1.circ"])
     assert sink.done_n == before  # outside the context nothing reaches the sink
+
+
+@pytest.mark.parametrize("no_progress", [False, True])
+def test_sync_counts_sessions_on_the_shared_bar(monkeypatch, tmp_path, capsys, no_progress):
+    from builders import storage_estimate
+
+    from itire.cli import main
+    from itire.storage.api import store_offline_run
+
+    monkeypatch.delenv("JOURNAL_STREAM", raising=False)
+    monkeypatch.delenv("INVOCATION_ID", raising=False)
+    car = tmp_path / "car.db"
+    for k in range(3):
+        src = tmp_path / f"run{k}.csv"
+        src.write_text("time_s\n")
+        store_offline_run(car, src, [storage_estimate(i) for i in range(5)])
+    err = Tty()
+    monkeypatch.setattr(sys, "stderr", err)
+    args = ["sync", "--from", str(car), "--to", str(tmp_path / "fleet.db")]
+    assert main(args + (["--no-progress"] if no_progress else [])) == 0
+    assert "sync: 3 sessions (3 copied" in capsys.readouterr().out
+    if no_progress:
+        assert err.getvalue() == ""
+    else:
+        drawn = err.getvalue()  # the bar of itire.cli._progress: the sessions are its total
+        assert "sync:" in drawn and "0/3" in drawn and "session/s" in drawn

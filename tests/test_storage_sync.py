@@ -12,37 +12,19 @@ import math
 
 import numpy as np
 import pytest
+from builders import storage_estimate as est
 from sqlalchemy import select, update
 
 from itire.analysis import summary
 from itire.cli import main
 from itire.health import AlertEngine, parse_alert_config
-from itire.records import FLAG_OUTLIER, FLAG_SATURATED, Alert, DaqEvent, Estimate
+from itire.records import FLAG_OUTLIER, Alert, DaqEvent
 from itire.storage import models as m
 from itire.storage.api import end_session, start_session, store_offline_run
 from itire.storage.db import open_database
 from itire.storage.sync import SESSIONS, child_tables, source_sessions, sync, sync_session
 from itire.storage.writer import FlagUpdate, RawStrainItem, StorageWriter
 from itire.tire import TireParams
-
-
-def est(i: int, wheel: str, channel: str = "fused", fz: float = 3000.0) -> Estimate:
-    return Estimate(
-        revolution=i,
-        channel=channel,
-        t_start_s=i * 0.1,
-        t_end_s=i * 0.1 + 0.1,
-        fz_n=fz + i,
-        fx_n=-50.0 + (i % 7),
-        speed_mps=14.0,
-        method="frtm",
-        patch_half_angle_rad=0.2,
-        contact_length_m=0.09,
-        residual_ue=float("nan") if i % 5 == 0 else 3.0,
-        flags=FLAG_SATURATED if i % 11 == 0 else 0,
-        wheel=wheel,
-        t_peak_s=i * 0.1 + 0.05,
-    )
 
 
 def live_session(engine, *, n: int = 300, tire_id: str = "T1", close: bool = True) -> int:

@@ -13,34 +13,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from builders import storage_estimate as est
 from sqlalchemy import event, func, select
 
-from itire.records import FLAG_OUTLIER, FLAG_SATURATED, Alert, DaqEvent, Estimate
+from itire.records import FLAG_OUTLIER, FLAG_SATURATED, Alert, DaqEvent
 from itire.storage import models as m
 from itire.storage.api import start_session
 from itire.storage.db import open_database
 from itire.storage.writer import FlagUpdate, RawStrainItem, StorageWriter
 
 WAIT = 30.0  # generous timeouts for events (never a sleep)
-
-
-def est(i: int, wheel: str = "w1", channel: str = "fused") -> Estimate:
-    return Estimate(
-        revolution=i,
-        channel=channel,
-        t_start_s=i * 0.1,
-        t_end_s=i * 0.1 + 0.1,
-        fz_n=3000.0 + i,
-        fx_n=-50.0 + (i % 7),
-        speed_mps=14.0,
-        method="frtm",
-        patch_half_angle_rad=0.2,
-        contact_length_m=0.09,
-        residual_ue=float("nan") if i % 5 == 0 else 3.0,
-        flags=FLAG_SATURATED if i % 11 == 0 else 0,
-        wheel=wheel,
-        t_peak_s=i * 0.1 + 0.05,
-    )
 
 
 def count(engine, table) -> int:

@@ -11,8 +11,9 @@ stdout. Passwords in URLs are never printed.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
+
+from itire.cli import _progress
 
 
 def add_subparser(subparsers) -> None:
@@ -37,45 +38,30 @@ def add_subparser(subparsers) -> None:
         metavar="PATH|URL",
         help="target database (created or upgraded to the current schema)",
     )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    _progress.add_argument(p)
     p.set_defaults(func=run)
-
-
-def _progress(total: int, enabled: bool):
-    """A tqdm bar over sessions on stderr, or None (not a terminal, --no-progress, tqdm missing)."""
-    if not enabled or not sys.stderr.isatty():
-        return None
-    try:
-        from tqdm import tqdm
-    except ImportError:  # the lean install (no itire[report]): no bar
-        return None
-    return tqdm(total=total, unit="session", file=sys.stderr, leave=False)
 
 
 def run(args: argparse.Namespace) -> int:
     from itire.errors import InputError
-    from itire.storage.db import _redact, database_url, open_database
+    from itire.redact import redact_url
+    from itire.storage.db import database_url, open_database
     from itire.storage.sync import SyncTotals, source_sessions, sync_session
 
     src_url, dst_url = database_url(args.source), database_url(args.target)
     if src_url == dst_url:
-        raise InputError(f"--from and --to are the same database ({_redact(src_url)})")
+        raise InputError(f"--from and --to are the same database ({redact_url(src_url)})")
     t0 = time.perf_counter()
     source = open_database(args.source, create=False)
     try:
         target = open_database(args.target)
         try:
             sessions = source_sessions(source)
-            bar = _progress(len(sessions), not args.no_progress)
             totals = SyncTotals()
-            try:
+            with _progress.bar(args, "sync", unit="session", total=len(sessions)) as bar:
                 for sid, _ in sessions:
                     totals.add(sync_session(source, target, sid))
-                    if bar is not None:
-                        bar.update(1)
-            finally:
-                if bar is not None:
-                    bar.close()
+                    bar.done()
         finally:
             target.dispose()
     finally:
@@ -86,6 +72,6 @@ def run(args: argparse.Namespace) -> int:
         f" {totals.unchanged} unchanged); rows written: {rows.get('revolutions', 0)} revolutions,"
         f" {rows.get('daq_events', 0)} events, {rows.get('alerts', 0)} alerts,"
         f" {rows.get('raw_strain', 0)} raw strain, {rows.get('write_batches', 0)} batches;"
-        f" {_redact(src_url)} -> {_redact(dst_url)} in {time.perf_counter() - t0:.1f} s"
+        f" {redact_url(src_url)} -> {redact_url(dst_url)} in {time.perf_counter() - t0:.1f} s"
     )
     return 0
