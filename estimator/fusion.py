@@ -1,10 +1,12 @@
 """Fusion of the sensors of one wheel into one estimate per revolution (channel ``fused``).
 
 Per revolution index: the valid sensor estimates (finite forces, none of
-:data:`EXCLUDE_FLAGS`) are screened against their median (median/MAD outlier rejection,
-with a floor so that two or three nearly identical sensors are not declared outliers by
-a tiny MAD); the speed comes from the rosettes mounted with the reference one when present
-(see :func:`_reference_speed`). Rejected sensors are returned with ``FLAG_OUTLIER`` set.
+:data:`EXCLUDE_FLAGS`, and not ``poor_fit`` unless ``FusionParams.exclude_poor_fit`` is False: a
+revolution the model does not explain is stored, not fused) are screened against their median
+(median/MAD outlier rejection, with a floor so that two or three nearly identical sensors are
+not declared outliers by a tiny MAD); the speed comes from the rosettes mounted with the
+reference one when present (see :func:`_reference_speed`). Rejected sensors are returned with
+``FLAG_OUTLIER`` set.
 
 Weights. ``Fz`` and ``Fx`` are each averaged with inverse-variance weights ``1 / sd^2``
 (the sensors' ``fz_sd_n``, ``fx_sd_n``) when every inlier has a finite, positive one; the
@@ -30,6 +32,7 @@ from itire.records import (
     FLAG_GAP,
     FLAG_NOT_CONVERGED,
     FLAG_OUTLIER,
+    FLAG_POOR_FIT,
     FLAG_SATURATED,
     FLAG_SHORT,
     Estimate,
@@ -48,11 +51,17 @@ class FusionParams:
     k : MAD multiplier.
     rel : relative floor (fraction of the median Fz), applied to Fz and Fx.
     abs_n : absolute floor, N.
+    exclude_poor_fit : leave ``poor_fit`` sensor estimates out (default); False fuses them.
     """
 
     k: float = 4.0
     rel: float = 0.05
     abs_n: float = 10.0
+    exclude_poor_fit: bool = True
+
+    def exclude_flags(self) -> int:
+        """The flags that keep a sensor estimate out of the fusion."""
+        return EXCLUDE_FLAGS | (FLAG_POOR_FIT if self.exclude_poor_fit else 0)
 
 
 def fuse_revolution(
@@ -75,10 +84,11 @@ def fuse_revolution(
     ests = list(estimates)
     if not ests:
         return None, []
+    excluded = p.exclude_flags()
     valid = [
         i
         for i, e in enumerate(ests)
-        if math.isfinite(e.fz_n) and math.isfinite(e.fx_n) and not (e.flags & EXCLUDE_FLAGS)
+        if math.isfinite(e.fz_n) and math.isfinite(e.fx_n) and not (e.flags & excluded)
     ]
     flags_union = 0
     for e in ests:

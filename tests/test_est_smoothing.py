@@ -158,6 +158,22 @@ def test_fusion_without_valid_sensors_gives_nan():
     assert np.isnan(fused.fz_n) and fused.flags & FLAG_GAP
 
 
+def test_poor_fit_sensors_are_left_out_of_fusion_by_default():
+    from itire.estimator.fusion import FusionParams
+    from itire.records import FLAG_POOR_FIT
+
+    good = [_est("r1.circ", 500.0, 100.0), _est("r2.circ", 504.0, 98.0)]
+    poor = replace(_est("r3.circ", 520.0, 104.0), flags=FLAG_POOR_FIT)  # within the outlier screen
+    fused, sensors = fuse_revolution(good + [poor])
+    assert fused.fz_n == pytest.approx(502.0) and fused.fx_n == pytest.approx(99.0)
+    assert not fused.flags & FLAG_POOR_FIT and sensors[2].flags == FLAG_POOR_FIT  # stored as it was
+    kept, _ = fuse_revolution(good + [poor], FusionParams(exclude_poor_fit=False))
+    assert kept.fz_n == pytest.approx((500.0 + 504.0 + 520.0) / 3) and kept.flags & FLAG_POOR_FIT
+    # every sensor a poor fit (another tire): no fused load, the flag says why
+    none, _ = fuse_revolution([replace(e, flags=FLAG_POOR_FIT) for e in good])
+    assert np.isnan(none.fz_n) and none.flags & FLAG_POOR_FIT
+
+
 def test_fusion_weights_by_inverse_variance_and_reports_the_fused_sd():
     ests = [
         replace(_est("r1.circ", 500.0, 100.0, 1.0), fz_sd_n=2.0, fx_sd_n=4.0, pressure_pa=1.0e5),

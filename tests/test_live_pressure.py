@@ -14,7 +14,7 @@ from itire.config import config_from_dict
 from itire.daq.assembler import FrameProcessor
 from itire.daq.bridge import BridgeParams, counts_from_strain
 from itire.errors import ConfigError
-from itire.records import SampleBlock
+from itire.records import FLAG_POOR_FIT, Estimate, SampleBlock
 from itire.service.estimation import EstimationStage, _dispatch
 from itire.simulator.generate import simulate
 from itire.simulator.scenario import scenario_from_dict
@@ -84,7 +84,8 @@ def test_tpms_frames_and_status_temperature_are_stamped_on_the_blocks(tmp_path):
 
 def test_the_fit_follows_the_live_pressure_and_records_it(tmp_path):
     """Strain of a tire at 1.3 bar: with the reading on the blocks the stage fits at 1.3 bar (Fz close
-    to the applied load); without it, the tire file's 1.0 bar (Fz off by ~20 %)."""
+    to the applied load); without it, the tire file's 1.0 bar (the sensors' Fz off by ~20 %, every
+    one of them poor_fit, so fusion leaves them out and no fused load comes)."""
     scen = {
         "name": "p", "sample_rate_hz": 1000.0, "tire": {"p0": 1.3e5},
         "measurement": {"ideal": False, "noise_ue_rms": 1.0},
@@ -93,10 +94,10 @@ def test_the_fit_follows_the_live_pressure_and_records_it(tmp_path):
     rec = simulate(scenario_from_dict(scen, "p"), seed=1).record
     cfg = _config(tmp_path, None)
 
-    def fused_fz(pressure_pa: float) -> tuple[list[float], list[float]]:
+    def fused_fz(pressure_pa: float) -> tuple[list[float], list[float], list[Estimate]]:
         stage = EstimationStage(cfg, keep_windows=False)
         chans = tuple(rec.channels)
-        fz, used = [], []
+        fz, used, sensors = [], [], []
         n = len(rec.time_s)
         for a in range(0, n, 50):
             b = min(n, a + 50)
@@ -105,19 +106,21 @@ def test_the_fit_follows_the_live_pressure_and_records_it(tmp_path):
                               pressure_pa=pressure_pa, temperature_c=41.0)  # fmt: skip
             for kind, obj in _dispatch(stage, "block", blk):
                 if kind == "estimate":
+                    sensors.append(obj)
                     used.append(obj.pressure_pa)
                     assert obj.temperature_c == 41.0
                 if kind == "result" and obj.fused is not None and math.isfinite(obj.fused.fz_n):
                     fz.append(obj.fused.fz_n)
                     assert obj.fused.pressure_pa == obj.smoothed.pressure_pa == used[-1]
-        return fz, used
+        return fz, used, sensors
 
-    fz_live, used = fused_fz(1.3012e5)  # quantised to the 0.01 bar band
+    fz_live, used, _ = fused_fz(1.3012e5)  # quantised to the 0.01 bar band
     assert len(fz_live) >= 3 and set(used) == {1.30e5}
-    fz_file, used0 = fused_fz(float("nan"))
+    fz_file, used0, sensors = fused_fz(float("nan"))
     assert set(used0) == {1.0e5}
+    assert fz_file == [] and len(sensors) >= 9 and all(e.flags & FLAG_POOR_FIT for e in sensors)
     err_live = abs(np.mean(fz_live) / 700.0 - 1)
-    err_file = abs(np.mean(fz_file) / 700.0 - 1)
+    err_file = abs(np.mean([e.fz_n for e in sensors]) / 700.0 - 1)
     assert err_live < 0.02 < 0.1 < err_file, (err_live, err_file)
 
 

@@ -88,6 +88,8 @@ def _est(ch: str, fz: float, fx: float = 10.0, flags: int = 0) -> Estimate:
         ({"channels": []}, "estimator.channels"),
         ({"smoothing": {"q_fz_n": -1}}, "estimator.smoothing.q_fz_n"),
         ({"fusion": {"kk": 1}}, "estimator.fusion.kk"),
+        ({"fusion": {"exclude_poor_fit": 1}}, "estimator.fusion.exclude_poor_fit"),
+        ({"fusion": {"k": True}}, "estimator.fusion.k"),
         ({"colour": 1}, "estimator.colour"),
     ],
 )

@@ -39,7 +39,7 @@ The ``estimator:`` section of the configuration (validated by :func:`parse_estim
       channels: [r1.circ, r2.circ, r3.circ]   # default: every *.circ channel of each wheel
       segmentation: auto        # auto | angle | timing
       workers: 1                # 1: estimation in a child process (another core); 0: in a thread
-      fusion: {k: 4.0, rel: 0.05, abs_n: 10.0}          # itire.estimator.fusion.FusionParams
+      fusion: {k: 4.0, rel: 0.05, abs_n: 10.0, exclude_poor_fit: true}   # itire.estimator.fusion.FusionParams
       smoothing: {r_fz_n: 5.0, r_fx_n: 5.0, gate: 5.0}  # itire.estimator.smoothing.SmootherParams
 """
 
@@ -51,7 +51,7 @@ from dataclasses import dataclass, replace
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, StrictBool
 from pydantic import dataclasses as pdc
 
 from itire.errors import ConfigError, EstimationError
@@ -75,6 +75,22 @@ _Channel = Annotated[str, Field(strict=True, min_length=1)]
 
 
 @pdc.dataclass(frozen=True, slots=True, config=SETTINGS)
+class FusionSettings:
+    """``estimator.fusion``: :class:`itire.estimator.fusion.FusionParams` fields (None: the default)."""
+
+    k: PosNum | None = Field(None, description="MAD multiplier of the outlier screen")
+    rel: PosNum | None = Field(None, description="relative floor of the screen (fraction of Fz)")
+    abs_n: PosNum | None = Field(None, description="absolute floor of the screen, N")
+    exclude_poor_fit: StrictBool | None = Field(None, description="leave poor_fit sensors out (default true)")
+
+    def params(self):
+        from itire.estimator.fusion import FusionParams
+
+        given = {k: getattr(self, k) for k in ("k", "rel", "abs_n", "exclude_poor_fit")}
+        return FusionParams(**{k: v for k, v in given.items() if v is not None})
+
+
+@pdc.dataclass(frozen=True, slots=True, config=SETTINGS)
 class EstimatorSettings:
     """The ``estimator:`` section (see the module docstring); a new key is one line here."""
 
@@ -85,8 +101,8 @@ class EstimatorSettings:
     )
     segmentation: Literal["auto", "angle", "timing"] = "auto"
     workers: Literal[0, 1] = Field(1, description="1: estimation in a child process; 0: in a thread")
-    fusion: dict[Literal["k", "rel", "abs_n"], PosNum] = Field(
-        default_factory=dict, description="itire.estimator.fusion.FusionParams fields"
+    fusion: FusionSettings = Field(
+        default_factory=lambda: FusionSettings(), description="itire.estimator.fusion.FusionParams fields"
     )
     smoothing: dict[Literal["q_fz_n", "q_fx_n", "r_fz_n", "r_fx_n", "gate", "q_ratio"], PosNum] = Field(
         default_factory=dict, description="itire.estimator.smoothing.SmootherParams fields"
@@ -141,11 +157,10 @@ class _Wheel:
         self.temperature_c = math.nan
         if settings.method == "frtm-fit":
             self.fitter = self.fitter_for(math.nan)
-        from itire.estimator.fusion import FusionParams
         from itire.estimator.smoothing import ForceSmoother, SmootherParams
 
         self.layout = wcfg.layout
-        self.fusion = FusionParams(**settings.fusion)
+        self.fusion = settings.fusion.params()
         self.smoother = ForceSmoother(SmootherParams(**settings.smoothing))
         self.pending: dict[int, dict[str, Estimate]] = {}
         self.windows: dict[int, list[Revolution]] = {}
