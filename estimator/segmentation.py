@@ -225,9 +225,16 @@ class SegmentationStrategy(ABC):
     def append(self, time_s: np.ndarray, angle_rad: np.ndarray | None) -> None:
         """A block is about to join the buffer (the angle strategy unwraps its angle)."""
 
-    @abstractmethod
     def emit(self, buf: SampleBuffer, final: bool) -> list[Revolution]:
         """The revolutions of every channel that the buffer now completes."""
+        out: list[Revolution] = []
+        for st in self.channels:
+            out.extend(self._emit_channel(buf, st, final))
+        return out
+
+    @abstractmethod
+    def _emit_channel(self, buf: SampleBuffer, st: _Channel, final: bool) -> list[Revolution]:
+        """The revolutions of one channel that the buffer now completes."""
 
     @abstractmethod
     def close_before_gap(self, buf: SampleBuffer) -> list[Revolution]:
@@ -318,12 +325,6 @@ class AngleStrategy(SegmentationStrategy):
             rate = 0.0
         self._last_psi = (float(t[-1]), float(psi[-1]), rate)
         return psi
-
-    def emit(self, buf: SampleBuffer, final: bool) -> list[Revolution]:
-        out: list[Revolution] = []
-        for st in self.channels:
-            out.extend(self._emit_channel(buf, st, final))
-        return out
 
     def _emit_channel(self, buf: SampleBuffer, st: _AngleChannel, final: bool) -> list[Revolution]:
         theta_u = self._psi + st.mount  # unwrapped gauge angle
@@ -438,12 +439,6 @@ class TimingStrategy(SegmentationStrategy):
                 for old in sorted(self._passages)[:64]:
                     del self._passages[old]
         return k
-
-    def emit(self, buf: SampleBuffer, final: bool) -> list[Revolution]:
-        out: list[Revolution] = []
-        for st in self.channels:
-            out.extend(self._emit_channel(buf, st, final))
-        return out
 
     def close_before_gap(self, buf: SampleBuffer) -> list[Revolution]:
         """A pending peak whose whole window precedes the gap is emitted with the last period
