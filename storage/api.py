@@ -63,6 +63,12 @@ def estimate_row(e: Estimate, session_id: int, batch: int | None = None) -> dict
         "misfit": _num(e.misfit),
         "pressure_pa": _num(e.pressure_pa),
         "temperature_c": _num(e.temperature_c),
+        "fy_n": _num(e.fy_n),
+        "fy_sd_n": _num(e.fy_sd_n),
+        "mz_nm": _num(e.mz_nm),
+        "mz_sd_nm": _num(e.mz_sd_nm),
+        "slip_angle_rad": _num(e.slip_angle_rad),
+        "slip_angle_sd_rad": _num(e.slip_angle_sd_rad),
     }
 
 
@@ -91,6 +97,12 @@ REVOLUTION_INSERT_COLUMNS = (
     "misfit",
     "pressure_pa",
     "temperature_c",
+    "fy_n",
+    "fy_sd_n",
+    "mz_nm",
+    "mz_sd_nm",
+    "slip_angle_rad",
+    "slip_angle_sd_rad",
 )
 _INF = (math.inf, -math.inf)
 
@@ -126,6 +138,12 @@ def estimate_tuple(e: Estimate, session_id: int, batch: int | None = None) -> tu
         _num(e.misfit),
         _num(e.pressure_pa),
         _num(e.temperature_c),
+        _num(e.fy_n),
+        _num(e.fy_sd_n),
+        _num(e.mz_nm),
+        _num(e.mz_sd_nm),
+        _num(e.slip_angle_rad),
+        _num(e.slip_angle_sd_rad),
     )
 
 

@@ -6,9 +6,11 @@ time axis (what the records carry: bus time for a live run, the file's time for 
 imported file); ``sessions.time_origin_s`` is the epoch of that axis' zero (0.0 when the
 axis already is epoch time), so an absolute time T maps to ``T - time_origin_s``.
 
-Forces in N (``fz_n > 0`` load, ``fx_n > 0`` traction), speed in m/s, angles in rad,
-lengths in m, residual and noise in microstrain, pressure in Pa, temperature in
-degrees Celsius, ``*_sd_n`` the 1-sigma uncertainty of a force in N, flags the :mod:`itire.records` bit mask.
+Forces in N (``fz_n > 0`` load, ``fx_n > 0`` traction, ``fy_n > 0`` to the left, ISO 8855),
+aligning moment ``mz_nm`` in N m (> 0 counter-clockwise seen from above), speed in m/s, angles
+in rad, lengths in m, residual and noise in microstrain, pressure in Pa, temperature in
+degrees Celsius, ``*_sd_n`` (``*_sd_nm``, ``*_sd_rad``) the 1-sigma uncertainty of a force
+in N (of a moment, an angle), flags the :mod:`itire.records` bit mask.
 
 Migrations in :mod:`itire.storage.migrations` create this schema; a test checks that the head
 revision and these models agree.
@@ -123,6 +125,7 @@ class RevolutionRow(Base):
             "t_end_s",
             "fz_n",
             "fx_n",
+            "fy_n",  # revision 6
             "speed_mps",
             "residual_ue",
             "contact_length_m",
@@ -158,6 +161,13 @@ class RevolutionRow(Base):
     misfit: Mapped[float | None] = mapped_column(Float)  # reduced chi-square against noise_ue
     pressure_pa: Mapped[float | None] = mapped_column(Float)  # pressure the estimate used, Pa (gauge)
     temperature_c: Mapped[float | None] = mapped_column(Float)  # node temperature beside it, degrees Celsius
+    # revision 6: lateral (ISO 8855: x forward, y left, z up)
+    fy_n: Mapped[float | None] = mapped_column(Float)  # lateral force, N, > 0 to the left
+    fy_sd_n: Mapped[float | None] = mapped_column(Float)  # 1-sigma of fy_n, N
+    mz_nm: Mapped[float | None] = mapped_column(Float)  # aligning moment, N m, > 0 ccw seen from above
+    mz_sd_nm: Mapped[float | None] = mapped_column(Float)  # 1-sigma of mz_nm, N m
+    slip_angle_rad: Mapped[float | None] = mapped_column(Float)  # ISO slip angle, rad (NULL: unidentifiable)
+    slip_angle_sd_rad: Mapped[float | None] = mapped_column(Float)  # 1-sigma of slip_angle_rad, rad
 
 
 class AlertRow(Base):
