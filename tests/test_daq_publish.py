@@ -144,6 +144,7 @@ def test_logger_sends_each_revolutions_estimate_as_a_frame(tmp_path):
     kwargs = cfg.bus.bus_kwargs()
     dash = can.Bus(**kwargs)  # the dash logger on the same bus
     frames: list[can.Message] = []
+    lateral: list[can.Message] = []
     stop = threading.Event()
 
     def listen():
@@ -151,6 +152,8 @@ def test_logger_sends_each_revolutions_estimate_as_a_frame(tmp_path):
             m = dash.recv(0.05)
             if m is not None and m.arbitration_id == 0x300 + 16:
                 frames.append(m)
+            elif m is not None and m.arbitration_id == 0x301 + 16:  # ITIRE_LATERAL after it
+                lateral.append(m)
 
     listener = threading.Thread(target=listen, daemon=True)
     listener.start()
@@ -174,7 +177,7 @@ def test_logger_sends_each_revolutions_estimate_as_a_frame(tmp_path):
     assert code == 0
     con = sqlite3.connect(tmp_path / "p.db")
     rows = con.execute(
-        "SELECT revolution, fz_n, fx_n, speed_mps, flags FROM revolutions WHERE channel = 'smoothed' "
+        "SELECT revolution, fz_n, fx_n, speed_mps, flags, fy_n FROM revolutions WHERE channel = 'smoothed' "
         "AND session_id = ? ORDER BY revolution",
         (svc.session_id,),
     ).fetchall()
@@ -183,7 +186,12 @@ def test_logger_sends_each_revolutions_estimate_as_a_frame(tmp_path):
     codec = EstimateCodec(cfg.contract())
     sent = [codec.decode(m.data) for m in frames]
     assert counters["published"] == len(sent) == len(rows) and counters["publish_dropped"] == 0
-    for (rev, fz, fx, v, flags), f in zip(rows, sent, strict=True):
+    lat = [codec.decode_lateral(m.data) for m in lateral]
+    assert counters["published_lateral"] == len(lat) == len(rows)
+    for (*_, fy), f, la in zip(rows, sent, lat, strict=True):
+        assert la["revolution"] == f["revolution"]
+        assert la["fy_n"] == pytest.approx(fy, abs=0.25) if fy is not None else math.isnan(la["fy_n"])
+    for (rev, fz, fx, v, flags, _fy), f in zip(rows, sent, strict=True):
         assert f["revolution"] == rev % 256 and f["flags"] == flags & 0xFF and flags & FLAG_SMOOTHED
         assert f["fz_n"] == pytest.approx(fz, abs=0.25) and f["fx_n"] == pytest.approx(fx, abs=0.25)
         assert f["speed_mps"] == pytest.approx(v, abs=0.025)

@@ -297,7 +297,8 @@ class LoggerService:
         self.publish_settings = parse_publish_settings(config.publish, config.source)
         self.publisher: EstimatePublisher | None = None
         if self.publish_settings.estimates:
-            codec = EstimateCodec(config.contract())  # ConfigError when the DBC lacks ITIRE_ESTIMATE
+            # ConfigError when the DBC lacks ITIRE_ESTIMATE (or ITIRE_LATERAL with publish.lateral)
+            codec = EstimateCodec(config.contract(), lateral=self.publish_settings.lateral)
             nodes = {w.name: w.node for w in config.wheels}
             self.publisher = EstimatePublisher(codec, nodes, lambda: self.reader.bus if self.reader else None)
         self.alert_config = alert_config_for(config)
@@ -813,6 +814,9 @@ class LoggerService:
         if self.publisher is not None:
             pc = self.publisher.counters()
             counters.update(published=pc["sent"], publish_dropped=pc["dropped"])
+            counters.update(
+                published_lateral=pc["lateral_sent"], publish_lateral_dropped=pc["lateral_dropped"]
+            )
         ws = self.writer.status() if self.writer is not None else None
         writer = {} if ws is None else {
             "buffered": ws.buffered, "pending": ws.pending, "committed_batches": ws.committed_batches,
