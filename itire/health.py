@@ -33,10 +33,19 @@ rule                         observation (per revolution unless noted)          
 ``frame_gap_rate``           DAQ ``gap`` events per minute over ``window_s``       above
 ``silent_node``              1 on a DAQ ``silent`` event, 0 on each newer          above
                              revolution of that wheel
+``lateral_grip``             share of the friction limit used,                     above
+                             sqrt(Fx**2 + Fy**2) / (``mu`` Fz); only revolutions
+                             with a lateral estimate (finite Fy)
 ============================ ===================================================== =========
 
 "Fz of the wheel" is the ``fused`` estimate when there is one, else the median of the
-sensors'. The DAQ event kinds each rule listens to are the DAQ's own names
+sensors'. :func:`friction_utilisation` is sqrt(Fx**2 + Fy**2) / Fz (the force vector in the
+road plane over the normal load; ISO 8855 signs, the sign does not matter here); ``friction``
+keeps the longitudinal share abs(Fx)/Fz. ``lateral_grip`` (defaults: ``mu`` 1.8, a Formula
+Student slick on dry asphalt, raise at 0.9 and clear at 0.8 of it, held for 5 revolutions and
+0.5 s) says the wheel stays near its friction limit: set ``mu`` to the tire's own.
+
+The DAQ event kinds each rule listens to are the DAQ's own names
 (``itire.records.DaqEvent.kind``, listed in ``daq/README.md``) and are configurable (``kinds``).
 """
 
@@ -81,6 +90,7 @@ class RuleSpec:
     window_s: float = 60.0  # frame_gap_rate
     hold_s: float = 5.0  # saturation / flat_channel
     kinds: tuple[str, ...] = ()  # DAQ event kinds
+    mu: float = 1.8  # lateral_grip: the tire-road friction coefficient (the limit's sqrt(Fx^2+Fy^2)/Fz)
 
     def beyond(self, v: float) -> bool:
         return v > self.raise_at if self.direction == "above" else v < self.raise_at
@@ -129,6 +139,7 @@ DEFAULT_RULES: dict[str, RuleSpec] = {
             severity="critical",
             kinds=("silent",),
         ),
+        RuleSpec("lateral_grip", 0.9, 0.8, label="share of grip used", min_revolutions=5, min_seconds=0.5),
     )
 }
 
@@ -199,6 +210,10 @@ class GapRuleKeys(EventRuleKeys):
     window_s: PosNum | None = Field(None, description="events per minute over this window")
 
 
+class GripRuleKeys(RuleKeys):
+    mu: PosNum | None = Field(None, description="tire-road friction coefficient (raise/clear: shares of it)")
+
+
 def _rule(keys: type[RuleKeys]):
     return Annotated[keys, BeforeValidator(_rule_body)]
 
@@ -219,6 +234,7 @@ class AlertsSection(BaseModel):
     flat_channel: _rule(HoldRuleKeys) = HoldRuleKeys()
     frame_gap_rate: _rule(GapRuleKeys) = GapRuleKeys()
     silent_node: _rule(EventRuleKeys) = EventRuleKeys()
+    lateral_grip: _rule(GripRuleKeys) = GripRuleKeys()
 
 
 def parse_alert_config(raw: Mapping[str, Any] | None, source: str = "") -> AlertConfig:
@@ -384,6 +400,27 @@ def observe_friction(group: Sequence[Estimate]) -> float | None:
     return abs(fx) / fz
 
 
+def friction_utilisation(fx_n, fy_n, fz_n):
+    """sqrt(Fx**2 + Fy**2) / Fz: the road-plane force over the normal load (dimensionless).
+
+    Scalars or numpy arrays (broadcast), N each; NaN where Fz <= 0 or an input is NaN (a
+    revolution without a lateral estimate has a NaN Fy: its utilisation is unknown, not
+    abs(Fx)/Fz).
+    """
+    fx, fy, fz = (np.asarray(a, dtype=float) for a in (fx_n, fy_n, fz_n))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mu = np.where(fz > 0, np.hypot(fx, fy) / np.where(fz > 0, fz, 1.0), np.nan)
+    return float(mu) if mu.ndim == 0 else mu
+
+
+def observe_grip(group: Sequence[Estimate], mu: float) -> float | None:
+    """The wheel's share of its friction limit, sqrt(Fx**2 + Fy**2) / (mu Fz); None without Fy."""
+    fz, fx, fy = (wheel_value(group, a) for a in ("fz_n", "fx_n", "fy_n"))
+    if fz is None or fx is None or fy is None or fz <= 0:
+        return None
+    return friction_utilisation(fx, fy, fz) / mu
+
+
 def relative_spread(values: Sequence[float]) -> float | None:
     """(max - min) / abs(median) of the finite values; None with fewer than two."""
     vals = _finite(values)
@@ -529,6 +566,9 @@ class AlertEngine:
                 gap_rate_per_min(self._recent("frame_gap_rate", wheel, t, gspec.window_s), t, gspec.window_s),
             )
         )
+        grip = self.config.rules["lateral_grip"]
+        if grip.enabled:
+            out.append(self._step("lateral_grip", wheel, t, observe_grip(group, grip.mu)))
         sil = self.states.get(("silent_node", wheel))
         if sil is None or not sil.open or not t <= sil.last_seen_s:  # svc: only data newer than the silence
             out.append(self._step("silent_node", wheel, t, 0.0))  # the node speaks

@@ -353,7 +353,9 @@ def list_events(
 
 
 # --------------------------------------------------------------------------- summary fetch
-SUMMARY_COLUMNS = ("t_start_s", "t_end_s", "fz_n", "fx_n", "speed_mps", "residual_ue", "contact_length_m")
+SUMMARY_COLUMNS = (
+    "t_start_s", "t_end_s", "fz_n", "fx_n", "speed_mps", "residual_ue", "contact_length_m", "fy_n",
+)  # fmt: skip
 
 
 @dataclass(frozen=True, slots=True)
@@ -375,10 +377,11 @@ class WheelRows:
     """One wheel's revolutions of one session and channel, fetched for the summary's analysis.
 
     ``aggregates`` come from SQL (an index-only scan of the covering summary index): ``n``,
-    ``t0``/``t1`` (s, session axis), ``fz_min/mean/max``, ``fx_min/mean/max`` (N),
+    ``t0``/``t1`` (s, session axis), ``fz_min/mean/max``, ``fx_min/mean/max``, ``fy_min/mean/max``
+    (N; ``fy_n`` counts the revolutions with a lateral estimate),
     ``speed_mean/max`` (m/s), ``residual_mean`` (microstrain), ``contact_length_mean`` (m),
     ``flagged`` (revolutions with flags); None where SQL has no value. ``columns`` is
-    ``(n, 7)`` float in :data:`SUMMARY_COLUMNS` order, sorted by ``t_start_s`` (NULL -> NaN).
+    ``(n, 8)`` float in :data:`SUMMARY_COLUMNS` order, sorted by ``t_start_s`` (NULL -> NaN).
     ``alerts`` counts the wheel's alerts per rule.
     """
 
@@ -456,6 +459,10 @@ def _wheel_rows(conn, info: SessionInfo, wheel: str, channel: str | None, s, u) 
                 func.min(R.fx_n).label("fx_min"),
                 func.avg(R.fx_n).label("fx_mean"),
                 func.max(R.fx_n).label("fx_max"),
+                func.count(R.fy_n).label("fy_n"),
+                func.min(R.fy_n).label("fy_min"),
+                func.avg(R.fy_n).label("fy_mean"),
+                func.max(R.fy_n).label("fy_max"),
                 func.avg(R.speed_mps).label("speed_mean"),
                 func.max(R.speed_mps).label("speed_max"),
                 func.avg(R.residual_ue).label("residual_mean"),
@@ -467,7 +474,8 @@ def _wheel_rows(conn, info: SessionInfo, wheel: str, channel: str | None, s, u) 
         .one()
     )
     aggregates = {
-        k: (None if v is None else (int(v) if k in ("n", "flagged") else float(v))) for k, v in agg.items()
+        k: (None if v is None else (int(v) if k in ("n", "flagged", "fy_n") else float(v)))
+        for k, v in agg.items()
     }
     aggregates["n"] = aggregates["n"] or 0
     if aggregates["n"] == 0:

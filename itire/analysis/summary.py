@@ -5,8 +5,9 @@ SQL aggregates and the wheel's columns as numpy arrays); this module analyses th
 the tire-health thresholds of the session's configuration (:mod:`itire.health`). :func:`summary`
 and :func:`compare` join the two for ``itire query summary|compare``.
 
-Units: forces N (``Fz > 0`` load, ``Fx > 0`` traction), speed m/s, times s on the session's
-axis, distance m, residual microstrain, friction utilisation ``|Fx| / Fz`` dimensionless.
+Units: forces N (``Fz > 0`` load, ``Fx > 0`` traction, ``Fy > 0`` to the left, ISO 8855), speed
+m/s, times s on the session's axis, distance m, residual microstrain, friction utilisation
+``sqrt(Fx**2 + Fy**2) / Fz`` dimensionless (``|Fx| / Fz`` for a revolution without Fy).
 """
 
 from __future__ import annotations
@@ -19,8 +20,16 @@ import numpy as np
 from sqlalchemy import Engine
 
 from itire.errors import InputError
-from itire.health import AlertConfig, parse_alert_config
-from itire.storage.query import SessionInfo, TimeBound, WheelRows, fetch_compare, fetch_summary, iso
+from itire.health import AlertConfig, friction_utilisation, parse_alert_config
+from itire.storage.query import (
+    SUMMARY_COLUMNS,
+    SessionInfo,
+    TimeBound,
+    WheelRows,
+    fetch_compare,
+    fetch_summary,
+    iso,
+)
 
 PERCENTILES = (1, 5, 25, 50, 75, 95, 99)
 FRICTION_BIN = 0.05
@@ -41,6 +50,8 @@ COMPARE_FIELDS = (
     "fz_max_n",
     "fx_p5_n",
     "fx_p95_n",
+    "fy_p5_n",
+    "fy_p95_n",
     "friction_p95",
     "residual_ue_mean",
     "contact_length_m_mean",
@@ -87,19 +98,33 @@ def _distance_2pir(tire_params: Any, revolutions: int) -> float | None:
     return 2.0 * math.pi * float(r) * revolutions
 
 
-def load_spectrum(fz: np.ndarray, dt: np.ndarray, lo: float, hi: float, bins: int) -> list[dict[str, Any]]:
-    """Histogram of Fz over ``[lo, hi]`` (N): revolutions and time (s, weights ``dt``) per bin."""
-    fin = np.isfinite(fz)
+def _spectrum(
+    x: np.ndarray, dt: np.ndarray, lo: float, hi: float, bins: int, key: str
+) -> list[dict[str, Any]]:
+    fin = np.isfinite(x)
     if not fin.any():
         return []
     nbins, span = (bins, (lo, hi)) if hi > lo else (1, (lo, lo + 1.0))
-    counts, edges = np.histogram(fz[fin], bins=nbins, range=span)
-    times, _ = np.histogram(fz[fin], bins=edges, weights=dt[fin])
+    counts, edges = np.histogram(x[fin], bins=nbins, range=span)
+    times, _ = np.histogram(x[fin], bins=edges, weights=dt[fin])
     return [
-        {"fz_lo_n": float(edges[i]), "fz_hi_n": float(edges[i + 1]), "revolutions": int(counts[i]),
+        {f"{key}_lo_n": float(edges[i]), f"{key}_hi_n": float(edges[i + 1]), "revolutions": int(counts[i]),
          "time_s": float(times[i])}
         for i in range(nbins)
     ]  # fmt: skip
+
+
+def load_spectrum(fz: np.ndarray, dt: np.ndarray, lo: float, hi: float, bins: int) -> list[dict[str, Any]]:
+    """Histogram of Fz over ``[lo, hi]`` (N): revolutions and time (s, weights ``dt``) per bin."""
+    return _spectrum(fz, dt, lo, hi, bins, "fz")
+
+
+def lateral_spectrum(fy: np.ndarray, dt: np.ndarray, lo: float, hi: float, bins: int) -> list[dict[str, Any]]:
+    """Histogram of Fy over ``[lo, hi]`` (N, > 0 to the left): revolutions and time (s) per bin.
+
+    Revolutions without a lateral estimate (NaN) are left out; ``[]`` when none has one.
+    """
+    return _spectrum(fy, dt, lo, hi, bins, "fy")
 
 
 def friction_histogram(mu: np.ndarray) -> list[dict[str, Any]]:
@@ -127,7 +152,7 @@ def wheel_summary(
     if rows.channel is None or n == 0:
         return base
     t0, t1 = float(agg["t0"]), float(agg["t1"])
-    ts, te, fz, fx, speed, resid, length = rows.columns.T
+    ts, te, fz, fx, speed, resid, length, fy = (rows.column(c) for c in SUMMARY_COLUMNS)
     dt = revolution_dt(ts, te)
     base.update(
         duration_s=t1 - t0,
@@ -145,18 +170,25 @@ def wheel_summary(
     base["contact_coef"] = float(np.mean(length[ok] / np.sqrt(fz[ok]))) if ok.any() else None
     base["fz_n"] = {"min": agg["fz_min"], "mean": agg["fz_mean"], "max": agg["fz_max"], **_stats(fz)}
     base["fx_n"] = {"min": agg["fx_min"], "mean": agg["fx_mean"], "max": agg["fx_max"], **_stats(fx)}
+    base["fy_n"] = {"revolutions": int(agg.get("fy_n") or 0), "min": agg.get("fy_min"),
+                    "mean": agg.get("fy_mean"), "max": agg.get("fy_max"), **_stats(fy)}  # fmt: skip
     # time above each alert threshold (NaN compares False: not counted)
     th = {name: spec for name, spec in config.rules.items() if spec.enabled}
     valid_mu = (fz > 0) & np.isfinite(fx)
-    mu = np.full(n, np.nan)
-    mu[valid_mu] = np.abs(fx[valid_mu]) / fz[valid_mu]
+    has_fy = np.isfinite(fy)
+    mu_x = np.full(n, np.nan)
+    mu_x[valid_mu] = np.abs(fx[valid_mu]) / fz[valid_mu]
+    # the road-plane force where the revolution has Fy, the longitudinal share where it has not
+    mu = np.where(has_fy, friction_utilisation(fx, fy, fz), mu_x)
     with np.errstate(invalid="ignore"):
         masks = {
             "overload": fz > th["overload"].raise_at if "overload" in th else None,
             "lift": fz < th["lift"].raise_at if "lift" in th else None,
-            "friction": mu > th["friction"].raise_at if "friction" in th else None,
+            "friction": mu_x > th["friction"].raise_at if "friction" in th else None,
             "misfit": resid > th["misfit"].raise_at if "misfit" in th else None,
         }
+        if "lateral_grip" in th:
+            masks["lateral_grip"] = has_fy & (mu / th["lateral_grip"].mu > th["lateral_grip"].raise_at)
     base["time_above_s"] = {
         k: {"threshold": th[k].raise_at, "direction": th[k].direction, "time_s": float(dt[mask].sum())}
         for k, mask in masks.items()
@@ -164,8 +196,11 @@ def wheel_summary(
     }
     base["load_spectrum"] = load_spectrum(fz, dt, float(agg["fz_min"] or 0.0), float(agg["fz_max"] or 0.0),
                                           load_bins)  # fmt: skip
-    mus = mu[valid_mu]
+    base["lateral_spectrum"] = lateral_spectrum(fy, dt, float(agg.get("fy_min") or 0.0),
+                                                float(agg.get("fy_max") or 0.0), load_bins)  # fmt: skip
+    mus = mu[valid_mu & np.isfinite(mu)]
     base["friction_utilisation"] = {
+        "with_fy": int((valid_mu & has_fy & np.isfinite(mu)).sum()),  # revolutions counted with Fy
         "mean": float(mus.mean()) if mus.size else None,
         **_stats(mus),
         "max": float(mus.max()) if mus.size else None,
@@ -209,10 +244,13 @@ def summary(
     Per wheel (on the ``fused`` channel when the wheel has one, else its first channel, or
     ``channel``): revolutions, duration_s, distance_m (integral of speed over the revolutions:
     each counts until the next one starts, at most its own window) and
-    distance_2pir_m (revolutions x 2 pi R when the session has tire parameters), Fz
-    and Fx min/mean/max and percentiles (N), the load spectrum (histogram of Fz: revolutions
-    and time per bin), the time above each alert threshold (s; the session's configured
-    thresholds unless ``config``), the friction-utilisation abs(Fx)/Fz distribution, the
+    distance_2pir_m (revolutions x 2 pi R when the session has tire parameters), Fz, Fx
+    and Fy min/mean/max and percentiles (N; Fy over the revolutions with a lateral estimate,
+    ``fy_n.revolutions`` of them), the load spectrum (histogram of Fz: revolutions and time per
+    bin) and the lateral spectrum (the same of Fy, ``lateral_spectrum``), the time above each
+    alert threshold (s; the session's configured thresholds unless ``config``), the
+    friction-utilisation distribution (sqrt(Fx**2 + Fy**2)/Fz, abs(Fx)/Fz where a revolution
+    has no Fy; ``with_fy`` counts those with), the
     misfit (fit residual) trend over the session in ``TREND_BUCKETS`` time buckets, and the
     alerts raised per rule.
     """
@@ -263,6 +301,8 @@ def compare(
                 "fz_max_n": ws.get("fz_n", {}).get("max"),
                 "fx_p5_n": ws.get("fx_n", {}).get("p5"),
                 "fx_p95_n": ws.get("fx_n", {}).get("p95"),
+                "fy_p5_n": ws.get("fy_n", {}).get("p5"),
+                "fy_p95_n": ws.get("fy_n", {}).get("p95"),
                 "friction_p95": ws.get("friction_utilisation", {}).get("p95"),
                 "residual_ue_mean": ws.get("residual_ue_mean"),
                 "contact_length_m_mean": ws.get("contact_length_m_mean"),

@@ -153,7 +153,7 @@ def _emit_summary(result: dict[str, Any], fmt: str, out=None) -> None:
         for ws in result["wheels"]:
             for k, v in _flatten(ws):
                 w.writerow([ws["wheel"], k, exact(v)])
-            for name in ("load_spectrum", "misfit_trend"):
+            for name in ("load_spectrum", "lateral_spectrum", "misfit_trend"):
                 for i, row in enumerate(ws.get(name, [])):
                     for k, v in row.items():
                         w.writerow([ws["wheel"], f"{name}.{i}.{k}", exact(v)])
@@ -169,9 +169,13 @@ def _emit_summary(result: dict[str, Any], fmt: str, out=None) -> None:
         if ws.get("load_spectrum"):
             print("\nload spectrum (Fz)", file=out)
             write_table(ws["load_spectrum"], out)
+        if ws.get("lateral_spectrum"):
+            print("\nlateral force spectrum (Fy, > 0 to the left)", file=out)
+            write_table(ws["lateral_spectrum"], out)
         hist = ws.get("friction_utilisation", {}).get("histogram")
         if hist:
-            print("\nfriction utilisation |Fx|/Fz", file=out)
+            with_fy = ws["friction_utilisation"].get("with_fy")
+            print("\nfriction utilisation " + ("sqrt(Fx^2+Fy^2)/Fz" if with_fy else "|Fx|/Fz"), file=out)
             write_table(hist, out)
         if ws.get("misfit_trend"):
             print("\nmisfit trend", file=out)
