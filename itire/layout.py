@@ -8,7 +8,14 @@ A rectangular rosette has three grids: ``circ`` (0 deg, circumferential), ``diag
 CSV and the angle reference of the DAQ), positive in the direction of rotation. A gauge at
 ``mount_angle_rad = a`` is at ``phi = angle_rad + a`` from the patch centre.
 
+``lateral_offset_m`` is the rosette's distance from the tread band's centreline, positive
+toward the outboard sidewall (the side facing away from the car), so that one layout serves a
+left and a right wheel; :func:`lateral_offset_y_m` mirrors it into ISO 8855 ``y`` (+ left).
+A gauge off the centreline sees the band's lateral bending (``docs/lateral.md``).
+
 Default: the paper's prototype (Fig. 22): r1 and r2 in one cross-section, r3 123.75 deg away.
+The paper gives no lateral offsets; the default assumes r1 30 mm outboard and r2 30 mm inboard
+of the centreline (one cross-section, 60 mm apart on the 175 mm band) and r3 on the centreline.
 """
 
 from __future__ import annotations
@@ -31,10 +38,23 @@ class Rosette:
     name: str
     mount_angle_rad: float = 0.0
     grids: tuple[str, ...] = GRIDS
+    lateral_offset_m: float = 0.0  # from the band centreline, m, + toward the outboard sidewall
 
     @property
     def channels(self) -> tuple[str, ...]:
         return tuple(f"{self.name}.{g}" for g in self.grids)
+
+
+def lateral_offset_y_m(rosette: Rosette, side: Literal["left", "right"]) -> float:
+    """The rosette's lateral offset in ISO 8855 ``y`` (m, + to the left of the vehicle).
+
+    Outboard is +y on a left wheel and -y on a right wheel.
+    """
+    if side == "left":
+        return float(rosette.lateral_offset_m)
+    if side == "right":
+        return -float(rosette.lateral_offset_m)
+    raise ValueError(f"side must be 'left' or 'right', got {side!r}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,9 +78,9 @@ class SensorLayout:
 
 DEFAULT_LAYOUT = SensorLayout(
     rosettes=(
-        Rosette("r1", 0.0),
-        Rosette("r2", 0.0),
-        Rosette("r3", math.radians(123.75)),
+        Rosette("r1", 0.0, lateral_offset_m=0.030),
+        Rosette("r2", 0.0, lateral_offset_m=-0.030),
+        Rosette("r3", math.radians(123.75), lateral_offset_m=0.0),
     )
 )
 
@@ -79,6 +99,9 @@ class RosetteSpec(BaseModel):
     mount_angle_deg: Num | None = Field(None, description="angle from r1 in the direction of rotation, deg")
     mount_angle_rad: Num | None = Field(None, description="the same in rad (give one of the two)")
     grids: Annotated[list[Literal["circ", "diag", "lat"]], Field(min_length=1)] = list(GRIDS)
+    lateral_offset_mm: Annotated[Num, Field(ge=-500.0, le=500.0)] = Field(
+        0.0, description="distance from the band centreline, mm, + toward the outboard sidewall"
+    )
 
     @model_validator(mode="after")
     def _one_angle(self) -> RosetteSpec:
@@ -93,7 +116,7 @@ class RosetteSpec(BaseModel):
             angle = math.radians(self.mount_angle_deg)
         else:
             angle = self.mount_angle_rad or 0.0
-        return Rosette(self.name, float(angle), tuple(self.grids))
+        return Rosette(self.name, float(angle), tuple(self.grids), float(self.lateral_offset_mm) / 1000.0)
 
 
 def _unique(specs: list[RosetteSpec]) -> list[RosetteSpec]:

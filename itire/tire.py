@@ -1,7 +1,8 @@
 """The tire file: FRTM ring parameters (the paper's Table 1 names, SI units).
 
-A YAML mapping with keys ``b, h, EI, R, rho, kw, kv, cw, cv, p0, y``. Missing keys take
-Table 2 of the paper (numerical tests) with ``p0 = 1 bar`` and ``y = h/2`` (inner liner).
+A YAML mapping with keys ``b, h, EI, R, rho, kw, kv, cw, cv, p0, y`` and the out-of-plane
+keys ``EIy, ky, kby`` (the lateral model, ``itire.physics.lateral`` and ``docs/lateral.md``).
+Missing keys take Table 2 of the paper (numerical tests) with ``p0 = 1 bar`` and ``y = h/2`` (inner liner).
 ``y`` is the gauge's distance from the ring's neutral axis towards the wheel centre.
 
 Every value must be a number (not ``true``, not a string) within its plausible range:
@@ -20,7 +21,17 @@ cw      radial damping, N s/m^2                      0 .. 1e6              0
 cv      tangential damping, N s/m^2                  0 .. 1e6              0
 p0      inflation pressure, Pa                       0 .. 5e6 (50 bar)     1e5
 y       gauge offset from the neutral axis, m        0 < abs(y) <= 0.05    h/2
+EIy     lateral bending stiffness of the band, N m^2 0.01 .. 1e5           230
+ky      lateral sidewall stiffness, N/m^2            100 .. 1e9            2e5
+kby     lateral bristle stiffness, N/m^2             1e3 .. 1e10           4e6
 ======  ==========================================  ====================  ===========
+
+The lateral defaults are assumptions, not the paper's (it gives no out-of-plane data):
+``EIy = EI (b/h)^2`` (the belt bent within its own surface, with the modulus Table 2's ``EI``
+implies), ``ky`` such that the tire's lateral stiffness at the contact is of the order of
+100 N/mm, the figure tire tests report for 13-inch Formula Student slicks, and ``kby`` such
+that the cornering stiffness of a rigid carcass at 500 N is about 19 Fz per rad, in the
+15-30 per rad range of such tires' test data. ``docs/lateral.md`` gives the reasoning.
 
 The ranges are wide on purpose (a Formula Student slick to a truck tire); a value outside
 is a unit mistake (``R: 230`` in mm, ``p0: 1`` in bar) or a typo, and numbers beyond them
@@ -56,6 +67,9 @@ DESCRIPTIONS = {
     "cv": "tangential damping per unit length, N s/m^2",
     "p0": "inflation pressure, Pa",
     "y": "gauge distance from the neutral axis towards the wheel centre, m",
+    "EIy": "lateral bending stiffness of the band (within its own surface), N m^2",
+    "ky": "lateral sidewall stiffness per unit length, N/m^2",
+    "kby": "lateral bristle stiffness per unit patch length, N/m^2",
 }
 
 #: accepted range of each key (inclusive), see the module docstring
@@ -71,6 +85,9 @@ RANGES: dict[str, tuple[float, float]] = {
     "cv": (0.0, 1e6),
     "p0": (0.0, 5e6),
     "y": (-0.05, 0.05),
+    "EIy": (0.01, 1e5),
+    "ky": (100.0, 1e9),
+    "kby": (1e3, 1e10),
 }
 
 
@@ -97,6 +114,9 @@ class TireParams:
     cv: Annotated[Num, _p("cv")] = 0.0
     p0: Annotated[Num, _p("p0")] = 1.0e5
     y: Annotated[Num | None, _p("y")] = None  # None -> h/2
+    EIy: Annotated[Num, _p("EIy")] = 230.0
+    ky: Annotated[Num, _p("ky")] = 200_000.0
+    kby: Annotated[Num, _p("kby")] = 4.0e6
 
     @model_validator(mode="after")
     def _gauge_offset(self) -> TireParams:
