@@ -21,10 +21,12 @@ wheels:
     node: 0                 # CAN ID = 0x100 + 0x10 * node + k
     sample_rate_hz: 1000.0  # the node's sample clock (sample time = counter / rate, anchored to bus time)
     tire: tire-table2.yaml  # relative to this file
-    rosettes:               # mount angle from r1, in the direction of rotation
-      - {name: r1, mount_angle_deg: 0.0}
-      - {name: r2, mount_angle_deg: 0.0}
-      - {name: r3, mount_angle_deg: 123.75}
+    side: left              # left | right of the car (default from the name: FR, RR, *right* -> right)
+    rosettes:               # mount angle from r1 (direction of rotation); lateral offset from the band
+      # centreline, mm, + toward the outboard sidewall (mirrored on a right wheel): the default layout
+      - {name: r1, mount_angle_deg: 0.0, lateral_offset_mm: 30.0}
+      - {name: r2, mount_angle_deg: 0.0, lateral_offset_mm: -30.0}
+      - {name: r3, mount_angle_deg: 123.75, lateral_offset_mm: 0.0}
     channels:               # channel -> DBC signal (this is the default mapping)
       r1.circ: ITIRE_STRAIN_R1.CIRC
       r1.diag: ITIRE_STRAIN_R1.DIAG

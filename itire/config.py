@@ -34,7 +34,10 @@ Sections (all documented with their defaults in ``examples/itire.yaml``):
     path of the node's DBC (relative to the config file); default the packaged ``daq/itire.dbc``.
 ``wheels``
     list of instrumented wheels: ``name``, ``node`` (node id in the CAN ID), ``sample_rate_hz``,
-    ``tire`` (tire file, relative to the config file), ``rosettes`` (name + mount angle),
+    ``tire`` (tire file, relative to the config file), ``side`` (``left`` | ``right``: which
+    side of the car, mirroring the rosettes' lateral offsets; default from the name,
+    :func:`default_side`), ``rosettes`` (name, mount angle, ``lateral_offset_mm`` from the
+    band centreline, + toward the outboard sidewall),
     ``channels`` (channel ``<rosette>.<grid>`` -> DBC signal ``MESSAGE.SIGNAL``; default:
     the k-th rosette's grids on ``ITIRE_STRAIN_R<k>``), ``bridge`` (default bridge
     parameters, :class:`itire.daq.bridge.BridgeParams` fields), ``bridge_per_channel`` (overrides per
@@ -121,6 +124,7 @@ class WheelConfig:
     tire: TireParams = field(default_factory=TireParams)
     pressure: Any = None  # itire.daq.pressure.PressureConfig, None: the tire file's p0
     spec: WheelSection | None = None  # the wheel's section as validated (keys without a field here)
+    side: str = "left"  # "left" | "right" of the car (ISO 8855 y of outboard: + left, - right)
 
     @property
     def sample_period_s(self) -> float:
@@ -235,11 +239,21 @@ class ZeroSection(_Section):
     values_ue: dict[str, Num] = Field({}, description="config: channel -> zero offset, microstrain")
 
 
-_DEFAULT_ROSETTES = [
-    {"name": "r1", "mount_angle_deg": 0.0},
-    {"name": "r2", "mount_angle_deg": 0.0},
-    {"name": "r3", "mount_angle_deg": 123.75},
+_DEFAULT_ROSETTES = [  # itire.layout.DEFAULT_LAYOUT, the paper's prototype with assumed lateral offsets
+    {"name": "r1", "mount_angle_deg": 0.0, "lateral_offset_mm": 30.0},
+    {"name": "r2", "mount_angle_deg": 0.0, "lateral_offset_mm": -30.0},
+    {"name": "r3", "mount_angle_deg": 123.75, "lateral_offset_mm": 0.0},
 ]
+
+SIDES = ("left", "right")
+
+
+def default_side(name: str) -> str:
+    """The side of the car a wheel's name says: ``right`` for ``FR``, ``RR``, ``RF`` and names
+    with ``right`` in them (any case, ``front-right``, ``rear_right``), else ``left`` (``FL``,
+    ``RL``, ``front-left``, and names that say neither, such as ``w1``: give ``side:`` then)."""
+    n = name.strip().lower()
+    return "right" if n in ("fr", "rr", "rf") or "right" in n else "left"
 
 
 def _b(default: float, lo: float, hi: float, what: str):
@@ -254,6 +268,9 @@ class WheelSection(_Section):
     sample_rate_hz: Num = _b(1000.0, *SAMPLE_RATE_RANGE_HZ, "the node's sample clock, Hz")
     tire: Annotated[str, Field(strict=True, min_length=1)] | None = Field(
         None, description="tire file (relative to the configuration file); default: the paper's Table 2"
+    )
+    side: Literal["left", "right"] | None = Field(
+        None, description="side of the car (mirrors the rosettes' lateral offsets); default from the name"
     )
     rosettes: Rosettes = Field(default_factory=lambda: list(_DEFAULT_ROSETTES), validate_default=True)
     channels: dict[str, Annotated[str, Field(strict=True)]] = Field(
@@ -365,9 +382,11 @@ def _wheel_checks(i: int, w: WheelSection, contract, base_dir: Path) -> tuple[li
     if errors:
         return errors, None
     zero_ue = tuple(float(w.zero.values_ue.get(ch, 0.0)) for ch in channels)
+    name = w.name or f"w{i + 1}"
     wheel = WheelConfig(
-        w.name or f"w{i + 1}", w.node, float(w.sample_rate_hz), layout, channels, tuple(signals),
+        name, w.node, float(w.sample_rate_hz), layout, channels, tuple(signals),
         tuple(bridges), w.zero.mode, w.zero.samples, zero_ue, tire_path, tire, pressure, spec=w,
+        side=w.side or default_side(name),
     )  # fmt: skip
     return [], wheel
 
@@ -459,3 +478,37 @@ def load_config(path: str | Path) -> Config:
     p = Path(path)
     data = load_yaml(p, "the configuration", source=p.name)
     return config_from_dict(data, source=p.name, base_dir=p.parent)
+
+
+# --------------------------------------------------------------------------- a rosettes file
+class RosettesFile(_Section):
+    """``itire estimate --rosettes FILE``: the layout of a CSV input's wheel, as in ``wheels[]``."""
+
+    rosettes: Rosettes = Field(description="the rosettes (name, mount angle, lateral_offset_mm, grids)")
+    side: Literal["left", "right"] = Field("left", description="side of the car the wheel is on")
+
+
+@dataclass(frozen=True, slots=True)
+class RosetteLayout:
+    """A validated rosettes file: the layout and the wheel's side."""
+
+    layout: SensorLayout
+    side: str = "left"
+
+
+def load_rosettes(path: str | Path) -> RosetteLayout:
+    """Read a YAML file of ``rosettes:`` entries (and an optional ``side:``) into a layout.
+
+    Every error is one :class:`ConfigError` line naming the file and the key path, e.g.
+    ``ros.yaml: rosettes.1.lateral_offset_mm: Input should be less than or equal to 500``.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"{p}: no such rosettes file")
+    data = load_yaml(p, "the rosettes file", source=str(p))
+    if not isinstance(data, dict):
+        raise ConfigError(f"{p}: expected a mapping with a 'rosettes:' list, got {type(data).__name__}")
+    from itire.schema import validate
+
+    spec = validate(RosettesFile, data, str(p))
+    return RosetteLayout(layout_of(spec.rosettes), spec.side)

@@ -142,6 +142,12 @@ def add_subparser(subparsers) -> None:
     )
     p.add_argument("--tire-id", metavar="ID", help="tire identity stored with the session (with --db)")
     p.add_argument(
+        "--rosettes", metavar="ROSETTES.yaml", type=Path,
+        help="the rosettes of the input's wheel (a YAML file of 'rosettes:' entries as in the "
+        "configuration's wheels, lateral_offset_mm included, and an optional 'side: left|right'); "
+        "default: the configured wheel's with --config, else the paper's prototype",
+    )  # fmt: skip
+    p.add_argument(
         "--pressure-bar", type=float, metavar="BAR",
         help="inflation pressure (gauge, bar) for the fit, overriding the tire file's p0",
     )  # fmt: skip
@@ -168,6 +174,11 @@ def run(args: argparse.Namespace) -> int:
 
         check_output_file(args.out)  # before estimating, and before --db stores anything
     tire = load_tire(args.tire)
+    rosettes = None
+    if getattr(args, "rosettes", None) is not None:
+        from itire.config import load_rosettes
+
+        rosettes = load_rosettes(args.rosettes)  # before any work: a bad file is one line, exit 2
     pb = getattr(args, "pressure_bar", None)
     if pb is not None and not (math.isfinite(pb) and pb >= 0):
         raise InputError(f"--pressure-bar: expected a gauge pressure >= 0 bar, got {pb!r}")
@@ -186,21 +197,24 @@ def run(args: argparse.Namespace) -> int:
     with _progress.bar(args, "estimate", "rev") as bar, revolution_progress(bar):
         for wheel, record in inputs:
             # A configured wheel brings its own tire file and rosette layout; --tire overrides the tire.
-            wheel_tire, layout = tire, DEFAULT_LAYOUT
+            # side: which side of the car (mirrors the lateral offsets) for the lateral fit
+            wheel_tire, layout, side = tire, DEFAULT_LAYOUT, "left"
             rails = rails_ue(BridgeParams())  # samples at the ADC rails flag their revolution
             if config is not None and any(w.name == wheel for w in config.wheels):
                 wc = config.wheel(wheel)
-                layout = wc.layout
+                layout, side = wc.layout, wc.side
                 rails = rails_ue(wc.bridges[0])
                 if args.tire is None:
                     wheel_tire = wc.tire
+            if rosettes is not None:  # --rosettes overrides the layout (and the side)
+                layout, side = rosettes.layout, rosettes.side
             if getattr(args, "pressure_bar", None) is not None:
                 wheel_tire = wheel_tire.with_(p0=args.pressure_bar * 1e5)
             bar.describe(f"estimate {wheel}")
             rows += estimate_record(
                 record, wheel_tire, method=args.method, channels=args.channel, smooth=args.smooth,
                 layout=layout, strain_model=args.strain_model, segmentation=args.segmentation, wheel=wheel,
-                rails_ue=rails,
+                rails_ue=rails, **_side_argument(estimate_record, side),
             )  # fmt: skip
     if getattr(args, "db", None):
         from itire.health import AlertEngine, parse_alert_config
@@ -245,6 +259,13 @@ TABLE_COLUMNS = (
     "revolution", "wheel", "channel", "t_peak_s", "fz_n", "fz_sd_n", "fx_n", "fx_sd_n", "speed_mps",
     "patch_half_angle_rad", "residual_ue", "misfit", "flag_names",
 )  # fmt: skip
+
+
+def _side_argument(fn, side: str) -> dict[str, str]:
+    """``{"side": side}`` when the estimator takes the wheel's side (the lateral fit), else ``{}``."""
+    import inspect
+
+    return {"side": side} if "side" in inspect.signature(fn).parameters else {}
 
 
 def format_table(rows: Sequence[Estimate]) -> str:
