@@ -21,8 +21,24 @@ Strain (circumferential grid)
     (:func:`frtm.sample_periodic`), the same grid for all rosettes. With 400 modes and
     16384 points the interpolation error is below 0.05 % of the peak (tested).
 
+Slip angle (:mod:`itire.physics.lateral`)
+    A revolution with a slip angle ``alpha != 0`` (a segment's ``slip_angle_rad``, steady or
+    one value per revolution) solves the combined-slip patch
+    (:func:`~itire.physics.lateral.lateral_patch`) at the segment's load, friction and mean speed,
+    carrying the longitudinal force the segment's ``slip_ratio`` gives in pure slip (it must
+    stay below ``mu_d fz_n``). The in-plane strain then comes from that patch's line loads
+    (:meth:`~itire.physics.lateral.LateralPatch.contact_loads`: the longitudinal stress that
+    shares the friction budget with ``q_y``), and each rosette's ``circ`` grid gains the band's
+    lateral bending strain :func:`~itire.physics.lateral.lateral_strain_grid_ue` at its lateral
+    offset in ISO ``y`` (:func:`itire.layout.lateral_offset_y_m` with the scenario's ``side``:
+    outboard is +y on a left wheel, -y on a right one), on the same grid and interpolation.
+    The truth's ``slip_angle_rad``, ``fy_n`` (+ left) and ``mz_nm`` (+ counter-clockwise from
+    above) are the patch's; a revolution with ``alpha = 0`` is the in-plane brush alone (Fy,
+    Mz 0). Consecutive revolutions with the same slip angle share one patch and one grid.
+
 Lateral and diagonal grids (a simple documented model, not FRTM physics)
-    ``lat = -lateral_poisson * circ + lateral_offset_ue`` (default Poisson-like ratio 0.3,
+    ``lat = -lateral_poisson * circ + lateral_offset_ue`` (``circ`` with its lateral bending
+    part: the Poisson contraction of what the circumferential grid sees) (default Poisson-like ratio 0.3,
     an optional constant such as an inflation strain), and the 45-degree grid from the
     strain transformation ``diag = (circ + lat) / 2 + shear_ue / 2`` (engineering shear
     ``gamma``; 0 for straight running).
@@ -48,8 +64,10 @@ from pathlib import Path
 import numpy as np
 
 from itire.daq import bridge
-from itire.errors import ConfigError, DataError
+from itire.errors import ConfigError, DataError, ModelError
+from itire.layout import lateral_offset_y_m
 from itire.physics import frtm
+from itire.physics import lateral as lateral_model
 from itire.physics.contact import ContactLoads, line_loads, patch_half_angle
 from itire.records import StrainRecord, TruthRevolution
 from itire.simulator.scenario import Scenario, Segment
@@ -70,7 +88,8 @@ class SimulationResult:
     truth : one :class:`TruthRevolution` per revolution.
     counts : (N, C) int32 ADC counts, ``None`` for the ideal measurement.
     saturated : (N, C) bool, samples at the ADC rails (``None`` when ideal).
-    loads : the contact loads per segment.
+    loads : the contact loads of each steady run: a segment, or each run of revolutions with
+        one slip angle.
     scenario : the scenario simulated.
     """
 
@@ -173,6 +192,39 @@ def strain_fourier_symmetric(
     return alpha, beta
 
 
+def segment_patch(
+    scenario: Scenario, seg: Segment, slip_angle_rad: float, speed_mps: float
+) -> lateral_model.LateralPatch:
+    """The combined-slip patch of a segment at one slip angle (ISO, rad) and speed (m/s).
+
+    The longitudinal force is the one the segment's slip ratio gives in pure slip. Raises
+    ConfigError (naming the scenario) when the patch cannot carry it (``|Fx| >= mu_d Fz``).
+    """
+    fx = segment_loads(scenario, seg).fx_n
+    try:
+        return lateral_model.lateral_patch(
+            scenario.tire, seg.fz_n, fx, slip_angle_rad, speed_mps=speed_mps, contact=scenario.contact,
+            mu_s=seg.mu_s, mu_d=seg.mu_d,
+        )  # fmt: skip
+    except ModelError as exc:
+        raise ConfigError(
+            f"{scenario.name}: a segment with fz_n {seg.fz_n:g} N, slip_ratio {seg.slip_ratio:g} and a slip "
+            f"angle: {exc}"
+        ) from None
+
+
+def _runs(seg: Segment) -> list[tuple[int, int, float]]:
+    """``(j0, j1, alpha)``: the segment's revolutions ``j0 <= j < j1`` with one slip angle."""
+    out: list[tuple[int, int, float]] = []
+    for j in range(seg.revolutions):
+        a = seg.slip_angle(j)
+        if out and out[-1][2] == a:
+            out[-1] = (out[-1][0], j + 1, a)
+        else:
+            out.append((j, j + 1, a))
+    return out
+
+
 def segment_fourier(scenario: Scenario, seg: Segment, loads: ContactLoads, omega_rad_s: float):
     """Strain Fourier coefficients (alpha, beta) in microstrain for one segment."""
     table = _modal_table(scenario.tire, float(omega_rad_s), scenario.modes)
@@ -218,50 +270,76 @@ def simulate(scenario: Scenario, seed: int | None = 0, progress: bool = False) -
             tqdm = None
         if tqdm is not None:
             bar = tqdm(total=len(segments), unit="segment", desc=scenario.name, leave=False, disable=None)
+    offsets_y = {ros.name: lateral_offset_y_m(ros, scenario.side) for ros in scenario.layout.rosettes}
     for k in iterator:
         seg = segments[k]
-        loads = segment_loads(scenario, seg)
-        all_loads.append(loads)
         t0, t1 = float(tl.seg_t0[k]), float(tl.seg_t1[k])
         omega_mean = 2.0 * math.pi * seg.revolutions / (t1 - t0)
-        alpha, beta = segment_fourier(scenario, seg, loads, omega_mean)
-        grid = frtm.grid_from_fourier(alpha, beta, scenario.grid_points)
         i0, i1 = int(bounds[k]), int(bounds[k + 1])
         tau = time_s[i0:i1] - t0
         theta = (seg.speed_mps * tau + 0.5 * seg.accel_mps2 * tau * tau) / R  # exact angle rolled
         a = np.mod(scenario.start_angle_rad + theta + math.pi, 2.0 * math.pi) - math.pi
         a[a >= math.pi] -= 2.0 * math.pi
         angle[i0:i1] = a
-        col = 0
-        cache: dict[float, np.ndarray] = {}
-        for ros in scenario.layout.rosettes:
-            circ = cache.get(ros.mount_angle_rad)
-            if circ is None:
-                circ = frtm.sample_periodic(grid, a + ros.mount_angle_rad)
-                cache[ros.mount_angle_rad] = circ
-            lat = -nu * circ + scenario.lateral_offset_ue
-            for g in ros.grids:
-                if g == "circ":
-                    strain[i0:i1, col] = circ
-                elif g == "lat":
-                    strain[i0:i1, col] = lat
-                else:  # diag: 45-degree strain transformation
-                    strain[i0:i1, col] = 0.5 * (circ + lat) + 0.5 * scenario.shear_ue
-                col += 1
-        for j in range(seg.revolutions):
-            i = rev0 + j
-            ts, te = float(tl.t_start[i]), float(tl.t_end[i])
-            truth.append(
-                TruthRevolution(
-                    revolution=i,
-                    t_start_s=ts,
-                    t_end_s=te,
-                    fz_n=loads.fz_n,
-                    fx_n=loads.fx_n,
-                    speed_mps=2.0 * math.pi * R / (te - ts),
-                    patch_half_angle_rad=loads.phi_r,
+        for j0, j1, slip in _runs(seg):
+            patch = None
+            if slip == 0.0:
+                loads = segment_loads(scenario, seg)
+            else:
+                patch = segment_patch(scenario, seg, slip, omega_mean * R)
+                loads = patch.contact_loads()
+            all_loads.append(loads)
+            alpha, beta = segment_fourier(scenario, seg, loads, omega_mean)
+            grid = frtm.grid_from_fourier(alpha, beta, scenario.grid_points)
+            # the samples of revolutions j0 .. j1 - 1 (the whole segment when steady)
+            g0 = i0 if j0 == 0 else int(np.searchsorted(time_s, tl.t_start[rev0 + j0], side="left"))
+            g1 = i1 if j1 == seg.revolutions else int(np.searchsorted(time_s, tl.t_start[rev0 + j1]))
+            ag = a[g0 - i0 : g1 - i0]
+            lat_grids: dict[float, np.ndarray] = {}
+            col = 0
+            cache: dict[tuple[float, float], np.ndarray] = {}
+            for ros in scenario.layout.rosettes:
+                z = offsets_y[ros.name] if patch is not None else 0.0
+                key = (ros.mount_angle_rad, z)
+                circ = cache.get(key)
+                if circ is None:
+                    g = grid
+                    if z != 0.0:
+                        lg = lat_grids.get(z)
+                        if lg is None:
+                            lg = lateral_model.lateral_strain_grid_ue(
+                                scenario.tire, patch, scenario.grid_points, z, speed_mps=omega_mean * R
+                            )
+                            lat_grids[z] = lg
+                        g = grid + lg
+                    circ = frtm.sample_periodic(g, ag + ros.mount_angle_rad)
+                    cache[key] = circ
+                lat = -nu * circ + scenario.lateral_offset_ue
+                for gname in ros.grids:
+                    if gname == "circ":
+                        strain[g0:g1, col] = circ
+                    elif gname == "lat":
+                        strain[g0:g1, col] = lat
+                    else:  # diag: 45-degree strain transformation
+                        strain[g0:g1, col] = 0.5 * (circ + lat) + 0.5 * scenario.shear_ue
+                    col += 1
+            for j in range(j0, j1):
+                i = rev0 + j
+                ts, te = float(tl.t_start[i]), float(tl.t_end[i])
+                truth.append(
+                    TruthRevolution(
+                        revolution=i,
+                        t_start_s=ts,
+                        t_end_s=te,
+                        fz_n=loads.fz_n,
+                        fx_n=loads.fx_n,
+                        speed_mps=2.0 * math.pi * R / (te - ts),
+                        patch_half_angle_rad=loads.phi_r,
+                        slip_angle_rad=slip,
+                        fy_n=0.0 if patch is None else float(patch.fy_n),
+                        mz_nm=0.0 if patch is None else float(patch.mz_nm),
+                    )
                 )
-            )
         rev0 += seg.revolutions
         if bar is not None:
             bar.update(1)

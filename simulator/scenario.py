@@ -16,15 +16,26 @@ A scenario file is a YAML mapping (all keys optional except ``segments``)::
     contact: {patch_law: fixed, phi_r_ref: 0.15}   # ContactParams fields
     measurement: {ideal: false, noise_ue_rms: 5.0} # MeasurementParams fields
     layout:                        # rosettes; default itire.layout.DEFAULT_LAYOUT
-      - {name: r1, mount_angle_deg: 0.0}
+      - {name: r1, mount_angle_deg: 0.0, lateral_offset_mm: 30.0}
       - {name: r3, mount_angle_deg: 123.75}
+    side: left                     # the wheel's side of the car: mirrors the lateral offsets
     segments:
       - {revolutions: 10, fz_n: 500, speed_kmh: 10, slip_ratio: 0.02, mu_d: 0.55}
       - {revolutions: 5, fz_n: 500, speed_mps: 2.78, slip_ratio: 0.0, accel_mps2: 0.5}
+      - {revolutions: 8, fz_n: 900, speed_kmh: 40, slip_angle_deg: 5.0, mu_s: 2.0, mu_d: 1.8}
+      - {revolutions: 4, fz_n: 700, speed_kmh: 40, slip_angle_deg: [2, 4, 2, 0]}
 
 A segment gives its speed as ``speed_mps`` (peripheral ``Omega R``) or ``speed_kmh``
-(exactly one). Unknown keys and bad values are one :class:`~itire.errors.ConfigError` listing
-every error, one line each naming the source and the key path
+(exactly one). Its slip angle (ISO 8855: ``alpha > 0`` gives ``Fy < 0``, to the right) is
+``slip_angle_deg`` or ``slip_angle_rad`` (at most one; default 0): a number (steady) or a list
+of one value per revolution (varying per revolution, e.g. a slalom). A segment with a slip
+angle solves the combined-slip patch of :mod:`itire.physics.lateral`: its longitudinal force
+is the one its ``slip_ratio`` gives in pure slip, and must stay below ``mu_d fz_n``. The
+lateral bending strain is added to each rosette's ``circ`` grid at its lateral offset
+(mirrored by ``side``; :mod:`itire.simulator.generate`).
+
+Unknown keys and bad values are one :class:`~itire.errors.ConfigError` listing every error,
+one line each naming the source and the key path
 (``run.yaml: segments.2.fz_n: Input should be greater than 0, got -3``). The ranges are in
 :class:`ScenarioSpec` and ``docs/input-ranges.md``; a drive longer than :data:`MAX_SAMPLES`
 samples (or :data:`MAX_VALUES` samples x channels) is refused before anything is computed.
@@ -57,6 +68,9 @@ BUILTIN_SCENARIOS: tuple[str, ...] = (
     "paper-test-1-noisy",
     "paper-test-2-noisy",
     "drive-demo",
+    "skidpad",
+    "slalom",
+    "braking-in-a-turn",
 )
 
 
@@ -73,6 +87,8 @@ class Segment:
     mu_s, mu_d : static and dynamic friction coefficients (``0 <= mu_d <= mu_s``).
     accel_mps2 : peripheral acceleration within the segment, m/s^2 (the speed ramps; the
         loads stay constant for the whole segment).
+    slip_angle_rad : ISO 8855 slip angle, rad: a number (every revolution) or a tuple of one
+        value per revolution (the loads then change at each revolution boundary).
     """
 
     revolutions: int
@@ -82,6 +98,12 @@ class Segment:
     mu_s: float = 0.8
     mu_d: float = 0.55
     accel_mps2: float = 0.0
+    slip_angle_rad: float | tuple[float, ...] = 0.0
+
+    def slip_angle(self, j: int) -> float:
+        """The slip angle of the segment's revolution ``j`` (0-based), rad."""
+        a = self.slip_angle_rad
+        return float(a[j]) if isinstance(a, tuple) else float(a)
 
 
 @dataclass(frozen=True, slots=True)
@@ -136,6 +158,7 @@ class Scenario:
     lateral_offset_ue: float = 0.0
     shear_ue: float = 0.0
     description: str = ""
+    side: str = "left"  # the wheel's side of the car (itire.layout.lateral_offset_y_m)
 
     @property
     def modes(self) -> int:
@@ -165,6 +188,8 @@ class Scenario:
             )
         if not self.layout.rosettes:
             raise ConfigError(f"{source}: layout: at least one rosette is required")
+        if self.side not in ("left", "right"):
+            raise ConfigError(f"{source}: side: expected 'left' or 'right', got {self.side!r}")
         for i, seg in enumerate(self.segments):
             _check_segment(seg, f"{source}: segments.{i}")
         self._check_size(source)
@@ -213,11 +238,27 @@ def _check_segment(seg: Segment, where: str) -> None:
         raise ConfigError(f"{where}.mu_d: must be >= 0, got {plain(seg.mu_d)}")
     if seg.mu_s < seg.mu_d:
         raise ConfigError(f"{where}.mu_s: must be >= mu_d ({plain(seg.mu_d)}), got {plain(seg.mu_s)}")
+    angles = seg.slip_angle_rad if isinstance(seg.slip_angle_rad, tuple) else (seg.slip_angle_rad,)
+    if isinstance(seg.slip_angle_rad, tuple) and len(angles) != seg.revolutions:
+        raise ConfigError(
+            f"{where}.slip_angle_rad: {len(angles)} values for {seg.revolutions} revolutions "
+            "(one per revolution)"
+        )
+    for a in angles:
+        if isinstance(a, bool) or not isinstance(a, int | float) or not abs(a) <= MAX_SLIP_ANGLE_RAD:
+            raise ConfigError(
+                f"{where}.slip_angle_rad: expected a number within "
+                f"+-{math.degrees(MAX_SLIP_ANGLE_RAD):g} deg, got {plain(a)}"
+            )
 
 
 # ---------------------------------------------------------------------------------------------
 # From YAML / dict: the pydantic schema (a new key is one line in its model)
 # ---------------------------------------------------------------------------------------------
+
+#: the largest slip angle a segment may ask for (a Formula Student tire peaks below 12 deg)
+MAX_SLIP_ANGLE_RAD = math.radians(30.0)
+_SlipAngle = Num | Annotated[list[Num], Field(min_length=1, max_length=1_000_000)]
 
 #: bounds that keep a scenario's memory and time finite (checked before anything is computed)
 MAX_SAMPLES = 20_000_000  # samples of the whole record (5.5 h at 1 kHz)
@@ -245,11 +286,34 @@ class SegmentSpec(_Spec):
     mu_s: Num = _r(0.8, 0.0, 5.0, "static friction coefficient")
     mu_d: Num = _r(0.55, 0.0, 5.0, "dynamic friction coefficient (<= mu_s)")
     accel_mps2: Num = _r(0.0, -100.0, 100.0, "peripheral acceleration, m/s^2")
+    slip_angle_deg: _SlipAngle | None = Field(
+        None, description="ISO slip angle, deg (|x| <= 30): a number, or one per revolution"
+    )
+    slip_angle_rad: _SlipAngle | None = Field(None, description="the same in rad (give at most one)")
 
     @model_validator(mode="after")
     def _consistent(self) -> SegmentSpec:
         if (self.speed_mps is None) == (self.speed_kmh is None):
             raise PydanticCustomError("speed", "give exactly one of 'speed_mps' or 'speed_kmh'")
+        if self.slip_angle_deg is not None and self.slip_angle_rad is not None:
+            raise PydanticCustomError(
+                "slip_angle", "give at most one of 'slip_angle_deg' or 'slip_angle_rad'"
+            )
+        deg = self.slip_angle_deg is not None
+        given = self.slip_angle_deg if deg else self.slip_angle_rad
+        values = given if isinstance(given, list) else [0.0 if given is None else given]
+        limit = math.degrees(MAX_SLIP_ANGLE_RAD) if deg else MAX_SLIP_ANGLE_RAD
+        bad = [v for v in values if not abs(v) <= limit]
+        if bad:
+            raise PydanticCustomError(
+                "slip_angle", "slip_angle_{unit}: must be within +-{limit}, got {value}",
+                {"unit": "deg" if deg else "rad", "limit": f"{limit:.4g}", "value": plain(bad[0])},
+            )  # fmt: skip
+        if isinstance(given, list) and len(given) != self.revolutions:
+            raise PydanticCustomError(
+                "slip_angle", "slip_angle_{unit}: {n} values for {revs} revolutions (one per revolution)",
+                {"unit": "deg" if deg else "rad", "n": len(given), "revs": self.revolutions},
+            )  # fmt: skip
         if self.mu_s < self.mu_d:
             raise PydanticCustomError("mu", "mu_s: must be >= mu_d ({mu_d}), got {mu_s}",
                                       {"mu_d": self.mu_d, "mu_s": self.mu_s})  # fmt: skip
@@ -257,8 +321,16 @@ class SegmentSpec(_Spec):
 
     def segment(self) -> Segment:
         v = self.speed_mps if self.speed_mps is not None else self.speed_kmh * KMH
+        scale = math.pi / 180.0 if self.slip_angle_deg is not None else 1.0
+        given = self.slip_angle_deg if self.slip_angle_deg is not None else self.slip_angle_rad
+        if isinstance(given, list):
+            alpha: float | tuple[float, ...] = tuple(float(a) * scale for a in given)
+            if len(set(alpha)) == 1:
+                alpha = alpha[0]  # one value for every revolution: steady
+        else:
+            alpha = 0.0 if given is None else float(given) * scale
         return Segment(self.revolutions, float(self.fz_n), float(v), float(self.slip_ratio),
-                       float(self.mu_s), float(self.mu_d), float(self.accel_mps2))  # fmt: skip
+                       float(self.mu_s), float(self.mu_d), float(self.accel_mps2), alpha)  # fmt: skip
 
 
 class ContactSpec(_Spec):
@@ -304,6 +376,7 @@ class ScenarioSpec(_Spec):
     contact: ContactSpec = ContactSpec()
     measurement: MeasurementSpec = MeasurementSpec()
     layout: Rosettes | None = None
+    side: Literal["left", "right"] = Field("left", description="the wheel's side (mirrors lateral offsets)")
     segments: Annotated[list[SegmentSpec], Field(min_length=1, max_length=10_000)]
 
 
@@ -351,6 +424,7 @@ def scenario_from_dict(data: dict, source: str) -> Scenario:
         lateral_offset_ue=float(spec.lateral_offset_ue),
         shear_ue=float(spec.shear_ue),
         description=spec.description,
+        side=spec.side,
     )
     return scenario.validate(source)
 

@@ -70,7 +70,7 @@ def check_status(doc: dict | None, path: Path) -> dict | None:
 
     from itire.schema import validate
 
-    open_ = ConfigDict(extra="allow")
+    open_ = ConfigDict(extra="allow", strict=True)  # render formats the values as they are: "0" is no number
 
     class _Last(BaseModel):
         model_config = open_

@@ -100,10 +100,14 @@ def run(args: argparse.Namespace) -> int:
 
 
 def start_simulation(config, scenario: str, speed: float, bus_factory):
-    """Simulated nodes (one per configured wheel, seed = wheel index) on a bus of their own."""
+    """Simulated nodes (one per configured wheel, seed = wheel index, the wheel's side) on a bus of
+    their own."""
+    from dataclasses import replace
+
     from itire.service.sim import NodePlan, SimulatedNodes
     from itire.simulator.scenario import load_scenario
 
     sc = load_scenario(scenario)
-    plans = [NodePlan(w.name, sc, w.node, seed=i) for i, w in enumerate(config.wheels)]
+    # each wheel's own side: the lateral strain of its rosettes is mirrored on a right wheel
+    plans = [NodePlan(w.name, replace(sc, side=w.side), w.node, seed=i) for i, w in enumerate(config.wheels)]
     return SimulatedNodes(bus_factory(), plans, speed=speed)
