@@ -12,6 +12,16 @@ Method and segmentation
     the record carries. ``sbfe`` and ``frtm-fit`` use the angle reference when the record has
     ``angle_rad`` (``segmentation="auto"``) and sub-sample peak timing otherwise.
 
+Lateral (``docs/lateral.md``)
+    With ``frtm-fit`` and a layout holding a rosette pair in one cross-section at different
+    lateral offsets (the default r1/r2), :func:`itire.estimator.lateral_fit.lateral_pass` first
+    fits the pair's lateral loads and removes the fitted lateral bending from every offset
+    gauge's ``circ`` channel; the in-plane fits then run on the decoupled record. The pair's
+    ``fy_n, fy_sd_n, mz_nm, mz_sd_nm, slip_angle_rad, slip_angle_sd_rad`` go on both of its rows
+    and, fused by inverse variance over the pairs, on the ``fused`` row; other rows keep NaN.
+    A poor lateral fit sets ``poor_fit`` on the pair's rows. ``side`` (``left``/``right``)
+    mirrors the layout's outboard offsets into ISO y.
+
 Progress
     Inside ``with revolution_progress(sink):`` every :func:`run_record` (also through
     :func:`estimate_record` and the calibration) calls ``sink.planned(n)`` once it has
@@ -32,13 +42,13 @@ from typing import Protocol
 import numpy as np
 
 from itire.errors import DataError, EstimationError, InputError
-from itire.estimator import sbfe
+from itire.estimator import lateral_fit, sbfe
 from itire.estimator.frtm_fit import FitResult, FrtmFitter
 from itire.estimator.fusion import FUSED, FusionParams, fuse_estimates
 from itire.estimator.segmentation import SegmenterParams, segment_record
 from itire.estimator.smoothing import SmootherParams, smooth_series_sd
 from itire.layout import DEFAULT_LAYOUT, SensorLayout
-from itire.records import FLAG_NO_N1, FLAG_SMOOTHED, Estimate, Revolution, StrainRecord
+from itire.records import FLAG_NO_N1, FLAG_POOR_FIT, FLAG_SMOOTHED, Estimate, Revolution, StrainRecord
 from itire.tire import TireParams
 
 log = logging.getLogger(__name__)
@@ -182,6 +192,7 @@ def run_record(
     smoother: SmootherParams | None = None,
     n_modes: int | None = None,
     rails_ue: tuple[float, float, float] | None = None,
+    side: str = "left",
 ) -> RecordEstimation:
     """The pipeline with its intermediate products (see :func:`estimate_record`)."""
     if method not in METHODS:
@@ -196,6 +207,13 @@ def run_record(
     else:
         params = SegmenterParams(mode=segmentation, radius_m=tire.R)
     sat = saturation_mask(record, rails_ue, chans)
+    lateral = None
+    pairs = lateral_fit.cross_section_pairs(layout, chans, side) if method == "frtm-fit" else []
+    if pairs:
+        lateral = lateral_fit.lateral_pass(
+            record, tire, pairs, layout, params, wheel, strain_model, n_modes, sat, side
+        )
+        record = lateral.record
     revs = segment_record(record, chans, layout, params, wheel, saturated=sat)
     for name in chans:
         if not revs[name]:
@@ -236,14 +254,74 @@ def run_record(
             estimates.extend(ests)
     # every estimate records the inflation pressure it used (the tire's p0)
     estimates = [e if math.isfinite(e.pressure_pa) else replace(e, pressure_pa=tire.p0) for e in estimates]
+    if lateral is not None:
+        estimates = _attach_lateral(estimates, lateral)
     if len(chans) >= 2:
         estimates = fuse_estimates(estimates, fusion, layout)
+    if lateral is not None:
+        estimates = _fuse_lateral(estimates)
     if smooth != "none":
         estimates = smooth_estimates(estimates, smooth, smoother)
     _check_speeds(estimates, src)
     order = {c: i for i, c in enumerate([*chans, FUSED])}
     estimates.sort(key=lambda e: (e.wheel, e.revolution, order.get(e.channel, len(order))))
     return RecordEstimation(estimates, revs, fits)
+
+
+_LATERAL_FIELDS = ("fy_n", "fy_sd_n", "mz_nm", "mz_sd_nm", "slip_angle_rad", "slip_angle_sd_rad")
+
+
+def _attach_lateral(estimates: list[Estimate], lateral: lateral_fit.LateralPass) -> list[Estimate]:
+    """The pair's lateral estimate on both of its rows (matched by the patch passage time)."""
+    by_channel: dict[str, list[lateral_fit.PairRevolution]] = {}
+    for pr in lateral.revolutions:
+        for ch in pr.pair.channels:
+            by_channel.setdefault(ch, []).append(pr)
+    peaks = {ch: np.array([p.t_peak_s for p in prs]) for ch, prs in by_channel.items()}
+    out = []
+    for e in estimates:
+        prs = by_channel.get(e.channel)
+        if not prs or not math.isfinite(e.t_peak_s):
+            out.append(e)
+            continue
+        k = int(np.argmin(np.abs(peaks[e.channel] - e.t_peak_s)))
+        pr = prs[k]
+        half = 0.5 * (e.t_end_s - e.t_start_s)
+        if pr.fit is None or abs(pr.t_peak_s - e.t_peak_s) > half:
+            out.append(e)
+            continue
+        f = pr.fit
+        flags = e.flags | (FLAG_POOR_FIT if f.poor_fit else 0)
+        out.append(
+            replace(
+                e, fy_n=f.fy_n, fy_sd_n=f.fy_sd_n, mz_nm=f.mz_nm, mz_sd_nm=f.mz_sd_nm,
+                slip_angle_rad=pr.slip_angle_rad, slip_angle_sd_rad=pr.slip_angle_sd_rad, flags=flags,
+            )
+        )  # fmt: skip
+    return out
+
+
+def _fuse_lateral(estimates: list[Estimate]) -> list[Estimate]:
+    """``fused`` rows: each lateral field by inverse variance over the pairs (one value per pair:
+    a pair's two rows carry the same estimate and count once), poor fits left out."""
+    groups: dict[tuple[str, int], dict[tuple, Estimate]] = {}
+    for e in estimates:
+        if e.channel != FUSED and math.isfinite(e.fy_n) and not e.flags & FLAG_POOR_FIT:
+            key = (e.fy_n, e.mz_nm, e.fy_sd_n)
+            groups.setdefault((e.wheel, e.revolution), {}).setdefault(key, e)
+    out = []
+    for e in estimates:
+        group = groups.get((e.wheel, e.revolution))
+        if e.channel != FUSED or not group:
+            out.append(e)
+            continue
+        rows = list(group.values())
+        fy, fy_sd = lateral_fit.fuse_lateral([(r.fy_n, r.fy_sd_n) for r in rows])
+        mz, mz_sd = lateral_fit.fuse_lateral([(r.mz_nm, r.mz_sd_nm) for r in rows])
+        sa, sa_sd = lateral_fit.fuse_lateral([(r.slip_angle_rad, r.slip_angle_sd_rad) for r in rows])
+        lat = dict(fy_n=fy, fy_sd_n=fy_sd, mz_nm=mz, mz_sd_nm=mz_sd)
+        out.append(replace(e, **lat, slip_angle_rad=sa, slip_angle_sd_rad=sa_sd))
+    return out
 
 
 #: fastest plausible peripheral speed, m/s (540 km/h): beyond it the time base is wrong
@@ -278,6 +356,7 @@ def smooth_estimates(
         series = sorted(series, key=lambda e: e.revolution)
         col = {a: np.array([getattr(e, a) for e in series]) for a in ("fz_n", "fx_n", "fz_sd_n", "fx_sd_n")}
         sm = smooth_series_sd(col["fz_n"], col["fx_n"], p, method, col["fz_sd_n"], col["fx_sd_n"])
+        series = _smooth_lateral(series, method)
         out.extend(
             replace(
                 e,
@@ -290,6 +369,21 @@ def smooth_estimates(
             for e, a, b, sa, sb in zip(series, sm.fz_n, sm.fx_n, sm.fz_sd_n, sm.fx_sd_n, strict=True)
         )
     return out
+
+
+def _smooth_lateral(series: list[Estimate], method: str) -> list[Estimate]:
+    """Fy and Mz of one series through the same smoother (its own fallback noise per series)."""
+    fy = np.array([e.fy_n for e in series])
+    if not np.isfinite(fy).any():
+        return series
+    mz = np.array([e.mz_nm for e in series])
+    sfy = np.array([e.fy_sd_n for e in series])
+    smz = np.array([e.mz_sd_nm for e in series])
+    sm = smooth_series_sd(fy, mz, SmootherParams(r_fz_n=None, r_fx_n=None), method, sfy, smz)
+    return [
+        replace(e, fy_n=float(a), mz_nm=float(b), fy_sd_n=float(sa), mz_sd_nm=float(sb))
+        for e, a, b, sa, sb in zip(series, sm.fz_n, sm.fx_n, sm.fz_sd_n, sm.fx_sd_n, strict=True)
+    ]
 
 
 def estimate_record(
@@ -306,6 +400,7 @@ def estimate_record(
     smoother: SmootherParams | None = None,
     n_modes: int | None = None,
     rails_ue: tuple[float, float, float] | None = None,
+    side: str = "left",
 ) -> list[Estimate]:
     """Per-revolution estimates of a strain record.
 
@@ -321,6 +416,8 @@ def estimate_record(
     segmentation : ``auto`` | ``angle`` | ``timing`` (``sbfe-paper`` always uses timing).
     rails_ue : ``(lower, upper, lsb)`` microstrain of the ADC rails: a revolution holding
         any sample at a rail is flagged ``saturated`` (:func:`saturation_mask`).
+    side : ``left`` or ``right``: the wheel's side, mirroring the rosettes' outboard lateral
+        offsets into ISO y (the sign of Fy, Mz and the slip angle).
 
     Returns
     -------
@@ -334,5 +431,5 @@ def estimate_record(
     """
     return run_record(
         record, tire, method, channels, smooth, layout, strain_model, segmentation, wheel,
-        fusion, smoother, n_modes, rails_ue,
+        fusion, smoother, n_modes, rails_ue, side,
     ).estimates  # fmt: skip

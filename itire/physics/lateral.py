@@ -280,6 +280,7 @@ def lateral_patch(
     n_modes: int = DEFAULT_LATERAL_MODES,
     max_iter: int = 100,
     tol_m: float = 1e-10,
+    slip_xtol: float = 1e-14,
 ) -> LateralPatch:
     """Solve the combined-slip brush on the flexible band for one steady state.
 
@@ -302,6 +303,8 @@ def lateral_patch(
     mu_s, mu_d : static and dynamic friction coefficients.
     phi_r : patch half-angle, rad (default: the patch law at ``fz_n``).
     n_modes : modes of the band model.
+    max_iter, tol_m : the coupled patch's iteration limit and tolerance on ``u``, m.
+    slip_xtol : absolute tolerance of the slip ratio solved for ``fx_n``.
 
     Returns
     -------
@@ -343,7 +346,7 @@ def lateral_patch(
             hi *= 4.0
             if abs(hi) > 1e3:
                 raise ModelError(f"no slip ratio gives Fx = {fx_n:.6g} N at Fz = {fz_n:.6g} N")
-        eps = float(brentq(lambda e: fx_of(e) - fx_n, 0.0, hi, xtol=1e-14, rtol=1e-12))
+        eps = float(brentq(lambda e: fx_of(e) - fx_n, 0.0, hi, xtol=slip_xtol, rtol=1e-12))
     qx, qy, sliding, u_rel, it, conv, resid = solve(eps)
     x = -tire.R * phi0
     u = G @ (qy * dphi)

@@ -1,0 +1,142 @@
+"""Lateral force and aligning moment from the rosette pair: the error table of issue 13.
+
+Strain: the combined-slip patch of ``itire.physics.lateral`` (Fz, Fx = 0.1 Fz, slip angle),
+its in-plane FRTM strain plus the band's lateral bending at each rosette's offset (r1 +30 mm,
+r2 -30 mm, r3 on the centreline; ``tests/lateral_sim.py``), white noise, an angle reference,
+a random start phase per case. Estimation: ``itire.estimator.pipeline.run_record`` (FRTM-fit,
+the lateral pass) with the correct tire file. Per case and quantity:
+
+* ``trend``: the mean estimate's error against the applied value, % (Fy: N where |Fy| < 50 N);
+* ``rms``: per-revolution rms error (N, N m);
+* ``sd``: the mean reported 1-sigma; ``crb``: the Cramer-Rao bound of Fy / Mz for this noise
+  from the lateral model's Jacobian with the patch (phi_r, centre) known (the difference's
+  noise is sqrt(2) x the channel's): ``sqrt(diag((J^T J)^-1)) sqrt(2) sigma``, a lower bound;
+* ``cover``: the share of revolutions with the truth within 2 sd (all cases together at the end).
+
+Run: ``.venv/bin/python bench/bench_lateral.py [--revs N] [--quick]``. Figures depend only on
+the seed; timing (ms per revolution of the lateral pass) is noisy on a loaded machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from lateral_sim import simulate_corner  # noqa: E402
+
+from itire.estimator import lateral_fit  # noqa: E402
+from itire.estimator.pipeline import run_record  # noqa: E402
+from itire.physics import lateral as lat  # noqa: E402
+from itire.tire import TireParams  # noqa: E402
+
+TIRE = TireParams()
+BASE = dict(fz=800.0, alpha_deg=2.0, speed_kmh=60.0, rate_hz=1000.0, noise_ue=1.0)
+
+
+def cases(quick: bool) -> list[tuple[str, dict]]:
+    out = []
+    for a in (0.5, 1.0, 2.0, 4.0, 8.0):
+        out.append((f"alpha {a:g} deg", {**BASE, "alpha_deg": a}))
+    for fz in (300.0, 1500.0):
+        out.append((f"Fz {fz:g} N", {**BASE, "fz": fz}))
+    for v in (20.0, 120.0):
+        out.append((f"{v:g} km/h", {**BASE, "speed_kmh": v}))
+    out.append(("2 kHz", {**BASE, "rate_hz": 2000.0}))
+    out.append(("5 ue", {**BASE, "noise_ue": 5.0}))
+    out.append(("120 km/h 5 ue", {**BASE, "speed_kmh": 120.0, "noise_ue": 5.0}))
+    return out[:4] if quick else out
+
+
+def crb(fz: float, fx: float, alpha: float, rate_hz: float, speed_kmh: float, noise_ue: float):
+    """Cramer-Rao bound of (Fy, Mz) with the patch known, over one revolution's samples."""
+    V = speed_kmh / 3.6
+    patch = lat.lateral_patch(TIRE, fz, fx, alpha, speed_mps=V)
+    n = int(round(2 * math.pi * TIRE.R / V * rate_hz))
+    phi = -math.pi + 2 * math.pi * (np.arange(n) + 0.37) / n
+    model = lateral_fit.lateral_model(TIRE)
+    A, w_fy, w_mz, w_u = model.design(phi, patch.phi_r_rad, 0.06)
+    J = A
+    cov = np.linalg.inv(J.T @ J) * 2.0 * noise_ue**2
+    wf = np.append(w_fy, 0.0)
+    wm = np.append(w_mz - fx * w_u, 0.0)
+    return math.sqrt(wf @ cov @ wf), math.sqrt(wm @ cov @ wm)
+
+
+def run_case(c: dict, revs: int, seed: int):
+    a = math.radians(c["alpha_deg"])
+    fx = 0.1 * c["fz"]
+    rec, truth = simulate_corner(
+        TIRE, c["fz"], fx, a, speed_kmh=c["speed_kmh"], rate_hz=c["rate_hz"], noise_ue=c["noise_ue"],
+        revolutions=revs + 2, seed=seed,
+    )  # fmt: skip
+    t0 = time.perf_counter()
+    res = run_record(rec, TIRE)
+    dt = time.perf_counter() - t0
+    rows = [e for e in res.estimates if e.channel == "fused" and math.isfinite(e.fy_n)]
+    fy = np.array([e.fy_n for e in rows])
+    fy_sd = np.array([e.fy_sd_n for e in rows])
+    mz = np.array([e.mz_nm for e in rows])
+    mz_sd = np.array([e.mz_sd_nm for e in rows])
+    al = np.array([e.slip_angle_rad for e in rows])
+    fz = np.array([e.fz_n for e in rows])
+    fxe = np.array([e.fx_n for e in rows])
+    return truth, dict(fy=fy, fy_sd=fy_sd, mz=mz, mz_sd=mz_sd, alpha=al, fz=fz, fx=fxe), dt, len(rows)
+
+
+def pct(err: float, ref: float) -> str:
+    return f"{100 * err / ref:+.2f} %" if abs(ref) > 1e-9 else "n/a"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--revs", type=int, default=8, help="revolutions per case (default 8)")
+    ap.add_argument("--quick", action="store_true", help="the first four cases only")
+    args = ap.parse_args(argv)
+    head = (
+        f"{'case':<16} {'n':>3} {'Fy N':>8} {'trend':>9} {'rms N':>6} {'sd N':>6} {'crb N':>6} "
+        f"{'Mz Nm':>7} {'trend':>9} {'rms':>6} {'sd':>6} {'crb':>6} {'alpha':>7} {'Fz %':>6} {'Fx %':>6}"
+    )
+    print(head)
+    cover_fy, cover_mz, total, t_all, n_all = 0, 0, 0, 0.0, 0
+    for i, (name, c) in enumerate(cases(args.quick)):
+        truth, r, dt, n = run_case(c, args.revs, seed=100 + i)
+        fy_trend = float(np.mean(r["fy"]) - truth.fy_n)
+        mz_trend = float(np.mean(r["mz"]) - truth.mz_nm)
+        fy_t = pct(fy_trend, truth.fy_n) if abs(truth.fy_n) >= 50 else f"{fy_trend:+.2f} N"
+        mz_t = pct(mz_trend, truth.mz_nm) if abs(truth.mz_nm) >= 0.2 else f"{mz_trend:+.3f}"
+        cf, cm = crb(
+            c["fz"], 0.1 * c["fz"], math.radians(c["alpha_deg"]), c["rate_hz"], c["speed_kmh"], c["noise_ue"]
+        )
+        al = r["alpha"]
+        al_s = f"{math.degrees(np.nanmean(al)):.3f}" if np.isfinite(al).any() else "NaN"
+        fy_rms = np.sqrt(np.mean((r["fy"] - truth.fy_n) ** 2))
+        print(
+            f"{name:<16} {n:>3} {truth.fy_n:>8.1f} {fy_t:>9} {fy_rms:>6.2f} "
+            f"{np.mean(r['fy_sd']):>6.2f} {cf:>6.2f} {truth.mz_nm:>7.3f} {mz_t:>9} "
+            f"{np.sqrt(np.mean((r['mz'] - truth.mz_nm) ** 2)):>6.3f} {np.mean(r['mz_sd']):>6.3f} {cm:>6.3f} "
+            f"{al_s:>7} {100 * (np.mean(r['fz']) / c['fz'] - 1):>+6.2f} "
+            f"{100 * (np.mean(r['fx']) / (0.1 * c['fz']) - 1):>+6.2f}"
+        )
+        cover_fy += int(np.sum(np.abs(r["fy"] - truth.fy_n) <= 2 * r["fy_sd"]))
+        cover_mz += int(np.sum(np.abs(r["mz"] - truth.mz_nm) <= 2 * r["mz_sd"]))
+        total += n
+        t_all += dt
+        n_all += n
+    print(
+        f"2-sigma coverage: Fy {100 * cover_fy / total:.1f} %, Mz {100 * cover_mz / total:.1f} % of {total}"
+    )
+    print(
+        f"pipeline time (FRTM-fit of 3 channels + lateral pass): {1e3 * t_all / n_all:.0f} ms per revolution"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

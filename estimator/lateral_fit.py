@@ -1,0 +1,527 @@
+"""Lateral-fit: Fy, Mz (and the slip angle where identifiable) per revolution from a rosette pair.
+
+The model (``docs/lateral.md`` has the derivation)
+    Two rosettes of one cross-section at lateral offsets ``z_a != z_b`` (ISO y) see the same
+    in-plane strain; their circumferential difference is the band's lateral bending alone,
+    ``d(phi) = eps_a - eps_b = -(z_a - z_b) u''(phi) / R^2`` (microstrain). ``u''`` is linear
+    in the lateral line load ``q_y`` on the patch (:mod:`itire.physics.lateral`, the
+    out-of-plane band equation mode by mode), so for a fixed patch (half-angle ``phi_r`` and
+    centre from the in-plane FRTM-fit of the same revolution) the difference is linear in
+
+    * the Legendre coefficients of ``q_y(x) = sum_k c_k P_k(x / a)`` on ``[-a, a]``
+      (:data:`N_TERMS` = 4; ``a = R phi_r``, ``x = -R phi`` forward), N/m;
+    * a DC offset (the two gauges' offsets differ).
+
+    ``Fy = sum q_y dx = 2 a c_0`` (+ left) and ``Mz = sum (x q_y - u q_x) dx`` (+ counter-
+    clockwise seen from above): ``2 a^2 c_1 / 3`` minus ``Fx`` times the band's mean lateral
+    deflection over the patch (``q_x`` taken uniform; the term is 0.1-0.4 N m at 100 N of Fx
+    and 1-4 deg, not negligible beside Mz near the friction limit). The n = 0 deflection that
+    carries Fy through the sidewalls is invisible in ``u''``; the shape of ``u''`` around the
+    patch carries it through the model, as the bending strain carries Fz in-plane.
+
+Speed
+    The unit response is a tabulated periodic grid of ``u''`` for a unit line load (one inverse
+    FFT per tire, :class:`LateralModel`) interpolated at ``phi - phi_j`` for the patch points:
+    no table over ``phi_r``, about 0.3 ms per revolution at 1 kHz (``bench/bench_lateral.py``).
+
+Uncertainty and misfit (as :mod:`itire.estimator.frtm_fit`)
+    ``Cov(c) = s^2 (A^T A)^-1`` with ``s^2 = RSS / (n - p)`` gives ``fy_sd_n`` and ``mz_sd_nm``
+    (Fy adds the fit's resolution :data:`FY_MODEL_REL`, Mz the patch-centre resolution
+    :data:`MZ_CENTRE_RES_RAD`, in quadrature; ``patch_sd``
+    propagates given patch uncertainties instead, not used by the pipeline: the in-plane fit's
+    ``phi_r_sd`` made Mz's sd 10-100 times its actual error);
+    the noise level is measured from the residual's second differences away from the patch
+    (:func:`itire.estimator.frtm_fit.residual_noise`) and ``misfit`` is the reduced chi-square
+    against it; ``poor_fit`` when it exceeds :func:`itire.estimator.frtm_fit.misfit_limit` plus a
+    model tolerance of :data:`MODEL_TOL` of the difference's peak-to-peak.
+
+Slip angle
+    Through the brush model of the tire file (``kby``, the friction coefficients): the
+    ``alpha`` whose patch (:func:`itire.physics.lateral.lateral_patch` at the revolution's Fz,
+    Fx) carries the fitted Fy, on the rising branch of ``|Fy(alpha)|``; its 1-sigma is
+    ``fy_sd / |dFy/dalpha|``. Not identifiable (NaN) where ``|Fy| + 2 sd`` reaches the fully
+    sliding value ``|Fy(30 deg)|`` (static friction above dynamic makes ``|Fy(alpha)|`` rise
+    above it and fall back: such an Fy has a second, sliding solution, and in full sliding Fy
+    no longer depends on alpha), or where the sd exceeds :data:`ALPHA_SD_MAX_RAD`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+from numpy.polynomial import legendre as npleg
+from scipy.optimize import brentq
+
+from itire.errors import EstimationError, ModelError
+from itire.estimator.frtm_fit import FrtmFitter, misfit_limit, residual_noise
+from itire.estimator.segmentation import SegmenterParams, segment_record
+from itire.layout import Rosette, SensorLayout, lateral_offset_y_m
+from itire.physics import frtm
+from itire.physics import lateral as lat
+from itire.physics.contact import ContactParams, patch_half_angle
+from itire.records import StrainRecord
+from itire.tire import TireParams
+
+N_TERMS = 4  # Legendre terms of q_y on the patch (3 leaves a 6-9 % Fx bias on the pair's in-plane rows)
+PATCH_POINTS = 40  # patch points of the fit's q_y
+GRID_POINTS = 8192  # periodic grid of the unit response of u''
+N_MODES = 400  # modes of the unit response
+MODEL_TOL = 2e-3  # rms model error tolerated by the misfit test, fraction of the peak-to-peak
+NOISE_FLOOR_UE = 0.05  # the misfit test's noise level is at least this
+ALPHA_SD_MAX_RAD = math.radians(2.0)  # a slip angle less certain than this is not reported
+MIN_DZ_M = 1e-3  # a pair closer than this laterally has no lateral lever
+#: Mz's resolution: the patch centre the in-plane fit hands over errs by ~1e-4 rad, which moves
+#: the lateral load by R times that: ``|Fy| R MZ_CENTRE_RES_RAD`` is added in quadrature to Mz's
+#: sd (what noise-free and 1-5 ue runs of bench/bench_lateral.py show: 0.005-0.04 N m at 110-610 N)
+MZ_CENTRE_RES_RAD = 3e-4
+#: Fy's resolution, a fraction of |Fy| added in quadrature: the 4-term q_y does not follow the
+#: brush's adhesion/sliding kink exactly and the patch comes from the in-plane fit; noise-free
+#: runs over 300-1500 N, 0.5-5 deg, 20-100 km/h show 0.01-0.07 % (bench/bench_lateral.py)
+FY_MODEL_REL = 3e-4
+SLIP_CONTACT = ContactParams(patch_points=40)  # the slip-angle inversion's patch (40 points: 0.1 %)
+SLIP_MODES = 60  # and its band modes (u converges like n^-4)
+
+
+@dataclass(frozen=True, slots=True)
+class LateralFit:
+    """One revolution's lateral fit.
+
+    Attributes
+    ----------
+    fy_n, fy_sd_n : lateral force (+ left, ISO 8855) and its 1 sigma, N.
+    mz_nm, mz_sd_nm : aligning moment (+ counter-clockwise from above) and its 1 sigma, N m.
+    coef : (K,) Legendre coefficients of ``q_y``, N/m.
+    offset_ue : fitted DC of the difference, microstrain.
+    residual_ue : rms residual of the difference, microstrain.
+    noise_ue : noise level measured from the residual away from the patch, microstrain.
+    noise_dof : second differences behind ``noise_ue``.
+    dof : samples minus fitted parameters.
+    rss : residual sum of squares, microstrain^2.
+    poor_fit : the misfit test failed.
+    fy_fz_cov : not used (0); kept for a joint fit.
+    """
+
+    fy_n: float
+    fy_sd_n: float
+    mz_nm: float
+    mz_sd_nm: float
+    coef: np.ndarray
+    offset_ue: float
+    residual_ue: float
+    noise_ue: float
+    noise_dof: int
+    dof: int
+    rss: float
+    poor_fit: bool
+    signal_ue: float = math.nan
+
+    @property
+    def misfit(self) -> float:
+        ref = max(self.noise_ue, NOISE_FLOOR_UE) if math.isfinite(self.noise_ue) else NOISE_FLOOR_UE
+        return self.rss / max(self.dof, 1) / ref**2
+
+
+class LateralModel:
+    """Precomputed unit response of one tire: ``u''(psi)`` of a unit line load at ``psi = 0``.
+
+    ``curvature_grid[j]`` is ``u''`` (m per rad^2) at ``psi_j = 2 pi j / m`` for ``Qy = 1`` N/m
+    (a force of ``R`` N); from :func:`itire.physics.lateral.band_stiffness`.
+    """
+
+    def __init__(self, tire: TireParams, n_modes: int = N_MODES, grid_points: int = GRID_POINTS) -> None:
+        self.tire = tire
+        S = lat.band_stiffness(tire, n_modes)
+        n = np.arange(n_modes + 1, dtype=float)
+        c = np.full(n_modes + 1, 1.0 / np.pi)
+        c[0] = 1.0 / (2.0 * np.pi)
+        a = -(n**2) * c / S  # Fourier cos coefficients of u'' of a unit load at 0
+        self.curvature_grid = frtm.grid_from_fourier(a, np.zeros_like(a), grid_points)
+        self.curvature_grid.setflags(write=False)
+        self.deflection_grid = frtm.grid_from_fourier(c / S, np.zeros_like(a), grid_points)
+        self.deflection_grid.setflags(write=False)
+        self.m = grid_points
+
+    def design(
+        self,
+        phi: np.ndarray,
+        phi_r: float,
+        dz_m: float,
+        n_terms: int = N_TERMS,
+        patch_points: int = PATCH_POINTS,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Design matrix (n, K + 1) of the difference (microstrain per N/m of each Legendre
+        coefficient, then the offset column), the Fy and ``sum x q_y dx`` weights (K,) of the
+        coefficients, and the weights (K,) of the band's mean deflection over the patch (m)."""
+        R = self.tire.R
+        phi0, dphi = _patch(phi_r, patch_points)
+        xi = -phi0 / phi_r  # x / a, + forward
+        P = npleg.legvander(xi, n_terms - 1)  # (Pp, K)
+        psi = np.subtract.outer(np.asarray(phi, float), phi0)  # (n, Pp)
+        g = frtm.sample_periodic(self.curvature_grid, psi)  # u'' per unit Qy
+        A = np.empty((len(phi), n_terms + 1))
+        A[:, :n_terms] = (-dz_m / R**2 * 1e6) * (g @ (P * dphi))
+        A[:, n_terms] = 1.0
+        dx = R * dphi
+        w_fy = dx * P.sum(axis=0)
+        w_mz = dx * ((R * phi_r * xi) @ P)
+        gu = frtm.sample_periodic(self.deflection_grid, np.subtract.outer(phi0, phi0))
+        w_u = np.mean(gu @ (P * dphi), axis=0)
+        return A, w_fy, w_mz, w_u
+
+
+def _patch(phi_r: float, patch_points: int) -> tuple[np.ndarray, float]:
+    dphi = 2.0 * phi_r / patch_points
+    return -phi_r + (np.arange(patch_points) + 0.5) * dphi, dphi
+
+
+@lru_cache(maxsize=8)
+def lateral_model(tire: TireParams, n_modes: int = N_MODES, grid_points: int = GRID_POINTS) -> LateralModel:
+    """A cached :class:`LateralModel` per tire."""
+    return LateralModel(tire, n_modes, grid_points)
+
+
+def fit_lateral(
+    model: LateralModel,
+    phi: np.ndarray,
+    diff_ue: np.ndarray,
+    dz_m: float,
+    phi_r: float,
+    *,
+    n_terms: int = N_TERMS,
+    noise_ue: float | None = None,
+    noise_dof: int | None = None,
+    fx_n: float = 0.0,
+    patch_sd: tuple[float, float] | None = None,
+) -> LateralFit:
+    """Fit one revolution's pair difference.
+
+    Parameters
+    ----------
+    phi : (n,) sample angles from the patch centre, rad (the in-plane fit's centre removed).
+    diff_ue : (n,) ``eps_a - eps_b`` of the circumferential grids, microstrain.
+    dz_m : ``z_a - z_b``, the pair's lateral offsets in ISO y, m (``|dz| >= MIN_DZ_M``).
+    phi_r : patch half-angle from the in-plane fit, rad.
+    noise_ue, noise_dof : a pooled noise level for the misfit test (default: this revolution's).
+    fx_n : the revolution's longitudinal force (in-plane fit), N, for Mz's ``-u q_x`` term.
+    patch_sd : 1 sigma of the patch centre and of ``phi_r`` (rad) from the in-plane fit: their
+        effect on Fy and Mz is added in quadrature to the statistical uncertainty.
+    """
+    phi = np.asarray(phi, float)
+    d = np.asarray(diff_ue, float)
+    if abs(dz_m) < MIN_DZ_M:
+        raise EstimationError(f"rosette pair {abs(dz_m) * 1e3:.3g} mm apart laterally: no lateral lever")
+    p = n_terms + 1
+    if len(d) <= p + 2 or not (0 < phi_r < math.pi / 2):
+        raise EstimationError(f"lateral fit: {len(d)} samples, phi_r {phi_r!r}: nothing to fit")
+    A, w_fy, w_mz, w_u = model.design(phi, phi_r, dz_m, n_terms)
+    if math.isfinite(fx_n):
+        w_mz = w_mz - fx_n * w_u
+    s = 1.0 / np.sqrt(np.einsum("ij,ij->j", A, A) + 1e-300)
+    As = A * s
+    M = As.T @ As
+    Minv = np.linalg.inv(M)
+    x = (Minv @ (As.T @ d)) * s
+    r = d - A @ x
+    rss = float(r @ r)
+    dof = len(d) - p
+    s2 = rss / dof
+    wf = np.append(w_fy, 0.0)
+    wm = np.append(w_mz, 0.0)
+    fy, mz = float(wf @ x), float(wm @ x)
+    cov = s2 * Minv * s[:, None] * s[None, :]
+    fy_var = float(wf @ cov @ wf)
+    mz_var = float(wm @ cov @ wm)
+    if patch_sd is not None:
+        # the patch centre and half-angle come from the in-plane fit with their own 1 sigma:
+        # the linear fit's response to each (refit under the shifted patch) adds in quadrature
+        for k, sd in enumerate(patch_sd):
+            if not (math.isfinite(sd) and sd > 0):
+                continue
+            h = 2e-4 if k == 0 else 2e-4 * phi_r
+            dfy = dmz = 0.0
+            for sign in (1.0, -1.0):
+                Ak, wfk, wmk, wuk = model.design(
+                    phi + sign * h * (k == 0), phi_r + sign * h * (k == 1), dz_m, n_terms
+                )
+                xk = np.linalg.lstsq(Ak, d, rcond=None)[0]
+                wmk = wmk - fx_n * wuk if math.isfinite(fx_n) else wmk
+                dfy += sign * float(wfk @ xk[:n_terms])
+                dmz += sign * float(wmk @ xk[:n_terms])
+            fy_var += (dfy / (2 * h) * sd) ** 2
+            mz_var += (dmz / (2 * h) * sd) ** 2
+    mz_var += (abs(fy) * model.tire.R * MZ_CENTRE_RES_RAD) ** 2
+    fy_var += (FY_MODEL_REL * fy) ** 2
+    fy_sd, mz_sd = math.sqrt(max(fy_var, 0.0)), math.sqrt(max(mz_var, 0.0))
+    nz, ndof = residual_noise(phi, r, 0.0, phi_r)
+    if noise_ue is not None and math.isfinite(noise_ue):
+        nz_ref, ndof_ref = float(noise_ue), int(noise_dof or ndof)
+    else:
+        nz_ref, ndof_ref = nz, ndof
+    ref = max(nz_ref, NOISE_FLOOR_UE) if math.isfinite(nz_ref) else NOISE_FLOOR_UE
+    tol = MODEL_TOL * float(np.ptp(d))
+    poor = not (s2 <= misfit_limit(dof, ndof_ref) * ref**2 + tol**2)
+    return LateralFit(
+        fy_n=fy, fy_sd_n=fy_sd, mz_nm=mz, mz_sd_nm=mz_sd, coef=x[:n_terms], offset_ue=float(x[n_terms]),
+        residual_ue=math.sqrt(rss / len(d)), noise_ue=nz, noise_dof=ndof, dof=dof, rss=rss, poor_fit=poor,
+        signal_ue=float(np.std(d)),
+    )  # fmt: skip
+
+
+def predicted_curvature_strain(
+    model: LateralModel, fit: LateralFit, phi: np.ndarray, phi_r: float, z_m: float
+) -> np.ndarray:
+    """The fitted lateral strain ``-z u''/R^2`` (microstrain, no offset) at a gauge at ISO ``z``
+    and angles ``phi`` from the patch centre: what to remove from its circumferential grid."""
+    K = len(fit.coef)
+    A = model.design(phi, phi_r, z_m, K)[0]
+    return A[:, :K] @ fit.coef
+
+
+# --------------------------------------------------------------------------- slip angle
+def slip_angle_from_fy(
+    tire: TireParams,
+    fz_n: float,
+    fx_n: float,
+    fy_n: float,
+    fy_sd_n: float,
+    *,
+    contact: ContactParams | None = None,
+    mu_s: float = lat.DEFAULT_MU_S,
+    mu_d: float = lat.DEFAULT_MU_D,
+    phi_r: float | None = None,
+) -> tuple[float, float]:
+    """ISO slip angle (rad) and its 1 sigma giving ``fy_n`` through the brush; NaN, NaN where not
+    identifiable (see the module docstring). About 10 solves of a 40-point patch."""
+    nan = (math.nan, math.nan)
+    if not all(math.isfinite(v) for v in (fz_n, fx_n, fy_n, fy_sd_n)) or fz_n <= 0:
+        return nan
+    if abs(fx_n) >= 0.98 * mu_d * fz_n:
+        return nan
+    params = contact or SLIP_CONTACT
+
+    def fy_of(a: float) -> float:
+        return lat.lateral_patch(
+            tire, fz_n, fx_n, a, contact=params, mu_s=mu_s, mu_d=mu_d, phi_r=phi_r, n_modes=SLIP_MODES,
+            slip_xtol=1e-9,
+        ).fy_n  # fmt: skip
+
+    try:
+        f_sat = fy_of(math.radians(45.0))  # everything slides
+        if abs(fy_n) + 2.0 * fy_sd_n >= abs(f_sat):
+            return nan
+        target = -abs(fy_n)  # alpha >= 0 gives Fy <= 0; odd symmetry for the other sign
+        if target == 0.0:
+            a = 0.0
+        else:
+            # below |Fy(45 deg)| the rising branch holds the only root: bracket it by doubling
+            hi = min(
+                math.radians(40.0),
+                max(
+                    1e-5,
+                    2.0
+                    * abs(target)
+                    / lat.cornering_stiffness_rigid(
+                        tire, phi_r if phi_r is not None else patch_half_angle(fz_n, tire, params)
+                    ),
+                ),
+            )
+            while fy_of(hi) > target:
+                hi = min(2.0 * hi, math.radians(45.0))
+            a = brentq(lambda x: fy_of(x) - target, 0.0, hi, xtol=1e-7)
+        h = 1e-4
+        slope = (fy_of(a + h) - fy_of(max(a - h, 0.0))) / (a + h - max(a - h, 0.0))
+    except ModelError:
+        return nan
+    if not slope < 0:
+        return nan
+    sd = fy_sd_n / abs(slope)
+    if not sd <= ALPHA_SD_MAX_RAD:
+        return nan
+    return (a if fy_n <= 0 else -a), float(sd)
+
+
+# --------------------------------------------------------------------------- a record
+@dataclass(frozen=True, slots=True)
+class RosettePair:
+    """Two rosettes of one cross-section (same mount angle) at different lateral offsets.
+
+    ``z_a``, ``z_b``: their offsets in ISO y (m, mirrored for the wheel's side).
+    """
+
+    a: Rosette
+    b: Rosette
+    z_a: float
+    z_b: float
+
+    @property
+    def channels(self) -> tuple[str, str]:
+        return f"{self.a.name}.circ", f"{self.b.name}.circ"
+
+    @property
+    def dz_m(self) -> float:
+        return self.z_a - self.z_b
+
+
+def cross_section_pairs(
+    layout: SensorLayout, channels: Sequence[str], side: str = "left", angle_tol_rad: float = 1e-6
+) -> list[RosettePair]:
+    """Pairs of rosettes whose ``circ`` channels are in ``channels``, at the same mount angle
+    (within ``angle_tol_rad``) and at least :data:`MIN_DZ_M` apart laterally; each rosette in
+    at most one pair (the first partner in layout order)."""
+    have = set(channels)
+    ros = [r for r in layout.rosettes if f"{r.name}.circ" in have]
+    used: set[str] = set()
+    pairs: list[RosettePair] = []
+    for i, a in enumerate(ros):
+        if a.name in used:
+            continue
+        for b in ros[i + 1 :]:
+            if b.name in used:
+                continue
+            same = abs(_wrap(a.mount_angle_rad - b.mount_angle_rad)) <= angle_tol_rad
+            if same and abs(a.lateral_offset_m - b.lateral_offset_m) >= MIN_DZ_M:
+                za, zb = lateral_offset_y_m(a, side), lateral_offset_y_m(b, side)  # type: ignore[arg-type]
+                pairs.append(RosettePair(a, b, za, zb))
+                used.update((a.name, b.name))
+                break
+    return pairs
+
+
+def _wrap(x: float) -> float:
+    return (x + math.pi) % (2 * math.pi) - math.pi
+
+
+@dataclass(frozen=True, slots=True)
+class PairRevolution:
+    """The lateral estimate of one revolution of one rosette pair.
+
+    ``fz_n``, ``fx_n``, ``phi_r``, ``theta_c`` come from the in-plane fit of the pair's
+    offset-weighted mean (no lateral strain in it); ``sl`` is the revolution's sample range
+    in the record; ``theta_rad`` its samples' angles (the segmenter's, patch centre not removed).
+    """
+
+    pair: RosettePair
+    index: int
+    t_peak_s: float
+    fz_n: float
+    fx_n: float
+    phi_r: float
+    theta_c: float
+    sl: slice
+    theta_rad: np.ndarray
+    fit: LateralFit | None
+    slip_angle_rad: float = math.nan
+    slip_angle_sd_rad: float = math.nan
+    inplane_flags: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class LateralPass:
+    """What :func:`lateral_pass` returns: the per-pair revolutions and the record with the
+    fitted lateral strain removed from every offset gauge's ``circ`` channel."""
+
+    revolutions: tuple[PairRevolution, ...]
+    record: StrainRecord
+    pairs: tuple[RosettePair, ...]
+
+
+def lateral_pass(
+    record: StrainRecord,
+    tire: TireParams,
+    pairs: Sequence[RosettePair],
+    layout: SensorLayout,
+    seg_params: SegmenterParams,
+    wheel: str = "w1",
+    strain_model: str = "bending",
+    n_modes: int | None = None,
+    saturated: np.ndarray | None = None,
+    side: str = "left",
+    slip_angle: bool = True,
+) -> LateralPass:
+    """Estimate the lateral loads of every pair's revolutions and decouple the in-plane channels.
+
+    Per pair: the offset-weighted mean ``(z_b eps_a - z_a eps_b) / (z_b - z_a)`` is the in-plane
+    strain alone; it is segmented and FRTM-fitted (patch half-angle, centre, Fz, Fx); the pair
+    difference ``eps_a - eps_b`` on the same samples is fitted by :func:`fit_lateral`. Then every
+    ``circ`` channel of a rosette off the centreline loses the fitted ``-z u''/R^2`` over the
+    revolution's samples (at its own angle), so that the in-plane fit that follows sees in-plane
+    strain only.
+    """
+    model = lateral_model(tire)
+    time = record.time_s
+    out: list[PairRevolution] = []
+    for pair in pairs:
+        ca, cb = pair.channels
+        ea, eb = record.channel(ca), record.channel(cb)
+        mean = (pair.z_b * ea - pair.z_a * eb) / (pair.z_b - pair.z_a)
+        diff = ea - eb
+        sat = None
+        if saturated is not None:
+            ia, ib = record.channels.index(ca), record.channels.index(cb)
+            sat = (saturated[:, ia] | saturated[:, ib])[:, None]
+        tmp = StrainRecord(time, mean[:, None], (ca,), record.angle_rad, record.source)
+        revs = segment_record(tmp, [ca], layout, seg_params, wheel, saturated=sat)[ca]
+        fitter = FrtmFitter(tire, strain_model, n_modes)
+        noise_pool: list[tuple[float, int]] = []
+        for rev in revs:
+            est = fitter.estimate(rev)
+            res = fitter.last_fit
+            i0 = int(np.searchsorted(time, rev.time_s[0]))
+            sl = slice(i0, i0 + len(rev.time_s))
+            if res is None or not math.isfinite(est.fz_n):
+                continue
+            fit = None
+            slip = (math.nan, math.nan)
+            phi = rev.theta_rad - res.theta_c
+            try:
+                pooled = float(np.median([s for s, _ in noise_pool])) if noise_pool else None
+                pdof = int(sum(d for _, d in noise_pool)) if noise_pool else None
+                fit = fit_lateral(
+                    model, phi, diff[sl], pair.dz_m, res.phi_r, noise_ue=pooled, noise_dof=pdof, fx_n=res.fx_n
+                )
+                if math.isfinite(fit.noise_ue) and fit.noise_ue > 0:
+                    noise_pool.append((fit.noise_ue, fit.noise_dof))
+                    del noise_pool[:-32]
+                if slip_angle:
+                    slip = slip_angle_from_fy(tire, res.fz_n, res.fx_n, fit.fy_n, fit.fy_sd_n)
+            except EstimationError:
+                fit = None
+            out.append(
+                PairRevolution(
+                    pair, rev.index, rev.t_peak_s + res.theta_c * rev.dt_turn_s / (2 * math.pi),
+                    res.fz_n, res.fx_n, res.phi_r, res.theta_c, sl, rev.theta_rad, fit, slip[0], slip[1],
+                    est.flags,
+                )
+            )  # fmt: skip
+    corrected = record.strain_ue.copy()
+    offsets = {r.name: lateral_offset_y_m(r, side) for r in layout.rosettes}  # type: ignore[arg-type]
+    mounts = {r.name: r.mount_angle_rad for r in layout.rosettes}
+    first = pairs[0] if pairs else None
+    for j, ch in enumerate(record.channels):
+        ros, _, grid = ch.partition(".")
+        z = offsets.get(ros, 0.0)
+        if grid != "circ" or z == 0.0 or first is None:
+            continue
+        home = next((p for p in pairs if ros in (p.a.name, p.b.name)), first)
+        for pr in out:
+            if pr.pair is not home or pr.fit is None:
+                continue
+            shift = _wrap(mounts[ros] - home.a.mount_angle_rad)
+            phi = pr.theta_rad - pr.theta_c + shift
+            corrected[pr.sl, j] -= predicted_curvature_strain(model, pr.fit, phi, pr.phi_r, z)
+    rec = StrainRecord(time, corrected, record.channels, record.angle_rad, record.source)
+    return LateralPass(tuple(out), rec, tuple(pairs))
+
+
+def fuse_lateral(values: Sequence[tuple[float, float]]) -> tuple[float, float]:
+    """Inverse-variance mean of ``(value, sd)`` pairs with a finite, positive sd; NaN, NaN if none."""
+    ok = [(v, s) for v, s in values if math.isfinite(v) and math.isfinite(s) and s > 0]
+    if not ok:
+        return math.nan, math.nan
+    w = np.array([1.0 / s**2 for _, s in ok])
+    v = np.array([x for x, _ in ok])
+    return float(w @ v / w.sum()), float(1.0 / math.sqrt(w.sum()))

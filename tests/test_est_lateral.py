@@ -1,0 +1,184 @@
+"""The lateral inversion (estimator/lateral_fit.py) and its wiring in the offline pipeline:
+zero at zero slip, accuracy, the in-plane coupling removed, the slip angle where identifiable,
+a right wheel, the 2-sigma coverage of Fy, and validation against other physics than the
+fit's own (docs/lateral.md, "Validation"). Strain from tests/lateral_sim.py."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from lateral_sim import simulate_corner
+
+from itire.estimator import lateral_fit
+from itire.estimator.pipeline import run_record
+from itire.layout import DEFAULT_LAYOUT, Rosette, SensorLayout
+from itire.records import FLAG_POOR_FIT
+from itire.tire import TireParams
+
+TIRE = TireParams()
+
+
+def rows(res, channel):
+    return [e for e in res.estimates if e.channel == channel]
+
+
+def corner(alpha_deg, fz=800.0, fx=80.0, tire=TIRE, **kw):
+    kw.setdefault("revolutions", 6)
+    return simulate_corner(tire, fz, fx, math.radians(alpha_deg), **kw)
+
+
+def test_zero_slip_gives_zero_with_an_uncertainty_not_nan():
+    rec, truth = corner(0.0, speed_kmh=50.0, noise_ue=2.0, seed=1)
+    assert truth.fy_n == 0.0
+    res = run_record(rec, TIRE)
+    for ch in ("r1.circ", "r2.circ", "fused"):
+        rs = rows(res, ch)
+        assert len(rs) >= 4
+        for e in rs:
+            assert math.isfinite(e.fy_sd_n) and 0 < e.fy_sd_n < 1.0
+            assert abs(e.fy_n) <= 4 * e.fy_sd_n + 0.05
+            assert abs(e.mz_nm) <= 4 * e.mz_sd_nm + 0.005
+            assert abs(e.slip_angle_rad) < math.radians(0.01)
+            assert not e.flags & FLAG_POOR_FIT
+    assert all(math.isnan(e.fy_n) for e in rows(res, "r3.circ"))  # r3 is no pair's member
+
+
+@pytest.mark.parametrize("alpha_deg", [1.0, -3.0])
+def test_fy_mz_and_slip_angle_on_a_correct_tire_file(alpha_deg):
+    rec, truth = corner(alpha_deg, speed_kmh=60.0, noise_ue=1.0, seed=2)
+    res = run_record(rec, TIRE)
+    fused = [e for e in rows(res, "fused") if math.isfinite(e.fy_n)]
+    assert len(fused) >= 4
+    fy = np.mean([e.fy_n for e in fused])
+    mz = np.mean([e.mz_nm for e in fused])
+    assert np.sign(truth.fy_n) == -np.sign(alpha_deg)  # ISO: alpha > 0 pushes the tire right
+    assert fy == pytest.approx(truth.fy_n, rel=0.01)
+    assert mz == pytest.approx(truth.mz_nm, rel=0.05)
+    alphas = [e.slip_angle_rad for e in fused]
+    if abs(alpha_deg) <= 1.0:  # adhesion still carries the patch: identifiable
+        assert np.all(np.isfinite(alphas))
+        assert np.mean(alphas) == pytest.approx(math.radians(alpha_deg), abs=math.radians(0.05))
+
+
+def test_full_sliding_slip_angle_is_not_identifiable():
+    rec, truth = corner(10.0, fx=0.0, speed_kmh=60.0, noise_ue=1.0, seed=3)  # all slides: mu_d Fz
+    res = run_record(rec, TIRE)
+    fused = [e for e in rows(res, "fused") if math.isfinite(e.fy_n)]
+    assert len(fused) >= 4
+    assert np.mean([e.fy_n for e in fused]) == pytest.approx(truth.fy_n, rel=0.01)
+    assert all(math.isnan(e.slip_angle_rad) for e in fused)
+
+
+def test_in_plane_coupling_removed_at_4_deg():
+    """Without the lateral pass (a layout that does not know the offsets) the pair's in-plane rows
+    carry the lateral bending: Fz 5-10 % off and Fx several times off; with it, Fz within 0.5 %
+    and Fx within 5 %."""
+    rec, truth = corner(4.0, fz=800.0, fx=80.0, speed_kmh=60.0, noise_ue=1.0, seed=4)
+    blind = SensorLayout(tuple(Rosette(r.name, r.mount_angle_rad) for r in DEFAULT_LAYOUT.rosettes))
+    coupled = run_record(rec, TIRE, layout=blind)
+    fixed = run_record(rec, TIRE)
+    for ch in ("r1.circ", "r2.circ"):
+        bad = np.mean([e.fz_n for e in rows(coupled, ch)])
+        assert abs(bad / 800.0 - 1) > 0.05
+        good = [e for e in rows(fixed, ch) if math.isfinite(e.fz_n)]
+        assert len(good) >= 4
+        assert np.mean([e.fz_n for e in good]) == pytest.approx(800.0, rel=5e-3)
+        assert np.mean([e.fx_n for e in good]) == pytest.approx(80.0, rel=0.05)
+
+
+def test_right_wheel_mirrors_the_outboard_offsets():
+    """On a right wheel outboard is -y: r1 (+30 mm outboard) sits at y = -30 mm."""
+    rec, truth = corner(
+        -2.0, speed_kmh=40.0, noise_ue=1.0, seed=5, offsets_m={"r1": -0.03, "r2": 0.03, "r3": 0.0}
+    )
+    right = run_record(rec, TIRE, side="right")
+    wrong = run_record(rec, TIRE, side="left")
+    fy_r = np.mean([e.fy_n for e in rows(right, "fused") if math.isfinite(e.fy_n)])
+    fy_l = np.mean([e.fy_n for e in rows(wrong, "fused") if math.isfinite(e.fy_n)])
+    assert truth.fy_n > 0
+    assert fy_r == pytest.approx(truth.fy_n, rel=0.01)
+    assert fy_l == pytest.approx(-truth.fy_n, rel=0.01)
+
+
+def test_fy_two_sigma_coverage_is_calibrated():
+    """Seeded: over slip angles, loads, speeds, rates and noise levels, the applied Fy lies within
+    2 sd of the fused estimate for 90-98 % of revolutions."""
+    rng = np.random.default_rng(13)
+    hit = total = 0
+    for k in range(16):
+        rec, truth = corner(
+            float(rng.choice([0.5, 1.0, 2.0, 3.0, 5.0, -1.5])),
+            fz=float(rng.uniform(300, 1500)),
+            fx=float(rng.uniform(-0.15, 0.15)) * 500.0,
+            speed_kmh=float(rng.choice([20.0, 60.0, 100.0])),
+            rate_hz=float(rng.choice([1000.0, 2000.0])),
+            noise_ue=float(rng.choice([1.0, 5.0])),
+            seed=100 + k,
+        )
+        res = run_record(rec, TIRE)
+        for e in rows(res, "fused"):
+            if math.isfinite(e.fy_n):
+                total += 1
+                hit += abs(e.fy_n - truth.fy_n) <= 2 * e.fy_sd_n
+    assert total >= 70
+    assert 0.90 <= hit / total <= 0.98, f"{hit}/{total}"
+
+
+def _pair_rows(res):
+    return [e for e in rows(res, "r1.circ") if math.isfinite(e.fy_n)]
+
+
+def _bias(rs, truth):
+    return np.mean([e.fy_n for e in rs]) / truth.fy_n - 1, np.mean([e.mz_nm for e in rs]) / truth.mz_nm - 1
+
+
+@pytest.mark.parametrize(
+    "label, sim, kw, fy_bound, flagged",
+    [
+        # the strain of another band: Fy 7-9 % off, and the misfit test sees it on every revolution
+        ("ky +20 %", {"ky": 2.4e5}, {}, (-0.10, -0.04), True),
+        ("ky -20 %", {"ky": 1.6e5}, {}, (0.04, 0.12), True),
+        ("EIy +20 %", {"EIy": 276.0}, {}, (-0.10, -0.04), True),
+        # the bristles only enter the slip angle: Fy and Mz unaffected
+        ("kby +20 %", {"kby": 4.8e6}, {}, (-0.005, 0.005), False),
+        # both offsets 10 % larger than configured: Fy 10 % high and nothing can tell (a scale)
+        ("offsets +-33 mm", {}, {"offsets_m": {"r1": 0.033, "r2": -0.033, "r3": 0.0}}, (0.09, 0.11), False),
+        # one offset off: the pair mean keeps lateral strain: flagged
+        ("offsets +30/-27", {}, {"offsets_m": {"r1": 0.030, "r2": -0.027, "r3": 0.0}}, (-0.08, 0.0), True),
+        # r2 0.5 deg out of r1's cross-section: the difference carries in-plane strain: flagged
+        (
+            "r2 0.5 deg off",
+            {},
+            {"mounts_rad": {"r1": 0.0, "r2": math.radians(0.5), "r3": 2.16}},
+            (-0.01, 0.01),
+            True,
+        ),
+    ],
+)
+def test_validation_against_other_physics(label, sim, kw, fy_bound, flagged):
+    rec, truth = corner(
+        2.0, tire=TIRE.with_(**sim) if sim else TIRE, speed_kmh=60.0, noise_ue=1.0, seed=3, **kw
+    )
+    res = run_record(rec, TIRE)
+    rs = _pair_rows(res)
+    assert len(rs) >= 4
+    fy_b, _ = _bias(rs, truth)
+    assert fy_bound[0] <= fy_b <= fy_bound[1], f"{label}: Fy {100 * fy_b:+.2f} %"
+    poor = np.mean([bool(e.flags & FLAG_POOR_FIT) for e in rs])
+    assert poor >= 0.9 if flagged else poor <= 0.05, f"{label}: poor_fit on {100 * poor:.0f} %"
+
+
+def test_pairs_need_one_cross_section_and_a_lateral_lever():
+    lay = SensorLayout(
+        (
+            Rosette("a", 0.0, lateral_offset_m=0.02),
+            Rosette("b", 0.0, lateral_offset_m=0.0205),  # 0.5 mm: no lever
+            Rosette("c", 0.0, lateral_offset_m=-0.02),
+            Rosette("d", 1.0, lateral_offset_m=0.0),
+        )
+    )
+    pairs = lateral_fit.cross_section_pairs(lay, ["a.circ", "b.circ", "c.circ", "d.circ"], "right")
+    assert [(p.a.name, p.b.name) for p in pairs] == [("a", "c")]
+    assert pairs[0].z_a == -0.02 and pairs[0].dz_m == pytest.approx(-0.04)
