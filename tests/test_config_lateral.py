@@ -150,3 +150,30 @@ def test_estimate_with_a_bad_rosettes_file_exits_2_before_any_work(tmp_path, cap
     ]
     assert main(["estimate", "--input", "x.csv", "--rosettes", str(tmp_path / "none.yaml")]) == 2
     assert "none.yaml: no such rosettes file" in capsys.readouterr().err
+
+
+def test_the_side_reaches_the_lateral_fit(tmp_path):
+    """A left wheel's cornering record read as a right wheel's: the offsets mirror, so does Fy."""
+    (tmp_path / "c.yaml").write_text(
+        "name: corner\nmeasurement: {ideal: false, noise_ue_rms: 2.0}\nsegments:\n"
+        "  - {revolutions: 6, fz_n: 700.0, speed_kmh: 30.0, slip_angle_deg: 5.0, mu_s: 2.0, mu_d: 1.8}\n"
+    )
+    assert main(["simulate", "--scenario", str(tmp_path / "c.yaml"), "--out", str(tmp_path / "c.csv")]) == 0
+    truth = [float(r["fy_n"]) for r in csv.DictReader((tmp_path / "c.truth.csv").open())]
+    fy = {}
+    for side in ("left", "right"):
+        ros = tmp_path / f"{side}.yaml"
+        ros.write_text(yaml.safe_dump({"side": side, "rosettes": [
+            {"name": "r1", "lateral_offset_mm": 30.0}, {"name": "r2", "lateral_offset_mm": -30.0},
+            {"name": "r3", "mount_angle_deg": 123.75}]}))  # fmt: skip
+        out = tmp_path / f"{side}.csv"
+        assert (
+            main(["estimate", "--input", str(tmp_path / "c.csv"), "--rosettes", str(ros), "--out", str(out)])
+            == 0
+        )
+        fused = [r for r in csv.DictReader(out.open()) if r["channel"] == "fused" and r["fy_n"]]
+        fy[side] = {int(r["revolution"]): float(r["fy_n"]) for r in fused}
+    assert len(fy["left"]) >= 3 and fy["left"].keys() == fy["right"].keys()
+    for k, v in fy["left"].items():
+        assert v == pytest.approx(truth[k], rel=0.02) and truth[k] < -500.0
+        assert fy["right"][k] == pytest.approx(-v, rel=0.02)

@@ -214,7 +214,7 @@ def run(args: argparse.Namespace) -> int:
             rows += estimate_record(
                 record, wheel_tire, method=args.method, channels=args.channel, smooth=args.smooth,
                 layout=layout, strain_model=args.strain_model, segmentation=args.segmentation, wheel=wheel,
-                rails_ue=rails, **_side_argument(estimate_record, side),
+                rails_ue=rails, side=side,
             )  # fmt: skip
     if getattr(args, "db", None):
         from itire.health import AlertEngine, parse_alert_config
@@ -259,13 +259,6 @@ TABLE_COLUMNS = (
     "revolution", "wheel", "channel", "t_peak_s", "fz_n", "fz_sd_n", "fx_n", "fx_sd_n", "speed_mps",
     "patch_half_angle_rad", "residual_ue", "misfit", "flag_names",
 )  # fmt: skip
-
-
-def _side_argument(fn, side: str) -> dict[str, str]:
-    """``{"side": side}`` when the estimator takes the wheel's side (the lateral fit), else ``{}``."""
-    import inspect
-
-    return {"side": side} if "side" in inspect.signature(fn).parameters else {}
 
 
 def format_table(rows: Sequence[Estimate]) -> str:
