@@ -6,6 +6,12 @@
   fused value (line) with its 2-sigma band (from the stored ``fz_sd_n``/``fx_sd_n``, when
   the estimator gave them), the causal Kalman-smoothed value, and the applied loads when known
   (a simulator truth table, matched by revolution number);
+* ``lateral.png`` (when the session has a lateral estimate): Fy and Mz per revolution and
+  wheel as ``loads.png`` draws Fz and Fx (ISO 8855: Fy > 0 to the left, Mz > 0 counter-clockwise
+  seen from above), with the 2-sigma band from ``fy_sd_n``/``mz_sd_nm``;
+* ``gg.png`` (the same condition): a g-g style diagram per wheel, the fused force vector Fx
+  against Fy of every revolution inside the friction circle ``mu Fz`` (``mu`` of the session's
+  ``lateral_grip`` rule, Fz the wheel's median and largest fused load), coloured by time;
 * ``trend.png``: the mean trend: with applied loads, the mean estimate per applied load level
   against the applied value (the paper's Figs. 14/22) and the error per revolution; without,
   a rolling mean of Fz over ten revolutions;
@@ -150,25 +156,29 @@ def _series(rows, wheel: str, channel: str) -> dict[str, np.ndarray]:
         "speed": np.array([f(r.speed_mps) for r in sel]),
         "fz_sd": np.array([f(getattr(r, "fz_sd_n", None)) for r in sel]),
         "fx_sd": np.array([f(getattr(r, "fx_sd_n", None)) for r in sel]),
+        "fy": np.array([f(getattr(r, "fy_n", None)) for r in sel]),
+        "fy_sd": np.array([f(getattr(r, "fy_sd_n", None)) for r in sel]),
+        "mz": np.array([f(getattr(r, "mz_nm", None)) for r in sel]),
+        "mz_sd": np.array([f(getattr(r, "mz_sd_nm", None)) for r in sel]),
     }
 
 
 def sd_band(
     series: dict[str, np.ndarray], key: str, k: float = 2.0, x: str = "rev"
 ) -> tuple[np.ndarray, ...]:
-    """``(x, lo, hi)``: the ``k``-sigma band of ``series[key]`` (``fz``/``fx``, N) from its
-    ``*_sd`` column, over the revolutions where both are finite (empty without uncertainties);
+    """``(x, lo, hi)``: the ``k``-sigma band of ``series[key]`` (``fz``/``fx``/``fy``, N; ``mz``,
+    N m) from its ``*_sd`` column, over the revolutions where both are finite (empty without uncertainties);
     ``x`` names the abscissa column (``rev``, or ``t``)."""
     v, sd = series[key], series[f"{key}_sd"]
     ok = np.isfinite(v) & np.isfinite(sd)
     return series[x][ok], v[ok] - k * sd[ok], v[ok] + k * sd[ok]
 
 
-_TRUTH_FIELDS = {"fz": "fz_n", "fx": "fx_n", "speed": "speed_mps"}
+_TRUTH_FIELDS = {"fz": "fz_n", "fx": "fx_n", "speed": "speed_mps", "fy": "fy_n", "mz": "mz_nm"}
 
 
 def _applied(d: SessionData, wheel: str, revolutions: np.ndarray, key: str) -> np.ndarray:
-    """The applied ``key`` (fz, fx, speed; SI) for each revolution number, NaN where unknown."""
+    """The applied ``key`` (fz, fx, fy, mz, speed; SI) for each revolution number, NaN where unknown."""
     tr = d.truth.get(wheel, {})
     name = _TRUTH_FIELDS[key]
     return np.array([getattr(tr[int(k)], name) if int(k) in tr else np.nan for k in revolutions], float)
@@ -194,22 +204,24 @@ def _figure(width: float, height: float) -> Figure:
     return Figure(figsize=(width, height), layout="constrained")
 
 
-def loads_figure(d: SessionData) -> Figure:
-    """Fz and Fx against time, one row per wheel: rosettes (dots), fused, smoothed, applied."""
+def _per_revolution_figure(d: SessionData, quantities: Sequence[tuple[str, str, str]], what: str) -> Figure:
+    """One row per wheel, one column per ``(key, name, unit)``: every rosette's estimate (dots),
+    fused (line) with its 2-sigma band, smoothed, and the applied value when known."""
     nw = max(1, len(d.wheels))
     fig = _figure(13, 3.2 * nw)
-    axes = fig.subplots(nw, 2, squeeze=False, sharex=True)
+    axes = fig.subplots(nw, len(quantities), squeeze=False, sharex=True)
     for i, w in enumerate(d.wheels):
         sensors = sorted(
             {r.channel for r in d.revs if r.wheel == w and r.channel not in SENSOR_CHANNELS_EXCLUDED}
         )
         fu = _series(d.revs, w, "fused")
         sm = _series(d.revs, w, "smoothed")
-        for j, (key, name) in enumerate((("fz", "Fz"), ("fx", "Fx"))):
+        for j, (key, name, unit) in enumerate(quantities):
             ax = axes[i][j]
             for ch in sensors:
                 s = _series(d.revs, w, ch)
-                ax.plot(s["t"] - d.t0, s[key], ".", ms=3, alpha=0.5, label=ch)
+                if np.isfinite(s[key]).any():
+                    ax.plot(s["t"] - d.t0, s[key], ".", ms=3, alpha=0.5, label=ch)
             ax.plot(*_broken(fu["t"] - d.t0, fu[key]), "-", lw=1.2, color="k", label="fused")
             t_band, lo, hi = sd_band(fu, key, x="t")
             if t_band.size:
@@ -220,7 +232,7 @@ def loads_figure(d: SessionData) -> Figure:
             if w in d.truth:
                 ax.step(fu["t"] - d.t0, _applied(d, w, fu["rev"], key), where="mid", color="tab:green",
                         lw=1.0, ls="--", label="applied")  # fmt: skip
-            ax.set(title=f"{w}: {name} per revolution", ylabel=f"{name} [N]", xlim=d.xlim)
+            ax.set(title=f"{w}: {name} per revolution", ylabel=f"{name} [{unit}]", xlim=d.xlim)
             if i == nw - 1:
                 ax.set_xlabel(TIME_LABEL)
             ax.grid(alpha=0.3)
@@ -229,7 +241,72 @@ def loads_figure(d: SessionData) -> Figure:
     if not d.wheels:
         for ax in axes[0]:
             ax.set_xlabel(TIME_LABEL)
-            _no_data(ax, "no revolutions in this session")
+            _no_data(ax, f"no {what} in this session")
+    return fig
+
+
+def loads_figure(d: SessionData) -> Figure:
+    """Fz and Fx against time, one row per wheel: rosettes (dots), fused, smoothed, applied."""
+    return _per_revolution_figure(d, (("fz", "Fz", "N"), ("fx", "Fx", "N")), "revolutions")
+
+
+def has_lateral(d: SessionData) -> bool:
+    """True when some revolution of the session has a lateral force estimate."""
+    return any(getattr(r, "fy_n", None) is not None and math.isfinite(r.fy_n) for r in d.revs)
+
+
+def lateral_figure(d: SessionData) -> Figure:
+    """Fy (+ left) and Mz (+ counter-clockwise from above) against time, as :func:`loads_figure`."""
+    quantities = (("fy", "Fy (+ left)", "N"), ("mz", "Mz (+ ccw from above)", "N m"))
+    return _per_revolution_figure(d, quantities, "lateral estimates")
+
+
+def friction_mu(d: SessionData) -> float:
+    """The friction coefficient of the friction circle: the session's ``lateral_grip`` ``mu``."""
+    from itire.health import parse_alert_config
+
+    cfg = d.session.config if isinstance(d.session.config, dict) else {}
+    try:
+        return float(parse_alert_config(cfg.get("alerts") or {}).rules["lateral_grip"].mu)
+    except InputError:
+        return float(parse_alert_config({}).rules["lateral_grip"].mu)
+
+
+def gg_figure(d: SessionData) -> Figure:
+    """The fused force vector per wheel: Fx against Fy (N) of every revolution, coloured by time,
+    inside the friction circles ``mu Fz`` of the wheel's median and largest load."""
+    mu = friction_mu(d)
+    nw = max(1, len(d.wheels))
+    fig = _figure(4.6 * nw + 1.0, 4.6)
+    axes = fig.subplots(1, nw, squeeze=False)[0]
+    circle = np.linspace(0.0, 2.0 * math.pi, 361)
+    for ax, w in zip(axes, d.wheels or ("",), strict=False):
+        fu = _series(d.revs, w, "fused")
+        ok = np.isfinite(fu["fy"]) & np.isfinite(fu["fx"])
+        if not ok.any():
+            _no_data(ax, f"{w}: no lateral estimate")
+            ax.set_axis_off()
+            continue
+        sc = ax.scatter(fu["fy"][ok], fu["fx"][ok], c=fu["t"][ok] - d.t0, s=9, cmap="viridis", label="fused")
+        fz = fu["fz"][ok & np.isfinite(fu["fz"])]
+        for level, style in (
+            (np.median(fz) if fz.size else math.nan, "--"),
+            (fz.max() if fz.size else math.nan, ":"),
+        ):
+            if math.isfinite(level) and level > 0:
+                r = mu * level
+                what = "median" if style == "--" else "largest"
+                ax.plot(r * np.cos(circle), r * np.sin(circle), style, color="tab:red", lw=1.0,
+                        label=f"μ Fz (μ {mu:g}, {what} Fz {level:.0f} N)")  # fmt: skip
+        ax.axhline(0, color="k", lw=0.5)
+        ax.axvline(0, color="k", lw=0.5)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set(
+            title=f"{w}: force vector per revolution", xlabel="Fy [N] (+ left)", ylabel="Fx [N] (+ traction)"
+        )
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper right")
+        fig.colorbar(sc, ax=ax, label=TIME_LABEL, shrink=0.8)
     return fig
 
 
@@ -414,6 +491,8 @@ def alerts_figure(d: SessionData) -> Figure:
 #: the report's figures in page order: file name, title, builder, and whether it applies
 FIGURES: tuple[tuple[str, str, Callable[[SessionData], Figure], Callable[[SessionData], bool]], ...] = (
     ("loads.png", "Loads per revolution", loads_figure, lambda d: True),
+    ("lateral.png", "Lateral force and aligning moment per revolution", lateral_figure, has_lateral),
+    ("gg.png", "Force vector and friction circle (g-g)", gg_figure, has_lateral),
     ("trend.png", "Mean trend and error", trend_figure, lambda d: True),
     ("strain.png", "Measured vs regenerated strain", strain_figure, lambda d: bool(d.raw)),
     ("speed.png", "Speed", speed_figure, lambda d: True),
@@ -476,6 +555,7 @@ def _html(d: SessionData, images: Sequence[tuple[str, str, bytes]]) -> str:
     for w in d.wheels:
         fu = _series(d.revs, w, "fused")
         fz, fx = fu["fz"][np.isfinite(fu["fz"])], fu["fx"][np.isfinite(fu["fx"])]
+        fy = fu["fy"][np.isfinite(fu["fy"])]
         err = ""
         if w in truth and fu["rev"].size:
             dev = [abs(z - truth[w][int(k)].fz_n) for k, z in zip(fu["rev"], fu["fz"], strict=True)
@@ -487,6 +567,10 @@ def _html(d: SessionData, images: Sequence[tuple[str, str, bytes]]) -> str:
                 f"<td>{v:.0f}</td>" if fz.size else "<td></td>"
                 for v in ((fz.mean(), fz.max(), fx.min(), fx.max()) if fz.size else (0, 0, 0, 0))
             )
+            + "".join(
+                f"<td>{v:.0f}</td>" if fy.size else "<td></td>"
+                for v in ((fy.min(), fy.max()) if fy.size else (0, 0))
+            )  # fmt: skip
             + f"<td>{err}</td></tr>"
         )
     al = []
@@ -516,7 +600,7 @@ img {{ max-width: 100%; }}
 software {esc(str(s.software_version))}; {len(d.revs)} revolution rows,
 {len(d.events)} DAQ events, {len(d.alerts)} alerts.</p>
 <table><tr><th>wheel</th><th>revolutions</th><th>Fz mean [N]</th><th>Fz max [N]</th><th>Fx min [N]</th>
-<th>Fx max [N]</th><th>mean |Fz − applied| [N]</th></tr>
+<th>Fx max [N]</th><th>Fy min [N]</th><th>Fy max [N]</th><th>mean |Fz − applied| [N]</th></tr>
 {"".join(rows)}</table>
 <h2>Alerts</h2>
 <table><tr><th>severity</th><th>rule</th><th>wheel</th><th>raised</th><th>cleared</th><th>count</th><th>message</th></tr>
