@@ -508,8 +508,8 @@ def lateral_pass(
             continue
         home = next((p for p in pairs if ros in (p.a.name, p.b.name)), first)
         for pr in out:
-            if pr.pair is not home or pr.fit is None:
-                continue
+            if pr.pair is not home or pr.fit is None or pr.fit.poor_fit:
+                continue  # a poor lateral fit is not subtracted: the in-plane fits see the raw strain
             shift = _wrap(mounts[ros] - home.a.mount_angle_rad)
             phi = pr.theta_rad - pr.theta_c + shift
             corrected[pr.sl, j] -= predicted_curvature_strain(model, pr.fit, phi, pr.phi_r, z)
@@ -525,3 +525,85 @@ def fuse_lateral(values: Sequence[tuple[float, float]]) -> tuple[float, float]:
     w = np.array([1.0 / s**2 for _, s in ok])
     v = np.array([x for x, _ in ok])
     return float(w @ v / w.sum()), float(1.0 / math.sqrt(w.sum()))
+
+
+LATERAL_FIELDS = ("fy_n", "fy_sd_n", "mz_nm", "mz_sd_nm", "slip_angle_rad", "slip_angle_sd_rad")
+
+
+def lateral_fields(fit: LateralFit, slip_angle_rad: float, slip_angle_sd_rad: float) -> dict[str, float]:
+    """The :class:`~itire.records.Estimate` lateral fields of one pair's fit."""
+    return dict(
+        fy_n=fit.fy_n, fy_sd_n=fit.fy_sd_n, mz_nm=fit.mz_nm, mz_sd_nm=fit.mz_sd_nm,
+        slip_angle_rad=slip_angle_rad, slip_angle_sd_rad=slip_angle_sd_rad,
+    )  # fmt: skip
+
+
+def fuse_lateral_rows(rows: Sequence) -> dict[str, float] | None:
+    """The lateral fields of a ``fused`` row from a revolution's sensor rows: each by inverse
+    variance over the pairs (a pair's two rows carry the same values and count once), rows with
+    ``poor_fit`` or without a lateral estimate left out; None when none is left."""
+    from itire.records import FLAG_POOR_FIT
+
+    seen: dict[tuple[float, float, float], object] = {}
+    for e in rows:
+        if math.isfinite(e.fy_n) and not e.flags & FLAG_POOR_FIT:
+            seen.setdefault((e.fy_n, e.mz_nm, e.fy_sd_n), e)
+    if not seen:
+        return None
+    rs = list(seen.values())
+    fy, fy_sd = fuse_lateral([(r.fy_n, r.fy_sd_n) for r in rs])
+    mz, mz_sd = fuse_lateral([(r.mz_nm, r.mz_sd_nm) for r in rs])
+    sa, sa_sd = fuse_lateral([(r.slip_angle_rad, r.slip_angle_sd_rad) for r in rs])
+    return dict(fy_n=fy, fy_sd_n=fy_sd, mz_nm=mz, mz_sd_nm=mz_sd, slip_angle_rad=sa, slip_angle_sd_rad=sa_sd)
+
+
+@dataclass(frozen=True, slots=True)
+class LivePair:
+    """One revolution of a pair estimated live (:func:`pair_revolution`)."""
+
+    fit: LateralFit | None
+    slip_angle_rad: float
+    slip_angle_sd_rad: float
+    strain_a_ue: np.ndarray  # the rosettes' circumferential strain with the lateral bending removed
+    strain_b_ue: np.ndarray
+
+
+def pair_revolution(
+    fitter: FrtmFitter,
+    model: LateralModel,
+    pair: RosettePair,
+    rev_a,
+    rev_b,
+    *,
+    slip_angle: bool = False,
+) -> LivePair | None:
+    """The live form of :func:`lateral_pass` for one revolution of a pair whose two windows are
+    the same samples (one cross-section): the in-plane fit of the offset-weighted mean (with
+    ``fitter``, kept apart from the sensors' fitters for its warm start), the lateral fit of the
+    difference, and both windows with the fitted lateral bending removed (not when the lateral
+    fit is poor). None when the windows differ or the in-plane fit fails."""
+    from dataclasses import replace
+
+    ea, eb = rev_a.strain_ue, rev_b.strain_ue
+    if len(ea) != len(eb) or not np.array_equal(rev_a.time_s, rev_b.time_s):
+        return None
+    mean = (pair.z_b * ea - pair.z_a * eb) / (pair.z_b - pair.z_a)
+    try:
+        res = fitter.fit(replace(rev_a, strain_ue=mean))
+    except EstimationError:
+        return None
+    if not math.isfinite(res.fz_n):
+        return None
+    phi = rev_a.theta_rad - res.theta_c
+    try:
+        fit = fit_lateral(model, phi, ea - eb, pair.dz_m, res.phi_r, fx_n=res.fx_n)
+    except (EstimationError, np.linalg.LinAlgError):
+        return LivePair(None, math.nan, math.nan, ea, eb)
+    slip = (math.nan, math.nan)
+    if fit.poor_fit:
+        return LivePair(fit, math.nan, math.nan, ea, eb)
+    if slip_angle:
+        slip = slip_angle_from_fy(fitter.tire, res.fz_n, res.fx_n, fit.fy_n, fit.fy_sd_n)
+    ca = ea - predicted_curvature_strain(model, fit, phi, res.phi_r, pair.z_a)
+    cb = eb - predicted_curvature_strain(model, fit, phi, res.phi_r, pair.z_b)
+    return LivePair(fit, slip[0], slip[1], ca, cb)

@@ -19,8 +19,9 @@ Lateral (``docs/lateral.md``)
     gauge's ``circ`` channel; the in-plane fits then run on the decoupled record. The pair's
     ``fy_n, fy_sd_n, mz_nm, mz_sd_nm, slip_angle_rad, slip_angle_sd_rad`` go on both of its rows
     and, fused by inverse variance over the pairs, on the ``fused`` row; other rows keep NaN.
-    A poor lateral fit sets ``poor_fit`` on the pair's rows. ``side`` (``left``/``right``)
-    mirrors the layout's outboard offsets into ISO y.
+    A poor lateral fit (misfit test) leaves the pair's lateral fields NaN for that revolution and
+    is not subtracted (one broken gauge must not spoil its partner's in-plane fit). ``side``
+    (``left``/``right``) mirrors the layout's outboard offsets into ISO y.
 
 Progress
     Inside ``with revolution_progress(sink):`` every :func:`run_record` (also through
@@ -48,7 +49,7 @@ from itire.estimator.fusion import FUSED, FusionParams, fuse_estimates
 from itire.estimator.segmentation import SegmenterParams, segment_record
 from itire.estimator.smoothing import SmootherParams, smooth_series_sd
 from itire.layout import DEFAULT_LAYOUT, SensorLayout
-from itire.records import FLAG_NO_N1, FLAG_POOR_FIT, FLAG_SMOOTHED, Estimate, Revolution, StrainRecord
+from itire.records import FLAG_NO_N1, FLAG_SMOOTHED, Estimate, Revolution, StrainRecord
 from itire.tire import TireParams
 
 log = logging.getLogger(__name__)
@@ -268,9 +269,6 @@ def run_record(
     return RecordEstimation(estimates, revs, fits)
 
 
-_LATERAL_FIELDS = ("fy_n", "fy_sd_n", "mz_nm", "mz_sd_nm", "slip_angle_rad", "slip_angle_sd_rad")
-
-
 def _attach_lateral(estimates: list[Estimate], lateral: lateral_fit.LateralPass) -> list[Estimate]:
     """The pair's lateral estimate on both of its rows (matched by the patch passage time)."""
     by_channel: dict[str, list[lateral_fit.PairRevolution]] = {}
@@ -287,40 +285,28 @@ def _attach_lateral(estimates: list[Estimate], lateral: lateral_fit.LateralPass)
         k = int(np.argmin(np.abs(peaks[e.channel] - e.t_peak_s)))
         pr = prs[k]
         half = 0.5 * (e.t_end_s - e.t_start_s)
-        if pr.fit is None or abs(pr.t_peak_s - e.t_peak_s) > half:
-            out.append(e)
+        if pr.fit is None or pr.fit.poor_fit or abs(pr.t_peak_s - e.t_peak_s) > half:
+            out.append(e)  # a poor lateral fit: no lateral fields, the row's in-plane fit of raw strain
             continue
-        f = pr.fit
-        flags = e.flags | (FLAG_POOR_FIT if f.poor_fit else 0)
-        out.append(
-            replace(
-                e, fy_n=f.fy_n, fy_sd_n=f.fy_sd_n, mz_nm=f.mz_nm, mz_sd_nm=f.mz_sd_nm,
-                slip_angle_rad=pr.slip_angle_rad, slip_angle_sd_rad=pr.slip_angle_sd_rad, flags=flags,
-            )
-        )  # fmt: skip
+        fields = lateral_fit.lateral_fields(pr.fit, pr.slip_angle_rad, pr.slip_angle_sd_rad)
+        out.append(replace(e, **fields))
     return out
 
 
 def _fuse_lateral(estimates: list[Estimate]) -> list[Estimate]:
-    """``fused`` rows: each lateral field by inverse variance over the pairs (one value per pair:
-    a pair's two rows carry the same estimate and count once), poor fits left out."""
-    groups: dict[tuple[str, int], dict[tuple, Estimate]] = {}
+    """``fused`` rows get :func:`itire.estimator.lateral_fit.fuse_lateral_rows` of their revolution."""
+    groups: dict[tuple[str, int], list[Estimate]] = {}
     for e in estimates:
-        if e.channel != FUSED and math.isfinite(e.fy_n) and not e.flags & FLAG_POOR_FIT:
-            key = (e.fy_n, e.mz_nm, e.fy_sd_n)
-            groups.setdefault((e.wheel, e.revolution), {}).setdefault(key, e)
+        if e.channel != FUSED:
+            groups.setdefault((e.wheel, e.revolution), []).append(e)
     out = []
     for e in estimates:
-        group = groups.get((e.wheel, e.revolution))
-        if e.channel != FUSED or not group:
-            out.append(e)
-            continue
-        rows = list(group.values())
-        fy, fy_sd = lateral_fit.fuse_lateral([(r.fy_n, r.fy_sd_n) for r in rows])
-        mz, mz_sd = lateral_fit.fuse_lateral([(r.mz_nm, r.mz_sd_nm) for r in rows])
-        sa, sa_sd = lateral_fit.fuse_lateral([(r.slip_angle_rad, r.slip_angle_sd_rad) for r in rows])
-        lat = dict(fy_n=fy, fy_sd_n=fy_sd, mz_nm=mz, mz_sd_nm=mz_sd)
-        out.append(replace(e, **lat, slip_angle_rad=sa, slip_angle_sd_rad=sa_sd))
+        fields = (
+            lateral_fit.fuse_lateral_rows(groups.get((e.wheel, e.revolution), ()))
+            if e.channel == FUSED
+            else None
+        )
+        out.append(replace(e, **fields) if fields else e)
     return out
 
 

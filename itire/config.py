@@ -235,10 +235,10 @@ class ZeroSection(_Section):
     values_ue: dict[str, Num] = Field({}, description="config: channel -> zero offset, microstrain")
 
 
-_DEFAULT_ROSETTES = [
-    {"name": "r1", "mount_angle_deg": 0.0},
-    {"name": "r2", "mount_angle_deg": 0.0},
-    {"name": "r3", "mount_angle_deg": 123.75},
+_DEFAULT_ROSETTES = [  # as itire.layout.DEFAULT_LAYOUT (lateral offsets: docs/lateral.md)
+    {"name": "r1", "mount_angle_deg": 0.0, "lateral_offset_mm": 30.0},
+    {"name": "r2", "mount_angle_deg": 0.0, "lateral_offset_mm": -30.0},
+    {"name": "r3", "mount_angle_deg": 123.75, "lateral_offset_mm": 0.0},
 ]
 
 

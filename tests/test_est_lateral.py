@@ -13,6 +13,7 @@ from lateral_sim import simulate_corner
 
 from itire.estimator import lateral_fit
 from itire.estimator.pipeline import run_record
+from itire.estimator.segmentation import SegmenterParams
 from itire.layout import DEFAULT_LAYOUT, Rosette, SensorLayout
 from itire.records import FLAG_POOR_FIT
 from itire.tire import TireParams
@@ -126,14 +127,6 @@ def test_fy_two_sigma_coverage_is_calibrated():
     assert 0.90 <= hit / total <= 0.98, f"{hit}/{total}"
 
 
-def _pair_rows(res):
-    return [e for e in rows(res, "r1.circ") if math.isfinite(e.fy_n)]
-
-
-def _bias(rs, truth):
-    return np.mean([e.fy_n for e in rs]) / truth.fy_n - 1, np.mean([e.mz_nm for e in rs]) / truth.mz_nm - 1
-
-
 @pytest.mark.parametrize(
     "label, sim, kw, fy_bound, flagged",
     [
@@ -145,8 +138,9 @@ def _bias(rs, truth):
         ("kby +20 %", {"kby": 4.8e6}, {}, (-0.005, 0.005), False),
         # both offsets 10 % larger than configured: Fy 10 % high and nothing can tell (a scale)
         ("offsets +-33 mm", {}, {"offsets_m": {"r1": 0.033, "r2": -0.033, "r3": 0.0}}, (0.09, 0.11), False),
-        # one offset off: the pair mean keeps lateral strain: flagged
-        ("offsets +30/-27", {}, {"offsets_m": {"r1": 0.030, "r2": -0.027, "r3": 0.0}}, (-0.08, 0.0), True),
+        # one offset off: Fy 5 % low; the lateral fit still matches (not flagged), but the pair's
+        # offset-weighted mean keeps lateral strain: its in-plane fit is poor (inplane_flags)
+        ("offsets +30/-27", {}, {"offsets_m": {"r1": 0.030, "r2": -0.027, "r3": 0.0}}, (-0.08, 0.0), False),
         # r2 0.5 deg out of r1's cross-section: the difference carries in-plane strain: flagged
         (
             "r2 0.5 deg off",
@@ -158,16 +152,26 @@ def _bias(rs, truth):
     ],
 )
 def test_validation_against_other_physics(label, sim, kw, fy_bound, flagged):
+    """The lateral pass's own fits (poor or not) give the bias; in the pipeline's rows a poor
+    lateral fit leaves the pair's lateral fields NaN."""
     rec, truth = corner(
         2.0, tire=TIRE.with_(**sim) if sim else TIRE, speed_kmh=60.0, noise_ue=1.0, seed=3, **kw
     )
-    res = run_record(rec, TIRE)
-    rs = _pair_rows(res)
-    assert len(rs) >= 4
-    fy_b, _ = _bias(rs, truth)
+    pairs = lateral_fit.cross_section_pairs(DEFAULT_LAYOUT, ["r1.circ", "r2.circ", "r3.circ"])
+    params = SegmenterParams(mode="auto", radius_m=TIRE.R)
+    lp = lateral_fit.lateral_pass(rec, TIRE, pairs, DEFAULT_LAYOUT, params, slip_angle=False)
+    fits = [p.fit for p in lp.revolutions if p.fit is not None]
+    assert len(fits) >= 4
+    fy_b = np.mean([f.fy_n for f in fits]) / truth.fy_n - 1
     assert fy_bound[0] <= fy_b <= fy_bound[1], f"{label}: Fy {100 * fy_b:+.2f} %"
-    poor = np.mean([bool(e.flags & FLAG_POOR_FIT) for e in rs])
+    poor = np.mean([f.poor_fit for f in fits])
     assert poor >= 0.9 if flagged else poor <= 0.05, f"{label}: poor_fit on {100 * poor:.0f} %"
+    res = run_record(rec, TIRE)
+    r1 = [e for e in rows(res, "r1.circ") if math.isfinite(e.fz_n)]
+    share = np.mean([math.isfinite(e.fy_n) for e in r1])
+    assert share <= 0.1 if flagged else share >= 0.9
+    if label == "offsets +30/-27":
+        assert np.mean([bool(p.inplane_flags & FLAG_POOR_FIT) for p in lp.revolutions]) >= 0.9
 
 
 def test_pairs_need_one_cross_section_and_a_lateral_lever():

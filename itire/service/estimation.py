@@ -24,6 +24,19 @@ first use: ~0.5 s on the estimation worker; the quantisation costs at most half 
 0.5 % of Fz at 0.01 bar), else the tire file's ``p0``; every estimate records the pressure it
 used (``pressure_pa``) and the temperature (``temperature_c``).
 
+Lateral (``docs/lateral.md``): with ``frtm-fit`` and a rosette pair in one cross-section at
+different lateral offsets (the default r1/r2), the pair's two windows of a revolution are
+estimated together (:func:`itire.estimator.lateral_fit.pair_revolution`): the in-plane fit of
+their offset-weighted mean, the lateral fit of their difference, then each rosette's in-plane
+fit on its strain with the fitted lateral bending removed. Both rows carry ``fy_n, fy_sd_n,
+mz_nm, mz_sd_nm`` (and the slip angle when ``estimator.lateral_slip_angle`` is true: ~50 ms a
+revolution, off by default live); ``fused`` fuses them over the pairs by inverse variance and
+``smoothed`` runs them through a second smoother. A poor lateral fit (misfit test) gives no
+lateral fields and is not subtracted. A gauge off the centreline that is in no pair
+is not corrected live (offline it is). The wheel's ``side`` (``left`` default) mirrors the
+outboard offsets into ISO y. ``estimator.lateral: false`` turns it off (one FRTM fit fewer per
+pair and revolution).
+
 Each sensor estimate is handed on as soon as it is fitted (output ``"estimate"``), so its row is
 stored without waiting for the revolution's other sensors: the rosette 123.75 deg away ends
 its revolution up to a third of a turn later. The revolution's group (output ``"result"``,
@@ -91,6 +104,8 @@ class EstimatorSettings:
     smoothing: dict[Literal["q_fz_n", "q_fx_n", "r_fz_n", "r_fx_n", "gate", "q_ratio"], PosNum] = Field(
         default_factory=dict, description="itire.estimator.smoothing.SmootherParams fields"
     )
+    lateral: bool = Field(True, description="Fy and Mz from the rosette pairs (one more fit a revolution)")
+    lateral_slip_angle: bool = Field(False, description="estimate the slip angle live (~50 ms a revolution)")
 
 
 def parse_estimator_settings(raw: Mapping[str, Any] | None, source: str = "") -> EstimatorSettings:
@@ -150,6 +165,18 @@ class _Wheel:
         self.pending: dict[int, dict[str, Estimate]] = {}
         self.windows: dict[int, list[Revolution]] = {}
         self.newest = -(10**9)
+        # lateral: the rosette pairs, a fitter per pressure band for their mean, a second smoother
+        from itire.estimator import lateral_fit
+
+        side = getattr(wcfg, "side", "left")
+        on = self.fitter is not None and settings.lateral
+        self.pairs = lateral_fit.cross_section_pairs(self.layout, self.channels, side) if on else []
+        self.pair_of = {ch: p for p in self.pairs for ch in p.channels}
+        self.pair_wait: dict[tuple[int, str], dict[str, Revolution]] = {}
+        self.pair_fitters: dict[float, object] = {}
+        self.lateral_model = lateral_fit.lateral_model(self.tire) if self.pairs else None
+        self.slip_angle = settings.lateral_slip_angle
+        self.lateral_smoother = ForceSmoother(SmootherParams(**settings.smoothing))
 
     def p0(self, pressure_pa: float) -> float:
         """The pressure a fit uses: the reading quantised to its band, else the tire file's p0, Pa."""
@@ -264,9 +291,59 @@ class EstimationStage:
                 w.method, flags=rev.flags | FLAG_NOT_CONVERGED, wheel=rev.wheel, t_peak_s=rev.t_peak_s,
             )  # fmt: skip
 
-    def _estimate(self, w: _Wheel, revs: list[Revolution], final: bool) -> list[RevolutionResult]:
+    def _estimate_pair(
+        self, w: _Wheel, pair, slot: dict[str, Revolution]
+    ) -> list[tuple[Revolution, Estimate]]:
+        """A pair's two windows of one revolution: lateral fit, then the in-plane fits decoupled."""
+        from itire.estimator import lateral_fit
+        from itire.estimator.frtm_fit import FrtmFitter
+
+        ca, cb = pair.channels
+        ra, rb = slot[ca], slot[cb]
+        p0 = w.p0(w.pressure_pa)
+        fitter = w.pair_fitters.get(p0)
+        if fitter is None:
+            fitter = w.pair_fitters[p0] = FrtmFitter(replace(w.tire, p0=p0), w.strain_model)
+        try:
+            live = lateral_fit.pair_revolution(fitter, w.lateral_model, pair, ra, rb, slip_angle=w.slip_angle)
+        except (EstimationError, ArithmeticError, np.linalg.LinAlgError, ValueError) as exc:
+            self.estimate_errors += 1
+            self.last_error = f"{ra.wheel} {ca}/{cb} rev {ra.index} lateral: {exc}"
+            live = None
+        if live is None or live.fit is None or live.fit.poor_fit:  # no lateral fields, raw strain
+            return [(r, self._estimate_one(w, r)) for r in (ra, rb)]
+        fields = lateral_fit.lateral_fields(live.fit, live.slip_angle_rad, live.slip_angle_sd_rad)
+        out = []
+        for r, strain in ((ra, live.strain_a_ue), (rb, live.strain_b_ue)):
+            est = self._estimate_one(w, replace(r, strain_ue=strain))
+            out.append((r, replace(est, **fields)))
+        return out
+
+    def _pairs_first(
+        self, w: _Wheel, revs: list[Revolution], final: bool
+    ) -> list[tuple[Revolution, Estimate]]:
+        """Estimates of ``revs`` in order; a pair's window waits for its partner (same index)."""
+        out: list[tuple[Revolution, Estimate]] = []
         for rev in revs:
-            est = self._estimate_one(w, rev)
+            pair = w.pair_of.get(rev.channel)
+            if pair is None:
+                out.append((rev, self._estimate_one(w, rev)))
+                continue
+            key = (rev.index, pair.channels[0])
+            slot = w.pair_wait.setdefault(key, {})
+            slot[rev.channel] = rev
+            if len(slot) == 2:
+                del w.pair_wait[key]
+                out += self._estimate_pair(w, pair, slot)
+        stale = [k for k in w.pair_wait if final or w.newest - k[0] >= 2 or
+                 any(r.index - k[0] >= 2 for r in revs)]  # fmt: skip
+        for k in stale:  # the partner is lost (a gap): estimate the lone window as it is
+            for r in w.pair_wait.pop(k).values():
+                out.append((r, self._estimate_one(w, r)))
+        return out
+
+    def _estimate(self, w: _Wheel, revs: list[Revolution], final: bool) -> list[RevolutionResult]:
+        for rev, est in self._pairs_first(w, revs, final):
             self.revolutions += 1
             self.fresh.append(est)
             w.pending.setdefault(rev.index, {})[rev.channel] = est
@@ -285,6 +362,7 @@ class EstimationStage:
 
     def _finish(self, w: _Wheel, k: int, sensors: list[Estimate]) -> RevolutionResult:
         from itire.estimator.fusion import fuse_revolution
+        from itire.estimator.lateral_fit import fuse_lateral_rows
 
         fused, after = fuse_revolution(sensors, w.fusion, w.layout)
         changed = tuple(a for a, b in zip(after, sensors, strict=True) if a.flags != b.flags)
@@ -292,6 +370,9 @@ class EstimationStage:
         smoothed = None
         if fused is not None and not math.isfinite(fused.fz_n):
             fused = None  # no valid sensor: nothing to fuse (the sensors' rows say why)
+        lateral = fuse_lateral_rows(sensors) if w.pairs else None
+        if fused is not None and lateral:
+            fused = replace(fused, **lateral)
         if fused is not None:
             fz, fx, _restarted = w.smoother.step(fused.fz_n, fused.fx_n, fused.fz_sd_n, fused.fx_sd_n)
             # posterior 1-sigma, when the fused sd gave the measurement noise (not the fixed fallback r)
@@ -303,6 +384,10 @@ class EstimationStage:
                 fused, channel=SMOOTHED, fz_n=fz, fx_n=fx, fz_sd_n=fz_sd, fx_sd_n=fx_sd,
                 flags=fused.flags | FLAG_SMOOTHED,
             )  # fmt: skip
+            if lateral:
+                fy, mz, _ = w.lateral_smoother.step(fused.fy_n, fused.mz_nm, fused.fy_sd_n, fused.mz_sd_nm)
+                fy_sd, mz_sd = w.lateral_smoother.sd
+                smoothed = replace(smoothed, fy_n=fy, mz_nm=mz, fy_sd_n=fy_sd, mz_sd_nm=mz_sd)
         windows = tuple(w.windows.pop(k, ()))
         return RevolutionResult(w.name, k, tuple(sensors), fused, smoothed, windows, changed)
 
