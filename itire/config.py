@@ -239,7 +239,7 @@ class ZeroSection(_Section):
     values_ue: dict[str, Num] = Field({}, description="config: channel -> zero offset, microstrain")
 
 
-_DEFAULT_ROSETTES = [  # itire.layout.DEFAULT_LAYOUT, the paper's prototype with assumed lateral offsets
+_DEFAULT_ROSETTES = [  # as itire.layout.DEFAULT_LAYOUT (lateral offsets: docs/lateral.md)
     {"name": "r1", "mount_angle_deg": 0.0, "lateral_offset_mm": 30.0},
     {"name": "r2", "mount_angle_deg": 0.0, "lateral_offset_mm": -30.0},
     {"name": "r3", "mount_angle_deg": 123.75, "lateral_offset_mm": 0.0},
