@@ -12,6 +12,11 @@ purpose so that the alerts show:
   silent node, the ``silent_node`` alert is raised and cleared when the node speaks again, and
   the revolutions cut by the gap are not estimated.
 
+The drive has two corners (a left-hand one after the overload, at a slip angle of -4 deg, Fy to
+the left; a right-hand one at the end, +3 deg, Fy to the right) on the friction of a slick on dry
+asphalt (mu_s 2.0, mu_d 1.8), so the lateral force and the aligning moment show in the summary,
+on the dash's ``ITIRE_LATERAL`` frames and in the report.
+
 A status line shows the live loads; the summary compares the estimated loads with the loads the
 simulator applied, lists the alerts raised and cleared, and writes a report (PNGs + HTML).
 """
@@ -36,11 +41,16 @@ FRONT = {
     "strain_model": "bending",
     "measurement": {"ideal": False, "noise_ue_rms": 3.0, "offset_ue": 40.0, "offset_spread_ue": 10.0},
     "segments": [
-        {"revolutions": 10, "fz_n": 500.0, "speed_kmh": 15.0, "slip_ratio": 0.0},
-        {"revolutions": 10, "fz_n": 600.0, "speed_kmh": 15.0, "slip_ratio": 0.03, "accel_mps2": 0.4},
-        {"revolutions": 8, "fz_n": 950.0, "speed_kmh": 20.0, "slip_ratio": 0.01},
-        {"revolutions": 10, "fz_n": 550.0, "speed_kmh": 20.0, "slip_ratio": -0.04, "accel_mps2": -0.5},
-        {"revolutions": 8, "fz_n": 500.0, "speed_kmh": 14.0, "slip_ratio": 0.0},
+        {**s, "mu_s": 2.0, "mu_d": 1.8}  # a slick on dry asphalt
+        for s in (
+            {"revolutions": 10, "fz_n": 500.0, "speed_kmh": 15.0, "slip_ratio": 0.0},
+            {"revolutions": 10, "fz_n": 600.0, "speed_kmh": 15.0, "slip_ratio": 0.03, "accel_mps2": 0.4},
+            {"revolutions": 8, "fz_n": 950.0, "speed_kmh": 20.0, "slip_ratio": 0.01},
+            {"revolutions": 8, "fz_n": 650.0, "speed_kmh": 20.0, "slip_angle_deg": -4.0},  # left-hand corner
+            {"revolutions": 10, "fz_n": 550.0, "speed_kmh": 20.0, "slip_ratio": -0.04, "accel_mps2": -0.5},
+            {"revolutions": 8, "fz_n": 500.0, "speed_kmh": 14.0, "slip_ratio": 0.0},
+            {"revolutions": 8, "fz_n": 620.0, "speed_kmh": 14.0, "slip_angle_deg": 3.0},  # right-hand corner
+        )
     ],
 }
 REAR = {
@@ -48,7 +58,8 @@ REAR = {
     "name": "demo-rear-left",
     "description": "the same drive behind, lighter; the sensor node goes silent for a while",
     "segments": [
-        {**s, "fz_n": {500.0: 420.0, 600.0: 480.0, 950.0: 600.0, 550.0: 450.0}.get(s["fz_n"], s["fz_n"])}
+        {**s, "fz_n": {500.0: 420.0, 600.0: 480.0, 950.0: 600.0, 550.0: 450.0, 650.0: 520.0,
+                       620.0: 500.0}.get(s["fz_n"], s["fz_n"])}
         for s in FRONT["segments"]
     ],
 }
@@ -67,7 +78,7 @@ def add_subparser(subparsers) -> None:
     )
     p.add_argument("--db", type=Path, default=Path("itire-demo.db"), metavar="PATH", help="SQLite file")
     p.add_argument(
-        "--seconds", type=float, metavar="N", help="wall time of the drive (default: real time, ~15 s)"
+        "--seconds", type=float, metavar="N", help="wall time of the drive (default: real time, ~20 s)"
     )
     p.add_argument(
         "--report", type=Path, default=Path("itire-demo-report"), metavar="DIR", help="report folder"
@@ -233,7 +244,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 class _Dash:
-    """A dash logger on the bus: decodes the logger's ITIRE_ESTIMATE frames (python-can Notifier)."""
+    """A dash logger on the bus: decodes the logger's ITIRE_ESTIMATE and ITIRE_LATERAL frames
+    (python-can Notifier)."""
 
     def __init__(self, config, bus) -> None:
         import can
@@ -243,8 +255,12 @@ class _Dash:
         self.bus = bus
         self.codec = EstimateCodec(config.contract())
         self.ids = {self.codec.frame_id(w.node): w.name for w in config.wheels}
+        lat = self.codec.lateral_message
+        self.lateral_ids = {self.codec.frame_id(w.node, lat): w.name for w in config.wheels} if lat else {}
         self.frames: dict[str, int] = {w: 0 for w in self.ids.values()}
+        self.lateral_frames: dict[str, int] = {w: 0 for w in self.ids.values()}
         self.last: dict[str, dict] = {}
+        self.last_lateral: dict[str, dict] = {}
         self.notifier = can.Notifier(bus, [self._on_message], timeout=0.1)
 
     def _on_message(self, msg) -> None:
@@ -252,6 +268,13 @@ class _Dash:
         if wheel is not None:
             self.frames[wheel] += 1
             self.last[wheel] = self.codec.decode(msg.data)
+            return
+        wheel = self.lateral_ids.get(msg.arbitration_id)
+        if wheel is not None:
+            self.lateral_frames[wheel] += 1
+            got = self.codec.decode_lateral(msg.data)
+            if math.isfinite(got["fy_n"]):
+                self.last_lateral[wheel] = got
 
     def stop(self) -> None:
         self.notifier.stop()
@@ -264,6 +287,14 @@ class _Dash:
             tail = "" if last is None else (
                 f", last: revolution {last['revolution']}, Fz {last['fz_n']:.1f} N, Fx {last['fx_n']:.1f} N, "
                 f"{last['speed_mps']:.2f} m/s"
+            )  # fmt: skip
+            print(f"  {wheel:<11} {n:>4} frames{tail}", file=out)
+        print("dash logger on the bus (ITIRE_LATERAL frames, after each ITIRE_ESTIMATE):", file=out)
+        for wheel, n in self.lateral_frames.items():
+            last = self.last_lateral.get(wheel)
+            tail = ", no lateral estimate yet (sent as not available)" if last is None else (
+                f", last with Fy: revolution {last['revolution']}, Fy {last['fy_n']:+.1f} N, "
+                f"Mz {last['mz_nm']:+.2f} N m"
             )  # fmt: skip
             print(f"  {wheel:<11} {n:>4} frames{tail}", file=out)
         out.flush()
@@ -303,7 +334,7 @@ def print_summary(db: Path, session: int, results: dict, out) -> None:
     )
     hdr = (
         f"{'wheel':<11} {'revs':>4} {'Fz mean':>8} {'Fz max':>7} {'Fx min':>7} {'Fx max':>7} "
-        f"{'|dFz| mean':>10} {'|dFx| mean':>10}"
+        f"{'|dFz| mean':>10} {'|dFx| mean':>10} {'Fy min':>7} {'Fy max':>7} {'|dFy| mean':>10}"
     )
     print(hdr, file=out)
     for wheel, res in results.items():
@@ -316,10 +347,16 @@ def print_summary(db: Path, session: int, results: dict, out) -> None:
         fx = [r.fx_n for r in mine]
         dfz = [abs(r.fz_n - truth[r.revolution].fz_n) for r in mine if r.revolution in truth]
         dfx = [abs(r.fx_n - truth[r.revolution].fx_n) for r in mine if r.revolution in truth]
+        lat = [r for r in mine if r.fy_n is not None]  # revolutions with a lateral estimate
+        fy = [r.fy_n for r in lat]
+        dfy = [abs(r.fy_n - truth[r.revolution].fy_n) for r in lat if r.revolution in truth]
         mean = lambda xs: sum(xs) / len(xs) if xs else math.nan  # noqa: E731
+        fy_cols = f" {'-':>7} {'-':>7} {'-':>10}"
+        if fy:
+            fy_cols = f" {min(fy):>6.0f}N {max(fy):>6.0f}N {mean(dfy):>9.1f}N"
         print(
             f"{wheel:<11} {len(mine):>4} {mean(fz):>7.0f}N {max(fz):>6.0f}N {min(fx):>6.0f}N "
-            f"{max(fx):>6.0f}N {mean(dfz):>9.1f}N {mean(dfx):>9.1f}N",
+            f"{max(fx):>6.0f}N {mean(dfz):>9.1f}N {mean(dfx):>9.1f}N" + fy_cols,
             file=out,
         )
     print("\nalerts:", file=out)
