@@ -71,8 +71,10 @@ daq:
   #   max_bytes: 100000000  # rotate at this size (0: one file)
 
 storage: {}                 # validated by the storage layer
-alerts: {}                  # validated by the alert rules
+alerts: {}                  # validated by the alert rules (itire/health.py); every rule has defaults, e.g.
+  # lateral_grip: {mu: 1.8, raise: 0.9, clear: 0.8}  # sqrt(Fx^2+Fy^2)/(mu Fz) > raise for 5 revs, 0.5 s
 estimator: {}               # validated by the estimator
 publish:                    # daq/publish.py: estimates back onto the bus for the dash logger
   estimates: false          # true: one ITIRE_ESTIMATE frame (ID 0x300 + 16 * node) per revolution
   use: smoothed             # smoothed | fused
+  lateral: true             # and one ITIRE_LATERAL frame (0x301 + 16 * node: Fy, Mz, slip angle) after each
