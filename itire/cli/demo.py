@@ -53,15 +53,13 @@ FRONT = {
         )
     ],
 }
+#: front-left load -> rear-left load of the same segment, N
+REAR_LOADS_N = {500.0: 420.0, 600.0: 480.0, 950.0: 600.0, 550.0: 450.0, 650.0: 520.0, 620.0: 500.0}
 REAR = {
     **FRONT,
     "name": "demo-rear-left",
     "description": "the same drive behind, lighter; the sensor node goes silent for a while",
-    "segments": [
-        {**s, "fz_n": {500.0: 420.0, 600.0: 480.0, 950.0: 600.0, 550.0: 450.0, 650.0: 520.0,
-                       620.0: 500.0}.get(s["fz_n"], s["fz_n"])}
-        for s in FRONT["segments"]
-    ],
+    "segments": [{**s, "fz_n": REAR_LOADS_N.get(s["fz_n"], s["fz_n"])} for s in FRONT["segments"]],
 }
 SILENT_AT = (0.30, 0.40)  # fraction of the drive during which rear-left's node is silent
 
