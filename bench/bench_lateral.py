@@ -13,8 +13,9 @@ the lateral pass) with the correct tire file. Per case and quantity:
   noise is sqrt(2) x the channel's): ``sqrt(diag((J^T J)^-1)) sqrt(2) sigma``, a lower bound;
 * ``cover``: the share of revolutions with the truth within 2 sd (all cases together at the end).
 
-Run: ``.venv/bin/python bench/bench_lateral.py [--revs N] [--quick]``. Figures depend only on
-the seed; timing (ms per revolution of the lateral pass) is noisy on a loaded machine.
+Run: ``.venv/bin/python bench/bench_lateral.py [--revs N] [--quick]``; ``--coupling`` prints the
+in-plane Fz/Fx error of each rosette with the lateral bending left in and removed instead.
+Figures depend only on the seed; timing (ms per revolution of the lateral pass) is noisy on a loaded machine.
 """
 
 from __future__ import annotations
@@ -94,11 +95,38 @@ def pct(err: float, ref: float) -> str:
     return f"{100 * err / ref:+.2f} %" if abs(ref) > 1e-9 else "n/a"
 
 
+def coupling(revs: int) -> None:
+    """The in-plane rows of the pair with the lateral bending left in (a layout without the
+    offsets) and removed (the lateral pass): mean Fz and Fx error per rosette, %."""
+    from itire.layout import DEFAULT_LAYOUT, Rosette, SensorLayout
+
+    blind = SensorLayout(tuple(Rosette(r.name, r.mount_angle_rad) for r in DEFAULT_LAYOUT.rosettes))
+    cols = ("Fz left in", "Fx left in", "Fz removed", "Fx removed")
+    print(f"{'alpha':>6} {'rosette':>8} " + " ".join(f"{c:>11}" for c in cols))
+    for i, a in enumerate((1.0, 4.0)):
+        rec, _ = simulate_corner(TIRE, 800.0, 80.0, math.radians(a), speed_kmh=60.0, noise_ue=1.0,
+                                 revolutions=revs + 2, seed=200 + i)  # fmt: skip
+        runs = [run_record(rec, TIRE, layout=blind), run_record(rec, TIRE)]
+        for ch in ("r1.circ", "r2.circ", "r3.circ", "fused"):
+            cells = []
+            for res in runs:
+                es = [e for e in res.estimates if e.channel == ch and math.isfinite(e.fz_n)]
+                cells += [
+                    100 * (np.mean([e.fz_n for e in es]) / 800 - 1),
+                    100 * (np.mean([e.fx_n for e in es]) / 80 - 1),
+                ]
+            print(f"{a:>5g}° {ch:>8} " + " ".join(f"{c:>+10.2f}%" for c in cells))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--revs", type=int, default=8, help="revolutions per case (default 8)")
     ap.add_argument("--quick", action="store_true", help="the first four cases only")
+    ap.add_argument("--coupling", action="store_true", help="the in-plane coupling table instead")
     args = ap.parse_args(argv)
+    if args.coupling:
+        coupling(args.revs)
+        return 0
     head = (
         f"{'case':<16} {'n':>3} {'Fy N':>8} {'trend':>9} {'rms N':>6} {'sd N':>6} {'crb N':>6} "
         f"{'Mz Nm':>7} {'trend':>9} {'rms':>6} {'sd':>6} {'crb':>6} {'alpha':>7} {'Fz %':>6} {'Fx %':>6}"

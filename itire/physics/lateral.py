@@ -340,13 +340,13 @@ def lateral_patch(
     if fx_n != 0.0:
         from scipy.optimize import brentq
 
-        sgn = 1.0 if fx_n > 0 else -1.0
-        hi = sgn * 1e-4
+        # bracket from the full-adhesion slope Fx = 2 R k_x phi_r^2 eps (sliding needs more slip)
+        lo, hi = 0.0, 1.25 * fx_n / (2.0 * tire.R * k_x * phi_r**2)
         while abs(fx_of(hi)) < abs(fx_n):
-            hi *= 4.0
+            lo, hi = hi, 2.0 * hi
             if abs(hi) > 1e3:
                 raise ModelError(f"no slip ratio gives Fx = {fx_n:.6g} N at Fz = {fz_n:.6g} N")
-        eps = float(brentq(lambda e: fx_of(e) - fx_n, 0.0, hi, xtol=slip_xtol, rtol=1e-12))
+        eps = float(brentq(lambda e: fx_of(e) - fx_n, lo, hi, xtol=slip_xtol, rtol=1e-12))
     qx, qy, sliding, u_rel, it, conv, resid = solve(eps)
     x = -tire.R * phi0
     u = G @ (qy * dphi)
