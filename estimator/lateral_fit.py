@@ -39,10 +39,12 @@ Slip angle
     Through the brush model of the tire file (``kby``, the friction coefficients): the
     ``alpha`` whose patch (:func:`itire.physics.lateral.lateral_patch` at the revolution's Fz,
     Fx) carries the fitted Fy, on the rising branch of ``|Fy(alpha)|``; its 1-sigma is
-    ``fy_sd / |dFy/dalpha|``. Not identifiable (NaN) where ``|Fy| + 2 sd`` reaches the fully
-    sliding value ``|Fy(30 deg)|`` (static friction above dynamic makes ``|Fy(alpha)|`` rise
-    above it and fall back: such an Fy has a second, sliding solution, and in full sliding Fy
-    no longer depends on alpha), or where the sd exceeds :data:`ALPHA_SD_MAX_RAD`.
+    ``fy_sd / |dFy/dalpha|``. Not identifiable (NaN) where ``|Fy| + 2 sd`` reaches the least
+    ``|Fy|`` after the peak of ``|Fy(alpha)|`` (scanned on :data:`SLIP_SCAN_RAD`): static
+    friction above dynamic makes ``|Fy(alpha)|`` rise above the sliding value and fall back, and
+    with Fx it creeps up again as the sliding direction turns lateral, so such an Fy has more
+    than one slip angle (and in full sliding Fy hardly depends on it), or where the sd exceeds
+    :data:`ALPHA_SD_MAX_RAD`.
 """
 
 from __future__ import annotations
@@ -62,7 +64,7 @@ from itire.estimator.segmentation import SegmenterParams, segment_record
 from itire.layout import Rosette, SensorLayout, lateral_offset_y_m
 from itire.physics import frtm
 from itire.physics import lateral as lat
-from itire.physics.contact import ContactParams, patch_half_angle
+from itire.physics.contact import ContactParams
 from itire.records import StrainRecord
 from itire.tire import TireParams
 
@@ -84,6 +86,8 @@ MZ_CENTRE_RES_RAD = 3e-4
 FY_MODEL_REL = 3e-4
 SLIP_CONTACT = ContactParams(patch_points=40)  # the slip-angle inversion's patch (40 points: 0.1 %)
 SLIP_MODES = 60  # and its band modes (u converges like n^-4)
+#: slip angles scanned for the shape of |Fy(alpha)| (peak, trough) before the root is bracketed
+SLIP_SCAN_RAD = np.radians([0.25, 0.5, 1, 1.5, 2, 2.5, 3, 4, 5, 6, 8, 10, 13, 16, 20, 25, 30, 38, 45])
 
 
 @dataclass(frozen=True, slots=True)
@@ -310,28 +314,28 @@ def slip_angle_from_fy(
         ).fy_n  # fmt: skip
 
     try:
-        f_sat = fy_of(math.radians(45.0))  # everything slides
-        if abs(fy_n) + 2.0 * fy_sd_n >= abs(f_sat):
+        # |Fy(alpha)| rises to a peak (mu_s > mu_d), falls back as the patch slides and, with
+        # Fx, creeps up again as the sliding direction turns lateral: only values below the
+        # least |Fy| after the peak have one root
+        f = _slip_scan(tire, round(fz_n, 0), round(fx_n / max(fz_n, 1.0), 3), params, mu_s, mu_d, phi_r)
+        k_peak = int(np.argmax(np.diff(f) > 0)) if np.any(np.diff(f) > 0) else len(f) - 1
+        trough = float(np.max(f[k_peak:]))  # the least |Fy| after the peak
+        if abs(fy_n) + 2.0 * fy_sd_n >= abs(trough):
             return nan
         target = -abs(fy_n)  # alpha >= 0 gives Fy <= 0; odd symmetry for the other sign
         if target == 0.0:
             a = 0.0
         else:
-            # below |Fy(45 deg)| the rising branch holds the only root: bracket it by doubling
-            hi = min(
-                math.radians(40.0),
-                max(
-                    1e-5,
-                    2.0
-                    * abs(target)
-                    / lat.cornering_stiffness_rigid(
-                        tire, phi_r if phi_r is not None else patch_half_angle(fz_n, tire, params)
-                    ),
-                ),
+            k = int(np.argmax(f <= target))  # first scan point past the target (scan of a
+            lo = 0.0 if k == 0 else float(SLIP_SCAN_RAD[k - 1])  # rounded Fz, Fx: check it)
+            hi = (
+                float(SLIP_SCAN_RAD[min(k + 1, k_peak)])
+                if fy_of(float(SLIP_SCAN_RAD[k])) > target
+                else float(SLIP_SCAN_RAD[k])
             )
-            while fy_of(hi) > target:
-                hi = min(2.0 * hi, math.radians(45.0))
-            a = brentq(lambda x: fy_of(x) - target, 0.0, hi, xtol=1e-7)
+            if lo > 0 and fy_of(lo) <= target:
+                lo = 0.0
+            a = brentq(lambda x: fy_of(x) - target, lo, hi, xtol=1e-7)
         h = 1e-4
         slope = (fy_of(a + h) - fy_of(max(a - h, 0.0))) / (a + h - max(a - h, 0.0))
     except ModelError:
@@ -342,6 +346,21 @@ def slip_angle_from_fy(
     if not sd <= ALPHA_SD_MAX_RAD:
         return nan
     return (a if fy_n <= 0 else -a), float(sd)
+
+
+@lru_cache(maxsize=1024)
+def _slip_scan(tire, fz_n: float, fx_rel: float, params, mu_s, mu_d, phi_r) -> np.ndarray:
+    """``Fy`` (N) on :data:`SLIP_SCAN_RAD` at a rounded load state (1 N, 0.001 Fz), cached: the
+    revolutions of a steady state share it."""
+    return np.array(
+        [
+            lat.lateral_patch(
+                tire, fz_n, fx_rel * fz_n, float(x), contact=params, mu_s=mu_s, mu_d=mu_d, phi_r=phi_r,
+                n_modes=SLIP_MODES, slip_xtol=1e-9,
+            ).fy_n
+            for x in SLIP_SCAN_RAD
+        ]
+    )  # fmt: skip
 
 
 # --------------------------------------------------------------------------- a record

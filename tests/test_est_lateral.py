@@ -63,8 +63,11 @@ def test_fy_mz_and_slip_angle_on_a_correct_tire_file(alpha_deg):
         assert np.mean(alphas) == pytest.approx(math.radians(alpha_deg), abs=math.radians(0.05))
 
 
-def test_full_sliding_slip_angle_is_not_identifiable():
-    rec, truth = corner(10.0, fx=0.0, speed_kmh=60.0, noise_ue=1.0, seed=3)  # all slides: mu_d Fz
+@pytest.mark.parametrize("alpha_deg, fx", [(10.0, 0.0), (8.0, 80.0)])
+def test_full_sliding_slip_angle_is_not_identifiable(alpha_deg, fx):
+    """All slides (10 deg, Fy = mu_d Fz), or nearly with Fx (8 deg: |Fy(alpha)| has fallen back
+    from its peak and creeps up again, an Fy there has several slip angles): NaN."""
+    rec, truth = corner(alpha_deg, fx=fx, speed_kmh=60.0, noise_ue=1.0, seed=3)
     res = run_record(rec, TIRE)
     fused = [e for e in rows(res, "fused") if math.isfinite(e.fy_n)]
     assert len(fused) >= 4
