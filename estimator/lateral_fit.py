@@ -297,9 +297,13 @@ def slip_angle_from_fy(
     mu_s: float = lat.DEFAULT_MU_S,
     mu_d: float = lat.DEFAULT_MU_D,
     phi_r: float | None = None,
+    fz_sd_n: float = 0.0,
+    fx_sd_n: float = 0.0,
 ) -> tuple[float, float]:
     """ISO slip angle (rad) and its 1 sigma giving ``fy_n`` through the brush; NaN, NaN where not
-    identifiable (see the module docstring). About 10 solves of a 40-point patch."""
+    identifiable (see the module docstring). ``fz_sd_n``, ``fx_sd_n``: the in-plane 1 sigma,
+    which moves the sliding value ``|Fy|`` (``~ sqrt((mu_d Fz)^2 - Fx^2)``) and so the margin.
+    A scan of 19 patches per rounded load state (cached), then about 10 solves."""
     nan = (math.nan, math.nan)
     if not all(math.isfinite(v) for v in (fz_n, fx_n, fy_n, fy_sd_n)) or fz_n <= 0:
         return nan
@@ -320,7 +324,11 @@ def slip_angle_from_fy(
         f = _slip_scan(tire, round(fz_n, 0), round(fx_n / max(fz_n, 1.0), 3), params, mu_s, mu_d, phi_r)
         k_peak = int(np.argmax(np.diff(f) > 0)) if np.any(np.diff(f) > 0) else len(f) - 1
         trough = float(np.max(f[k_peak:]))  # the least |Fy| after the peak
-        if abs(fy_n) + 2.0 * fy_sd_n >= abs(trough):
+        sat = abs(trough)
+        d_fz = sat / fz_n * (mu_d * fz_n) ** 2 / max(sat**2, 1e-9)  # d|Fy_sat|/dFz
+        d_fx = abs(fx_n) / max(sat, 1e-9)  # d|Fy_sat|/d|Fx|
+        margin = math.hypot(fy_sd_n, d_fz * _finite(fz_sd_n), d_fx * _finite(fx_sd_n))
+        if abs(fy_n) + 2.0 * margin >= sat:
             return nan
         target = -abs(fy_n)  # alpha >= 0 gives Fy <= 0; odd symmetry for the other sign
         if target == 0.0:
@@ -346,6 +354,10 @@ def slip_angle_from_fy(
     if not sd <= ALPHA_SD_MAX_RAD:
         return nan
     return (a if fy_n <= 0 else -a), float(sd)
+
+
+def _finite(x: float) -> float:
+    return float(x) if math.isfinite(x) else 0.0
 
 
 @lru_cache(maxsize=1024)
@@ -506,7 +518,15 @@ def lateral_pass(
                     noise_pool.append((fit.noise_ue, fit.noise_dof))
                     del noise_pool[:-32]
                 if slip_angle:
-                    slip = slip_angle_from_fy(tire, res.fz_n, res.fx_n, fit.fy_n, fit.fy_sd_n)
+                    slip = slip_angle_from_fy(
+                        tire,
+                        res.fz_n,
+                        res.fx_n,
+                        fit.fy_n,
+                        fit.fy_sd_n,
+                        fz_sd_n=est.fz_sd_n,
+                        fx_sd_n=est.fx_sd_n,
+                    )
             except EstimationError:
                 fit = None
             out.append(
@@ -622,7 +642,9 @@ def pair_revolution(
     if fit.poor_fit:
         return LivePair(fit, math.nan, math.nan, ea, eb)
     if slip_angle:
-        slip = slip_angle_from_fy(fitter.tire, res.fz_n, res.fx_n, fit.fy_n, fit.fy_sd_n)
+        slip = slip_angle_from_fy(
+            fitter.tire, res.fz_n, res.fx_n, fit.fy_n, fit.fy_sd_n, fz_sd_n=res.fz_sd_n, fx_sd_n=res.fx_sd_n
+        )
     ca = ea - predicted_curvature_strain(model, fit, phi, res.phi_r, pair.z_a)
     cb = eb - predicted_curvature_strain(model, fit, phi, res.phi_r, pair.z_b)
     return LivePair(fit, slip[0], slip[1], ca, cb)
