@@ -21,10 +21,12 @@ wheels:
     node: 0                 # CAN ID = 0x100 + 0x10 * node + k
     sample_rate_hz: 1000.0  # the node's sample clock (sample time = counter / rate, anchored to bus time)
     tire: tire-table2.yaml  # relative to this file
-    rosettes:               # mount angle from r1, in the direction of rotation
-      - {name: r1, mount_angle_deg: 0.0}
-      - {name: r2, mount_angle_deg: 0.0}
-      - {name: r3, mount_angle_deg: 123.75}
+    side: left              # left | right of the car (default from the name: FR, RR, *right* -> right)
+    rosettes:               # mount angle from r1 (direction of rotation); lateral offset from the band
+      # centreline, mm, + toward the outboard sidewall (mirrored on a right wheel): the default layout
+      - {name: r1, mount_angle_deg: 0.0, lateral_offset_mm: 30.0}
+      - {name: r2, mount_angle_deg: 0.0, lateral_offset_mm: -30.0}
+      - {name: r3, mount_angle_deg: 123.75, lateral_offset_mm: 0.0}
     channels:               # channel -> DBC signal (this is the default mapping)
       r1.circ: ITIRE_STRAIN_R1.CIRC
       r1.diag: ITIRE_STRAIN_R1.DIAG
@@ -69,8 +71,10 @@ daq:
   #   max_bytes: 100000000  # rotate at this size (0: one file)
 
 storage: {}                 # validated by the storage layer
-alerts: {}                  # validated by the alert rules
+alerts: {}                  # validated by the alert rules (itire/health.py); every rule has defaults, e.g.
+  # lateral_grip: {mu: 1.8, raise: 0.9, clear: 0.8}  # sqrt(Fx^2+Fy^2)/(mu Fz) > raise for 5 revs, 0.5 s
 estimator: {}               # validated by the estimator
 publish:                    # daq/publish.py: estimates back onto the bus for the dash logger
   estimates: false          # true: one ITIRE_ESTIMATE frame (ID 0x300 + 16 * node) per revolution
   use: smoothed             # smoothed | fused
+  lateral: true             # and one ITIRE_LATERAL frame (0x301 + 16 * node: Fy, Mz, slip angle) after each

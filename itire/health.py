@@ -37,14 +37,23 @@ rule                         observation (per revolution unless noted)          
                              ``poor_fit`` over its last ``window_revolutions``
                              revolutions (saturated ones left out: ``saturation``
                              speaks for them); observed once the window is full
+``lateral_grip``             share of the friction limit used,                     above
+                             sqrt(Fx**2 + Fy**2) / (``mu`` Fz); only revolutions
+                             with a lateral estimate (finite Fy)
 ============================ ===================================================== =========
 
 "Fz of the wheel" is the ``fused`` estimate when there is one, else the median of the
-sensors'. The DAQ event kinds each rule listens to are the DAQ's own names
+sensors'. :func:`friction_utilisation` is sqrt(Fx**2 + Fy**2) / Fz (the force vector in the
+road plane over the normal load; ISO 8855 signs, the sign does not matter here); ``friction``
+keeps the longitudinal share abs(Fx)/Fz. ``lateral_grip`` (defaults: ``mu`` 1.8, a Formula
+Student slick on dry asphalt, raise at 0.9 and clear at 0.8 of it, held for 5 revolutions and
+0.5 s) says the wheel stays near its friction limit: set ``mu`` to the tire's own.
+
+The DAQ event kinds each rule listens to are the DAQ's own names
 (``itire.records.DaqEvent.kind``, listed in ``daq/README.md``) and are configurable (``kinds``).
 
 Flagged estimates and the load rules: the load rules (:data:`LOAD_RULES`: ``overload``, ``lift``,
-``friction``, ``contact_length``) leave out every estimate carrying one of the flags of
+``friction``, ``contact_length``, ``lateral_grip``) leave out every estimate carrying one of the flags of
 ``alerts.load_exclude_flags`` (default ``[poor_fit]``: a revolution the model does not explain
 says nothing reliable about the load), the ``fused`` one included (fusion ORs its inliers'
 flags); ``load_exclude_flags: []`` keeps them. The other rules see every estimate.
@@ -94,6 +103,7 @@ class RuleSpec:
     hold_s: float = 5.0  # saturation / flat_channel
     window_revolutions: int = 20  # model_mismatch
     kinds: tuple[str, ...] = ()  # DAQ event kinds
+    mu: float = 1.8  # lateral_grip: the tire-road friction coefficient (the limit's sqrt(Fx^2+Fy^2)/Fz)
 
     def beyond(self, v: float) -> bool:
         return v > self.raise_at if self.direction == "above" else v < self.raise_at
@@ -151,11 +161,12 @@ DEFAULT_RULES: dict[str, RuleSpec] = {
             clear_revolutions=5,
             window_revolutions=20,
         ),
+        RuleSpec("lateral_grip", 0.9, 0.8, label="share of grip used", min_revolutions=5, min_seconds=0.5),
     )
 }
 
 #: the rules that judge the load (they leave out estimates with ``load_exclude_flags``)
-LOAD_RULES = frozenset({"overload", "lift", "friction", "contact_length"})
+LOAD_RULES = frozenset({"overload", "lift", "friction", "contact_length", "lateral_grip"})
 
 FIELD_OF = {"raise_": "raise_at", "clear": "clear_at"}
 
@@ -232,6 +243,10 @@ class MismatchRuleKeys(RuleKeys):
 _FlagName = Literal[tuple(sorted(FLAG_NAMES.values()))]  # type: ignore[valid-type]
 
 
+class GripRuleKeys(RuleKeys):
+    mu: PosNum | None = Field(None, description="tire-road friction coefficient (raise/clear: shares of it)")
+
+
 def _rule(keys: type[RuleKeys]):
     return Annotated[keys, BeforeValidator(_rule_body)]
 
@@ -256,6 +271,7 @@ class AlertsSection(BaseModel):
     load_exclude_flags: tuple[_FlagName, ...] = Field(
         ("poor_fit",), description="estimates with any of these flags are left out of the load rules"
     )
+    lateral_grip: _rule(GripRuleKeys) = GripRuleKeys()
 
 
 def parse_alert_config(raw: Mapping[str, Any] | None, source: str = "") -> AlertConfig:
@@ -428,6 +444,27 @@ def observe_friction(group: Sequence[Estimate]) -> float | None:
     if fz is None or fx is None or fz <= 0:
         return None
     return abs(fx) / fz
+
+
+def friction_utilisation(fx_n, fy_n, fz_n):
+    """sqrt(Fx**2 + Fy**2) / Fz: the road-plane force over the normal load (dimensionless).
+
+    Scalars or numpy arrays (broadcast), N each; NaN where Fz <= 0 or an input is NaN (a
+    revolution without a lateral estimate has a NaN Fy: its utilisation is unknown, not
+    abs(Fx)/Fz).
+    """
+    fx, fy, fz = (np.asarray(a, dtype=float) for a in (fx_n, fy_n, fz_n))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mu = np.where(fz > 0, np.hypot(fx, fy) / np.where(fz > 0, fz, 1.0), np.nan)
+    return float(mu) if mu.ndim == 0 else mu
+
+
+def observe_grip(group: Sequence[Estimate], mu: float) -> float | None:
+    """The wheel's share of its friction limit, sqrt(Fx**2 + Fy**2) / (mu Fz); None without Fy."""
+    fz, fx, fy = (wheel_value(group, a) for a in ("fz_n", "fx_n", "fy_n"))
+    if fz is None or fx is None or fy is None or fz <= 0:
+        return None
+    return friction_utilisation(fx, fy, fz) / mu
 
 
 def relative_spread(values: Sequence[float]) -> float | None:
@@ -619,6 +656,9 @@ class AlertEngine:
         if mspec.enabled:
             self.mismatch[wheel], share = mismatch_step(mspec, self.mismatch.get(wheel, ()), group)
             out.append(self._step("model_mismatch", wheel, t, share))
+        grip = self.config.rules["lateral_grip"]
+        if grip.enabled:
+            out.append(self._step("lateral_grip", wheel, t, observe_grip(loads, grip.mu)))
         sil = self.states.get(("silent_node", wheel))
         if sil is None or not sil.open or not t <= sil.last_seen_s:  # svc: only data newer than the silence
             out.append(self._step("silent_node", wheel, t, 0.0))  # the node speaks
