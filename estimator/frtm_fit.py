@@ -82,6 +82,8 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotrs as _potrs
 from scipy.stats import f as f_dist
 
 from itire.errors import EstimationError
@@ -98,6 +100,7 @@ NOISE_MARGIN_RAD = 0.25  # residual samples beyond phi_r + this from the centre 
 MISFIT_ALPHA = 0.002  # false-alarm probability of the chi-square test under a right model
 MOUNT_TOL_RAD = math.radians(2.5)  # angle-referenced patch centre farther than this: poor fit
 STALL_FRACTION = 1.0  # a search that cannot improve is converged if <= this x s^2 is left
+STOP_FRACTION = 0.02  # converged once the predicted decrease of the cost left is <= this x s^2
 MODEL_TOL = 5e-4  # rms model error tolerated by the misfit test, fraction of the peak-to-peak
 NOISE_FLOOR_UE = 0.05  # the misfit test's noise level is at least this (ideal, noise-free data)
 FEW_PATCH_SAMPLES = 4.5  # below this many samples across the patch (2 phi_r / dtheta) ...
@@ -315,7 +318,7 @@ def _basis(model: FitModel, spd, phi_r: float, theta: np.ndarray, derivatives: b
         a2 = (w[0] @ rows.reshape(4, -1)).reshape(2 * n, nb)
         a0 = a2[:n]
         return a0 + (a2[n:] - a0) * f
-    both = (w @ rows.reshape(4, -1)).reshape(2, 2 * n, nb)
+    both = (w[:2] @ rows.reshape(4, -1)).reshape(2, 2 * n, nb)
     a0 = both[0, :n]
     da = both[0, n:] - a0
     d0 = both[1, :n]
@@ -323,8 +326,8 @@ def _basis(model: FitModel, spd, phi_r: float, theta: np.ndarray, derivatives: b
 
 
 def _catmull_rom(grid: np.ndarray, x: float) -> tuple[int, np.ndarray]:
-    """First index and (2, 4) weights of the Catmull-Rom cubic at ``x`` (clamped): row 0 the
-    weights, row 1 their derivatives with respect to ``x``."""
+    """First index and (3, 4) weights of the Catmull-Rom cubic at ``x`` (clamped): row 0 the
+    weights, rows 1 and 2 their first and second derivatives with respect to ``x``."""
     g0 = float(grid[0])
     h = float(grid[1]) - g0
     u = (x - g0) / h
@@ -333,12 +336,14 @@ def _catmull_rom(grid: np.ndarray, x: float) -> tuple[int, np.ndarray]:
     t = min(max(u - i, 0.0), 1.0)
     t2 = t * t
     t3 = t2 * t
+    h2 = h * h
     return i - 1, np.array(
         [
             [-0.5 * t3 + t2 - 0.5 * t, 1.5 * t3 - 2.5 * t2 + 1.0, -1.5 * t3 + 2.0 * t2 + 0.5 * t,
              0.5 * t3 - 0.5 * t2],
             [(-1.5 * t2 + 2.0 * t - 0.5) / h, (4.5 * t2 - 5.0 * t) / h, (-4.5 * t2 + 4.0 * t + 0.5) / h,
              (1.5 * t2 - t) / h],
+            [(2.0 - 3.0 * t) / h2, (9.0 * t - 5.0) / h2, (4.0 - 9.0 * t) / h2, (3.0 * t - 1.0) / h2],
         ]
     )  # fmt: skip
 
@@ -450,13 +455,42 @@ class FitResult:
         return self.rss / max(self.dof, 1) / self.noise_ue**2 if self.noise_ue > 0 else math.nan
 
 
-def _solve(A: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _solve(A: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple]:
     """Linear least squares by column-scaled normal equations (A is n x k, k small).
 
-    Returns the solution and ``A.T @ A`` (the search reuses it)."""
+    Returns the solution, ``A.T @ A`` and its scaled Cholesky factor (for
+    :func:`_factor_solve`; LAPACK's potrf/potrs directly: the search makes one such solve per
+    evaluation, where ``np.linalg.solve``'s call overhead was a fifth of the fit)."""
     M = A.T @ A
     s = 1.0 / np.sqrt(M.diagonal() + 1e-300)
-    return np.linalg.solve(M * s * s[:, None], (A.T @ y) * s) * s, M
+    fac = _factor(M * s * s[:, None], s)
+    return _factor_solve(fac, A.T @ y), M, fac
+
+
+def _factor(Ms: np.ndarray, s: np.ndarray) -> tuple:
+    c, info = _potrf(Ms, lower=1)
+    if info != 0:  # not positive definite (collinear columns): a ridge of 1e-12 of the unit diagonal
+        c, info = _potrf(Ms + 1e-12 * np.eye(len(Ms)), lower=1)
+        if info != 0:
+            raise np.linalg.LinAlgError("singular normal equations")
+    return c, s
+
+
+def _factor_solve(fac: tuple, b: np.ndarray) -> np.ndarray:
+    """``M^-1 b`` from :func:`_factor`'s ``(L, s)`` (``s M s = L L^T``); b (k,) or (k, q)."""
+    c, s = fac
+    sb = s if b.ndim == 1 else s[:, None]
+    x, info = _potrs(c, b * sb, lower=1)
+    return x * sb
+
+
+def _solve2(H: np.ndarray, ridge: float, g: np.ndarray) -> np.ndarray:
+    """``(H + ridge I)^-1 g`` for a 2 x 2 ``H`` in closed form (inf when singular)."""
+    a, b, c, d = H[0, 0] + ridge, H[0, 1], H[1, 0], H[1, 1] + ridge
+    det = a * d - b * c
+    if not det > 0.0:
+        return np.full(2, math.inf)
+    return np.array([d * g[0] - b * g[1], a * g[1] - c * g[0]]) / det
 
 
 def _wrap(a: float) -> float:
@@ -511,6 +545,7 @@ def fit_revolution(
     n_terms: int | None = None,
     centres: tuple[float, ...] | None = None,
     search_terms: int | None = None,
+    start_fz_n: float | None = None,
 ) -> FitResult:
     """Variable-projection fit of one revolution.
 
@@ -536,6 +571,9 @@ def fit_revolution(
     search_terms : the nonlinear search on ``(phi_r, theta_c)`` uses only this many tau terms
         (where ``phi_r`` is identifiable), then the linear unknowns, the residual and the
         uncertainty come from all ``n_terms`` at that point.
+    start_fz_n : Fz (N) of the revolution the warm start comes from: when the Fz fitted at
+        ``start`` differs from it by more than 5 %, ``phi_r`` is first rescaled by the square
+        root of the ratio (the patch law) if that lowers the cost.
     rtol, xtol : converged when an accepted step lowers the cost by less than ``rtol``
         (relative) or moves both unknowns by less than ``xtol`` rad; a step that cannot be
         improved counts as converged only when the Gauss-Newton prediction of the remaining
@@ -568,21 +606,42 @@ def fit_revolution(
     snb = nb if search_terms is None else 1 + max(1, min(int(search_terms), nl))
     cur = [full[:, :, :snb] if snb < nb else full, snb]  # the tables and B of the search
     grid = model.phi_r_grid
+    m = model.m
     n_eval = 0
+    dof0 = max(n - n_par, 1)
 
-    def evaluate(p: np.ndarray, derivatives: bool):
+    def evaluate(p: np.ndarray) -> list:
+        """The projected fit at ``p``: [cost, r, coef, A, A^T A, factor, gathered rows]."""
         nonlocal n_eval
         n_eval += 1
+        phi_r = float(p[0])
         if blender is not None:
-            blender.ensure(_cell(grid, float(p[0])))
+            blender.ensure(_cell(grid, phi_r))
         tab, cnb = cur
-        res = _basis(model, (tab, None, 0.0), float(p[0]), theta - float(p[1]), derivatives)
+        g, w = _catmull_rom(grid, phi_r)
+        x = (theta - float(p[1])) * (m / TWO_PI)
+        x %= m  # [0, m]: m itself only by rounding, which the two wrap rows cover
+        i0 = x.astype(np.intp)
+        f = (x - i0)[:, None]
+        rows = tab[g : g + 4].take(np.concatenate([i0, i0 + 1]), axis=1).reshape(4, -1)  # (4, 2n B)
+        a2 = (w[0].astype(rows.dtype) @ rows).reshape(2 * n, cnb)
+        a0 = a2[:n]
+        da = a2[n:] - a0
         A = np.empty((n, cnb + 1))
-        A[:, :cnb] = res[0] if derivatives else res
+        A[:, :cnb] = a0 + da * f
         A[:, cnb] = 1.0  # the DC offset
-        coef, AtA = _solve(A, y)
+        coef, AtA, fac = _solve(A, y)
         r = y - A @ coef
-        return float(r @ r), r, coef, A, AtA, res
+        return [float(r @ r), r, coef, A, AtA, fac, (w, rows, da, f, cnb)]
+
+    def derivatives(pt: list) -> tuple[np.ndarray, ...]:
+        """d(basis)/d(phi_r), d(basis)/d(theta), d2(basis)/d(phi_r)^2 and d2(basis)/d(phi_r)d(theta)
+        at an evaluated point, from its gathered rows ((n, B) each, per rad and rad^2)."""
+        w, rows, da, f, cnb = pt[6]
+        d2 = (w[1:].astype(rows.dtype) @ rows).reshape(2, 2 * n, cnb)
+        d0, s0 = d2[0, :n], d2[1, :n]
+        dd = d2[0, n:] - d0
+        return d0 + dd * f, da * (m / TWO_PI), s0 + (d2[1, n:] - s0) * f, dd * (m / TWO_PI)
 
     def clip(p: np.ndarray) -> np.ndarray:
         phi_r = min(max(p[0], lo), hi)
@@ -591,66 +650,99 @@ def fit_revolution(
         return np.array([phi_r, min(max(p[1], -theta_c_bound), theta_c_bound)])
 
     if start is None or centres is not None:
-        p = _cold_start(evaluate, theta, y, lo, hi, theta_c_bound, centres)
+        p = _cold_start(lambda q: evaluate(q)[0], theta, y, lo, hi, theta_c_bound, centres)
     else:
         p = clip(np.asarray(start, float))
 
-    def lm(p: np.ndarray, max_iter: int):
-        cnb = cur[1]
-        cost, r, coef, A, AtA, (_, dphi, dth) = evaluate(p, True)
+    def gradient(pt: list, D: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        """``g = J^T r`` and ``H = J^T J`` of the projected residual (Golub-Pereyra Jacobian
+        ``J_k = -[(I - A A+) dA_k c + (A+)^T dA_k^T r]``; dA/dtheta_c = -dB/dtheta)."""
+        _, r, coef, A, _, fac, _ = pt
+        dphi, dth, dpp, dpt = D
+        cb = coef[:-1]
+        cnb = len(cb)
+        V = np.empty((n, 2))
+        V[:, 0] = dphi @ cb
+        V[:, 1] = -(dth @ cb)
+        rhs = np.zeros((cnb + 1, 4))
+        rhs[:, :2] = A.T @ V
+        rhs[:cnb, 2] = dphi.T @ r  # dA_k^T r (the DC column's derivative is 0)
+        rhs[:cnb, 3] = -(dth.T @ r)
+        G = _factor_solve(fac, rhs)
+        dc = G[:, 2:] - G[:, :2]  # d(coef)/dp
+        J = -(A @ dc) - V
+        # the exact Hessian of cost / 2 (g_p = -r^T V_p): -J_q.V_p - r^T d2A_pq c - (dA_p^T r).dc_q;
+        # d2A/dtheta_c^2 = 0 (linear in angle). The second-order term matters: in phi_r the
+        # noise times the model's curvature is up to ~50 times J^T J (Gauss-Newton overshoots)
+        S = np.zeros((2, 2))
+        S[0, 0] = -float(r @ (dpp @ cb))
+        S[0, 1] = S[1, 0] = float(r @ (dpt @ cb))  # d2A/dphi_r dtheta_c = -d2B/dphi_r dtheta
+        Hn = -(J.T @ V) - S - rhs[:, 2:].T @ dc
+        return J.T @ r, J.T @ J, 0.5 * (Hn + Hn.T)
+
+    def lm(p: np.ndarray, max_iter: int, pt: list | None = None):
+        pt = evaluate(p) if pt is None else pt
+        D = derivatives(pt)
         lam = 1e-3
         converged = False
-        ridge = 1e-12 * np.eye(cnb + 1)
-        rhs = np.zeros((cnb + 1, 4))
         for _ in range(max_iter):
-            cb = coef[:-1]
-            # Golub-Pereyra: J_k = -[(I - A A+) dA_k c + (A+)^T dA_k^T r]; dA/dtheta_c = -dB/dtheta
-            V = np.column_stack([dphi @ cb, -(dth @ cb)])
-            rhs[:, :2] = A.T @ V
-            rhs[:cnb, 2] = dphi.T @ r  # dA_k^T r (the DC column's derivative is 0)
-            rhs[:cnb, 3] = -(dth.T @ r)
-            G = np.linalg.solve(AtA + ridge, rhs)
-            J = A @ (G[:, :2] - G[:, 2:]) - V
-            g = J.T @ r
-            H = J.T @ J
+            cost = pt[0]
+            g, H, Hn = gradient(pt, D)
+            s2 = cost / dof0
+            gn = _solve2(H, 1e-12 * (H[0, 0] + H[1, 1] + 1e-30), g)
+            pred = float(g @ gn)  # the Gauss-Newton decrease of the cost still to be had
+            newton = Hn[0, 0] > 0 and Hn[0, 0] * Hn[1, 1] > Hn[0, 1] ** 2
+            # the decrease of the cost still to be had: Newton's where the Hessian is positive
+            # definite (the cost's own curvature), else Gauss-Newton's
+            left = float(g @ _solve2(Hn, 0.0, g)) if newton else pred
+            if left <= STOP_FRACTION * s2:
+                converged = True
+                break
+            M = Hn if newton else H
             improved = False
-            tries = 0
             at_minimum = None  # the stall test, made once 10 steps have failed to descend
+            tries = 0
+            delta = None
             while True:
                 tries += 1
-                try:
-                    delta = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), g)
-                except np.linalg.LinAlgError:
-                    lam *= 10.0
-                    delta = None
-                if delta is not None:
-                    q = clip(p + delta)
-                    c_new, r_new, coef_new, A_new, AtA_new, res_new = evaluate(q, True)
-                    if c_new <= cost:
-                        step = np.abs(q - p)
-                        rel = (cost - c_new) / max(cost, 1e-30)
-                        p, cost, r, coef, A, AtA = q, c_new, r_new, coef_new, A_new, AtA_new
-                        _, dphi, dth = res_new
-                        lam = max(lam / 4.0, 1e-9)
-                        improved = True
-                        if rel < rtol or np.all(step < xtol):
-                            converged = True
-                        break
-                    lam *= 4.0
+                if delta is None:
+                    delta = -_solve2(M + lam * np.diag(M.diagonal()), 1e-12 * (M[0, 0] + M[1, 1]), g)
+                    if not np.all(np.isfinite(delta)):
+                        delta = None
+                        lam *= 10.0
+                        if lam > 1e8:
+                            break
+                        continue
+                q = clip(p + delta)
+                new = evaluate(q)
+                if new[0] <= cost:
+                    step = np.abs(q - p)
+                    rel = (cost - new[0]) / max(cost, 1e-30)
+                    p, pt = q, new
+                    D = derivatives(pt)
+                    lam = max(lam / 4.0, 1e-9)
+                    improved = True
+                    if rel < rtol or np.all(step < xtol):
+                        converged = True
+                    break
+                # backtrack along the step to the minimum of the parabola through the cost,
+                # its slope 2 g.d and the cost found, and damp the next steps by as much
+                d = q - p
+                slope = 2.0 * float(g @ d)
+                curv = new[0] - cost - slope
+                t = -slope / (2.0 * curv) if slope < 0 and curv > 0 else 0.25
+                t = min(max(t, 0.1), 0.5)
+                delta = t * d
+                lam = lam / t
                 if lam > 1e8:
                     break
                 if tries == 10:
                     # no descent in 10 steps: a minimum if the Gauss-Newton step left is within
                     # the parameters' standard error (g H^-1 g = step^T H step <= s^2) or below
                     # the tables' resolution (where the interpolated cost has its kinks); else
-                    # keep raising lambda (to 1e8) before calling the search stalled
-                    try:
-                        gn = np.linalg.solve(H + 1e-12 * np.eye(2) * (np.trace(H) + 1e-30), g)
-                        pred = float(g @ gn)
-                    except np.linalg.LinAlgError:
-                        gn, pred = np.full(2, math.inf), math.inf
+                    # keep shrinking (lambda to 1e8) before calling the search stalled
                     small = bool(np.all(np.abs(gn) < resolution))
-                    at_minimum = small or pred <= STALL_FRACTION * cost / max(n - n_par, 1)
+                    at_minimum = small or pred <= STALL_FRACTION * s2
                     if at_minimum:
                         break
             if not improved:
@@ -658,9 +750,21 @@ def fit_revolution(
                 break
             if converged:
                 break
-        return p, cost, r, coef, A, AtA, dphi, dth, converged
+        dphi, dth = D[:2]
+        return p, pt[0], pt[1], pt[2], pt[3], pt[4], dphi, dth, converged
 
-    p, cost, r, coef, A, AtA, dphi, dth, converged = lm(p, max_iter)
+    pt0 = None
+    if start_fz_n is not None and start is not None and centres is None and start_fz_n > 0:
+        # the load changed since the warm start's revolution: scale phi_r by the patch law's
+        # sqrt(Fz) (itire.physics.contact's default exponent) from the Fz fitted at the start
+        pt0 = evaluate(p)
+        ratio = float(pt0[2][0]) / start_fz_n
+        if ratio > 0 and abs(ratio - 1.0) > 0.05:
+            q = clip(np.array([p[0] * math.sqrt(ratio), p[1]]))
+            pt1 = evaluate(q)
+            if pt1[0] < pt0[0]:
+                p, pt0 = q, pt1
+    p, cost, r, coef, A, AtA, dphi, dth, converged = lm(p, max_iter, pt0)
     contact_phi_r = float(p[0])
     if snb < nb:  # the patch found with few terms (identifiable); all terms polish from there
         cur[:] = [full, nb]
@@ -719,7 +823,7 @@ def fit_revolution(
     )
 
 
-def _cold_start(evaluate, theta, y, lo, hi, theta_c_bound, centres=None) -> np.ndarray:
+def _cold_start(cost_at, theta, y, lo, hi, theta_c_bound, centres=None) -> np.ndarray:
     """Start of a fit without a previous revolution: the patch centre over the whole revolution
     (16 angles, 0 and the smoothed strain maximum, at a mid-range ``phi_r``), then ``phi_r``
     over 16 values at the best centre (and at the second best when its cost is within 1.5
@@ -735,13 +839,13 @@ def _cold_start(evaluate, theta, y, lo, hi, theta_c_bound, centres=None) -> np.n
         cands, keep = [*centres, peak], 1
     cands = [c for c in cands if abs(c) <= bound]
     mid = 0.5 * (lo + hi) * 0.6
-    costs = [evaluate(np.array([mid, c]), False)[0] for c in cands]
+    costs = [cost_at(np.array([mid, c])) for c in cands]
     order = [int(i) for i in np.argsort(costs)[:keep]]
     order = [i for i in order if costs[i] <= 1.5 * costs[order[0]]]
     best = (math.inf, np.array([mid, 0.0]))
     for c in (cands[i] for i in order):
         for pr in np.linspace(lo, hi, 16):
-            cost = evaluate(np.array([pr, c]), False)[0]
+            cost = cost_at(np.array([pr, c]))
             if cost < best[0]:
                 best = (cost, np.array([pr, c]))
     return best[1]
@@ -781,7 +885,8 @@ class FrtmFitter:
     ) -> None:
         self.model = model if model is not None else fit_model(tire, strain_model, n_modes, n_legendre)
         self.tire = self.model.tire
-        self._warm: dict[str, tuple[float, float, float]] = {}  # channel -> (phi_r, theta_c, residual)
+        # channel -> (phi_r, theta_c, residual, Fz) of its last revolution
+        self._warm: dict[str, tuple[float, float, float, float]] = {}
         self._noise: dict[str, deque[tuple[float, int]]] = {}
         self.last_fit: FitResult | None = None
 
@@ -794,8 +899,9 @@ class FrtmFitter:
         few = terms < self.model.n_legendre
         search = CONTACT_TERMS if few else None  # few samples: the patch from a 1-term search
         res = fit_revolution(
-            self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, search_terms=search
-        )
+            self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, search_terms=search,
+            start_fz_n=None if warm is None else warm[3],
+        )  # fmt: skip
         if warm is not None and (not res.converged or res.residual_ue > 3.0 * warm[2] + 1.0):
             cold = fit_revolution(
                 self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, centres=(warm[1],),
@@ -805,7 +911,7 @@ class FrtmFitter:
                 cold.converged and not res.converged and cold.residual_ue <= 1.001 * res.residual_ue
             ):
                 res = cold
-        self._warm[rev.channel] = (res.phi_r, res.theta_c, res.residual_ue)
+        self._warm[rev.channel] = (res.phi_r, res.theta_c, res.residual_ue, res.fz_n)
         self.last_fit = res
         return res
 
