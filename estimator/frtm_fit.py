@@ -109,6 +109,7 @@ MODEL_REL_FLOOR = 1e-4  # the fit's own resolution, fraction of Fz: 1e-4 + MODEL
 MODEL_REL_FEW = 1.0e-3  # ... min(1, (6 / samples across the patch)^2) (model_sd, noise-free runs)
 CONTACT_TERMS = 1  # few samples across the patch: the search for phi_r, theta_c uses 1 tau term
 NOISE_POOL = 32  # revolutions pooled per channel for the misfit test's noise level
+TABLE_DTYPE = np.float32  # the unit-response tables (docs/estimator.md: float32 against float64)
 
 
 def legendre(x: np.ndarray, n_terms: int) -> np.ndarray:
@@ -246,7 +247,7 @@ class FitModel:
             return tab
         table = frtm.modal_table(self.tire, self.node_omega(k), self.n_modes)
         m = self.m
-        tab = np.empty((len(self.phi_r_grid), m + 2, 1 + self.n_legendre))
+        tab = np.empty((len(self.phi_r_grid), m + 2, 1 + self.n_legendre), TABLE_DTYPE)
         for gi, (phi0, Qv, Qw, _) in enumerate(self._patches):
             alpha, beta = _fourier_many(table, phi0, Qv, Qw, self.strain_model)
             tab[gi, :m] = _grid_many(alpha, beta, m) * 1e6
@@ -300,6 +301,8 @@ class FitModel:
 
 
 def _basis(model: FitModel, spd, phi_r: float, theta: np.ndarray, derivatives: bool):
+    """:meth:`FitModel.basis` (the same arithmetic as the search's, so that a regeneration
+    reproduces a fit's residual to rounding)."""
     lower, upper, a = spd
     g, w = _catmull_rom(model.phi_r_grid, phi_r)
     m = model.m
@@ -311,18 +314,28 @@ def _basis(model: FitModel, spd, phi_r: float, theta: np.ndarray, derivatives: b
     idx = np.concatenate([i0, i0 + 1])
     rows = lower[g : g + 4].take(idx, axis=1)  # (4, 2n, B)
     nb = rows.shape[2]
-    if upper is not None:
-        rows = rows * (1.0 - a)
-        rows += a * upper[g : g + 4].take(idx, axis=1)
+    if upper is not None:  # as _Blender: lower + a (upper - lower)
+        lo = rows
+        rows = upper[g : g + 4].take(idx, axis=1)
+        rows -= lo
+        rows *= a
+        rows += lo
+    rows = rows.reshape(4, -1)
+    a2 = (w[0].astype(rows.dtype) @ rows).reshape(2, n, nb)
+    da = a2[1] - a2[0]
+    out = np.empty((n, nb))
+    np.multiply(da, f, out=out)
+    out += a2[0]
     if not derivatives:
-        a2 = (w[0] @ rows.reshape(4, -1)).reshape(2 * n, nb)
-        a0 = a2[:n]
-        return a0 + (a2[n:] - a0) * f
-    both = (w[:2] @ rows.reshape(4, -1)).reshape(2, 2 * n, nb)
-    a0 = both[0, :n]
-    da = both[0, n:] - a0
-    d0 = both[1, :n]
-    return a0 + da * f, d0 + (both[1, n:] - d0) * f, da * (m / TWO_PI)
+        return out
+    d2 = (w[1].astype(rows.dtype) @ rows).reshape(2, n, nb)
+    dd = d2[1] - d2[0]
+    dphi = np.empty((n, nb))
+    np.multiply(dd, f, out=dphi)
+    dphi += d2[0]
+    dth = np.empty((n, nb))
+    np.multiply(da, m / TWO_PI, out=dth)
+    return out, dphi, dth
 
 
 def _catmull_rom(grid: np.ndarray, x: float) -> tuple[int, np.ndarray]:
@@ -354,7 +367,7 @@ class _Blender:
     model and thread; the scratch table is reused from revolution to revolution."""
 
     def __init__(self, shape: tuple[int, ...]) -> None:
-        self.table = np.empty(shape)
+        self.table = np.empty(shape, TABLE_DTYPE)
         self.stamp = np.zeros(shape[0], np.int64)
         self.token = 0
         self.lower = self.upper = self.table
@@ -609,6 +622,7 @@ def fit_revolution(
     m = model.m
     n_eval = 0
     dof0 = max(n - n_par, 1)
+    xs = theta * (m / TWO_PI)
 
     def evaluate(p: np.ndarray) -> list:
         """The projected fit at ``p``: [cost, r, coef, A, A^T A, factor, gathered rows]."""
@@ -619,29 +633,33 @@ def fit_revolution(
             blender.ensure(_cell(grid, phi_r))
         tab, cnb = cur
         g, w = _catmull_rom(grid, phi_r)
-        x = (theta - float(p[1])) * (m / TWO_PI)
+        x = xs - float(p[1]) * (m / TWO_PI)
         x %= m  # [0, m]: m itself only by rounding, which the two wrap rows cover
         i0 = x.astype(np.intp)
         f = (x - i0)[:, None]
         rows = tab[g : g + 4].take(np.concatenate([i0, i0 + 1]), axis=1).reshape(4, -1)  # (4, 2n B)
-        a2 = (w[0].astype(rows.dtype) @ rows).reshape(2 * n, cnb)
-        a0 = a2[:n]
-        da = a2[n:] - a0
+        a2 = (w[0].astype(rows.dtype) @ rows).reshape(2, n, cnb)
+        da = a2[1] - a2[0]
         A = np.empty((n, cnb + 1))
-        A[:, :cnb] = a0 + da * f
+        np.multiply(da, f, out=A[:, :cnb])
+        A[:, :cnb] += a2[0]
         A[:, cnb] = 1.0  # the DC offset
         coef, AtA, fac = _solve(A, y)
         r = y - A @ coef
         return [float(r @ r), r, coef, A, AtA, fac, (w, rows, da, f, cnb)]
 
-    def derivatives(pt: list) -> tuple[np.ndarray, ...]:
-        """d(basis)/d(phi_r), d(basis)/d(theta), d2(basis)/d(phi_r)^2 and d2(basis)/d(phi_r)d(theta)
-        at an evaluated point, from its gathered rows ((n, B) each, per rad and rad^2)."""
+    def derivatives(pt: list) -> np.ndarray:
+        """(4, n, B): d(basis)/d(phi_r), d(basis)/d(theta), d2(basis)/d(phi_r)^2 and
+        d2(basis)/d(phi_r)d(theta) at an evaluated point, from its gathered rows (per rad, rad^2)."""
         w, rows, da, f, cnb = pt[6]
-        d2 = (w[1:].astype(rows.dtype) @ rows).reshape(2, 2 * n, cnb)
-        d0, s0 = d2[0, :n], d2[1, :n]
-        dd = d2[0, n:] - d0
-        return d0 + dd * f, da * (m / TWO_PI), s0 + (d2[1, n:] - s0) * f, dd * (m / TWO_PI)
+        d2 = (w[1:].astype(rows.dtype) @ rows).reshape(2, 2, n, cnb)  # (order, cell side, n, B)
+        dd = d2[:, 1] - d2[:, 0]
+        D = np.empty((4, n, cnb))
+        np.multiply(dd, f, out=D[0::2])
+        D[0::2] += d2[:, 0]
+        np.multiply(da, m / TWO_PI, out=D[1])
+        np.multiply(dd[0], m / TWO_PI, out=D[3])
+        return D
 
     def clip(p: np.ndarray) -> np.ndarray:
         phi_r = min(max(p[0], lo), hi)
@@ -654,31 +672,35 @@ def fit_revolution(
     else:
         p = clip(np.asarray(start, float))
 
-    def gradient(pt: list, D: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-        """``g = J^T r`` and ``H = J^T J`` of the projected residual (Golub-Pereyra Jacobian
-        ``J_k = -[(I - A A+) dA_k c + (A+)^T dA_k^T r]``; dA/dtheta_c = -dB/dtheta)."""
-        _, r, coef, A, _, fac, _ = pt
-        dphi, dth, dpp, dpt = D
+    def gradient(pt: list, D: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``g = J^T r``, ``H = J^T J`` and the exact Hessian of ``cost / 2`` on ``(phi_r,
+        theta_c)``, from blocks of length-n products only (``J`` is never formed).
+
+        Golub-Pereyra: ``J = -(A dc + V)`` with ``V_k = dA_k c`` and ``dc_k = (A^T A)^-1 (dA_k^T r
+        - A^T V_k)`` the coefficients' derivatives; ``A^T r = 0``, so ``g = -V^T r``. Exact:
+        ``-J_q.V_p - r^T d2A_pq c - (dA_p^T r).dc_q``, ``d2A/dtheta_c^2 = 0`` (linear in angle);
+        dA/dtheta_c = -dB/dtheta. The second-order term matters: in phi_r the noise times the
+        model's curvature is up to ~50 times J^T J, where Gauss-Newton overshoots."""
+        _, r, coef, A, AtA, fac, _ = pt
         cb = coef[:-1]
         cnb = len(cb)
-        V = np.empty((n, 2))
-        V[:, 0] = dphi @ cb
-        V[:, 1] = -(dth @ cb)
+        rD = r @ D  # (4, B): dB^T r for the four derivatives
+        V = D[:2] @ cb  # (2, n)
+        V[1] *= -1.0
+        AtV = A.T @ V.T  # (B + 1, 2)
         rhs = np.zeros((cnb + 1, 4))
-        rhs[:, :2] = A.T @ V
-        rhs[:cnb, 2] = dphi.T @ r  # dA_k^T r (the DC column's derivative is 0)
-        rhs[:cnb, 3] = -(dth.T @ r)
+        rhs[:, :2] = AtV
+        rhs[:cnb, 2] = rD[0]  # dA_k^T r (the DC column's derivative is 0)
+        rhs[:cnb, 3] = -rD[1]
         G = _factor_solve(fac, rhs)
         dc = G[:, 2:] - G[:, :2]  # d(coef)/dp
-        J = -(A @ dc) - V
-        # the exact Hessian of cost / 2 (g_p = -r^T V_p): -J_q.V_p - r^T d2A_pq c - (dA_p^T r).dc_q;
-        # d2A/dtheta_c^2 = 0 (linear in angle). The second-order term matters: in phi_r the
-        # noise times the model's curvature is up to ~50 times J^T J (Gauss-Newton overshoots)
-        S = np.zeros((2, 2))
-        S[0, 0] = -float(r @ (dpp @ cb))
-        S[0, 1] = S[1, 0] = float(r @ (dpt @ cb))  # d2A/dphi_r dtheta_c = -d2B/dphi_r dtheta
-        Hn = -(J.T @ V) - S - rhs[:, 2:].T @ dc
-        return J.T @ r, J.T @ J, 0.5 * (Hn + Hn.T)
+        VtV = V @ V.T
+        dcAtV = dc.T @ AtV
+        H = dc.T @ AtA @ dc + dcAtV + dcAtV.T + VtV  # (A dc + V)^T (A dc + V)
+        S = np.array([[-float(rD[2] @ cb), float(rD[3] @ cb)], [0.0, 0.0]])
+        S[1, 0] = S[0, 1]  # d2A/dphi_r dtheta_c = -d2B/dphi_r dtheta
+        Hn = dcAtV.T + VtV - S - rhs[:, 2:].T @ dc  # -J^T V = (A dc + V)^T V
+        return -(V @ r), H, 0.5 * (Hn + Hn.T)
 
     def lm(p: np.ndarray, max_iter: int, pt: list | None = None):
         pt = evaluate(p) if pt is None else pt
@@ -750,8 +772,7 @@ def fit_revolution(
                 break
             if converged:
                 break
-        dphi, dth = D[:2]
-        return p, pt[0], pt[1], pt[2], pt[3], pt[4], dphi, dth, converged
+        return p, pt[0], pt[1], pt[2], pt[3], pt[4], D, converged
 
     pt0 = None
     if start_fz_n is not None and start is not None and centres is None and start_fz_n > 0:
@@ -764,11 +785,11 @@ def fit_revolution(
             pt1 = evaluate(q)
             if pt1[0] < pt0[0]:
                 p, pt0 = q, pt1
-    p, cost, r, coef, A, AtA, dphi, dth, converged = lm(p, max_iter, pt0)
+    p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter, pt0)
     contact_phi_r = float(p[0])
     if snb < nb:  # the patch found with few terms (identifiable); all terms polish from there
         cur[:] = [full, nb]
-        p, cost, r, coef, A, AtA, dphi, dth, converged = lm(p, max_iter)
+        p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter)
     phi_r, theta_c = float(p[0]), float(p[1])
     if not (lo < phi_r < hi) or (theta_c_bound is not None and abs(theta_c) >= theta_c_bound):
         converged = False
@@ -778,7 +799,8 @@ def fit_revolution(
     # the full Jacobian over (Fz, tau_j, offset, phi_r, theta_c) is [A, V], V = [dA/dphi_r c,
     # dA/dtheta_c c]: J^T J from the blocks (A^T A is at hand), three solves for the rows needed
     cb = coef[:-1]
-    V = np.column_stack([dphi @ cb, -(dth @ cb)])
+    V = (D[:2] @ cb).T
+    V[:, 1] *= -1.0
     JtJ = np.empty((n_par, n_par))
     JtJ[: nb + 1, : nb + 1] = AtA
     AtV = A.T @ V
