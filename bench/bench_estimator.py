@@ -2,8 +2,9 @@
 
     python bench/bench_estimator.py
 
-Prints SBFE microseconds per revolution (target <= 100 us) and FRTM-fit milliseconds per
-revolution (target <= 5 ms) at 1 kHz and 10 km/h, then the max-over-levels mean-trend
+Prints SBFE microseconds per revolution (target <= 100 us), then FRTM-fit milliseconds per
+revolution timed side by side with SBFE on the same revolutions (issue 12: <= 1 ms and <= 20x
+SBFE at 1 kHz, 10 km/h, 5 ue + 100 ue; also 2 kHz and 120 km/h), then the max-over-levels mean-trend
 errors (the paper's metric) for numerical tests 1 and 2: sbfe and sbfe-paper on the
 printed (paper) strain model, frtm-fit on the bending model, noise-free and with 5 ue rms
 noise + 100 ue offset (bridge + 16-bit ADC chain), for r1.circ and the fused wheel.
@@ -12,6 +13,7 @@ noise + 100 ue offset (bridge + 16-bit ADC chain), for r1.circ and the fused whe
 from __future__ import annotations
 
 import logging
+import math
 import time
 
 import numpy as np
@@ -22,9 +24,47 @@ from itire.estimator.pipeline import estimate_record
 from itire.estimator.sbfe import estimate_revolution
 from itire.estimator.segmentation import SegmenterParams, segment_record
 from itire.simulator.generate import simulate
-from itire.simulator.scenario import MeasurementParams, load_scenario
+from itire.simulator.scenario import KMH, MeasurementParams, Scenario, Segment, load_scenario
+from itire.tire import TireParams
 
 NOISY = MeasurementParams(ideal=False, noise_ue_rms=5.0, offset_ue=100.0)
+DAMPED = TireParams(cw=100.0, cv=100.0)
+
+
+def _side_by_side(revs, tire, model, rounds: int = 9) -> dict[str, float]:
+    """SBFE and FRTM-fit on the same revolutions, interleaved pass by pass (a shared machine's
+    load hits both alike), in CPU time of this process (time.process_time: a process waiting for
+    a core is not charged): the best pass of each, per revolution, and the median of the
+    per-pass ratios. The fitter is warm (one pass first); its cold start is timed apart."""
+    fitter = FrtmFitter(tire, model=model)
+    t0 = time.process_time()
+    fitter.fit(revs[0])
+    cold = time.process_time() - t0
+    cold_evals = fitter.last_fit.n_eval
+    for r in revs[1:]:
+        fitter.fit(r)
+    sb, ft, ratios, evals = [], [], [], []
+    for _ in range(rounds):
+        t0 = time.process_time()
+        for r in revs:
+            estimate_revolution(r, tire, literal=True)
+        t1 = time.process_time()
+        for r in revs:
+            fitter.fit(r)
+            evals.append(fitter.last_fit.n_eval)
+        t2 = time.process_time()
+        sb.append((t1 - t0) / len(revs))
+        ft.append((t2 - t1) / len(revs))
+        ratios.append(ft[-1] / sb[-1])
+    return {
+        "sbfe_us": min(sb) * 1e6,
+        "fit_ms": min(ft) * 1e3,
+        "ratio": float(np.median(ratios)),
+        "evals": float(np.mean(evals)),
+        "cold_ms": cold * 1e3,
+        "cold_evals": cold_evals,
+        "n": len(revs[1].strain_ue),
+    }
 
 
 def timing() -> None:
@@ -59,25 +99,35 @@ def timing() -> None:
     t0 = time.perf_counter()
     build_fit_model(sc.tire, "bending")
     print(f"FitModel build   : {time.perf_counter() - t0:7.2f} s (once per tire/model; cached)")
-    for noisy in (False, True):
-        scb = load_scenario("paper-test-1", **({"measurement": NOISY} if noisy else {}))
+    print()
+    print(
+        "FRTM-fit beside SBFE (sbfe-paper), side by side on the same revolutions, CPU time, best of 9 passes;"
+    )
+    print("warm fits (FrtmFitter from the previous revolution), the channel's one cold start apart.")
+    print("Timing on a shared machine is noisy: read the ratio. Goal (issue 12): <= 1 ms, <= 20x SBFE.")
+    head = f"{'case':34s} {'n/rev':>5} {'SBFE us':>8} {'fit ms':>7} {'ratio':>6} {'evals':>6} | "
+    print(head + f"{'cold ms':>7} {'evals':>5}")
+    cases = [
+        ("paper-test-1, 1 kHz, 10 km/h, ideal", load_scenario("paper-test-1"), None),
+        ("paper-test-1, 1 kHz, 10 km/h, 5+100 ue", load_scenario("paper-test-1", measurement=NOISY), None),
+    ]
+    for v, fs in ((10, 2000.0), (120, 1000.0), (120, 2000.0)):
+        seg = tuple(
+            Segment(8, fz, v * KMH, s, mu_s=0.8, mu_d=0.6) for fz, s in ((400.0, 0.01), (1000.0, -0.015))
+        )
+        cases.append(
+            (f"damped, {fs / 1000:.0f} kHz, {v} km/h, 5+100 ue", Scenario("t", seg, sample_rate_hz=fs,
+             tire=DAMPED, measurement=NOISY), None)
+        )  # fmt: skip
+    for label, scb, _ in cases:
         simb = simulate(scb, seed=0)
         revs = segment_record(simb.record, ["r1.circ"])["r1.circ"]
         model = fit_model(scb.tire, "bending")
-        best = np.inf
-        evals = []
-        for _ in range(3):
-            fitter = FrtmFitter(scb.tire, model=model)
-            t0 = time.perf_counter()
-            for r in revs:
-                fitter.fit(r)
-                evals.append(fitter.last_fit.n_eval)
-            best = min(best, (time.perf_counter() - t0) / len(revs))
-        label = "5 ue + 100 ue" if noisy else "noise-free   "
+        model.speed(2 * math.pi / revs[1].dt_turn_s)  # the speed nodes built first
+        r = _side_by_side(revs, scb.tire, model)
         print(
-            f"FRTM-fit {label}: {best * 1e3:7.2f} ms/revolution (warm start, "
-            f"{len(revs[0].strain_ue)} samples, "
-            f"{np.mean(evals):.0f} residual evaluations/rev; target <= 5 ms)"
+            f"{label:34s} {r['n']:>5} {r['sbfe_us']:>8.1f} {r['fit_ms']:>7.3f} {r['ratio']:>6.1f} "
+            f"{r['evals']:>6.1f} | {r['cold_ms']:>7.2f} {r['cold_evals']:>5}"
         )
 
 
@@ -118,5 +168,8 @@ def accuracy() -> None:
 
 
 if __name__ == "__main__":
+    import sys
+
     timing()
-    accuracy()
+    if "--timing" not in sys.argv[1:]:
+        accuracy()

@@ -109,6 +109,7 @@ MODEL_REL_FLOOR = 1e-4  # the fit's own resolution, fraction of Fz: 1e-4 + MODEL
 MODEL_REL_FEW = 1.0e-3  # ... min(1, (6 / samples across the patch)^2) (model_sd, noise-free runs)
 CONTACT_TERMS = 1  # few samples across the patch: the search for phi_r, theta_c uses 1 tau term
 NOISE_POOL = 32  # revolutions pooled per channel for the misfit test's noise level
+GATHER_BLEND_SAMPLES = 300  # up to this many samples a revolution blends speed nodes per gather
 TABLE_DTYPE = np.float32  # the unit-response tables (docs/estimator.md: float32 against float64)
 
 
@@ -205,7 +206,7 @@ class FitModel:
     fx_per_coef : (G, n_legendre) ``-R sum(P_j dphi)``: Fx (N) per unit coefficient.
     patch_points, m, n_legendre : patch midpoints, periodic grid size, tau terms.
 
-    :meth:`node` gives node k's (G, m + 2, B) table: strain (microstrain) on the periodic
+    :meth:`node` gives node k's (G, B, m + 2) table: strain (microstrain) on the periodic
     grid ``phi_j = 2 pi j / m`` (plus two wrap rows) of each unit load, B = 1 + n_legendre
     (Fz = 1 N, then tau = P_j(phi/phi_r) N/m). Nodes are built on first use (~0.3 s each).
     """
@@ -240,18 +241,19 @@ class FitModel:
         return 0.0 if k == 0 else k * self.omega_step
 
     def node(self, k: int) -> np.ndarray:
-        """Node k's wrapped table (G, m + 2, B), built on first use."""
+        """Node k's wrapped table (G, B, m + 2), built on first use (angle last: the search
+        gathers and blends along long contiguous rows)."""
         tab = self._nodes.get(k)
         if tab is not None:
             self._nodes.move_to_end(k)
             return tab
         table = frtm.modal_table(self.tire, self.node_omega(k), self.n_modes)
         m = self.m
-        tab = np.empty((len(self.phi_r_grid), m + 2, 1 + self.n_legendre), TABLE_DTYPE)
+        tab = np.empty((len(self.phi_r_grid), 1 + self.n_legendre, m + 2), TABLE_DTYPE)
         for gi, (phi0, Qv, Qw, _) in enumerate(self._patches):
             alpha, beta = _fourier_many(table, phi0, Qv, Qw, self.strain_model)
-            tab[gi, :m] = _grid_many(alpha, beta, m) * 1e6
-        tab[:, m:] = tab[:, :2]
+            tab[gi, :, :m] = (_grid_many(alpha, beta, m) * 1e6).T
+        tab[:, :, m:] = tab[:, :, :2]
         self._nodes[k] = tab
         while len(self._nodes) > MAX_NODES:
             self._nodes.popitem(last=False)
@@ -261,14 +263,14 @@ class FitModel:
         """This thread's :class:`_Blender` (created on first use)."""
         b = getattr(self._local, "blender", None)
         if b is None:
-            b = _Blender((len(self.phi_r_grid), self.m + 2, 1 + self.n_legendre))
+            b = _Blender((len(self.phi_r_grid), 1 + self.n_legendre, self.m + 2))
             self._local.blender = b
         return b
 
     @property
     def tables(self) -> np.ndarray:
-        """The Omega = 0 tables (G, m, B)."""
-        return self.node(0)[:, : self.m]
+        """The Omega = 0 tables (G, B, m)."""
+        return self.node(0)[:, :, : self.m]
 
     def speed(self, omega_rad_s: float) -> tuple[np.ndarray, np.ndarray | None, float]:
         """The node tables and weight for ``omega``: ``(lower, upper or None, fraction)``."""
@@ -309,33 +311,33 @@ def _basis(model: FitModel, spd, phi_r: float, theta: np.ndarray, derivatives: b
     x = theta * (m / TWO_PI)
     x %= m  # [0, m]: m itself only by rounding, which the two wrap rows cover
     i0 = x.astype(np.intp)
-    f = (x - i0)[:, None]
+    f = x - i0
     n = len(i0)
     idx = np.concatenate([i0, i0 + 1])
-    rows = lower[g : g + 4].take(idx, axis=1)  # (4, 2n, B)
-    nb = rows.shape[2]
+    rows = lower[g : g + 4].take(idx, axis=2)  # (4, B, 2n)
+    nb = rows.shape[1]
     if upper is not None:  # as _Blender: lower + a (upper - lower)
         lo = rows
-        rows = upper[g : g + 4].take(idx, axis=1)
+        rows = upper[g : g + 4].take(idx, axis=2)
         rows -= lo
         rows *= a
         rows += lo
     rows = rows.reshape(4, -1)
-    a2 = (w[0].astype(rows.dtype) @ rows).reshape(2, n, nb)
-    da = a2[1] - a2[0]
-    out = np.empty((n, nb))
+    a2 = (w[0].astype(rows.dtype) @ rows).reshape(nb, 2, n)
+    da = a2[:, 1] - a2[:, 0]
+    out = np.empty((nb, n))
     np.multiply(da, f, out=out)
-    out += a2[0]
+    out += a2[:, 0]
     if not derivatives:
-        return out
-    d2 = (w[1].astype(rows.dtype) @ rows).reshape(2, n, nb)
-    dd = d2[1] - d2[0]
-    dphi = np.empty((n, nb))
+        return out.T
+    d2 = (w[1].astype(rows.dtype) @ rows).reshape(nb, 2, n)
+    dd = d2[:, 1] - d2[:, 0]
+    dphi = np.empty((nb, n))
     np.multiply(dd, f, out=dphi)
-    dphi += d2[0]
-    dth = np.empty((n, nb))
+    dphi += d2[:, 0]
+    dth = np.empty((nb, n))
     np.multiply(da, m / TWO_PI, out=dth)
-    return out, dphi, dth
+    return out.T, dphi.T, dth.T
 
 
 def _catmull_rom(grid: np.ndarray, x: float) -> tuple[int, np.ndarray]:
@@ -468,16 +470,17 @@ class FitResult:
         return self.rss / max(self.dof, 1) / self.noise_ue**2 if self.noise_ue > 0 else math.nan
 
 
-def _solve(A: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple]:
-    """Linear least squares by column-scaled normal equations (A is n x k, k small).
+def _solve(At: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple]:
+    """Linear least squares ``A c = y`` by column-scaled normal equations, from ``A^T``
+    ((k, n), k small: the columns as contiguous rows).
 
     Returns the solution, ``A.T @ A`` and its scaled Cholesky factor (for
     :func:`_factor_solve`; LAPACK's potrf/potrs directly: the search makes one such solve per
     evaluation, where ``np.linalg.solve``'s call overhead was a fifth of the fit)."""
-    M = A.T @ A
+    M = At @ At.T
     s = 1.0 / np.sqrt(M.diagonal() + 1e-300)
     fac = _factor(M * s * s[:, None], s)
-    return _factor_solve(fac, A.T @ y), M, fac
+    return _factor_solve(fac, At @ y), M, fac
 
 
 def _factor(Ms: np.ndarray, s: np.ndarray) -> tuple:
@@ -611,52 +614,67 @@ def fit_revolution(
     resolution = np.array([0.25 * float(model.phi_r_grid[1] - model.phi_r_grid[0]), 0.5 * TWO_PI / model.m])
     lower, upper, a_w = model.speed(omega_rad_s)
     blender = None
-    if upper is not None:  # between two speed nodes: blend the rows the search touches
+    if upper is not None and n > GATHER_BLEND_SAMPLES:
+        # between two speed nodes, many samples: blend the whole rows the search touches
         blender = model.blender()
         blender.begin(lower, upper, a_w)
-        lower = blender.table
-    full = lower[:, :, :nb] if nl < model.n_legendre else lower  # leading tau terms: views
+        lower, upper = blender.table, None
+    # few samples: blend the gathered samples of both nodes at each evaluation (cheaper than
+    # whole rows of m angles; the same arithmetic, lower + a (upper - lower))
+    full = lower[:, :nb] if nl < model.n_legendre else lower  # leading tau terms: views
+    ufull = None if upper is None else upper[:, :nb] if nl < model.n_legendre else upper
     snb = nb if search_terms is None else 1 + max(1, min(int(search_terms), nl))
-    cur = [full[:, :, :snb] if snb < nb else full, snb]  # the tables and B of the search
+    cur = [full[:, :snb], None if ufull is None else ufull[:, :snb], snb]  # tables and B of the search
     grid = model.phi_r_grid
     m = model.m
     n_eval = 0
     dof0 = max(n - n_par, 1)
     xs = theta * (m / TWO_PI)
+    xs %= m
 
     def evaluate(p: np.ndarray) -> list:
-        """The projected fit at ``p``: [cost, r, coef, A, A^T A, factor, gathered rows]."""
+        """The projected fit at ``p``: [cost, r, coef, A^T (B + 1, n), A^T A, factor, gathered rows]."""
         nonlocal n_eval
         n_eval += 1
         phi_r = float(p[0])
         if blender is not None:
             blender.ensure(_cell(grid, phi_r))
-        tab, cnb = cur
+        tab, utab, cnb = cur
         g, w = _catmull_rom(grid, phi_r)
-        x = xs - float(p[1]) * (m / TWO_PI)
-        x %= m  # [0, m]: m itself only by rounding, which the two wrap rows cover
+        x = xs - (float(p[1]) * (m / TWO_PI)) % m  # (-m, m) ...
+        x[x < 0.0] += m  # ... [0, m]: m itself only by rounding, which the two wrap rows cover
         i0 = x.astype(np.intp)
-        f = (x - i0)[:, None]
-        rows = tab[g : g + 4].take(np.concatenate([i0, i0 + 1]), axis=1).reshape(4, -1)  # (4, 2n B)
-        a2 = (w[0].astype(rows.dtype) @ rows).reshape(2, n, cnb)
-        da = a2[1] - a2[0]
-        A = np.empty((n, cnb + 1))
-        np.multiply(da, f, out=A[:, :cnb])
-        A[:, :cnb] += a2[0]
-        A[:, cnb] = 1.0  # the DC offset
-        coef, AtA, fac = _solve(A, y)
-        r = y - A @ coef
-        return [float(r @ r), r, coef, A, AtA, fac, (w, rows, da, f, cnb)]
+        f = x - i0
+        idx = np.empty(2 * n, np.intp)
+        idx[:n] = i0
+        np.add(i0, 1, out=idx[n:])
+        rows = tab[g : g + 4].take(idx, axis=2)  # (4, B, 2n)
+        if utab is not None:
+            lo_rows = rows
+            rows = utab[g : g + 4].take(idx, axis=2)
+            rows -= lo_rows
+            rows *= a_w
+            rows += lo_rows
+        rows = rows.reshape(4, -1)
+        a2 = (w[0].astype(rows.dtype) @ rows).reshape(cnb, 2, n)
+        da = a2[:, 1] - a2[:, 0]
+        At = np.empty((cnb + 1, n))
+        np.multiply(da, f, out=At[:cnb])
+        At[:cnb] += a2[:, 0]
+        At[cnb] = 1.0  # the DC offset
+        coef, AtA, fac = _solve(At, y)
+        r = y - coef @ At
+        return [float(r @ r), r, coef, At, AtA, fac, (w, rows, da, f, cnb)]
 
     def derivatives(pt: list) -> np.ndarray:
-        """(4, n, B): d(basis)/d(phi_r), d(basis)/d(theta), d2(basis)/d(phi_r)^2 and
+        """(4, B, n): d(basis)/d(phi_r), d(basis)/d(theta), d2(basis)/d(phi_r)^2 and
         d2(basis)/d(phi_r)d(theta) at an evaluated point, from its gathered rows (per rad, rad^2)."""
         w, rows, da, f, cnb = pt[6]
-        d2 = (w[1:].astype(rows.dtype) @ rows).reshape(2, 2, n, cnb)  # (order, cell side, n, B)
-        dd = d2[:, 1] - d2[:, 0]
-        D = np.empty((4, n, cnb))
+        d2 = (w[1:].astype(rows.dtype) @ rows).reshape(2, cnb, 2, n)  # (order, B, cell side, n)
+        dd = d2[:, :, 1] - d2[:, :, 0]
+        D = np.empty((4, cnb, n))
         np.multiply(dd, f, out=D[0::2])
-        D[0::2] += d2[:, 0]
+        D[0::2] += d2[:, :, 0]
         np.multiply(da, m / TWO_PI, out=D[1])
         np.multiply(dd[0], m / TWO_PI, out=D[3])
         return D
@@ -681,13 +699,13 @@ def fit_revolution(
         ``-J_q.V_p - r^T d2A_pq c - (dA_p^T r).dc_q``, ``d2A/dtheta_c^2 = 0`` (linear in angle);
         dA/dtheta_c = -dB/dtheta. The second-order term matters: in phi_r the noise times the
         model's curvature is up to ~50 times J^T J, where Gauss-Newton overshoots."""
-        _, r, coef, A, AtA, fac, _ = pt
+        _, r, coef, At, AtA, fac, _ = pt
         cb = coef[:-1]
         cnb = len(cb)
-        rD = r @ D  # (4, B): dB^T r for the four derivatives
-        V = D[:2] @ cb  # (2, n)
+        rD = D @ r  # (4, B): dB^T r for the four derivatives
+        V = cb @ D[:2]  # (2, n)
         V[1] *= -1.0
-        AtV = A.T @ V.T  # (B + 1, 2)
+        AtV = At @ V.T  # (B + 1, 2)
         rhs = np.zeros((cnb + 1, 4))
         rhs[:, :2] = AtV
         rhs[:cnb, 2] = rD[0]  # dA_k^T r (the DC column's derivative is 0)
@@ -788,7 +806,7 @@ def fit_revolution(
     p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter, pt0)
     contact_phi_r = float(p[0])
     if snb < nb:  # the patch found with few terms (identifiable); all terms polish from there
-        cur[:] = [full, nb]
+        cur[:] = [full, ufull, nb]
         p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter)
     phi_r, theta_c = float(p[0]), float(p[1])
     if not (lo < phi_r < hi) or (theta_c_bound is not None and abs(theta_c) >= theta_c_bound):
@@ -799,11 +817,11 @@ def fit_revolution(
     # the full Jacobian over (Fz, tau_j, offset, phi_r, theta_c) is [A, V], V = [dA/dphi_r c,
     # dA/dtheta_c c]: J^T J from the blocks (A^T A is at hand), three solves for the rows needed
     cb = coef[:-1]
-    V = (D[:2] @ cb).T
+    V = (cb @ D[:2]).T
     V[:, 1] *= -1.0
     JtJ = np.empty((n_par, n_par))
     JtJ[: nb + 1, : nb + 1] = AtA
-    AtV = A.T @ V
+    AtV = A @ V
     JtJ[: nb + 1, nb + 1 :] = AtV
     JtJ[nb + 1 :, : nb + 1] = AtV.T
     JtJ[nb + 1 :, nb + 1 :] = V.T @ V
