@@ -3,6 +3,7 @@
     python bench/bench_estimator_speed.py            # the whole table (~2-4 min)
     python bench/bench_estimator_speed.py --quick    # 1 kHz, 1 ue only
     python bench/bench_estimator_speed.py --must-show  # 20-130 km/h, 1 kHz, 1-2 ue, with bounds
+    python bench/bench_estimator_speed.py --flags      # poor_fit rates, matching tire file, 20-130 km/h
 
 A damped Table 2 tire (cw = cv = 100 N s/m^2) with the matching tire file, four load levels
 of 12 revolutions each (400 N / +0.01 slip, 700 N / +0.02, 1000 N / -0.015, 600 N free
@@ -125,6 +126,31 @@ def must_show() -> None:
             )
 
 
+def flag_rates() -> None:
+    """Issue 9's misfit goal on a matching tire file: poor_fit on <= 5 % of revolutions, 20-130
+    km/h at 1 kHz, 1, 2 and 5 ue (four levels of 25 revolutions, seeds 0 and 1: 200 a row)."""
+    from itire.records import FLAG_NOT_CONVERGED, FLAG_POOR_FIT
+
+    print("flag rates on a matching tire file (damped Table 2 tire), 1 kHz, 200 revolutions a row")
+    print(f"{'km/h':>5} {'n/rev':>5} | " + " | ".join(f"{nz:.0f} ue poor_fit  any flag" for nz in (1, 2, 5)))
+    for v in (20, 40, 60, 80, 100, 120, 130):
+        cells, nrev = [], 0
+        for noise in (1.0, 2.0, 5.0):
+            poor = anyf = total = 0
+            for seed in (0, 1):
+                sim = simulate(scenario(v, 1000.0, noise, revolutions=25), seed=seed)
+                revs = segment_record(sim.record, ["r1.circ"])["r1.circ"]
+                nrev = len(revs[1].strain_ue)
+                fitter = FrtmFitter(TIRE)
+                for r in revs:
+                    e = fitter.estimate(r)
+                    poor += bool(e.flags & FLAG_POOR_FIT)
+                    anyf += bool(e.flags & (FLAG_POOR_FIT | FLAG_NOT_CONVERGED))
+                    total += 1
+            cells.append(f"{100 * poor / total:>9.1f} % {100 * anyf / total:>7.1f} %")
+        print(f"{v:>5} {nrev:>5} | " + " | ".join(cells))
+
+
 def legendre_table() -> None:
     print()
     print("contact length against the Legendre terms of tau (1 kHz, 5 ue, 700 N, +0.02 slip, seed 0)")
@@ -163,7 +189,13 @@ if __name__ == "__main__":
     ap.add_argument("--quick", action="store_true", help="1 kHz and 1 ue only")
     ap.add_argument("--no-legendre", action="store_true", help="skip the Legendre-terms table")
     ap.add_argument("--must-show", action="store_true", help="issue 9's 20-130 km/h, 1 kHz table only")
+    ap.add_argument(
+        "--flags", action="store_true", help="poor_fit rates on a matching tire file, 20-130 km/h"
+    )
     args = ap.parse_args()
+    if args.flags:
+        flag_rates()
+        raise SystemExit(0)
     if args.must_show:
         must_show()
         raise SystemExit(0)
