@@ -698,7 +698,8 @@ def fit_revolution(
         - A^T V_k)`` the coefficients' derivatives; ``A^T r = 0``, so ``g = -V^T r``. Exact:
         ``-J_q.V_p - r^T d2A_pq c - (dA_p^T r).dc_q``, ``d2A/dtheta_c^2 = 0`` (linear in angle);
         dA/dtheta_c = -dB/dtheta. The second-order term matters: in phi_r the noise times the
-        model's curvature is up to ~50 times J^T J, where Gauss-Newton overshoots."""
+        model's curvature was ~30 times J^T J on a 1 ue revolution at 10 km/h (Gauss-Newton
+        overshot)."""
         _, r, coef, At, AtA, fac, _ = pt
         cb = coef[:-1]
         cnb = len(cb)
@@ -715,7 +716,7 @@ def fit_revolution(
         VtV = V @ V.T
         dcAtV = dc.T @ AtV
         H = dc.T @ AtA @ dc + dcAtV + dcAtV.T + VtV  # (A dc + V)^T (A dc + V)
-        S = np.array([[-float(rD[2] @ cb), float(rD[3] @ cb)], [0.0, 0.0]])
+        S = np.array([[float(rD[2] @ cb), -float(rD[3] @ cb)], [0.0, 0.0]])  # r^T d2A_pq c
         S[1, 0] = S[0, 1]  # d2A/dphi_r dtheta_c = -d2B/dphi_r dtheta
         Hn = dcAtV.T + VtV - S - rhs[:, 2:].T @ dc  # -J^T V = (A dc + V)^T V
         return -(V @ r), H, 0.5 * (Hn + Hn.T)
