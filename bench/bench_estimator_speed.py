@@ -4,6 +4,7 @@
     python bench/bench_estimator_speed.py --quick    # 1 kHz, 1 ue only
     python bench/bench_estimator_speed.py --must-show  # 20-130 km/h, 1 kHz, 1-2 ue, with bounds
     python bench/bench_estimator_speed.py --flags      # poor_fit rates, matching tire file, 20-130 km/h
+    python bench/bench_estimator_speed.py --terms 7 --no-legendre   # the table with 7 tau terms
 
 A damped Table 2 tire (cw = cv = 100 N s/m^2) with the matching tire file, four load levels
 of 12 revolutions each (400 N / +0.01 slip, 700 N / +0.02, 1000 N / -0.015, 600 N free
@@ -41,6 +42,7 @@ from itire.tire import TireParams
 
 TIRE = TireParams(cw=100.0, cv=100.0)
 LOADS = ((400.0, 0.01), (700.0, 0.02), (1000.0, -0.015), (600.0, 0.0))
+TERMS = [5]  # --terms: the fitter's Legendre terms of tau (7: the patch searched with 5, forces with 7)
 
 
 def scenario(speed_kmh: float, fs: float, noise: float, revolutions: int = 12) -> Scenario:
@@ -56,7 +58,7 @@ def row(speed_kmh: float, fs: float, noise: float, seed: int = 0) -> dict[str, f
     sc = scenario(speed_kmh, fs, noise)
     sim = simulate(sc, seed=seed)
     revs = segment_record(sim.record, ["r1.circ"])["r1.circ"]
-    fitter = FrtmFitter(TIRE)
+    fitter = FrtmFitter(TIRE, n_legendre=TERMS[0])
     fitter.model.speed(2 * math.pi * speed_kmh * KMH / TIRE.R)  # build the speed nodes first
     ests, crb, dt = [], [], 0.0
     for r in revs:
@@ -92,7 +94,10 @@ def row(speed_kmh: float, fs: float, noise: float, seed: int = 0) -> dict[str, f
 
 
 def table(rates, noises) -> None:
-    print("FRTM-fit vs speed x rate x noise: damped Table 2 tire, matching tire file, seed 0")
+    print(
+        "FRTM-fit vs speed x rate x noise: damped Table 2 tire, matching tire file, seed 0, "
+        f"{TERMS[0]} tau terms"
+    )
     print(f"{'km/h':>5} {'kHz':>4} {'ue':>3} {'n/rev':>5} | {'Fz %':>6} {'Fx %':>6} {'|Fx0|N':>6} | "
           f"{'Fz rms':>7} {'CRB':>6} {'ratio':>5} | {'Fx rms':>7} {'CRB':>6} {'ratio':>5} | "
           f"{'sd Fz':>6} {'sd Fx':>6} {'flag':>5} {'ms':>5}")  # fmt: skip
@@ -192,7 +197,9 @@ if __name__ == "__main__":
     ap.add_argument(
         "--flags", action="store_true", help="poor_fit rates on a matching tire file, 20-130 km/h"
     )
+    ap.add_argument("--terms", type=int, default=5, help="Legendre terms of tau in the fitter (default 5)")
     args = ap.parse_args()
+    TERMS[0] = args.terms
     if args.flags:
         flag_rates()
         raise SystemExit(0)

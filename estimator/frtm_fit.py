@@ -107,6 +107,8 @@ FEW_PATCH_SAMPLES = 4.5  # below this many samples across the patch (2 phi_r / d
 FEW_TERMS = 3  # ... the tangential stress gets this many Legendre terms (docs/estimator.md)
 MODEL_REL_FLOOR = 1e-4  # the fit's own resolution, fraction of Fz: 1e-4 + MODEL_REL_FEW * ...
 MODEL_REL_FEW = 1.0e-3  # ... min(1, (6 / samples across the patch)^2) (model_sd, noise-free runs)
+SEARCH_TERMS = 5  # tau terms of the (phi_r, theta_c) search with many samples
+MANY_PATCH_SAMPLES = 12.0  # from this many samples across the patch the forces get all terms
 CONTACT_TERMS = 1  # few samples across the patch: the search for phi_r, theta_c uses 1 tau term
 NOISE_POOL = 32  # revolutions pooled per channel for the misfit test's noise level
 GATHER_BLEND_SAMPLES = 300  # up to this many samples a revolution blends speed nodes per gather
@@ -937,8 +939,12 @@ class FrtmFitter:
         omega = TWO_PI / rev.dt_turn_s if rev.dt_turn_s > 0 else 0.0
         start = None if warm is None else warm[:2]
         terms = self.terms_for(rev, 0.15 if warm is None else warm[0])
-        few = terms < self.model.n_legendre
-        search = CONTACT_TERMS if few else None  # few samples: the patch from a 1-term search
+        if terms <= FEW_TERMS:
+            search = CONTACT_TERMS  # few samples: the patch from a 1-term search
+        elif terms > SEARCH_TERMS:
+            search = SEARCH_TERMS  # many: the patch from 5 terms, the forces from all
+        else:
+            search = None
         res = fit_revolution(
             self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, search_terms=search,
             start_fz_n=None if warm is None else warm[3],
@@ -957,11 +963,20 @@ class FrtmFitter:
         return res
 
     def terms_for(self, rev: Revolution, phi_r: float) -> int:
-        """Legendre terms the revolution supports: all of the model's when the patch spans at
-        least :data:`FEW_PATCH_SAMPLES` samples, else :data:`FEW_TERMS` (at 1 kHz above ~65 km/h)."""
+        """Legendre terms the revolution supports: :data:`FEW_TERMS` when the patch spans fewer
+        than :data:`FEW_PATCH_SAMPLES` samples (at 1 kHz above ~65 km/h), up to
+        :data:`SEARCH_TERMS` below :data:`MANY_PATCH_SAMPLES`, else all of the model's. A model
+        with more than :data:`SEARCH_TERMS` terms (``n_legendre=7``) searches the patch with
+        :data:`SEARCH_TERMS` (the contact length) and fits the forces with all, searching again:
+        1.0x the Cramer-Rao bound of Fz at 1 ue where 5 terms give 1.4-1.7x, at twice the
+        evaluations (``docs/estimator.md``)."""
         n = len(rev.strain_ue)
         across = 2.0 * phi_r * n / TWO_PI
-        return self.model.n_legendre if across >= FEW_PATCH_SAMPLES else min(FEW_TERMS, self.model.n_legendre)
+        if across >= MANY_PATCH_SAMPLES:
+            return self.model.n_legendre
+        if across >= FEW_PATCH_SAMPLES:
+            return min(SEARCH_TERMS, self.model.n_legendre)
+        return min(FEW_TERMS, self.model.n_legendre)
 
     def model_sd(self, rev: Revolution, res: FitResult) -> tuple[float, float]:
         """The fit's own resolution (N, 1 sigma) for Fz and Fx, added in quadrature to the
