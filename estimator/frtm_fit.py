@@ -327,19 +327,18 @@ def _basis(model: FitModel, spd, phi_r: float, theta: np.ndarray, derivatives: b
     rows = rows.reshape(4, -1)
     a2 = (w[0].astype(rows.dtype) @ rows).reshape(nb, 2, n)
     da = a2[:, 1] - a2[:, 0]
-    out = np.empty((nb, n))
-    np.multiply(da, f, out=out)
+    f = f.astype(rows.dtype)
+    out = da * f
     out += a2[:, 0]
+    out = out.astype(np.float64)
     if not derivatives:
         return out.T
     d2 = (w[1].astype(rows.dtype) @ rows).reshape(nb, 2, n)
     dd = d2[:, 1] - d2[:, 0]
-    dphi = np.empty((nb, n))
-    np.multiply(dd, f, out=dphi)
+    dphi = dd * f
     dphi += d2[:, 0]
-    dth = np.empty((nb, n))
-    np.multiply(da, m / TWO_PI, out=dth)
-    return out.T, dphi.T, dth.T
+    dth = da * rows.dtype.type(m / TWO_PI)
+    return out.T, dphi.T.astype(np.float64), dth.T.astype(np.float64)
 
 
 def _catmull_rom(grid: np.ndarray, x: float) -> tuple[int, np.ndarray]:
@@ -633,6 +632,7 @@ def fit_revolution(
     dof0 = max(n - n_par, 1)
     xs = theta * (m / TWO_PI)
     xs %= m
+    rows_dtype = full.dtype
 
     def evaluate(p: np.ndarray) -> list:
         """The projected fit at ``p``: [cost, r, coef, A^T (B + 1, n), A^T A, factor, gathered rows]."""
@@ -646,7 +646,7 @@ def fit_revolution(
         x = xs - (float(p[1]) * (m / TWO_PI)) % m  # (-m, m) ...
         x[x < 0.0] += m  # ... [0, m]: m itself only by rounding, which the two wrap rows cover
         i0 = x.astype(np.intp)
-        f = x - i0
+        f = (x - i0).astype(rows_dtype)
         idx = np.empty(2 * n, np.intp)
         idx[:n] = i0
         np.add(i0, 1, out=idx[n:])
@@ -661,8 +661,9 @@ def fit_revolution(
         a2 = (w[0].astype(rows.dtype) @ rows).reshape(cnb, 2, n)
         da = a2[:, 1] - a2[:, 0]
         At = np.empty((cnb + 1, n))
-        np.multiply(da, f, out=At[:cnb])
-        At[:cnb] += a2[:, 0]
+        t = da * f  # in the tables' precision (no mixed-type loops) ...
+        t += a2[:, 0]
+        At[:cnb] = t  # ... float64 from here
         At[cnb] = 1.0  # the DC offset
         coef, AtA, fac = _solve(At, y)
         r = y - coef @ At
@@ -674,12 +675,12 @@ def fit_revolution(
         w, rows, da, f, cnb = pt[6]
         d2 = (w[1:].astype(rows.dtype) @ rows).reshape(2, cnb, 2, n)  # (order, B, cell side, n)
         dd = d2[:, :, 1] - d2[:, :, 0]
-        D = np.empty((4, cnb, n))
+        D = np.empty((4, cnb, n), rows.dtype)  # in the tables' precision, float64 at the end
         np.multiply(dd, f, out=D[0::2])
         D[0::2] += d2[:, :, 0]
-        np.multiply(da, m / TWO_PI, out=D[1])
-        np.multiply(dd[0], m / TWO_PI, out=D[3])
-        return D
+        np.multiply(da, rows.dtype.type(m / TWO_PI), out=D[1])
+        np.multiply(dd[0], rows.dtype.type(m / TWO_PI), out=D[3])
+        return D.astype(np.float64)
 
     def clip(p: np.ndarray) -> np.ndarray:
         phi_r = min(max(p[0], lo), hi)
