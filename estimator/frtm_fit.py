@@ -838,8 +838,8 @@ def fit_revolution(
     E[nb + 1, 1] = float(model.fx_coefficients_derivative(phi_r)[:nl] @ tau)
     E[nb + 1, 2] = 1.0  # phi_r
     try:
-        X = np.linalg.solve(JtJ * sc * sc[:, None], E * sc[:, None]) * sc[:, None]
-        var = np.einsum("ij,ij->j", E, X) * s2
+        X = _factor_solve(_factor(JtJ * sc * sc[:, None], sc), E)
+        var = (E * X).sum(axis=0) * s2
         fz_sd, fx_sd, phi_sd = (math.sqrt(max(float(v), 0.0)) for v in var)
     except np.linalg.LinAlgError:
         fz_sd = fx_sd = phi_sd = math.inf
@@ -852,7 +852,7 @@ def fit_revolution(
         tau_coef=np.array(tau),
         offset_ue=float(coef[-1]),
         residual_ue=math.sqrt(cost / n),
-        signal_ue=float(np.std(y)),
+        signal_ue=math.sqrt(max(float(y @ y) / n - (float(y.sum()) / n) ** 2, 0.0)),
         converged=converged,
         n_eval=n_eval,
         omega_rad_s=float(omega_rad_s),
