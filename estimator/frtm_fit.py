@@ -35,13 +35,19 @@ Tire and pressure
     the tire's ``p0`` is first rounded to :data:`P0_QUANTUM_PA` (0.005 bar), so a live
     pressure maps to a small set of models; the rounding costs at most ~0.2 % of Fz and
     ~0.03 % of Fx (half a quantum, 250 Pa, on the Table 2 tire at 1 bar: 500 Pa measured
-    -0.42 % Fz, -0.06 % Fx; ``docs/estimator.md``). A model node holds ~24 MB (float64,
-    5 terms); :data:`MAX_NODES` per model and six models are kept.
+    -0.42 % Fz, -0.06 % Fx; ``docs/estimator.md``). A model node holds 11.6 MB (float32
+    tables, :data:`TABLE_DTYPE`, 5 terms; 23.3 MB in float64); :data:`MAX_NODES` per model and
+    six models are kept (``bench/bench_estimator_memory.py``).
 
 Search
     Variable projection: for given ``(phi_r, theta_c)`` the linear unknowns come from one
-    small linear least-squares problem; a Levenberg-Marquardt search on the two nonlinear
-    unknowns minimises the projected residual (analytic Golub-Pereyra Jacobian). The cold
+    small linear least-squares problem; a damped Newton search on the two nonlinear unknowns
+    minimises the projected residual with its exact Hessian (the Golub-Pereyra Jacobian plus
+    the second-order term ``r^T d2A c``, which in ``phi_r`` is as large as ``J^T J`` or
+    larger: Gauss-Newton overshot and zig-zagged), backtracking along a failed step to the
+    minimum of a parabola, and stops when the predicted decrease left is at most
+    :data:`STOP_FRACTION` of the residual variance (``docs/estimator.md`` section 1.1). A warm
+    start after a load change rescales ``phi_r`` by ``sqrt(Fz)`` first. The cold
     start searches ``theta_c`` over the whole revolution (a coarse grid plus the strain
     maximum) and then ``phi_r``. A search that stalls without meeting its first-order test
     or ends on a ``phi_r`` bound is not converged.
