@@ -105,7 +105,7 @@ def timing() -> None:
     )
     print("warm fits (FrtmFitter from the previous revolution), the channel's one cold start apart.")
     print("Timing on a shared machine is noisy: read the ratio. Goal (issue 12): <= 1 ms, <= 20x SBFE.")
-    head = f"{'case':34s} {'n/rev':>5} {'SBFE us':>8} {'fit ms':>7} {'ratio':>6} {'evals':>6} | "
+    head = f"{'case':40s} {'n/rev':>5} {'SBFE us':>8} {'fit ms':>7} {'ratio':>6} {'evals':>6} | "
     print(head + f"{'cold ms':>7} {'evals':>5}")
     cases = [
         ("paper-test-1, 1 kHz, 10 km/h, ideal", load_scenario("paper-test-1"), None),
@@ -126,7 +126,7 @@ def timing() -> None:
         model.speed(2 * math.pi / revs[1].dt_turn_s)  # the speed nodes built first
         r = _side_by_side(revs, scb.tire, model)
         print(
-            f"{label:34s} {r['n']:>5} {r['sbfe_us']:>8.1f} {r['fit_ms']:>7.3f} {r['ratio']:>6.1f} "
+            f"{label:40s} {r['n']:>5} {r['sbfe_us']:>8.1f} {r['fit_ms']:>7.3f} {r['ratio']:>6.1f} "
             f"{r['evals']:>6.1f} | {r['cold_ms']:>7.2f} {r['cold_evals']:>5}"
         )
 
