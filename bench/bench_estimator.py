@@ -4,7 +4,8 @@
 
 Prints SBFE microseconds per revolution (target <= 100 us), then FRTM-fit milliseconds per
 revolution timed side by side with SBFE on the same revolutions (issue 12: <= 1 ms and <= 20x
-SBFE at 1 kHz, 10 km/h, 5 ue + 100 ue; also 2 kHz and 120 km/h), then the max-over-levels mean-trend
+SBFE at 1 kHz, 10 km/h, 5 ue + 100 ue; also 2 kHz and 120 km/h; ``--timing`` stops there,
+``--scaling`` prints only the fit time against samples per revolution), then the max-over-levels mean-trend
 errors (the paper's metric) for numerical tests 1 and 2: sbfe and sbfe-paper on the
 printed (paper) strain model, frtm-fit on the bending model, noise-free and with 5 ue rms
 noise + 100 ue offset (bridge + 16-bit ADC chain), for r1.circ and the fused wheel.
@@ -131,6 +132,38 @@ def timing() -> None:
         )
 
 
+def scaling() -> None:
+    """FRTM-fit time against samples per revolution (issue 12's "how the cost grows"): the
+    damped tire, 5 ue + 100 ue, 400 N / +0.01 and 1000 N / -0.015 levels, side by side with
+    SBFE, from 43 to 2080 samples a revolution."""
+    print()
+    print("FRTM-fit time against samples per revolution (damped tire, 5+100 ue, CPU time, best of 9)")
+    head = f"{'kHz':>4} {'km/h':>5} {'n/rev':>5} | {'SBFE us':>8} {'fit ms':>7} {'ratio':>6} {'evals':>6} | "
+    print(head + f"{'us/sample':>9} {'us/eval':>8}")
+    for fs, v in (
+        (2000.0, 5),
+        (1000.0, 5),
+        (1000.0, 10),
+        (1000.0, 20),
+        (1000.0, 40),
+        (1000.0, 80),
+        (1000.0, 120),
+    ):
+        seg = tuple(
+            Segment(8, fz, v * KMH, s, mu_s=0.8, mu_d=0.6) for fz, s in ((400.0, 0.01), (1000.0, -0.015))
+        )
+        scb = Scenario("t", seg, sample_rate_hz=fs, tire=DAMPED, measurement=NOISY)
+        revs = segment_record(simulate(scb, seed=0).record, ["r1.circ"])["r1.circ"]
+        model = fit_model(scb.tire, "bending")
+        model.speed(2 * math.pi / revs[1].dt_turn_s)
+        r = _side_by_side(revs, scb.tire, model)
+        print(
+            f"{fs / 1000:>4.0f} {v:>5} {r['n']:>5} | {r['sbfe_us']:>8.1f} {r['fit_ms']:>7.3f} "
+            f"{r['ratio']:>6.1f} {r['evals']:>6.1f} | {r['fit_ms'] * 1e3 / r['n']:>9.2f} "
+            f"{r['fit_ms'] * 1e3 / r['evals']:>8.1f}"
+        )
+
+
 def accuracy() -> None:
     rows = [
         ("sbfe", "paper", False, "auto"),
@@ -170,6 +203,9 @@ def accuracy() -> None:
 if __name__ == "__main__":
     import sys
 
+    if "--scaling" in sys.argv[1:]:
+        scaling()
+        raise SystemExit(0)
     timing()
     if "--timing" not in sys.argv[1:]:
         accuracy()
