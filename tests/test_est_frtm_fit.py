@@ -9,10 +9,12 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
+import itire.estimator.frtm_fit as ff
 from itire.estimator.frtm_fit import FrtmFitter, fit_model, fit_revolution, legendre
 from itire.estimator.metrics import level_errors, max_level_errors
 from itire.estimator.pipeline import run_record
 from itire.estimator.regenerate import regenerate_revolution
+from itire.estimator.segmentation import segment_record
 from itire.simulator.generate import simulate
 from itire.simulator.scenario import MeasurementParams, load_scenario
 
@@ -144,3 +146,35 @@ def test_legendre_basis():
     x = np.linspace(-1, 1, 5)
     P = legendre(x, 3)
     assert np.allclose(P[2], 0.5 * (3 * x**2 - 1))
+
+
+def test_warm_search_is_short_and_ends_at_the_minimum(monkeypatch):
+    """The Newton search (exact Hessian of the projected cost): a warm fit of a steady
+    revolution takes 2-3 evaluations, and where it stops (predicted decrease left <= 0.02 s^2)
+    the forces are those of a search run to full convergence within 0.15 sigma (the old
+    Levenberg-Marquardt search on the Gauss-Newton curvature took 15-17 on this case)."""
+    sc, sim = run("paper-test-1", "bending", True)
+    revs = segment_record(sim.record, ["r1.circ"])["r1.circ"]
+    fitter = FrtmFitter(sc.tire)
+    for r in revs[:2]:
+        fitter.fit(r)
+    evals, starts = [], []
+    for r in revs[2:10]:  # one load level (250 N), warm from the previous revolution
+        starts.append(fitter._warm[r.channel][:2])
+        evals.append(fitter.fit(r).n_eval)
+    assert len(evals) == 8 and float(np.median(evals)) <= 4.0, evals
+    quick = [
+        fit_revolution(fitter.model, r.theta_rad, r.strain_ue, s)
+        for r, s in zip(revs[2:10], starts, strict=True)
+    ]
+    monkeypatch.setattr(ff, "STOP_FRACTION", 0.0)
+    full = [
+        fit_revolution(fitter.model, r.theta_rad, r.strain_ue, s, max_iter=200, rtol=1e-14, xtol=1e-10)
+        for r, s in zip(revs[2:10], starts, strict=True)
+    ]
+    assert all(f.converged for f in full)
+    for q, f in zip(quick, full, strict=True):
+        assert f.rss <= q.rss * (1 + 1e-9)  # the full search is at least as low ...
+        assert abs(q.fz_n - f.fz_n) <= 0.15 * f.fz_sd_n  # ... and no different within the noise
+        assert abs(q.fx_n - f.fx_n) <= 0.15 * f.fx_sd_n
+        assert f.n_eval > q.n_eval
