@@ -35,13 +35,19 @@ Tire and pressure
     the tire's ``p0`` is first rounded to :data:`P0_QUANTUM_PA` (0.005 bar), so a live
     pressure maps to a small set of models; the rounding costs at most ~0.2 % of Fz and
     ~0.03 % of Fx (half a quantum, 250 Pa, on the Table 2 tire at 1 bar: 500 Pa measured
-    -0.42 % Fz, -0.06 % Fx; ``docs/estimator.md``). A model node holds ~24 MB (float64,
-    5 terms); :data:`MAX_NODES` per model and six models are kept.
+    -0.42 % Fz, -0.06 % Fx; ``docs/estimator.md``). A model node holds 11.6 MB (float32
+    tables, :data:`TABLE_DTYPE`, 5 terms; 23.3 MB in float64); :data:`MAX_NODES` per model and
+    six models are kept (``bench/bench_estimator_memory.py``).
 
 Search
     Variable projection: for given ``(phi_r, theta_c)`` the linear unknowns come from one
-    small linear least-squares problem; a Levenberg-Marquardt search on the two nonlinear
-    unknowns minimises the projected residual (analytic Golub-Pereyra Jacobian). The cold
+    small linear least-squares problem; a damped Newton search on the two nonlinear unknowns
+    minimises the projected residual with its exact Hessian (the Golub-Pereyra Jacobian plus
+    the second-order term ``r^T d2A c``, which in ``phi_r`` is as large as ``J^T J`` or
+    larger: Gauss-Newton overshot and zig-zagged), backtracking along a failed step to the
+    minimum of a parabola, and stops when the predicted decrease left is at most
+    :data:`STOP_FRACTION` of the residual variance (``docs/estimator.md`` section 1.1). A warm
+    start after a load change rescales ``phi_r`` by ``sqrt(Fz)`` first. The cold
     start searches ``theta_c`` over the whole revolution (a coarse grid plus the strain
     maximum) and then ``phi_r``. A search that stalls without meeting its first-order test
     or ends on a ``phi_r`` bound is not converged.
@@ -82,6 +88,8 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dpotrs as _potrs
 from scipy.stats import f as f_dist
 
 from itire.errors import EstimationError
@@ -98,14 +106,19 @@ NOISE_MARGIN_RAD = 0.25  # residual samples beyond phi_r + this from the centre 
 MISFIT_ALPHA = 0.002  # false-alarm probability of the chi-square test under a right model
 MOUNT_TOL_RAD = math.radians(2.5)  # angle-referenced patch centre farther than this: poor fit
 STALL_FRACTION = 1.0  # a search that cannot improve is converged if <= this x s^2 is left
+STOP_FRACTION = 0.02  # converged once the predicted decrease of the cost left is <= this x s^2
 MODEL_TOL = 5e-4  # rms model error tolerated by the misfit test, fraction of the peak-to-peak
 NOISE_FLOOR_UE = 0.05  # the misfit test's noise level is at least this (ideal, noise-free data)
 FEW_PATCH_SAMPLES = 4.5  # below this many samples across the patch (2 phi_r / dtheta) ...
 FEW_TERMS = 3  # ... the tangential stress gets this many Legendre terms (docs/estimator.md)
 MODEL_REL_FLOOR = 1e-4  # the fit's own resolution, fraction of Fz: 1e-4 + MODEL_REL_FEW * ...
 MODEL_REL_FEW = 1.0e-3  # ... min(1, (6 / samples across the patch)^2) (model_sd, noise-free runs)
+SEARCH_TERMS = 5  # tau terms of the (phi_r, theta_c) search with many samples
+MANY_PATCH_SAMPLES = 12.0  # from this many samples across the patch the forces get all terms
 CONTACT_TERMS = 1  # few samples across the patch: the search for phi_r, theta_c uses 1 tau term
 NOISE_POOL = 32  # revolutions pooled per channel for the misfit test's noise level
+GATHER_BLEND_SAMPLES = 300  # up to this many samples a revolution blends speed nodes per gather
+TABLE_DTYPE = np.float32  # the unit-response tables (docs/estimator.md: float32 against float64)
 
 
 def legendre(x: np.ndarray, n_terms: int) -> np.ndarray:
@@ -201,7 +214,7 @@ class FitModel:
     fx_per_coef : (G, n_legendre) ``-R sum(P_j dphi)``: Fx (N) per unit coefficient.
     patch_points, m, n_legendre : patch midpoints, periodic grid size, tau terms.
 
-    :meth:`node` gives node k's (G, m + 2, B) table: strain (microstrain) on the periodic
+    :meth:`node` gives node k's (G, B, m + 2) table: strain (microstrain) on the periodic
     grid ``phi_j = 2 pi j / m`` (plus two wrap rows) of each unit load, B = 1 + n_legendre
     (Fz = 1 N, then tau = P_j(phi/phi_r) N/m). Nodes are built on first use (~0.3 s each).
     """
@@ -236,18 +249,19 @@ class FitModel:
         return 0.0 if k == 0 else k * self.omega_step
 
     def node(self, k: int) -> np.ndarray:
-        """Node k's wrapped table (G, m + 2, B), built on first use."""
+        """Node k's wrapped table (G, B, m + 2), built on first use (angle last: the search
+        gathers and blends along long contiguous rows)."""
         tab = self._nodes.get(k)
         if tab is not None:
             self._nodes.move_to_end(k)
             return tab
         table = frtm.modal_table(self.tire, self.node_omega(k), self.n_modes)
         m = self.m
-        tab = np.empty((len(self.phi_r_grid), m + 2, 1 + self.n_legendre))
+        tab = np.empty((len(self.phi_r_grid), 1 + self.n_legendre, m + 2), TABLE_DTYPE)
         for gi, (phi0, Qv, Qw, _) in enumerate(self._patches):
             alpha, beta = _fourier_many(table, phi0, Qv, Qw, self.strain_model)
-            tab[gi, :m] = _grid_many(alpha, beta, m) * 1e6
-        tab[:, m:] = tab[:, :2]
+            tab[gi, :, :m] = (_grid_many(alpha, beta, m) * 1e6).T
+        tab[:, :, m:] = tab[:, :, :2]
         self._nodes[k] = tab
         while len(self._nodes) > MAX_NODES:
             self._nodes.popitem(last=False)
@@ -257,14 +271,14 @@ class FitModel:
         """This thread's :class:`_Blender` (created on first use)."""
         b = getattr(self._local, "blender", None)
         if b is None:
-            b = _Blender((len(self.phi_r_grid), self.m + 2, 1 + self.n_legendre))
+            b = _Blender((len(self.phi_r_grid), 1 + self.n_legendre, self.m + 2))
             self._local.blender = b
         return b
 
     @property
     def tables(self) -> np.ndarray:
-        """The Omega = 0 tables (G, m, B)."""
-        return self.node(0)[:, : self.m]
+        """The Omega = 0 tables (G, B, m)."""
+        return self.node(0)[:, :, : self.m]
 
     def speed(self, omega_rad_s: float) -> tuple[np.ndarray, np.ndarray | None, float]:
         """The node tables and weight for ``omega``: ``(lower, upper or None, fraction)``."""
@@ -297,34 +311,45 @@ class FitModel:
 
 
 def _basis(model: FitModel, spd, phi_r: float, theta: np.ndarray, derivatives: bool):
+    """:meth:`FitModel.basis` (the same arithmetic as the search's, so that a regeneration
+    reproduces a fit's residual to rounding)."""
     lower, upper, a = spd
     g, w = _catmull_rom(model.phi_r_grid, phi_r)
     m = model.m
     x = theta * (m / TWO_PI)
     x %= m  # [0, m]: m itself only by rounding, which the two wrap rows cover
     i0 = x.astype(np.intp)
-    f = (x - i0)[:, None]
+    f = x - i0
     n = len(i0)
     idx = np.concatenate([i0, i0 + 1])
-    rows = lower[g : g + 4].take(idx, axis=1)  # (4, 2n, B)
-    nb = rows.shape[2]
-    if upper is not None:
-        rows = rows * (1.0 - a)
-        rows += a * upper[g : g + 4].take(idx, axis=1)
+    rows = lower[g : g + 4].take(idx, axis=2)  # (4, B, 2n)
+    nb = rows.shape[1]
+    if upper is not None:  # as _Blender: lower + a (upper - lower)
+        lo = rows
+        rows = upper[g : g + 4].take(idx, axis=2)
+        rows -= lo
+        rows *= a
+        rows += lo
+    rows = rows.reshape(4, -1)
+    a2 = (w[0].astype(rows.dtype) @ rows).reshape(nb, 2, n)
+    da = a2[:, 1] - a2[:, 0]
+    f = f.astype(rows.dtype)
+    out = da * f
+    out += a2[:, 0]
+    out = out.astype(np.float64)
     if not derivatives:
-        a2 = (w[0] @ rows.reshape(4, -1)).reshape(2 * n, nb)
-        a0 = a2[:n]
-        return a0 + (a2[n:] - a0) * f
-    both = (w @ rows.reshape(4, -1)).reshape(2, 2 * n, nb)
-    a0 = both[0, :n]
-    da = both[0, n:] - a0
-    d0 = both[1, :n]
-    return a0 + da * f, d0 + (both[1, n:] - d0) * f, da * (m / TWO_PI)
+        return out.T
+    d2 = (w[1].astype(rows.dtype) @ rows).reshape(nb, 2, n)
+    dd = d2[:, 1] - d2[:, 0]
+    dphi = dd * f
+    dphi += d2[:, 0]
+    dth = da * rows.dtype.type(m / TWO_PI)
+    return out.T, dphi.T.astype(np.float64), dth.T.astype(np.float64)
 
 
 def _catmull_rom(grid: np.ndarray, x: float) -> tuple[int, np.ndarray]:
-    """First index and (2, 4) weights of the Catmull-Rom cubic at ``x`` (clamped): row 0 the
-    weights, row 1 their derivatives with respect to ``x``."""
+    """First index and (3, 4) weights of the Catmull-Rom cubic at ``x`` (clamped): row 0 the
+    weights, rows 1 and 2 their first and second derivatives with respect to ``x``."""
     g0 = float(grid[0])
     h = float(grid[1]) - g0
     u = (x - g0) / h
@@ -333,12 +358,14 @@ def _catmull_rom(grid: np.ndarray, x: float) -> tuple[int, np.ndarray]:
     t = min(max(u - i, 0.0), 1.0)
     t2 = t * t
     t3 = t2 * t
+    h2 = h * h
     return i - 1, np.array(
         [
             [-0.5 * t3 + t2 - 0.5 * t, 1.5 * t3 - 2.5 * t2 + 1.0, -1.5 * t3 + 2.0 * t2 + 0.5 * t,
              0.5 * t3 - 0.5 * t2],
             [(-1.5 * t2 + 2.0 * t - 0.5) / h, (4.5 * t2 - 5.0 * t) / h, (-4.5 * t2 + 4.0 * t + 0.5) / h,
              (1.5 * t2 - t) / h],
+            [(2.0 - 3.0 * t) / h2, (9.0 * t - 5.0) / h2, (4.0 - 9.0 * t) / h2, (3.0 * t - 1.0) / h2],
         ]
     )  # fmt: skip
 
@@ -349,7 +376,7 @@ class _Blender:
     model and thread; the scratch table is reused from revolution to revolution."""
 
     def __init__(self, shape: tuple[int, ...]) -> None:
-        self.table = np.empty(shape)
+        self.table = np.empty(shape, TABLE_DTYPE)
         self.stamp = np.zeros(shape[0], np.int64)
         self.token = 0
         self.lower = self.upper = self.table
@@ -450,13 +477,43 @@ class FitResult:
         return self.rss / max(self.dof, 1) / self.noise_ue**2 if self.noise_ue > 0 else math.nan
 
 
-def _solve(A: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Linear least squares by column-scaled normal equations (A is n x k, k small).
+def _solve(At: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple]:
+    """Linear least squares ``A c = y`` by column-scaled normal equations, from ``A^T``
+    ((k, n), k small: the columns as contiguous rows).
 
-    Returns the solution and ``A.T @ A`` (the search reuses it)."""
-    M = A.T @ A
+    Returns the solution, ``A.T @ A`` and its scaled Cholesky factor (for
+    :func:`_factor_solve`; LAPACK's potrf/potrs directly: the search makes one such solve per
+    evaluation, where ``np.linalg.solve``'s call overhead was a fifth of the fit)."""
+    M = At @ At.T
     s = 1.0 / np.sqrt(M.diagonal() + 1e-300)
-    return np.linalg.solve(M * s * s[:, None], (A.T @ y) * s) * s, M
+    fac = _factor(M * s * s[:, None], s)
+    return _factor_solve(fac, At @ y), M, fac
+
+
+def _factor(Ms: np.ndarray, s: np.ndarray) -> tuple:
+    c, info = _potrf(Ms, lower=1)
+    if info != 0:  # not positive definite (collinear columns): a ridge of 1e-12 of the unit diagonal
+        c, info = _potrf(Ms + 1e-12 * np.eye(len(Ms)), lower=1)
+        if info != 0:
+            raise np.linalg.LinAlgError("singular normal equations")
+    return c, s
+
+
+def _factor_solve(fac: tuple, b: np.ndarray) -> np.ndarray:
+    """``M^-1 b`` from :func:`_factor`'s ``(L, s)`` (``s M s = L L^T``); b (k,) or (k, q)."""
+    c, s = fac
+    sb = s if b.ndim == 1 else s[:, None]
+    x, info = _potrs(c, b * sb, lower=1)
+    return x * sb
+
+
+def _solve2(H: np.ndarray, ridge: float, g: np.ndarray) -> np.ndarray:
+    """``(H + ridge I)^-1 g`` for a 2 x 2 ``H`` in closed form (inf when singular)."""
+    a, b, c, d = H[0, 0] + ridge, H[0, 1], H[1, 0], H[1, 1] + ridge
+    det = a * d - b * c
+    if not det > 0.0:
+        return np.full(2, math.inf)
+    return np.array([d * g[0] - b * g[1], a * g[1] - c * g[0]]) / det
 
 
 def _wrap(a: float) -> float:
@@ -511,6 +568,7 @@ def fit_revolution(
     n_terms: int | None = None,
     centres: tuple[float, ...] | None = None,
     search_terms: int | None = None,
+    start_fz_n: float | None = None,
 ) -> FitResult:
     """Variable-projection fit of one revolution.
 
@@ -536,6 +594,9 @@ def fit_revolution(
     search_terms : the nonlinear search on ``(phi_r, theta_c)`` uses only this many tau terms
         (where ``phi_r`` is identifiable), then the linear unknowns, the residual and the
         uncertainty come from all ``n_terms`` at that point.
+    start_fz_n : Fz (N) of the revolution the warm start comes from: when the Fz fitted at
+        ``start`` differs from it by more than 5 %, ``phi_r`` is first rescaled by the square
+        root of the ratio (the patch law) if that lowers the cost.
     rtol, xtol : converged when an accepted step lowers the cost by less than ``rtol``
         (relative) or moves both unknowns by less than ``xtol`` rad; a step that cannot be
         improved counts as converged only when the Gauss-Newton prediction of the remaining
@@ -560,29 +621,72 @@ def fit_revolution(
     resolution = np.array([0.25 * float(model.phi_r_grid[1] - model.phi_r_grid[0]), 0.5 * TWO_PI / model.m])
     lower, upper, a_w = model.speed(omega_rad_s)
     blender = None
-    if upper is not None:  # between two speed nodes: blend the rows the search touches
+    if upper is not None and n > GATHER_BLEND_SAMPLES:
+        # between two speed nodes, many samples: blend the whole rows the search touches
         blender = model.blender()
         blender.begin(lower, upper, a_w)
-        lower = blender.table
-    full = lower[:, :, :nb] if nl < model.n_legendre else lower  # leading tau terms: views
+        lower, upper = blender.table, None
+    # few samples: blend the gathered samples of both nodes at each evaluation (cheaper than
+    # whole rows of m angles; the same arithmetic, lower + a (upper - lower))
+    full = lower[:, :nb] if nl < model.n_legendre else lower  # leading tau terms: views
+    ufull = None if upper is None else upper[:, :nb] if nl < model.n_legendre else upper
     snb = nb if search_terms is None else 1 + max(1, min(int(search_terms), nl))
-    cur = [full[:, :, :snb] if snb < nb else full, snb]  # the tables and B of the search
+    cur = [full[:, :snb], None if ufull is None else ufull[:, :snb], snb]  # tables and B of the search
     grid = model.phi_r_grid
+    m = model.m
     n_eval = 0
+    dof0 = max(n - n_par, 1)
+    xs = theta * (m / TWO_PI)
+    xs %= m
+    rows_dtype = full.dtype
 
-    def evaluate(p: np.ndarray, derivatives: bool):
+    def evaluate(p: np.ndarray) -> list:
+        """The projected fit at ``p``: [cost, r, coef, A^T (B + 1, n), A^T A, factor, gathered rows]."""
         nonlocal n_eval
         n_eval += 1
+        phi_r = float(p[0])
         if blender is not None:
-            blender.ensure(_cell(grid, float(p[0])))
-        tab, cnb = cur
-        res = _basis(model, (tab, None, 0.0), float(p[0]), theta - float(p[1]), derivatives)
-        A = np.empty((n, cnb + 1))
-        A[:, :cnb] = res[0] if derivatives else res
-        A[:, cnb] = 1.0  # the DC offset
-        coef, AtA = _solve(A, y)
-        r = y - A @ coef
-        return float(r @ r), r, coef, A, AtA, res
+            blender.ensure(_cell(grid, phi_r))
+        tab, utab, cnb = cur
+        g, w = _catmull_rom(grid, phi_r)
+        x = xs - (float(p[1]) * (m / TWO_PI)) % m  # (-m, m) ...
+        x[x < 0.0] += m  # ... [0, m]: m itself only by rounding, which the two wrap rows cover
+        i0 = x.astype(np.intp)
+        f = (x - i0).astype(rows_dtype)
+        idx = np.empty(2 * n, np.intp)
+        idx[:n] = i0
+        np.add(i0, 1, out=idx[n:])
+        rows = tab[g : g + 4].take(idx, axis=2)  # (4, B, 2n)
+        if utab is not None:
+            lo_rows = rows
+            rows = utab[g : g + 4].take(idx, axis=2)
+            rows -= lo_rows
+            rows *= a_w
+            rows += lo_rows
+        rows = rows.reshape(4, -1)
+        a2 = (w[0].astype(rows.dtype) @ rows).reshape(cnb, 2, n)
+        da = a2[:, 1] - a2[:, 0]
+        At = np.empty((cnb + 1, n))
+        t = da * f  # in the tables' precision (no mixed-type loops) ...
+        t += a2[:, 0]
+        At[:cnb] = t  # ... float64 from here
+        At[cnb] = 1.0  # the DC offset
+        coef, AtA, fac = _solve(At, y)
+        r = y - coef @ At
+        return [float(r @ r), r, coef, At, AtA, fac, (w, rows, da, f, cnb)]
+
+    def derivatives(pt: list) -> np.ndarray:
+        """(4, B, n): d(basis)/d(phi_r), d(basis)/d(theta), d2(basis)/d(phi_r)^2 and
+        d2(basis)/d(phi_r)d(theta) at an evaluated point, from its gathered rows (per rad, rad^2)."""
+        w, rows, da, f, cnb = pt[6]
+        d2 = (w[1:].astype(rows.dtype) @ rows).reshape(2, cnb, 2, n)  # (order, B, cell side, n)
+        dd = d2[:, :, 1] - d2[:, :, 0]
+        D = np.empty((4, cnb, n), rows.dtype)  # in the tables' precision, float64 at the end
+        np.multiply(dd, f, out=D[0::2])
+        D[0::2] += d2[:, :, 0]
+        np.multiply(da, rows.dtype.type(m / TWO_PI), out=D[1])
+        np.multiply(dd[0], rows.dtype.type(m / TWO_PI), out=D[3])
+        return D.astype(np.float64)
 
     def clip(p: np.ndarray) -> np.ndarray:
         phi_r = min(max(p[0], lo), hi)
@@ -591,66 +695,104 @@ def fit_revolution(
         return np.array([phi_r, min(max(p[1], -theta_c_bound), theta_c_bound)])
 
     if start is None or centres is not None:
-        p = _cold_start(evaluate, theta, y, lo, hi, theta_c_bound, centres)
+        p = _cold_start(lambda q: evaluate(q)[0], theta, y, lo, hi, theta_c_bound, centres)
     else:
         p = clip(np.asarray(start, float))
 
-    def lm(p: np.ndarray, max_iter: int):
-        cnb = cur[1]
-        cost, r, coef, A, AtA, (_, dphi, dth) = evaluate(p, True)
+    def gradient(pt: list, D: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``g = J^T r``, ``H = J^T J`` and the exact Hessian of ``cost / 2`` on ``(phi_r,
+        theta_c)``, from blocks of length-n products only (``J`` is never formed).
+
+        Golub-Pereyra: ``J = -(A dc + V)`` with ``V_k = dA_k c`` and ``dc_k = (A^T A)^-1 (dA_k^T r
+        - A^T V_k)`` the coefficients' derivatives; ``A^T r = 0``, so ``g = -V^T r``. Exact:
+        ``-J_q.V_p - r^T d2A_pq c - (dA_p^T r).dc_q``, ``d2A/dtheta_c^2 = 0`` (linear in angle);
+        dA/dtheta_c = -dB/dtheta. The second-order term matters: in phi_r the noise times the
+        model's curvature was ~30 times J^T J on a 1 ue revolution at 10 km/h (Gauss-Newton
+        overshot)."""
+        _, r, coef, At, AtA, fac, _ = pt
+        cb = coef[:-1]
+        cnb = len(cb)
+        rD = D @ r  # (4, B): dB^T r for the four derivatives
+        V = cb @ D[:2]  # (2, n)
+        V[1] *= -1.0
+        AtV = At @ V.T  # (B + 1, 2)
+        rhs = np.zeros((cnb + 1, 4))
+        rhs[:, :2] = AtV
+        rhs[:cnb, 2] = rD[0]  # dA_k^T r (the DC column's derivative is 0)
+        rhs[:cnb, 3] = -rD[1]
+        G = _factor_solve(fac, rhs)
+        dc = G[:, 2:] - G[:, :2]  # d(coef)/dp
+        VtV = V @ V.T
+        dcAtV = dc.T @ AtV
+        H = dc.T @ AtA @ dc + dcAtV + dcAtV.T + VtV  # (A dc + V)^T (A dc + V)
+        S = np.array([[float(rD[2] @ cb), -float(rD[3] @ cb)], [0.0, 0.0]])  # r^T d2A_pq c
+        S[1, 0] = S[0, 1]  # d2A/dphi_r dtheta_c = -d2B/dphi_r dtheta
+        Hn = dcAtV.T + VtV - S - rhs[:, 2:].T @ dc  # -J^T V = (A dc + V)^T V
+        return -(V @ r), H, 0.5 * (Hn + Hn.T)
+
+    def lm(p: np.ndarray, max_iter: int, pt: list | None = None):
+        pt = evaluate(p) if pt is None else pt
+        D = derivatives(pt)
         lam = 1e-3
         converged = False
-        ridge = 1e-12 * np.eye(cnb + 1)
-        rhs = np.zeros((cnb + 1, 4))
         for _ in range(max_iter):
-            cb = coef[:-1]
-            # Golub-Pereyra: J_k = -[(I - A A+) dA_k c + (A+)^T dA_k^T r]; dA/dtheta_c = -dB/dtheta
-            V = np.column_stack([dphi @ cb, -(dth @ cb)])
-            rhs[:, :2] = A.T @ V
-            rhs[:cnb, 2] = dphi.T @ r  # dA_k^T r (the DC column's derivative is 0)
-            rhs[:cnb, 3] = -(dth.T @ r)
-            G = np.linalg.solve(AtA + ridge, rhs)
-            J = A @ (G[:, :2] - G[:, 2:]) - V
-            g = J.T @ r
-            H = J.T @ J
+            cost = pt[0]
+            g, H, Hn = gradient(pt, D)
+            s2 = cost / dof0
+            gn = _solve2(H, 1e-12 * (H[0, 0] + H[1, 1] + 1e-30), g)
+            pred = float(g @ gn)  # the Gauss-Newton decrease of the cost still to be had
+            newton = Hn[0, 0] > 0 and Hn[0, 0] * Hn[1, 1] > Hn[0, 1] ** 2
+            # the decrease of the cost still to be had: Newton's where the Hessian is positive
+            # definite (the cost's own curvature), else Gauss-Newton's
+            left = float(g @ _solve2(Hn, 0.0, g)) if newton else pred
+            if left <= STOP_FRACTION * s2:
+                converged = True
+                break
+            M = Hn if newton else H
             improved = False
-            tries = 0
             at_minimum = None  # the stall test, made once 10 steps have failed to descend
+            tries = 0
+            delta = None
             while True:
                 tries += 1
-                try:
-                    delta = -np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), g)
-                except np.linalg.LinAlgError:
-                    lam *= 10.0
-                    delta = None
-                if delta is not None:
-                    q = clip(p + delta)
-                    c_new, r_new, coef_new, A_new, AtA_new, res_new = evaluate(q, True)
-                    if c_new <= cost:
-                        step = np.abs(q - p)
-                        rel = (cost - c_new) / max(cost, 1e-30)
-                        p, cost, r, coef, A, AtA = q, c_new, r_new, coef_new, A_new, AtA_new
-                        _, dphi, dth = res_new
-                        lam = max(lam / 4.0, 1e-9)
-                        improved = True
-                        if rel < rtol or np.all(step < xtol):
-                            converged = True
-                        break
-                    lam *= 4.0
+                if delta is None:
+                    delta = -_solve2(M + lam * np.diag(M.diagonal()), 1e-12 * (M[0, 0] + M[1, 1]), g)
+                    if not np.all(np.isfinite(delta)):
+                        delta = None
+                        lam *= 10.0
+                        if lam > 1e8:
+                            break
+                        continue
+                q = clip(p + delta)
+                new = evaluate(q)
+                if new[0] <= cost:
+                    step = np.abs(q - p)
+                    rel = (cost - new[0]) / max(cost, 1e-30)
+                    p, pt = q, new
+                    D = derivatives(pt)
+                    lam = max(lam / 4.0, 1e-9)
+                    improved = True
+                    if rel < rtol or np.all(step < xtol):
+                        converged = True
+                    break
+                # backtrack along the step to the minimum of the parabola through the cost,
+                # its slope 2 g.d and the cost found, and damp the next steps by as much
+                d = q - p
+                slope = 2.0 * float(g @ d)
+                curv = new[0] - cost - slope
+                t = -slope / (2.0 * curv) if slope < 0 and curv > 0 else 0.25
+                t = min(max(t, 0.1), 0.5)
+                delta = t * d
+                lam = lam / t
                 if lam > 1e8:
                     break
                 if tries == 10:
                     # no descent in 10 steps: a minimum if the Gauss-Newton step left is within
                     # the parameters' standard error (g H^-1 g = step^T H step <= s^2) or below
                     # the tables' resolution (where the interpolated cost has its kinks); else
-                    # keep raising lambda (to 1e8) before calling the search stalled
-                    try:
-                        gn = np.linalg.solve(H + 1e-12 * np.eye(2) * (np.trace(H) + 1e-30), g)
-                        pred = float(g @ gn)
-                    except np.linalg.LinAlgError:
-                        gn, pred = np.full(2, math.inf), math.inf
+                    # keep shrinking (lambda to 1e8) before calling the search stalled
                     small = bool(np.all(np.abs(gn) < resolution))
-                    at_minimum = small or pred <= STALL_FRACTION * cost / max(n - n_par, 1)
+                    at_minimum = small or pred <= STALL_FRACTION * s2
                     if at_minimum:
                         break
             if not improved:
@@ -658,13 +800,24 @@ def fit_revolution(
                 break
             if converged:
                 break
-        return p, cost, r, coef, A, AtA, dphi, dth, converged
+        return p, pt[0], pt[1], pt[2], pt[3], pt[4], D, converged
 
-    p, cost, r, coef, A, AtA, dphi, dth, converged = lm(p, max_iter)
+    pt0 = None
+    if start_fz_n is not None and start is not None and centres is None and start_fz_n > 0:
+        # the load changed since the warm start's revolution: scale phi_r by the patch law's
+        # sqrt(Fz) (itire.physics.contact's default exponent) from the Fz fitted at the start
+        pt0 = evaluate(p)
+        ratio = float(pt0[2][0]) / start_fz_n
+        if ratio > 0 and abs(ratio - 1.0) > 0.05:
+            q = clip(np.array([p[0] * math.sqrt(ratio), p[1]]))
+            pt1 = evaluate(q)
+            if pt1[0] < pt0[0]:
+                p, pt0 = q, pt1
+    p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter, pt0)
     contact_phi_r = float(p[0])
     if snb < nb:  # the patch found with few terms (identifiable); all terms polish from there
-        cur[:] = [full, nb]
-        p, cost, r, coef, A, AtA, dphi, dth, converged = lm(p, max_iter)
+        cur[:] = [full, ufull, nb]
+        p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter)
     phi_r, theta_c = float(p[0]), float(p[1])
     if not (lo < phi_r < hi) or (theta_c_bound is not None and abs(theta_c) >= theta_c_bound):
         converged = False
@@ -674,10 +827,11 @@ def fit_revolution(
     # the full Jacobian over (Fz, tau_j, offset, phi_r, theta_c) is [A, V], V = [dA/dphi_r c,
     # dA/dtheta_c c]: J^T J from the blocks (A^T A is at hand), three solves for the rows needed
     cb = coef[:-1]
-    V = np.column_stack([dphi @ cb, -(dth @ cb)])
+    V = (cb @ D[:2]).T
+    V[:, 1] *= -1.0
     JtJ = np.empty((n_par, n_par))
     JtJ[: nb + 1, : nb + 1] = AtA
-    AtV = A.T @ V
+    AtV = A @ V
     JtJ[: nb + 1, nb + 1 :] = AtV
     JtJ[nb + 1 :, : nb + 1] = AtV.T
     JtJ[nb + 1 :, nb + 1 :] = V.T @ V
@@ -690,8 +844,8 @@ def fit_revolution(
     E[nb + 1, 1] = float(model.fx_coefficients_derivative(phi_r)[:nl] @ tau)
     E[nb + 1, 2] = 1.0  # phi_r
     try:
-        X = np.linalg.solve(JtJ * sc * sc[:, None], E * sc[:, None]) * sc[:, None]
-        var = np.einsum("ij,ij->j", E, X) * s2
+        X = _factor_solve(_factor(JtJ * sc * sc[:, None], sc), E)
+        var = (E * X).sum(axis=0) * s2
         fz_sd, fx_sd, phi_sd = (math.sqrt(max(float(v), 0.0)) for v in var)
     except np.linalg.LinAlgError:
         fz_sd = fx_sd = phi_sd = math.inf
@@ -704,7 +858,7 @@ def fit_revolution(
         tau_coef=np.array(tau),
         offset_ue=float(coef[-1]),
         residual_ue=math.sqrt(cost / n),
-        signal_ue=float(np.std(y)),
+        signal_ue=math.sqrt(max(float(y @ y) / n - (float(y.sum()) / n) ** 2, 0.0)),
         converged=converged,
         n_eval=n_eval,
         omega_rad_s=float(omega_rad_s),
@@ -719,7 +873,7 @@ def fit_revolution(
     )
 
 
-def _cold_start(evaluate, theta, y, lo, hi, theta_c_bound, centres=None) -> np.ndarray:
+def _cold_start(cost_at, theta, y, lo, hi, theta_c_bound, centres=None) -> np.ndarray:
     """Start of a fit without a previous revolution: the patch centre over the whole revolution
     (16 angles, 0 and the smoothed strain maximum, at a mid-range ``phi_r``), then ``phi_r``
     over 16 values at the best centre (and at the second best when its cost is within 1.5
@@ -735,13 +889,13 @@ def _cold_start(evaluate, theta, y, lo, hi, theta_c_bound, centres=None) -> np.n
         cands, keep = [*centres, peak], 1
     cands = [c for c in cands if abs(c) <= bound]
     mid = 0.5 * (lo + hi) * 0.6
-    costs = [evaluate(np.array([mid, c]), False)[0] for c in cands]
+    costs = [cost_at(np.array([mid, c])) for c in cands]
     order = [int(i) for i in np.argsort(costs)[:keep]]
     order = [i for i in order if costs[i] <= 1.5 * costs[order[0]]]
     best = (math.inf, np.array([mid, 0.0]))
     for c in (cands[i] for i in order):
         for pr in np.linspace(lo, hi, 16):
-            cost = evaluate(np.array([pr, c]), False)[0]
+            cost = cost_at(np.array([pr, c]))
             if cost < best[0]:
                 best = (cost, np.array([pr, c]))
     return best[1]
@@ -781,7 +935,8 @@ class FrtmFitter:
     ) -> None:
         self.model = model if model is not None else fit_model(tire, strain_model, n_modes, n_legendre)
         self.tire = self.model.tire
-        self._warm: dict[str, tuple[float, float, float]] = {}  # channel -> (phi_r, theta_c, residual)
+        # channel -> (phi_r, theta_c, residual, Fz) of its last revolution
+        self._warm: dict[str, tuple[float, float, float, float]] = {}
         self._noise: dict[str, deque[tuple[float, int]]] = {}
         self.last_fit: FitResult | None = None
 
@@ -791,11 +946,16 @@ class FrtmFitter:
         omega = TWO_PI / rev.dt_turn_s if rev.dt_turn_s > 0 else 0.0
         start = None if warm is None else warm[:2]
         terms = self.terms_for(rev, 0.15 if warm is None else warm[0])
-        few = terms < self.model.n_legendre
-        search = CONTACT_TERMS if few else None  # few samples: the patch from a 1-term search
+        if terms <= FEW_TERMS:
+            search = CONTACT_TERMS  # few samples: the patch from a 1-term search
+        elif terms > SEARCH_TERMS:
+            search = SEARCH_TERMS  # many: the patch from 5 terms, the forces from all
+        else:
+            search = None
         res = fit_revolution(
-            self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, search_terms=search
-        )
+            self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, search_terms=search,
+            start_fz_n=None if warm is None else warm[3],
+        )  # fmt: skip
         if warm is not None and (not res.converged or res.residual_ue > 3.0 * warm[2] + 1.0):
             cold = fit_revolution(
                 self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, centres=(warm[1],),
@@ -805,16 +965,25 @@ class FrtmFitter:
                 cold.converged and not res.converged and cold.residual_ue <= 1.001 * res.residual_ue
             ):
                 res = cold
-        self._warm[rev.channel] = (res.phi_r, res.theta_c, res.residual_ue)
+        self._warm[rev.channel] = (res.phi_r, res.theta_c, res.residual_ue, res.fz_n)
         self.last_fit = res
         return res
 
     def terms_for(self, rev: Revolution, phi_r: float) -> int:
-        """Legendre terms the revolution supports: all of the model's when the patch spans at
-        least :data:`FEW_PATCH_SAMPLES` samples, else :data:`FEW_TERMS` (at 1 kHz above ~65 km/h)."""
+        """Legendre terms the revolution supports: :data:`FEW_TERMS` when the patch spans fewer
+        than :data:`FEW_PATCH_SAMPLES` samples (at 1 kHz above ~65 km/h), up to
+        :data:`SEARCH_TERMS` below :data:`MANY_PATCH_SAMPLES`, else all of the model's. A model
+        with more than :data:`SEARCH_TERMS` terms (``n_legendre=7``) searches the patch with
+        :data:`SEARCH_TERMS` (the contact length) and fits the forces with all, searching again:
+        1.0x the Cramer-Rao bound of Fz at 1 ue where 5 terms give 1.4-1.7x, at twice the
+        evaluations (``docs/estimator.md``)."""
         n = len(rev.strain_ue)
         across = 2.0 * phi_r * n / TWO_PI
-        return self.model.n_legendre if across >= FEW_PATCH_SAMPLES else min(FEW_TERMS, self.model.n_legendre)
+        if across >= MANY_PATCH_SAMPLES:
+            return self.model.n_legendre
+        if across >= FEW_PATCH_SAMPLES:
+            return min(SEARCH_TERMS, self.model.n_legendre)
+        return min(FEW_TERMS, self.model.n_legendre)
 
     def model_sd(self, rev: Revolution, res: FitResult) -> tuple[float, float]:
         """The fit's own resolution (N, 1 sigma) for Fz and Fx, added in quadrature to the
