@@ -43,7 +43,7 @@ from __future__ import annotations
 import math
 from collections import Counter, deque
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -240,6 +240,8 @@ class WheelAssembler:
         self.stats: Counter = stats if stats is not None else Counter()
         self._zero_pending: list[tuple] | None = [] if spec.zero_mode == "startup" else None
         self._conv = spec.conversion
+        self._columns = np.asarray(spec.columns)
+        self._all_columns = tuple(spec.columns) == tuple(range(9))
         self._held: Frames | None = None  # frames after an unconfirmed jump (decided by later frames)
         self.t_last: float | None = None  # arrival time of the newest accepted frame
         self._reset_state(initial=True)
@@ -259,7 +261,10 @@ class WheelAssembler:
         self.a_u = np.zeros(0, np.int64)  # angle points: unwrapped counter, unwrapped angle, omega
         self.a_th = np.zeros(0, np.float64)
         self.a_om = np.zeros(0, np.float64)
+        self.a_nan = False  # some a_om is NaN (FD frames carry no OMEGA)
         self.a_index: int | None = None
+        self.last_key = -(1 << 62)  # highest u * 8 + rosette accepted (the in-order fast path)
+        self.p_clean = True  # pending keys strictly increasing (the finalising fast path)
         self.gap_next = not initial
 
     def _event(self, t: float, kind: str, count: int = 1, detail: str = "") -> None:
@@ -345,6 +350,10 @@ class WheelAssembler:
         u = _unwrap(fr.counter, self.high)
         rh = np.maximum.accumulate(np.concatenate([[self.high], u]))[:-1]
         off = (u > rh + self.window) | (u < rh - self.window)
+        if float(fr.ts.max()) - self.t_last <= self.stall_slack_s:  # no frame can be a stall
+            if not off.any():
+                return None, False
+            return int(np.argmax(off)), False
         t_prev = np.maximum.accumulate(np.concatenate([[self.t_last], fr.ts]))[:-1]
         fs = self.spec.sample_rate_hz
         stall = (fr.ts - t_prev) * fs - np.maximum(u - rh, 0) > self.stall_slack_s * fs
@@ -485,14 +494,19 @@ class WheelAssembler:
             k, u, counts, ts, keys = k[ok], u[ok], counts[ok], ts[ok], keys[ok]
         # fast path: every rosette's counters strictly increasing and above what was seen -> no
         # duplicate and nothing out of order is possible (the common case)
-        in_order = True
-        for r, prev in self.ros_max.items():
-            ur = u[k == r]
-            if ur.size and (
-                (prev is not None and ur[0] <= prev) or (ur.size > 1 and (np.diff(ur) <= 0).any())
-            ):
-                in_order = False
-                break
+        # fast path: keys strictly increasing past the highest accepted one -> every rosette's counters
+        # increase past what was seen: no duplicate, nothing out of order (the common case)
+        fast = bool(keys.size) and int(keys[0]) > self.last_key and bool((keys[1:] > keys[:-1]).all())
+        in_order = fast
+        if not in_order:  # the test per rosette
+            in_order = True
+            for r, prev in self.ros_max.items():
+                ur = u[k == r]
+                if ur.size and (
+                    (prev is not None and ur[0] <= prev) or (ur.size > 1 and (np.diff(ur) <= 0).any())
+                ):
+                    in_order = False
+                    break
         if in_order:
             for r in self.ros_max:
                 ur = u[k == r]
@@ -533,6 +547,8 @@ class WheelAssembler:
             self.p_c = np.concatenate([self.p_c, counts.astype(np.int16, copy=False)])
             self.p_t = np.concatenate([self.p_t, ts])
             self.high = max(self.high, int(u.max()))
+            self.last_key = max(self.last_key, int(keys[-1]) if fast else int((u * 8 + k).max()))
+            self.p_clean = self.p_clean and fast
         return self._finalise(self.high - self.window)
 
     def _angle_points(
@@ -547,13 +563,18 @@ class WheelAssembler:
         ui = _unwrap(index_count, iref)
         self.a_index = int(ui[-1])
         th = TWO_PI * ui + angle_rad
+        om = omega.astype(np.float64)
+        self.a_nan = self.a_nan or bool(np.isnan(om).any())
         u_all = np.concatenate([self.a_u, ua])
         th_all = np.concatenate([self.a_th, th])
-        om_all = np.concatenate([self.a_om, omega.astype(np.float64)])
-        order = np.argsort(u_all, kind="stable")
-        u_all, th_all, om_all = u_all[order], th_all[order], om_all[order]
+        om_all = np.concatenate([self.a_om, om])
+        if (self.a_u.size and ua[0] < self.a_u[-1]) or (ua.size > 1 and (ua[1:] < ua[:-1]).any()):
+            order = np.argsort(u_all, kind="stable")
+            u_all, th_all, om_all = u_all[order], th_all[order], om_all[order]
         keep = max(0, u_all.shape[0] - 100_000)  # bounded even if no strain frame ever comes
         self.a_u, self.a_th, self.a_om = u_all[keep:], th_all[keep:], om_all[keep:]
+        if keep:
+            self.a_nan = bool(np.isnan(self.a_om).any())
 
     # ------------------------------------------------------------------ output
     def flush(self) -> list[SampleBlock]:
@@ -580,7 +601,12 @@ class WheelAssembler:
 
     def _finalise(self, limit: int) -> list[SampleBlock]:
         if self.p_u.size == 0:
+            self.p_clean = True
             return []
+        if self.p_clean:
+            out = self._finalise_clean(limit)
+            if out is not None:
+                return out
         final = self.p_u <= limit
         if not final.any():
             return []
@@ -616,12 +642,46 @@ class WheelAssembler:
         t_host = t_dense[sel]
         return self._emit(cu, counts9, t_host)
 
-    def _emit(self, cu: np.ndarray, counts9: np.ndarray, t_host: np.ndarray) -> list[SampleBlock]:
+    def _finalise_clean(self, limit: int) -> list[SampleBlock] | None:
+        """:meth:`_finalise` when pending is sorted (strictly increasing keys): the final part is a
+        prefix; when it holds every expected rosette of consecutive samples (the common case) it
+        is reshaped into samples, no dense scatter. None: not that case (the general path)."""
+        j = int(np.searchsorted(self.p_u, limit, side="right"))
+        if j == 0:
+            return []
+        ne = self.n_expected
+        m = j // ne
+        if j % ne or m == 0:
+            return None
+        base = int(self.p_u[0])
+        fk = self.p_k[:j].reshape(m, ne)
+        fu = self.p_u[:j].reshape(m, ne)
+        if (fk != self.expected).any() or int(fu[-1, 0]) - base != m - 1 or (fu != fu[:, :1]).any():
+            return None
+        cu = fu[:, 0].copy()
+        if ne == 3:
+            counts9 = self.p_c[:j].reshape(m, 9)
+        else:
+            counts9 = np.zeros((m, 9), np.int16)
+            c = self.p_c[:j].reshape(m, ne, 3)
+            for i, r in enumerate(self.expected.tolist()):
+                counts9[:, 3 * r : 3 * r + 3] = c[:, i]
+        t_host = self.p_t[:j].reshape(m, ne).min(axis=1)
+        self.p_u, self.p_k, self.p_c, self.p_t = self.p_u[j:], self.p_k[j:], self.p_c[j:], self.p_t[j:]
+        return self._emit(cu, counts9, t_host, consecutive=True)
+
+    def _emit(
+        self, cu: np.ndarray, counts9: np.ndarray, t_host: np.ndarray, consecutive: bool = False
+    ) -> list[SampleBlock]:
         times = self._times(cu, t_host)
         angle = self._angles(cu)
         prev = self.last_emitted
-        steps = np.diff(np.concatenate([[cu[0] - 1 if prev is None else prev], cu]))
-        breaks = np.flatnonzero(steps > 1)
+        if consecutive:  # cu[i + 1] = cu[i] + 1: only a step from the last emitted sample
+            steps = [1 if prev is None else int(cu[0]) - prev]
+            breaks = []
+        else:
+            steps = np.diff(np.concatenate([[cu[0] - 1 if prev is None else prev], cu]))
+            breaks = np.flatnonzero(steps > 1)
         self.last_emitted = int(cu[-1])
         self.recent = np.concatenate([self.recent, cu])[-4096:]
         self.stats["samples"] += int(cu.shape[0])
@@ -665,7 +725,7 @@ class WheelAssembler:
         return [self._to_block(*rb) for rb in held]
 
     def _to_block(self, counter0, times, counts9, angle, gap) -> SampleBlock:
-        c = counts9[:, np.asarray(self.spec.columns)]
+        c = counts9 if self._all_columns else counts9[:, self._columns]
         sat = self._conv.saturated(c)
         nsat = int(sat.any(axis=1).sum())
         if nsat:
@@ -689,7 +749,8 @@ class WheelAssembler:
             self.t_anchor = _low_quantile(t_host - (cu - self.u_anchor) * self.period)
         else:
             target = _low_quantile(resid)
-            step = float(np.clip(0.05 * (target - self.t_anchor), -0.25 * self.period, 0.25 * self.period))
+            q = 0.25 * self.period
+            step = min(q, max(-q, 0.05 * (target - self.t_anchor)))
             self.t_anchor += step
         return self.t_anchor + (cu - self.u_anchor) * self.period
 
@@ -697,9 +758,10 @@ class WheelAssembler:
         if self.a_u.size == 0:
             return None
         i = np.searchsorted(self.a_u, cu, side="right") - 1
-        i = np.clip(i, 0, self.a_u.size - 1)
-        om = self.a_om.copy()
-        if np.isnan(om).any():  # FD frames: slope from the previous point (the next for the first)
+        last = int(i[-1])  # cu is increasing: the point of the last sample
+        np.maximum(i, 0, out=i)
+        om = self.a_om
+        if self.a_nan:  # FD frames: slope from the previous point (the next for the first)
             du = np.diff(self.a_u) * self.period
             with np.errstate(divide="ignore", invalid="ignore"):
                 slope = np.diff(self.a_th) / du
@@ -708,7 +770,7 @@ class WheelAssembler:
             om = np.where(np.isfinite(om), om, 0.0)
         th = self.a_th[i] + om[i] * (cu - self.a_u[i]) * self.period
         # forget points no later sample needs (keep two before the last sample for the FD slope)
-        drop = max(0, int(np.searchsorted(self.a_u, cu[-1], side="right")) - 2)
+        drop = max(0, last - 1)
         if drop:
             self.a_u, self.a_th, self.a_om = self.a_u[drop:], self.a_th[drop:], self.a_om[drop:]
         return (th + math.pi) % TWO_PI - math.pi
@@ -789,11 +851,23 @@ class FrameProcessor:
         if not frames:
             return []
         ts, ids, _dlc, payloads, err = zip(*frames, strict=True)
-        ts = np.asarray(ts, dtype=np.float64)
+        data, lengths = pack_payloads(list(payloads), None)
+        return self.process_columns(
+            np.asarray(ts, dtype=np.float64), np.asarray(ids, dtype=np.int64), data, lengths,
+            np.asarray(err, dtype=bool), now, mono,
+        )  # fmt: skip
+
+    def process_columns(
+        self, ts: np.ndarray, ids: np.ndarray, data: np.ndarray, lengths: np.ndarray, err: np.ndarray,
+        now: float | None = None, mono: float | None = None,
+    ) -> list[SampleBlock]:  # fmt: skip
+        """As :meth:`process` for a batch already in columns: ``ts`` (M,) s, ``ids`` (M,) int64
+        arbitration IDs (error frames: their error class), ``data`` (M, W) uint8 zero padded,
+        ``lengths`` (M,) payload bytes, ``err`` (M,) bool error frames."""
+        if ts.shape[0] == 0:
+            return []
         if mono is not None:
             ts = self.wallclock.correct(ts, mono)
-        ids = np.asarray(ids, dtype=np.int64)
-        err = np.asarray(err, dtype=bool)
         if err.any():
             n_err = int(err.sum())
             self.stats["error_frames"] += n_err
@@ -803,11 +877,9 @@ class FrameProcessor:
                 self.stats["bus_off"] += int(busoff.sum())
                 self._event(ts[busoff][0], "bus_off", None, int(busoff.sum()))
             ok = ~err
-            ts, ids = ts[ok], ids[ok]
-            payloads = [p for p, e in zip(payloads, err, strict=True) if not e]
+            ts, ids, data, lengths = ts[ok], ids[ok], data[ok], lengths[ok]
         if ids.size == 0:
             return []
-        data, lengths = pack_payloads(list(payloads), None)
         return self.process_arrays(ts, ids, data, lengths, now)
 
     def process_arrays(
@@ -829,33 +901,51 @@ class FrameProcessor:
                 ts[d.malformed][0], "malformed", None, n_bad, "ids " + ",".join(f"0x{i:X}" for i in bad_ids)
             )
         out: list[SampleBlock] = []
-        for node in np.unique(np.concatenate([d.s_node, d.a_node, d.st_node])):
-            node = int(node)
+        # every node's strain and angle rows at once, grouped by node in arrival order (one stable
+        # sort of the batch; strain before angle within one FD frame), each node a slice
+        ns, na = d.s_node.shape[0], d.a_node.shape[0]
+        f_node = np.concatenate([d.s_node, d.a_node])
+        f_row = np.concatenate([d.s_index, d.a_index])
+        order = np.argsort(f_node * (ts.shape[0] + 1) + f_row, kind="stable")
+        f_node = f_node[order]
+        n = ns + na
+        kind = np.zeros(n, np.int8)
+        kind[ns:] = ANGLE
+        counter = np.concatenate([d.s_counter, d.a_counter])
+        rosette = np.zeros(n, np.int64)
+        rosette[:ns] = d.s_rosette
+        counts = np.zeros((n, 3), np.int16)
+        counts[:ns] = d.s_counts
+        angle = np.zeros(n, np.float64)
+        angle[ns:] = d.a_angle_rad
+        index = np.zeros(n, np.uint16)
+        index[ns:] = d.a_index_count
+        omega = np.zeros(n, np.float64)
+        omega[ns:] = d.a_omega
+        fr_all = Frames(kind, counter, ts[f_row], rosette, counts, angle, index, omega).take(order)
+        nodes, starts = np.unique(f_node, return_index=True)
+        ends = [*starts[1:].tolist(), n] if starts.size else []
+        bounds = {k: (a, b) for k, a, b in zip(nodes.tolist(), starts.tolist(), ends, strict=True)}
+        st_nodes = set(np.unique(d.st_node).tolist()) if d.st_node.size else set()
+        for node in sorted(set(bounds) | st_nodes):
             asm = self.assemblers.get(node)
+            lo, hi = bounds.get(node, (0, 0))
             if asm is None:
-                self.stats["other_nodes"] += int((d.s_node == node).sum() + (d.a_node == node).sum())
+                self.stats["other_nodes"] += hi - lo
                 continue
             name = asm.spec.name
-            sel_all = np.concatenate(
-                [d.s_index[d.s_node == node], d.a_index[d.a_node == node], d.st_index[d.st_node == node]]
-            )
-            t_last = float(ts[sel_all].max())
+            fr = fr_all.take(slice(lo, hi)) if hi > lo else None
+            st = d.st_node == node if node in st_nodes else None
+            t_last = float(fr.ts.max()) if fr is not None else -math.inf
+            if st is not None:
+                t_last = max(t_last, float(ts[d.st_index[st]].max()))
             if node in self.silent:
                 self.silent.discard(node)
                 self._event(t_last, "resumed", name)
             seen = t_last if now is None else now
             self.last_seen[node] = max(self.last_seen.get(node, seen), seen)
-            sa = d.a_node == node
-            ss = d.s_node == node
-            blocks = []
-            if sa.any() or ss.any():  # strain and angle frames together, in arrival order
-                si, ai = d.s_index[ss], d.a_index[sa]
-                blocks = asm.feed_frames(Frames.build(
-                    si, d.s_rosette[ss].astype(np.int64), d.s_counter[ss], d.s_counts[ss], ts[si],
-                    ai, d.a_counter[sa], d.a_angle_rad[sa], d.a_index_count[sa], d.a_omega[sa], ts[ai],
-                ))  # fmt: skip
-            st = d.st_node == node
-            if st.any():
+            blocks = asm.feed_frames(fr) if fr is not None else []
+            if st is not None:
                 self._status(node, name, d.st_state[st], d.st_sat_flags[st], ts[d.st_index[st]],
                              d.st_heartbeat[st], d.st_excitation_v[st])  # fmt: skip
                 self.temperature_c[name] = float(d.st_temperature_c[st][-1])
@@ -868,7 +958,12 @@ class FrameProcessor:
             return blocks
         p = self.pressure.pressure_pa(name, now)
         t = self.temperature_c.get(name, math.nan)
-        return [replace(b, pressure_pa=p, temperature_c=t) for b in blocks]
+        return [
+            SampleBlock(wheel=b.wheel, channels=b.channels, counter0=b.counter0, time_s=b.time_s,
+                        strain_ue=b.strain_ue, saturated=b.saturated, angle_rad=b.angle_rad,
+                        gap_before=b.gap_before, pressure_pa=p, temperature_c=t)
+            for b in blocks
+        ]  # fmt: skip
 
     def _status(self, node, name, state, sat, ts, heartbeat, excitation) -> None:
         st = self.wheel_stats[name]

@@ -18,6 +18,7 @@ towards grid b; ``gamma_max = eps_1 - eps_2`` (engineering shear strain).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -39,9 +40,15 @@ class Conversion:
     bridges: tuple[BridgeParams, ...]
     zero_ue: np.ndarray
     same_bridge: bool = field(init=False, default=False)  # one bridge for all channels: one vectorised call
+    #: int16 counts: microstrain of every count of the one bridge (65536 values of the same exact
+    #: inverse, 512 kB), so a block's conversion is one table look-up; None with mixed bridges
+    table: np.ndarray | None = field(init=False, default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "same_bridge", len(set(self.bridges)) == 1)
+        same = len(set(self.bridges)) == 1
+        object.__setattr__(self, "same_bridge", same)
+        if same:
+            object.__setattr__(self, "table", _strain_table(self.bridges[0]))
 
     @classmethod
     def uniform(cls, bridge: BridgeParams, n_channels: int, zero_ue: Sequence[float] | None = None):
@@ -54,7 +61,9 @@ class Conversion:
     def strain_ue(self, counts: np.ndarray) -> np.ndarray:
         """(N, C) counts -> (N, C) float64 microstrain (exact inverse, minus the zero)."""
         counts = np.asarray(counts)
-        if self.same_bridge:
+        if self.table is not None and counts.dtype == np.int16:
+            out = self.table[counts.astype(np.int32) + 32768]  # the same floats, one gather
+        elif self.same_bridge:
             out = strain_from_counts(counts, self.bridges[0])
         else:
             out = np.empty(counts.shape, dtype=float)
@@ -68,6 +77,14 @@ class Conversion:
         if self.same_bridge:
             return saturated(counts, self.bridges[0])
         return np.stack([saturated(counts[:, j], p) for j, p in enumerate(self.bridges)], axis=1)
+
+
+@functools.lru_cache(maxsize=16)
+def _strain_table(p: BridgeParams) -> np.ndarray:
+    """Microstrain of every int16 count -32768..32767 (index: count + 32768)."""
+    t = strain_from_counts(np.arange(-32768, 32768, dtype=np.int32), p)
+    t.flags.writeable = False
+    return t
 
 
 def measure_zero(strain_ue: np.ndarray) -> np.ndarray:

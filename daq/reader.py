@@ -1,17 +1,24 @@
 """Live acquisition over an injected python-can bus: a thin receive thread and a batching worker.
 
 Threads
-    *receive* (``itire-daq-rx``): ``bus.recv()`` in a loop; per frame it only does
-    ``queue.put((msg.timestamp, msg.arbitration_id, msg.dlc, bytes(msg.data),
-    msg.is_error_frame))`` (``queue.SimpleQueue``; when ``queue_size`` frames are already
-    waiting the frame is dropped and counted as ``queue_dropped``). A ``CanError`` or
+    *receive* (``itire-daq-rx``): receives in chunks and only enqueues them. On python-can's
+    SocketCAN bus (``daq.bulk_receive``, the default) a chunk is one ``recvmmsg`` call on the
+    bus's raw socket (:mod:`itire.daq.bulk`: up to :attr:`Reader.chunk_frames` frames with their
+    kernel timestamps, as numpy columns, no Python per frame); on every other bus it is a
+    blocking ``bus.recv(timeout)`` for the first frame and ``bus.recv(0)`` for what the bus
+    already holds, the python-can Messages kept as they are (no per-frame tuple or copy). Once the
+    bus is drained the thread pauses :attr:`Reader.pace_s` (5 ms, at most a quarter of
+    ``batch_interval_s``) so that frames gather in the bus's queue or socket buffer: one wake-up
+    per pause instead of one per frame. When ``queue_size`` frames are already waiting a chunk
+    is dropped and its frames counted as ``queue_dropped``. A ``CanError`` or
     ``OSError`` from ``recv`` (bus error, bus-off, a vanished interface) is recorded as a
     ``bus_error`` event and the thread reconnects with exponential backoff
     (``reconnect_initial_s`` doubling to ``reconnect_max_s``): through the ``bus_factory``
     when one is given (the old bus is shut down, the new one gets the same filters; a
     ``reconnect`` event when it works), otherwise by retrying ``recv`` on the same bus.
-    *worker* (``itire-daq-worker``): drains the queue in batches of up to ``batch_size``,
-    writes them to the raw recording when configured, and runs the shared decode path
+    *worker* (``itire-daq-worker``): drains the queue in batches of about ``batch_size`` frames
+    (whole chunks), turns them into columns (:func:`chunk_columns`: one C-level pass per field
+    of the Messages), writes them to the raw recording when configured, and runs the shared decode path
     (:class:`itire.daq.assembler.FrameProcessor`: decode, gaps/duplicates/order, conversion,
     timing). SampleBlocks go to ``on_block`` (a callable) or, by default, a bounded queue
     (:attr:`Reader.blocks`; when full the block is dropped and counted as ``blocks_dropped``).
@@ -33,7 +40,9 @@ module never builds a bus itself unless handed a factory.
 
 from __future__ import annotations
 
+import itertools
 import logging
+import operator
 import queue
 import threading
 import time
@@ -41,12 +50,42 @@ from collections.abc import Callable
 from typing import Any
 
 import can
+import numpy as np
 
 from itire.daq.assembler import FrameProcessor
+from itire.daq.codec import pack_payloads
 from itire.errors import DaqError
 from itire.records import DaqEvent, SampleBlock
 
 log = logging.getLogger(__name__)
+
+_TS = operator.attrgetter("timestamp")
+_ID = operator.attrgetter("arbitration_id")
+_DATA = operator.attrgetter("data")
+_ERR = operator.attrgetter("is_error_frame")
+
+
+def message_columns(msgs: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """python-can Messages -> ``(ts, ids, data (M, 8|64) uint8, lengths, err)``: one C-level pass
+    per field (``map`` of an ``attrgetter``), no Python code per frame."""
+    n = len(msgs)
+    ts = np.fromiter(map(_TS, msgs), np.float64, n)
+    ids = np.fromiter(map(_ID, msgs), np.int64, n)
+    err = np.fromiter(map(_ERR, msgs), np.bool_, n)
+    data, lengths = pack_payloads(list(map(_DATA, msgs)), None)
+    return ts, ids, data, lengths, err
+
+
+def chunk_columns(chunks: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The receive thread's chunks (lists of Messages, or :class:`itire.daq.bulk.RawChunk`) in
+    arrival order -> one batch of columns (see :meth:`FrameProcessor.process_columns`)."""
+    if all(isinstance(c, list) for c in chunks):
+        return message_columns(chunks[0] if len(chunks) == 1 else list(itertools.chain.from_iterable(chunks)))
+    parts = [message_columns(c) if isinstance(c, list) else c.columns() for c in chunks]
+    width = max(p[2].shape[1] for p in parts)
+    data = [np.pad(p[2], ((0, 0), (0, width - p[2].shape[1]))) for p in parts]
+    ts, ids, lengths, err = (np.concatenate([p[j] for p in parts]) for j in (0, 1, 3, 4))
+    return ts, ids, np.concatenate(data), lengths, err
 
 #: python-can writer class per recording format
 WRITER_SUFFIX = {"blf": ".blf", "asc": ".asc", "log": ".log", "mf4": ".mf4"}
@@ -142,7 +181,15 @@ class Reader:
         self.on_event = on_event
         self.recv_timeout = recv_timeout
         self.drain_s = 0.5  # longest drain of the bus on stop (svc: a live node keeps sending)
-        self.frames: queue.SimpleQueue = queue.SimpleQueue()
+        self.frames: queue.SimpleQueue = queue.SimpleQueue()  # chunks: lists of Messages / RawChunks
+        #: frames per receive chunk (one queue entry)
+        self.chunk_frames = 512
+        #: pause of the receive thread once the bus is drained (frames gather meanwhile)
+        self.pace_s = min(0.005, self.settings.batch_interval_s / 4)
+        #: the receive thread's :class:`itire.daq.bulk.BulkReceiver` (None: python-can's ``recv``)
+        self.bulk_receiver = None
+        self._put_frames = 0  # frames enqueued (written by the receive thread only)
+        self._got_frames = 0  # frames dequeued (written by the worker only)
         self.blocks: queue.Queue = queue.Queue(maxsize=self.settings.output_queue_size)
         self._rx_events: queue.SimpleQueue = queue.SimpleQueue()
         self.queue_dropped = 0
@@ -164,6 +211,7 @@ class Reader:
         # host clock of the silence check: the wall clock of the frames' timestamps, looked up at
         # each call (a process-wide change of time.time, such as a test's clock step, is seen)
         self.clock: Callable[[], float] = lambda: time.time()
+
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> Reader:
@@ -250,15 +298,18 @@ class Reader:
         enlarge_receive_buffer(bus, self.settings.socket_rcvbuf_bytes)
 
     def _rx_loop(self) -> None:
+        """Receive in chunks: a blocking ``recv`` for the first frame, then what the bus already
+        holds without blocking (``recv(0)``), one queue entry per chunk; when the bus is drained the
+        thread pauses ``pace_s`` so frames gather (one wake-up per pace, not one per frame)."""
         put = self.frames.put
-        qsize = self.frames.qsize
         limit = self.settings.queue_size
         delay = self.settings.reconnect_initial_s
         stop = self._stop
         timeout = self.recv_timeout
-        n = 0
+        chunk_max = self.chunk_frames
         drained = 0
         drain_until = None
+        bulk = bulk_bus = None
         while True:
             draining = stop.is_set()  # stop: take what the bus already holds, then end
             if draining and drain_until is None:
@@ -266,11 +317,31 @@ class Reader:
             if draining and (drained >= limit or time.monotonic() >= drain_until):
                 break
             bus = self._bus
+            if bus is not bulk_bus:  # the first bus, or a new one after a reconnect
+                bulk_bus, bulk = bus, self._bulk_for(bus)
+                self.bulk_receiver = bulk
+            full = False
             try:
-                msg = bus.recv(min(timeout, 0.01) if draining else timeout)
+                if bulk is not None:
+                    chunk = bulk.recv(min(timeout, 0.01) if draining else timeout)
+                    n = 0 if chunk is None else len(chunk)
+                    full = n >= bulk.max_frames
+                else:
+                    recv = bus.recv
+                    msg = recv(min(timeout, 0.01) if draining else timeout)
+                    chunk = None if msg is None else [msg]
+                    if chunk is not None:
+                        append = chunk.append
+                        while True:  # what the bus already holds, without blocking
+                            msg = recv(0.0)
+                            if msg is None:
+                                break
+                            append(msg)
+                            if len(chunk) >= chunk_max:
+                                full = True
+                                break
+                    n = 0 if chunk is None else len(chunk)
             except (can.CanError, OSError, ValueError) as exc:  # ValueError: recv on a closed socket
-                self.frames_received += n
-                n = 0
                 if draining:
                     break
                 self.bus_errors += 1
@@ -279,25 +350,29 @@ class Reader:
                 )
                 delay = self._recover(delay)
                 continue
-            if msg is None:
+            if not n:
                 if draining:
                     break
-                if n:
-                    self.frames_received += n
-                    n = 0
                 continue
             delay = self.settings.reconnect_initial_s
-            # the thin listener: stamp and enqueue, nothing else
-            if qsize() < limit:
-                put((msg.timestamp, msg.arbitration_id, msg.dlc, bytes(msg.data), msg.is_error_frame))
+            # the thin listener: enqueue the chunk, nothing else
+            if self._put_frames - self._got_frames + n <= limit:
+                self._put_frames += n
+                put(chunk)
             else:
-                self.queue_dropped += 1
-            n += 1
-            drained += draining
-            if n >= 1024:
-                self.frames_received += n
-                n = 0
-        self.frames_received += n
+                self.queue_dropped += n
+            self.frames_received += n
+            drained += n if draining else 0
+            if not full and not draining and self.pace_s > 0:
+                stop.wait(self.pace_s)  # let frames gather in the bus (its queue / socket buffer)
+
+    def _bulk_for(self, bus):
+        """The bulk receiver of ``bus`` (SocketCAN: ``recvmmsg`` on its raw socket), or None."""
+        if not self.settings.bulk_receive:
+            return None
+        from itire.daq.bulk import bulk_receiver
+
+        return bulk_receiver(bus, self.chunk_frames)
 
     def _recover(self, delay: float) -> float:
         """Wait ``delay`` (or until stopped), rebuild the bus if we can; returns the next delay."""
@@ -337,29 +412,35 @@ class Reader:
         last_batch = time.monotonic()
         while True:
             stopping = self._stop.is_set() and not self._rx.is_alive()
-            batch = []
+            chunks = []
+            n = 0
             try:
-                batch.append(get(timeout=0.02) if not stopping else get_nowait())
+                chunks.append(get(timeout=0.02) if not stopping else get_nowait())
+                n = len(chunks[0])
                 # let a batch gather for batch_interval_s (per-batch numpy work dominates small batches)
                 wait = last_batch + interval - time.monotonic()
-                if wait > 0 and not stopping and self.frames.qsize() < batch_size:
+                if wait > 0 and not stopping and n < batch_size:
                     self._stop.wait(wait)
-                while len(batch) < batch_size:
-                    batch.append(get_nowait())
+                while n < batch_size:
+                    c = get_nowait()
+                    chunks.append(c)
+                    n += len(c)
             except queue.Empty:
                 pass
+            self._got_frames += n
             self._drain_rx_events()
-            if batch:
+            if chunks:
                 last_batch = time.monotonic()
+                cols = chunk_columns(chunks)
                 if self._recording is not None:
-                    self._record(batch)
+                    self._record(chunks)
                 mono = time.monotonic()
-                self._deliver(proc.process(batch, proc.host_now(self.clock(), mono), mono))
+                self._deliver(proc.process_columns(*cols, now=proc.host_now(self.clock(), mono), mono=mono))
             now = proc.host_now(self.clock(), time.monotonic())
             if now >= next_check:
                 self._deliver(proc.check_silence(now, silence))
                 next_check = now + min(0.1, silence / 4)
-            if stopping and not batch:
+            if stopping and not chunks:
                 break
         self._deliver(proc.flush())
         self._drain_rx_events()
@@ -373,11 +454,11 @@ class Reader:
             except queue.Empty:
                 return
 
-    def _record(self, batch) -> None:
+    def _record(self, chunks) -> None:
         on = self._recording.on_message_received
-        for ts, aid, dlc, data, err in batch:
-            on(can.Message(timestamp=ts, arbitration_id=aid, dlc=dlc, data=data, is_error_frame=err,
-                           is_fd=dlc > 8, is_extended_id=aid > 0x7FF))  # fmt: skip
+        for chunk in chunks:
+            for msg in chunk if isinstance(chunk, list) else chunk.messages():
+                on(msg)
 
     def _deliver(self, blocks: list[SampleBlock]) -> None:
         for b in blocks:

@@ -60,6 +60,7 @@ daq:
   reorder_window: 8         # samples a late frame may lag before its sample is declared missing
                             # (one SocketCAN interface keeps a node's frames in order)
   socket_rcvbuf_bytes: 8388608  # kernel receive buffer asked for on socketcan/udp_multicast (0: leave it)
+  bulk_receive: true        # socketcan: many frames per recvmmsg call on python-can's socket (false: bus.recv)
   silence_timeout_s: 1.0    # no frame from a node for this long: a "silent" event
   reconnect_initial_s: 0.05 # exponential backoff after a bus error / vanished interface
   reconnect_max_s: 5.0

@@ -160,6 +160,9 @@ class DaqConfig:
     output_queue_size: PosInt = 1024
     batch_interval_s: NonNegNum = Field(0.05, description="a batch gathers this long (latency vs CPU)")
     socket_rcvbuf_bytes: NonNegInt = Field(8 << 20, description="socket receive buffer (0: leave)")
+    bulk_receive: Annotated[bool, Field(strict=True)] = Field(
+        True, description="SocketCAN: receive in bulk (recvmmsg) from python-can's raw socket"
+    )
     recording: RecordingConfig | None = None
 
     def __post_init__(self) -> None:
