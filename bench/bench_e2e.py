@@ -12,16 +12,21 @@ Printed figures:
 * frames lost: sent by the nodes minus received by the reader, plus the reader's queue drops,
   dropped sample blocks and missing samples (gaps) (target 0);
 * CPU as % of one core over the measured window: the whole process, and the logger alone
-  (the process minus the simulated nodes' publisher thread, from ``/proc/self/task``) (target
-  <= 50 %);
+  (the process minus the simulated nodes' publisher thread, from ``/proc/self/task``) (goal
+  <= 30 % for 4 wheels);
 * RSS growth from the end of the warm-up (first 20 % of the run, at least 20 s) to the end
-  (target <= 20 MB);
+  (goal <= 5 MB over 10 min);
 * latency from a revolution's last sample to the commit of its row: the host time at which the
   writer's COMMIT of the row's batch returned (taken by the writer's ``on_commit`` hook; the
   stored ``write_batches.committed_s`` is taken at the start of that transaction, so it is a
   few ms early) minus ``revolutions.t_end_s`` (host-clock too: sample times are anchored to the
-  bus timestamps), p50/p99 over the fused rows and over the sensors' rows (target p99 <= 100 ms).
+  bus timestamps), p50/p99 over the fused rows and over the sensors' rows (goal p99 <= 60 ms).
   The database is read only after the run, so the measurement adds no delay.
+* python-can's own ``can.logger`` loop (``bus.recv(1)`` -> ``can.Logger(file.log)``, the loop of
+  ``can/logger.py``) on the same virtual channel in the same run (a thread of this process, so
+  it receives every frame the logger does), its CPU from its thread's clock, and the ratio of
+  the logger's total CPU (main process without the publisher and this thread, plus the
+  estimator process) to it (goal <= 1.5x); ``--no-can-logger`` leaves it out.
 
 The frames are generated before the clock starts (about 10 s per simulated minute for four
 wheels) and published chunk by chunk.
@@ -56,7 +61,7 @@ TICK = os.sysconf("SC_CLK_TCK")
 PAGE = os.sysconf("SC_PAGE_SIZE")
 
 
-def drive(minutes: float, wheel: int) -> dict:
+def drive(minutes: float, wheel: int, sample_rate_hz: float = 1000.0) -> dict:
     """A varied drive lasting about ``minutes`` (segments of 20 revolutions)."""
     rng = np.random.default_rng(100 + wheel)
     segs, t = [], 0.0
@@ -68,17 +73,18 @@ def drive(minutes: float, wheel: int) -> dict:
         t += 20 * 2 * math.pi * 0.23 / (v / 3.6)
     return {
         "name": f"bench-w{wheel + 1}",
-        "sample_rate_hz": 1000.0,
+        "sample_rate_hz": float(sample_rate_hz),
         "measurement": {"ideal": False, "noise_ue_rms": 3.0, "offset_ue": 40.0},
         "segments": segs,
     }
 
 
-def merged_frames(minutes: float, wheels: int) -> FrameSet:
+def merged_frames(minutes: float, wheels: int, sample_rate_hz: float = 1000.0, fd: bool = False) -> FrameSet:
+    """Every node's frames of :func:`drive` (classical, or FD: 3 instants per frame), in time order."""
     sets = []
     for w in range(wheels):
-        res = simulate(scenario_from_dict(drive(minutes, w), f"bench w{w + 1}"), seed=w)
-        fr = node_frames(res, node=w)
+        res = simulate(scenario_from_dict(drive(minutes, w, sample_rate_hz), f"bench w{w + 1}"), seed=w)
+        fr = node_frames(res, node=w, fd=fd)
         keep = fr.t <= minutes * 60.0
         sets.append(FrameSet(fr.t[keep], fr.ids[keep], fr.data[keep], fr.dlc[keep]))
         del res
@@ -160,6 +166,19 @@ class Publisher(threading.Thread):
             self.done.set()
 
 
+def can_logger_loop(bus, path: str, stop: threading.Event, count: list[int]) -> None:
+    """python-can's ``can.logger`` main loop (can/logger.py: ``bus.recv(1)``, ``logger(msg)``), stoppable."""
+    logger = can.Logger(filename=path)
+    try:
+        while not stop.is_set():
+            msg = bus.recv(1)
+            if msg is not None:
+                logger(msg)
+                count[0] += 1
+    finally:
+        logger.stop()
+
+
 def percentiles(x: list[float]) -> str:
     if not x:
         return "n/a"
@@ -174,6 +193,7 @@ def main() -> int:
     ap.add_argument("--db", type=Path, help="SQLite file (default: a temporary one)")
     ap.add_argument("--batch-interval", type=float, default=0.05, help="daq.batch_interval_s (default 0.05)")
     ap.add_argument("--reorder-window", type=int, default=32, help="daq.reorder_window, samples (default 32)")
+    ap.add_argument("--no-can-logger", action="store_true", help="without python-can's can.logger beside it")
     args = ap.parse_args()
 
     print(f"bench_e2e: generating {args.minutes:g} min of {args.wheels} sensor nodes ...", flush=True)
@@ -201,6 +221,12 @@ def main() -> int:
     svc.start()
     commit_done: dict[int, float] = {}  # batch seq -> host time after its COMMIT returned
     svc.writer.on_commit = lambda seq, _n: commit_done.__setitem__(seq, time.time())
+    lstop, lcount, lthread = threading.Event(), [0], None
+    if not args.no_can_logger:
+        lbus = can.Bus(**kwargs)
+        largs = (lbus, f"{tmp}/can_logger.log", lstop, lcount)
+        lthread = threading.Thread(target=can_logger_loop, args=largs, name="can.logger", daemon=True)
+        lthread.start()
     pub = Publisher(can.Bus(**kwargs), frames)
     duration = float(frames.t[-1] - frames.t[0])
     warm = max(20.0, 0.2 * duration)
@@ -234,6 +260,10 @@ def main() -> int:
     last = marks["pub_last"]
     t_last, cpu1, pcpu1, rss1, ccpu1, epoch_last = last
     pub.bus.shutdown()
+    if lthread is not None:
+        lstop.set()
+        lthread.join(5)
+        lbus.shutdown()
     if pub.error:
         raise pub.error
     counters = svc.reader.counters()
@@ -271,10 +301,15 @@ def main() -> int:
         proc_w = 100.0 * (cpu1 - mw[1]) / span
         pub_w = 100.0 * (pcpu1 - mw[2]) / span
         child_w = 100.0 * (ccpu1 - mw[4]) / span
-        logger = proc_w - pub_w + child_w
-        print(f"  CPU (% of one core) after warm-up: logger {logger:.1f} % (main process {proc_w - pub_w:.1f} % + "  # noqa: E501
-              f"estimator process {child_w:.1f} %); simulated nodes' publisher {pub_w:.1f} %")  # fmt: skip  # noqa: E501
         t0s, t1s = threads_at["warm"], threads_at["pub_last"]
+        cl_w = 100.0 * (t1s.get("can.logger", 0.0) - t0s.get("can.logger", 0.0)) / span
+        main_w = proc_w - pub_w - cl_w
+        logger = main_w + child_w
+        print(f"  CPU (% of one core) after warm-up: logger {logger:.1f} % (main process {main_w:.1f} % + "  # noqa: E501
+              f"estimator process {child_w:.1f} %); simulated nodes' publisher {pub_w:.1f} %")  # fmt: skip  # noqa: E501
+        if lthread is not None:
+            print(f"  python-can can.logger on the same stream: {cl_w:.1f} % of a core ({lcount[0]} frames); "
+                  f"logger / can.logger = {logger / cl_w:.2f}x (goal <= 1.5x)")  # fmt: skip
         per = sorted(
             ((100.0 * (t1s[k] - t0s.get(k, 0.0)) / span, k) for k in t1s if k != pub.name), reverse=True
         )

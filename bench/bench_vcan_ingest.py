@@ -10,10 +10,12 @@ What it does, in one run on one stream:
 
 1. writes the stream of ``--wheels`` simulated sensor nodes at ``--rate-hz`` (3 strain frames per
    sample, an angle frame every 10 samples, the DBC's frames) as a candump log with timestamps;
-2. starts three receivers on ``vcan0``, each its own process: the itire reader (receive thread +
+2. starts four receivers on ``vcan0``, each its own process: the itire reader (receive thread +
    batch worker: decode, assemble, convert, every fault check, exactly as ``itire run`` runs it,
-   without estimation), ``candump -L vcan0 > file`` (can-utils, C) and ``python -m can.logger -i
-   socketcan -c vcan0 -f file.log`` (python-can's own logger);
+   without estimation) with bulk receive (``recvmmsg``, the default) and once more with
+   ``daq.bulk_receive: false`` (python-can's ``bus.recv`` per frame), ``candump -L vcan0 > file``
+   (can-utils, C) and ``python -m can.logger -i socketcan -c vcan0 -f file.log`` (python-can's
+   own logger);
 3. once all three are listening, replays the log with ``canplayer`` (real time) and takes each
    receiver's CPU time (utime + stime from ``/proc/PID/stat``) before and after.
 
@@ -46,12 +48,13 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / TICK
 
 
-def make_config_dict(wheels: int, rate_hz: float, channel: str) -> dict:
+def make_config_dict(wheels: int, rate_hz: float, channel: str, bulk: bool = True) -> dict:
     d = yaml.safe_load(EXAMPLE.read_text())
     base = d["wheels"][0]
     base["tire"] = str(EXAMPLE.parent / base["tire"])
     d["wheels"] = [{**base, "name": f"w{n + 1}", "node": n, "sample_rate_hz": rate_hz} for n in range(wheels)]
     d["bus"] = {"interface": "socketcan", "channel": channel}
+    d["daq"]["bulk_receive"] = bulk
     return d
 
 
@@ -103,15 +106,17 @@ def itire_receiver(config_path: str) -> None:
     stopping = []
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
     reader.start()
-    print("ready", flush=True)
+    print(f"ready (daq.bulk_receive: {cfg.daq.bulk_receive})", flush=True)
     while not stopping:
         signal.pause()
     reader.stop()
     reader.check()
     c = reader.counters()
+    calls = reader.bulk_receiver.calls if reader.bulk_receiver is not None else 0
     bus.shutdown()
     counted = {k: v for k, v in c.items() if v and k != "frames_received"}
-    print(f"frames {c['frames_received']} samples {samples[0]} counters {counted}", flush=True)
+    print(f"frames {c['frames_received']} samples {samples[0]} recvmmsg calls {calls} counters {counted}",
+          flush=True)  # fmt: skip
 
 
 def wait_line(proc: subprocess.Popen, want: str, timeout: float) -> str:
@@ -140,11 +145,15 @@ def main() -> None:
         tmpd = Path(tmp)
         cfg_path = tmpd / "itire.yaml"
         cfg_path.write_text(yaml.safe_dump(make_config_dict(args.wheels, args.rate_hz, args.channel)))
+        cfg_recv = tmpd / "itire-recv.yaml"
+        cfg_recv.write_text(yaml.safe_dump(make_config_dict(args.wheels, args.rate_hz, args.channel, False)))
         stream = tmpd / "stream.log"
         n_frames = write_stream(stream, args.wheels, args.rate_hz, args.seconds, args.channel)
         py = sys.executable
         itire = subprocess.Popen([py, __file__, "--itire-child", str(cfg_path)], stdout=subprocess.PIPE,
                                  text=True, cwd=REPO)  # fmt: skip
+        itire_recv = subprocess.Popen([py, __file__, "--itire-child", str(cfg_recv)], stdout=subprocess.PIPE,
+                                      text=True, cwd=REPO)  # fmt: skip
         dump_file = (tmpd / "candump.log").open("w")
         candump = subprocess.Popen(["candump", "-L", args.channel], stdout=dump_file)
         logger_cmd = [py, "-u", "-m", "can.logger", "-i", "socketcan", "-c", args.channel,
@@ -152,9 +161,11 @@ def main() -> None:
         canlog = subprocess.Popen(logger_cmd, stdout=subprocess.PIPE, text=True)
         try:
             wait_line(itire, "ready", 300)
+            wait_line(itire_recv, "ready", 300)
             wait_line(canlog, "Connected", 300)
             time.sleep(0.5)  # candump has no ready line; it is C and listening long before python is
-            procs = {"itire reader": itire, "candump -L > file": candump, "python -m can.logger": canlog}
+            procs = {"itire reader (bulk recvmmsg)": itire, "itire reader (python-can recv)": itire_recv,
+                     "candump -L > file": candump, "python -m can.logger": canlog}  # fmt: skip
             before = {k: cpu_s(p.pid) for k, p in procs.items()}
             t0 = time.monotonic()
             subprocess.run(["canplayer", "-I", str(stream)], check=True)
@@ -163,20 +174,28 @@ def main() -> None:
             after = {k: cpu_s(p.pid) for k, p in procs.items()}
         finally:
             itire.send_signal(signal.SIGTERM)
+            itire_recv.send_signal(signal.SIGTERM)
             candump.send_signal(signal.SIGINT)
             canlog.send_signal(signal.SIGINT)
             out, _ = itire.communicate(timeout=120)
+            out_recv, _ = itire_recv.communicate(timeout=120)
             candump.wait(30)
             canlog.communicate(timeout=60)
             dump_file.close()
+
+        def frames_of(text: str) -> int:
+            return int(text.split("frames ", 1)[1].split()[0]) if "frames " in text else 0
+
         got = {
-            "itire reader": int(out.split("frames ", 1)[1].split()[0]) if "frames " in out else 0,
+            "itire reader (bulk recvmmsg)": frames_of(out),
+            "itire reader (python-can recv)": frames_of(out_recv),
             "candump -L > file": sum(1 for _ in (tmpd / "candump.log").open()),
             "python -m can.logger": sum(1 for _ in (tmpd / "can_logger.log").open()),
         }
     print(f"vcan ingest: {args.wheels} node(s) at {args.rate_hz:.0f} Hz, {n_frames:,} frames replayed by "
           f"canplayer in {play_s:.1f} s ({n_frames / play_s:,.0f} frames/s) on {args.channel}")  # fmt: skip
-    print(f"itire: {out.strip().splitlines()[-1] if out.strip() else '(no output)'}")
+    for tag, text in (("bulk", out), ("recv", out_recv)):
+        print(f"itire ({tag}): {text.strip().splitlines()[-1] if text.strip() else '(no output)'}")
     us = {k: 1e6 * (after[k] - before[k]) / max(1, got[k]) for k in got}
     print("| receiver | frames received | CPU s | CPU per frame | vs candump | vs can.logger |")
     print("|---|---|---|---|---|---|")
