@@ -35,8 +35,10 @@ from itire.daq.reader import Reader
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "itire.yaml"
 
 
-def make_config(nodes: int, queue_size: int):
+def make_config(nodes: int, queue_size: int, batch_interval_s: float | None = None):
     d = yaml.safe_load(EXAMPLE.read_text())
+    if batch_interval_s is not None:
+        d["daq"]["batch_interval_s"] = batch_interval_s
     base = d["wheels"][0]
     d["wheels"] = [{**base, "name": f"w{n + 1}", "node": n} for n in range(nodes)]
     d["daq"]["queue_size"] = queue_size
@@ -120,9 +122,10 @@ def logger_loop(bus: can.BusABC, path: str, stop: threading.Event, count: list[i
         logger.stop()
 
 
-def phase(nodes: int, rate: float, seconds: float, with_logger: bool, tmp: str, tag: str) -> dict:
+def phase(nodes: int, rate: float, seconds: float, with_logger: bool, tmp: str, tag: str,
+          batch_interval_s: float | None = None) -> dict:  # fmt: skip
     ch = f"bench-ingest-{tag}"
-    cfg = make_config(nodes, queue_size=2_000_000)
+    cfg = make_config(nodes, queue_size=2_000_000, batch_interval_s=batch_interval_s)
     rx = can.Bus(interface="virtual", channel=ch)
     samples = {w.name: 0 for w in cfg.wheels}
 
@@ -176,6 +179,9 @@ def main() -> None:
     ap.add_argument("--nodes", type=int, default=9, help="simulated nodes (default 9: 3x a 1 Mbit/s bus)")
     ap.add_argument("--side-seconds", type=float, default=10.0, help="phase 2 duration (default 10)")
     ap.add_argument("--side-rate", type=float, default=27000.0, help="phase 2 frames/s (default 27000)")
+    ap.add_argument("--batch-interval", type=float, action="append",
+                    help="daq.batch_interval_s of the side-by-side phase, s (repeatable; default: the "
+                         "example configuration's, 0.025)")  # fmt: skip
     args = ap.parse_args()
     faults = ("gaps", "missing", "dropped", "duplicates", "late", "malformed", "unknown")
     us = 1e6
@@ -199,17 +205,27 @@ def main() -> None:
         rx_us, wk_us = us * r["rx_cpu"] / n, us * r["wk_cpu"] / n
         print(f"  CPU/frame: itire rx {rx_us:.1f} us + worker {wk_us:.1f} us = {rx_us + wk_us:.1f} us; "
               f"process {us * r['proc_cpu'] / n:.1f} us, sender {us * r['snd_cpu'] / n:.1f} us")  # fmt: skip
-        r = phase(args.nodes, args.side_rate, args.side_seconds, True, tmp, "p2")
-        c = r["counters"]
-        n = c["frames_received"]
-        rx_us, wk_us = us * r["rx_cpu"] / n, us * r["wk_cpu"] / n
-        lg_us = us * r["lg_cpu"] / max(1, r["lcount"])
-        print(f"phase 2: side by side, one virtual channel, {r['sent']:,} frames at "
-              f"{r['sent'] / r['elapsed']:,.0f} frames/s")  # fmt: skip
-        print(f"  itire reader (recv+enqueue, decode, assemble, convert): {rx_us + wk_us:.1f} us/frame "
-              f"(rx {rx_us:.1f} + worker {wk_us:.1f}), {n:,} frames, lost samples {r['lost']}")  # fmt: skip
-        print(f"  python-can can.logger loop (recv -> candump .log):      {lg_us:.1f} us/frame, "
-              f"{r['lcount']:,} frames")  # fmt: skip
+        for bi in args.batch_interval or [None]:
+            side(args, tmp, bi)
+
+
+def side(args, tmp: str, batch_interval_s: float | None) -> None:
+    us = 1e6
+    r = phase(
+        args.nodes, args.side_rate, args.side_seconds, True, tmp, f"p2-{batch_interval_s}", batch_interval_s
+    )
+    c = r["counters"]
+    n = c["frames_received"]
+    rx_us, wk_us = us * r["rx_cpu"] / n, us * r["wk_cpu"] / n
+    lg_us = us * r["lg_cpu"] / max(1, r["lcount"])
+    bi = make_config(1, 1, batch_interval_s).daq.batch_interval_s
+    print(f"phase 2: side by side, one virtual channel, {r['sent']:,} frames at "
+          f"{r['sent'] / r['elapsed']:,.0f} frames/s, daq.batch_interval_s {bi:g}")  # fmt: skip
+    print(f"  itire reader (recv+enqueue, decode, assemble, convert): {rx_us + wk_us:.1f} us/frame "
+          f"(rx {rx_us:.1f} + worker {wk_us:.1f}), {n:,} frames, lost samples {r['lost']}")  # fmt: skip
+    print(f"  python-can can.logger loop (recv -> candump .log):      {lg_us:.1f} us/frame, "
+          f"{r['lcount']:,} frames")  # fmt: skip
+    print(f"  itire reader / can.logger = {(rx_us + wk_us) / lg_us:.2f}x (goal <= 1.0x)")
 
 
 if __name__ == "__main__":

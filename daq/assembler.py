@@ -242,6 +242,8 @@ class WheelAssembler:
         self._conv = spec.conversion
         self._columns = np.asarray(spec.columns)
         self._all_columns = tuple(spec.columns) == tuple(range(9))
+        b = spec.conversion.bridges
+        self._rails = (b[0].count_min, b[0].count_max) if spec.conversion.same_bridge and b else None
         self._held: Frames | None = None  # frames after an unconfirmed jump (decided by later frames)
         self.t_last: float | None = None  # arrival time of the newest accepted frame
         self._reset_state(initial=True)
@@ -726,8 +728,11 @@ class WheelAssembler:
 
     def _to_block(self, counter0, times, counts9, angle, gap) -> SampleBlock:
         c = counts9 if self._all_columns else counts9[:, self._columns]
-        sat = self._conv.saturated(c)
-        nsat = int(sat.any(axis=1).sum())
+        if self._rails is not None and self._rails[0] < int(c.min()) and int(c.max()) < self._rails[1]:
+            sat, nsat = np.zeros(c.shape, bool), 0  # no count at a rail (the common case: two reductions)
+        else:
+            sat = self._conv.saturated(c)
+            nsat = int(sat.any(axis=1).sum())
         if nsat:
             self.stats["saturated_samples"] += nsat
             self._event(times[0], "saturated", nsat)

@@ -62,7 +62,8 @@ class Conversion:
         """(N, C) counts -> (N, C) float64 microstrain (exact inverse, minus the zero)."""
         counts = np.asarray(counts)
         if self.table is not None and counts.dtype == np.int16:
-            out = self.table[counts.astype(np.int32) + 32768]  # the same floats, one gather
+            out = self.table[counts.view(np.uint16)]  # the same floats, one gather
+            return out - self.zero_ue if self.zero_ue.any() else out
         elif self.same_bridge:
             out = strain_from_counts(counts, self.bridges[0])
         else:
@@ -81,8 +82,9 @@ class Conversion:
 
 @functools.lru_cache(maxsize=16)
 def _strain_table(p: BridgeParams) -> np.ndarray:
-    """Microstrain of every int16 count -32768..32767 (index: count + 32768)."""
-    t = strain_from_counts(np.arange(-32768, 32768, dtype=np.int32), p)
+    """Microstrain of every int16 count, indexed by the count's bits as uint16 (0..32767 the counts
+    0..32767, 32768..65535 the counts -32768..-1)."""
+    t = strain_from_counts(np.arange(65536, dtype=np.uint16).view(np.int16), p)
     t.flags.writeable = False
     return t
 
