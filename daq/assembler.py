@@ -218,6 +218,8 @@ class WheelAssembler:
     """Per-wheel sample assembly (see the module docstring). Stateful; one per node."""
 
     CHUNK = 8192  # rows per internal step (<< 32768 samples of counter ambiguity)
+    #: take :meth:`_feed_clean` for clean chunks (tests compare with it switched off)
+    clean_path = True
 
     def __init__(
         self, spec: WheelSpec, reorder_window: int = 32, events=None, stats=None, time_slack_s: float = 0.25,
@@ -461,10 +463,57 @@ class WheelAssembler:
         if not keep.all():
             self.stats["unused_frames"] += int((~keep).sum())
             rosette, counter, counts, ts = rosette[keep], counter[keep], counts[keep], ts[keep]
+        if self.clean_path and 0 < rosette.shape[0] <= self.CHUNK:
+            fast = self._feed_clean(rosette.astype(np.int64), counter, counts, ts)
+            if fast is not None:
+                return fast
         for i in range(0, rosette.shape[0], self.CHUNK):
             sl = slice(i, i + self.CHUNK)
             out += self._feed_chunk(rosette[sl].astype(np.int64), counter[sl], counts[sl], ts[sl])
         return out
+
+    def _feed_clean(self, k, raw, counts, ts) -> list[SampleBlock] | None:
+        """The common case in one pass: every rosette's frame of consecutive samples, in order,
+        continuing what is pending (itself whole consecutive samples so far). Gives what
+        :meth:`_feed_chunk` gives for such frames; None (nothing changed) for anything else."""
+        lk = self.last_key
+        if self.n_expected != 3 or not self.p_clean or lk < 0 or (lk & 7) > 2 or self.high != lk >> 3:
+            return None
+        n = k.shape[0]
+        start = (lk >> 3) * 3 + (lk & 7) + 1  # index u * 3 + rosette of the next frame
+        u = _unwrap(raw, self.high)
+        idx = u * 3 + k
+        if int(idx[0]) != start or int(idx[-1]) != start + n - 1 or (n > 1 and not (np.diff(idx) == 1).all()):
+            return None
+        npend = self.p_u.shape[0]
+        first = start - npend  # index of the first pending frame when pending is consecutive
+        if first % 3:
+            return None
+        if npend and (int(self.p_u[0]) * 3 + int(self.p_k[0]) != first
+                      or int(self.p_u[-1]) * 3 + int(self.p_k[-1]) != start - 1):  # fmt: skip
+            return None  # strictly increasing keys, so these two ends make pending consecutive
+        last = start + n - 1
+        self.stats["frames"] += n
+        for r in self.ros_max:
+            i_r = last - (last - r) % 3  # this chunk's last frame of rosette r
+            if i_r >= start:
+                self.ros_max[r] = i_r // 3
+        self.last_key = (last // 3) * 8 + last % 3
+        self.high = last // 3
+        p_u = np.concatenate([self.p_u, u]) if npend else u
+        p_k = np.concatenate([self.p_k, k]) if npend else k
+        p_c = np.concatenate([self.p_c, counts]) if npend else counts
+        p_t = np.concatenate([self.p_t, ts]) if npend else ts
+        m = self.high - self.window - first // 3 + 1  # samples now final (all complete)
+        if m <= 0:
+            self.p_u, self.p_k, self.p_c, self.p_t = p_u, p_k, p_c, p_t
+            return []
+        f = 3 * m
+        counts9 = p_c[:f].reshape(m, 9)
+        t_host = p_t[:f].reshape(m, 3).min(axis=1)
+        cu = first // 3 + np.arange(m, dtype=np.int64)
+        self.p_u, self.p_k, self.p_c, self.p_t = p_u[f:], p_k[f:], p_c[f:], p_t[f:]
+        return self._emit(cu, counts9, t_host, consecutive=True)
 
     def _feed_chunk(self, k, raw, counts, ts) -> list[SampleBlock]:
         n = k.shape[0]
