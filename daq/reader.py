@@ -87,6 +87,7 @@ def chunk_columns(chunks: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     ts, ids, lengths, err = (np.concatenate([p[j] for p in parts]) for j in (0, 1, 3, 4))
     return ts, ids, np.concatenate(data), lengths, err
 
+
 #: python-can writer class per recording format
 WRITER_SUFFIX = {"blf": ".blf", "asc": ".asc", "log": ".log", "mf4": ".mf4"}
 
@@ -211,7 +212,6 @@ class Reader:
         # host clock of the silence check: the wall clock of the frames' timestamps, looked up at
         # each call (a process-wide change of time.time, such as a test's clock step, is seen)
         self.clock: Callable[[], float] = lambda: time.time()
-
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> Reader:
