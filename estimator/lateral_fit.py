@@ -557,10 +557,14 @@ def lateral_pass(
 
 
 def fuse_lateral(values: Sequence[tuple[float, float]]) -> tuple[float, float]:
-    """Inverse-variance mean of ``(value, sd)`` pairs with a finite, positive sd; NaN, NaN if none."""
-    ok = [(v, s) for v, s in values if math.isfinite(v) and math.isfinite(s) and s > 0]
+    """Inverse-variance mean of ``(value, sd)`` pairs with a finite sd (an sd of 0, from noise-free
+    data, makes the exact values' mean with sd 0); NaN, NaN if none."""
+    ok = [(v, s) for v, s in values if math.isfinite(v) and math.isfinite(s) and s >= 0]
     if not ok:
         return math.nan, math.nan
+    exact = [v for v, s in ok if s == 0]  # noise-free data: an exact value outweighs the rest
+    if exact:
+        return float(np.mean(exact)), 0.0
     w = np.array([1.0 / s**2 for _, s in ok])
     v = np.array([x for x, _ in ok])
     return float(w @ v / w.sum()), float(1.0 / math.sqrt(w.sum()))

@@ -189,3 +189,13 @@ def test_pairs_need_one_cross_section_and_a_lateral_lever():
     pairs = lateral_fit.cross_section_pairs(lay, ["a.circ", "b.circ", "c.circ", "d.circ"], "right")
     assert [(p.a.name, p.b.name) for p in pairs] == [("a", "c")]
     assert pairs[0].z_a == -0.02 and pairs[0].dz_m == pytest.approx(-0.04)
+
+
+def test_noise_free_zero_slip_fuses_to_zero_not_nan():
+    """Ideal data: the pair's difference is exactly 0, sd 0; the fused row says 0 +- 0."""
+    rec, _ = corner(0.0, speed_kmh=30.0, noise_ue=0.0, seed=6)
+    res = run_record(rec, TIRE)
+    fused = rows(res, "fused")
+    assert len(fused) >= 4
+    assert all(e.fy_n == 0.0 and e.fy_sd_n == 0.0 and e.mz_nm == 0.0 for e in fused)
+    assert lateral_fit.fuse_lateral([(1.0, 0.5), (3.0, 0.5)]) == pytest.approx((2.0, 0.5 / math.sqrt(2)))
