@@ -273,7 +273,10 @@ def test_logger_unit_under_systemd_ready_and_watchdog_restart(tmp_path):
         c.sh("systemctl", "start", "itire-logger.service", timeout=120)
         st = c.show("itire-logger.service", "ActiveState", "SubState", "StatusText", "NRestarts", "User")
         assert (st["ActiveState"], st["SubState"], st["NRestarts"]) == ("active", "running", "0"), st
-        assert st["StatusText"].startswith("session 1"), st
+        # READY=1 carries "logging session 1 from ..."; the periodic STATUS= ("session 1: ...") follows
+        assert st["StatusText"].startswith(("logging session 1 ", "session 1")), st
+        poll(lambda: c.show("itire-logger.service", "StatusText")["StatusText"].startswith("session 1"),
+             time.monotonic() + 30, "the periodic STATUS= of session 1")  # fmt: skip
         db = "/var/lib/private/itire/itire.db"  # the DynamicUser's state directory
         py = f"/opt/itire/python/bin/{pyver}"
         fused = "SELECT COUNT(*) FROM revolutions WHERE channel='fused'"
