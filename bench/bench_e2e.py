@@ -194,6 +194,7 @@ def main() -> int:
     ap.add_argument("--batch-interval", type=float, default=0.05, help="daq.batch_interval_s (default 0.05)")
     ap.add_argument("--reorder-window", type=int, default=32, help="daq.reorder_window, samples (default 32)")
     ap.add_argument("--no-can-logger", action="store_true", help="without python-can's can.logger beside it")
+    ap.add_argument("--no-lateral", action="store_true", help="estimator.lateral: false (no Fy/Mz pass)")
     args = ap.parse_args()
 
     print(f"bench_e2e: generating {args.minutes:g} min of {args.wheels} sensor nodes ...", flush=True)
@@ -212,6 +213,7 @@ def main() -> int:
             "wheels": [{"name": f"w{i + 1}", "node": i} for i in range(args.wheels)],
             "storage": {"database": str(db)},
             "daq": {"batch_interval_s": args.batch_interval, "reorder_window": args.reorder_window},
+            **({"estimator": {"lateral": False}} if args.no_lateral else {}),
         },
         source="bench_e2e",
     )
