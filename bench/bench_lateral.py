@@ -14,7 +14,10 @@ the lateral pass) with the correct tire file. Per case and quantity:
 * ``cover``: the share of revolutions with the truth within 2 sd (all cases together at the end).
 
 Run: ``.venv/bin/python bench/bench_lateral.py [--revs N] [--quick]``; ``--coupling`` prints the
-in-plane Fz/Fx error of each rosette with the lateral bending left in and removed instead.
+in-plane Fz/Fx error of each rosette with the lateral bending left in and removed instead;
+``--validation`` the table of strain with other physics than the fit's own (another band, other
+bristles, offsets and cross-sections other than configured, noise), whose bounds
+``tests/test_est_lateral.py::test_validation_against_other_physics`` asserts.
 Figures depend only on the seed; timing (ms per revolution of the lateral pass) is noisy on a loaded machine.
 """
 
@@ -118,12 +121,64 @@ def coupling(revs: int) -> None:
             print(f"{a:>5g}° {ch:>8} " + " ".join(f"{c:>+10.2f}%" for c in cells))
 
 
+#: (label, tire-parameter changes of the strain's tire, simulate_corner keywords): 800 N, 2 deg,
+#: Fx 80 N, 60 km/h, 1 ue unless the keywords say otherwise; estimated with TIRE and the default layout
+VALIDATION = (
+    ("the tire file's tire", {}, {}),
+    ("ky +20 %", {"ky": 2.4e5}, {}),
+    ("ky -20 %", {"ky": 1.6e5}, {}),
+    ("EIy +20 %", {"EIy": 276.0}, {}),
+    ("kby +20 %", {"kby": 4.8e6}, {}),
+    ("offsets +-33 mm (conf. +-30)", {}, {"offsets_m": {"r1": 0.033, "r2": -0.033, "r3": 0.0}}),
+    ("offsets +30/-27 mm", {}, {"offsets_m": {"r1": 0.030, "r2": -0.027, "r3": 0.0}}),
+    ("r2 0.5 deg off r1's section", {}, {"mounts_rad": {"r1": 0.0, "r2": math.radians(0.5), "r3": 2.16}}),
+    ("r2 1 deg off r1's section", {}, {"mounts_rad": {"r1": 0.0, "r2": math.radians(1.0), "r3": 2.16}}),
+    ("noise 5 ue", {}, {"noise_ue": 5.0}),
+)
+
+
+def validation(revs: int) -> None:
+    """Fy and Mz error of the lateral pass's own fits (poor or not) against the applied values,
+    the share of lateral fits flagged poor, of the pair-mean in-plane fits flagged poor, and of
+    r1's pipeline rows that report Fy (a poor lateral fit leaves them NaN)."""
+    from itire.estimator.segmentation import SegmenterParams
+    from itire.layout import DEFAULT_LAYOUT
+    from itire.records import FLAG_POOR_FIT
+
+    pairs = lateral_fit.cross_section_pairs(DEFAULT_LAYOUT, ["r1.circ", "r2.circ", "r3.circ"])
+    params = SegmenterParams(mode="auto", radius_m=TIRE.R)
+    cols = ("Fy err", "Mz err", "lat poor", "mean poor", "Fy shown")
+    print(f"{'strain of':<30} {'n':>3} " + " ".join(f"{c:>9}" for c in cols))
+    for label, sim, kw in VALIDATION:
+        kw = {"speed_kmh": 60.0, "noise_ue": 1.0, **kw}
+        tire = TIRE.with_(**sim) if sim else TIRE
+        rec, truth = simulate_corner(tire, 800.0, 80.0, math.radians(2.0), revolutions=revs + 2, seed=3, **kw)
+        lp = lateral_fit.lateral_pass(rec, TIRE, pairs, DEFAULT_LAYOUT, params, slip_angle=False)
+        fits = [p.fit for p in lp.revolutions if p.fit is not None]
+        fy = 100 * (np.mean([f.fy_n for f in fits]) / truth.fy_n - 1)
+        mz = 100 * (np.mean([f.mz_nm for f in fits]) / truth.mz_nm - 1)
+        poor = 100 * np.mean([f.poor_fit for f in fits])
+        mean_poor = 100 * np.mean([bool(p.inplane_flags & FLAG_POOR_FIT) for p in lp.revolutions])
+        res = run_record(rec, TIRE)
+        r1 = [e for e in res.estimates if e.channel == "r1.circ" and math.isfinite(e.fz_n)]
+        shown = 100 * np.mean([math.isfinite(e.fy_n) for e in r1])
+        print(
+            f"{label:<30} {len(fits):>3} {fy:>+8.2f}% {mz:>+8.1f}% {poor:>8.0f}% "
+            f"{mean_poor:>8.0f}% {shown:>8.0f}%"
+        )
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--revs", type=int, default=8, help="revolutions per case (default 8)")
+    ap.add_argument("--revs", type=int, default=None, help="revolutions per case (8; --validation 4)")
     ap.add_argument("--quick", action="store_true", help="the first four cases only")
     ap.add_argument("--coupling", action="store_true", help="the in-plane coupling table instead")
+    ap.add_argument("--validation", action="store_true", help="the validation table instead")
     args = ap.parse_args(argv)
+    if args.validation:
+        validation(args.revs or 4)
+        return 0
+    args.revs = args.revs or 8
     if args.coupling:
         coupling(args.revs)
         return 0

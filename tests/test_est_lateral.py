@@ -152,14 +152,23 @@ def test_fy_two_sigma_coverage_is_calibrated():
             (-0.01, 0.01),
             True,
         ),
+        (
+            "r2 1 deg off",
+            {},
+            {"mounts_rad": {"r1": 0.0, "r2": math.radians(1.0), "r3": 2.16}},
+            (-0.01, 0.01),
+            True,
+        ),
+        # noise alone: no bias, not flagged
+        ("noise 5 ue", {}, {"noise_ue": 5.0}, (-0.01, 0.01), False),
     ],
 )
 def test_validation_against_other_physics(label, sim, kw, fy_bound, flagged):
-    """The lateral pass's own fits (poor or not) give the bias; in the pipeline's rows a poor
+    """The table of ``bench/bench_lateral.py --validation`` (docs/lateral.md). The lateral
+    pass's own fits (poor or not) give the bias; in the pipeline's rows a poor
     lateral fit leaves the pair's lateral fields NaN."""
-    rec, truth = corner(
-        2.0, tire=TIRE.with_(**sim) if sim else TIRE, speed_kmh=60.0, noise_ue=1.0, seed=3, **kw
-    )
+    kw = {"speed_kmh": 60.0, "noise_ue": 1.0, **kw}  # the cases of bench_lateral.py --validation
+    rec, truth = corner(2.0, tire=TIRE.with_(**sim) if sim else TIRE, seed=3, **kw)
     pairs = lateral_fit.cross_section_pairs(DEFAULT_LAYOUT, ["r1.circ", "r2.circ", "r3.circ"])
     params = SegmenterParams(mode="auto", radius_m=TIRE.R)
     lp = lateral_fit.lateral_pass(rec, TIRE, pairs, DEFAULT_LAYOUT, params, slip_angle=False)
