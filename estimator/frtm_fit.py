@@ -443,6 +443,7 @@ class FitResult:
     omega_rad_s : the angular speed the model was evaluated at, rad/s.
     fz_sd_n, fx_sd_n : 1-sigma uncertainties from ``s^2 (J^T J)^-1``, N (``s^2 = RSS/(n-p)``).
     phi_r_sd : 1-sigma uncertainty of ``phi_r``, rad.
+    theta_c_sd : 1-sigma uncertainty of ``theta_c``, rad (same covariance).
     noise_ue : noise level of this revolution's residual away from the patch, microstrain rms.
     noise_dof : number of second differences behind ``noise_ue``.
     dof : ``n - p`` (samples minus fitted parameters).
@@ -465,6 +466,7 @@ class FitResult:
     fz_sd_n: float = math.nan
     fx_sd_n: float = math.nan
     phi_r_sd: float = math.nan
+    theta_c_sd: float = math.nan
     noise_ue: float = math.nan
     noise_dof: int = 0
     dof: int = 0
@@ -838,17 +840,18 @@ def fit_revolution(
     dof = n - n_par
     s2 = cost / dof
     sc = 1.0 / np.sqrt(JtJ.diagonal() + 1e-300)
-    E = np.zeros((n_par, 3))
+    E = np.zeros((n_par, 4))
     E[0, 0] = 1.0  # Fz
     E[1 : 1 + nl, 1] = fxc  # Fx = fxc(phi_r) . tau
     E[nb + 1, 1] = float(model.fx_coefficients_derivative(phi_r)[:nl] @ tau)
     E[nb + 1, 2] = 1.0  # phi_r
+    E[nb + 2, 3] = 1.0  # theta_c
     try:
         X = _factor_solve(_factor(JtJ * sc * sc[:, None], sc), E)
         var = (E * X).sum(axis=0) * s2
-        fz_sd, fx_sd, phi_sd = (math.sqrt(max(float(v), 0.0)) for v in var)
+        fz_sd, fx_sd, phi_sd, tc_sd = (math.sqrt(max(float(v), 0.0)) for v in var)
     except np.linalg.LinAlgError:
-        fz_sd = fx_sd = phi_sd = math.inf
+        fz_sd = fx_sd = phi_sd = tc_sd = math.inf
     noise, noise_dof = residual_noise(theta, r, theta_c, phi_r)
     return FitResult(
         fz_n=float(coef[0]),
@@ -865,6 +868,7 @@ def fit_revolution(
         fz_sd_n=fz_sd,
         fx_sd_n=fx_sd,
         phi_r_sd=phi_sd,
+        theta_c_sd=tc_sd,
         noise_ue=noise,
         noise_dof=noise_dof,
         dof=dof,

@@ -25,15 +25,26 @@ Speed
     no table over ``phi_r``, about 0.3 ms per revolution at 1 kHz (``bench/bench_lateral.py``).
 
 Uncertainty and misfit (as :mod:`itire.estimator.frtm_fit`)
-    ``Cov(c) = s^2 (A^T A)^-1`` with ``s^2 = RSS / (n - p)`` gives ``fy_sd_n`` and ``mz_sd_nm``
-    (Fy adds the fit's resolution :data:`FY_MODEL_REL`, Mz the patch-centre resolution
-    :data:`MZ_CENTRE_RES_RAD`, in quadrature; ``patch_sd``
-    propagates given patch uncertainties instead, not used by the pipeline: the in-plane fit's
-    ``phi_r_sd`` made Mz's sd 10-100 times its actual error);
-    the noise level is measured from the residual's second differences away from the patch
-    (:func:`itire.estimator.frtm_fit.residual_noise`) and ``misfit`` is the reduced chi-square
-    against it; ``poor_fit`` when it exceeds :func:`itire.estimator.frtm_fit.misfit_limit` plus a
-    model tolerance of :data:`MODEL_TOL` of the difference's peak-to-peak.
+    The noise level ``sigma`` is measured from the residual's second differences away from the
+    patch (:func:`itire.estimator.frtm_fit.residual_noise`, pooled over recent revolutions by
+    :func:`lateral_pass`); ``sigma^2 (A^T A)^-1`` gives the noise part of ``fy_sd_n`` and
+    ``mz_sd_nm`` (not ``RSS / (n - p)``: the residual also holds model error, which at 1500 N
+    made Fy's sd twice its error). Added in quadrature:
+
+    * the truncation of ``q_y`` to :data:`N_TERMS` terms, estimated by the next term: the
+      change of Fy and Mz when term K + 1 is fitted too, less the variance noise alone gives
+      that change (nested least squares: the difference of the two variances). It follows
+      the brush's adhesion/sliding kink at small slip angles (0.5-1 deg: 0.04-0.07 N, what
+      noise-free runs show) and is ~0 where 4 terms suffice;
+    * Mz only: the patch centre handed over by the in-plane fit, ``|Fy| R theta_c_sd``
+      (``FitResult.theta_c_sd``, that fit's covariance) and the floor
+      :data:`MZ_CENTRE_RES_RAD` (empirical).
+
+    ``patch_sd`` propagates given patch uncertainties by refits instead, not used by the
+    pipeline (the in-plane fit's ``phi_r_sd`` made Mz's sd 10-100 times its actual error).
+    ``misfit`` is the reduced chi-square against the pooled noise; ``poor_fit`` when it exceeds
+    :func:`itire.estimator.frtm_fit.misfit_limit` plus a model tolerance of :data:`MODEL_TOL` of
+    the difference's peak-to-peak.
 
 Slip angle
     Through the brush model of the tire file (``kby``, the friction coefficients): the
@@ -76,14 +87,12 @@ MODEL_TOL = 2e-3  # rms model error tolerated by the misfit test, fraction of th
 NOISE_FLOOR_UE = 0.05  # the misfit test's noise level is at least this
 ALPHA_SD_MAX_RAD = math.radians(2.0)  # a slip angle less certain than this is not reported
 MIN_DZ_M = 1e-3  # a pair closer than this laterally has no lateral lever
-#: Mz's resolution: the patch centre the in-plane fit hands over errs by ~1e-4 rad, which moves
-#: the lateral load by R times that: ``|Fy| R MZ_CENTRE_RES_RAD`` is added in quadrature to Mz's
-#: sd (what noise-free and 1-5 ue runs of bench/bench_lateral.py show: 0.005-0.04 N m at 110-610 N)
-MZ_CENTRE_RES_RAD = 3e-4
-#: Fy's resolution, a fraction of |Fy| added in quadrature: the 4-term q_y does not follow the
-#: brush's adhesion/sliding kink exactly and the patch comes from the in-plane fit; noise-free
-#: runs over 300-1500 N, 0.5-5 deg, 20-100 km/h show 0.01-0.07 % (bench/bench_lateral.py)
-FY_MODEL_REL = 3e-4
+#: Mz's resolution floor as a patch-centre equivalent, rad: ``|Fy| R MZ_CENTRE_RES_RAD`` is added
+#: in quadrature to Mz's sd. Empirical, not derived: noise-free revolutions of the benchmark's
+#: cases (bench/bench_lateral.py) leave Mz 0.2-0.5 % low even with the true patch handed over
+#: (not the Legendre truncation, the patch quadrature, the band modes nor the q_x shape: the
+#: source is not pinned down), 0.3-2.6e-4 rad times |Fy| R, rms ~1e-4 over the cases
+MZ_CENTRE_RES_RAD = 1e-4
 SLIP_CONTACT = ContactParams(patch_points=40)  # the slip-angle inversion's patch (40 points: 0.1 %)
 SLIP_MODES = 60  # and its band modes (u converges like n^-4)
 #: slip angles scanned for the shape of |Fy(alpha)| (peak, trough) before the root is bracketed
@@ -200,6 +209,7 @@ def fit_lateral(
     noise_dof: int | None = None,
     fx_n: float = 0.0,
     patch_sd: tuple[float, float] | None = None,
+    centre_sd: float = 0.0,
 ) -> LateralFit:
     """Fit one revolution's pair difference.
 
@@ -212,7 +222,9 @@ def fit_lateral(
     noise_ue, noise_dof : a pooled noise level for the misfit test (default: this revolution's).
     fx_n : the revolution's longitudinal force (in-plane fit), N, for Mz's ``-u q_x`` term.
     patch_sd : 1 sigma of the patch centre and of ``phi_r`` (rad) from the in-plane fit: their
-        effect on Fy and Mz is added in quadrature to the statistical uncertainty.
+        effect on Fy and Mz (refits under the shifted patch) is added in quadrature.
+    centre_sd : 1 sigma of the patch centre from the in-plane fit (``FitResult.theta_c_sd``),
+        rad: ``|Fy| R centre_sd`` is added in quadrature to Mz's sd.
     """
     phi = np.asarray(phi, float)
     d = np.asarray(diff_ue, float)
@@ -221,24 +233,38 @@ def fit_lateral(
     p = n_terms + 1
     if len(d) <= p + 2 or not (0 < phi_r < math.pi / 2):
         raise EstimationError(f"lateral fit: {len(d)} samples, phi_r {phi_r!r}: nothing to fit")
-    A, w_fy, w_mz, w_u = model.design(phi, phi_r, dz_m, n_terms)
+    # one design with the next Legendre term: its first K columns (and the offset) are the fit's
+    A1, w_fy1, w_mz1, w_u1 = model.design(phi, phi_r, dz_m, n_terms + 1)
     if math.isfinite(fx_n):
-        w_mz = w_mz - fx_n * w_u
-    s = 1.0 / np.sqrt(np.einsum("ij,ij->j", A, A) + 1e-300)
-    As = A * s
-    M = As.T @ As
-    Minv = np.linalg.inv(M)
-    x = (Minv @ (As.T @ d)) * s
-    r = d - A @ x
+        w_mz1 = w_mz1 - fx_n * w_u1
+    keep = [*range(n_terms), n_terms + 1]
+    A = A1[:, keep]
+    x, r, cov1 = _lstsq(A, d)
     rss = float(r @ r)
     dof = len(d) - p
     s2 = rss / dof
-    wf = np.append(w_fy, 0.0)
-    wm = np.append(w_mz, 0.0)
+    wf = np.append(w_fy1[:n_terms], 0.0)
+    wm = np.append(w_mz1[:n_terms], 0.0)
     fy, mz = float(wf @ x), float(wm @ x)
-    cov = s2 * Minv * s[:, None] * s[None, :]
+    nz, ndof = residual_noise(phi, r, 0.0, phi_r)
+    if noise_ue is not None and math.isfinite(noise_ue):
+        nz_ref, ndof_ref = float(noise_ue), int(noise_dof or ndof)
+    else:
+        nz_ref, ndof_ref = nz, ndof
+    if math.isfinite(nz_ref):
+        s2 = nz_ref**2  # the noise measured away from the patch: RSS / dof also holds model error
+    cov = s2 * cov1
     fy_var = float(wf @ cov @ wf)
     mz_var = float(wm @ cov @ wm)
+    if len(d) > p + 3:
+        # the truncation error of K terms, estimated by the next term (K + 1): the change of Fy
+        # and Mz when it is added, less what noise alone makes of that change (for nested least
+        # squares under the same s^2 its variance is the difference of the two variances)
+        x1, _, c1 = _lstsq(A1, d)
+        wf1, wm1 = np.append(w_fy1, 0.0), np.append(w_mz1, 0.0)
+        dfy, dmz = float(wf1 @ x1) - fy, float(wm1 @ x1) - mz
+        fy_var += max(dfy**2 - s2 * (float(wf1 @ c1 @ wf1) - float(wf @ cov1 @ wf)), 0.0)
+        mz_var += max(dmz**2 - s2 * (float(wm1 @ c1 @ wm1) - float(wm @ cov1 @ wm)), 0.0)
     if patch_sd is not None:
         # the patch centre and half-angle come from the in-plane fit with their own 1 sigma:
         # the linear fit's response to each (refit under the shifted patch) adds in quadrature
@@ -257,22 +283,27 @@ def fit_lateral(
                 dmz += sign * float(wmk @ xk[:n_terms])
             fy_var += (dfy / (2 * h) * sd) ** 2
             mz_var += (dmz / (2 * h) * sd) ** 2
-    mz_var += (abs(fy) * model.tire.R * MZ_CENTRE_RES_RAD) ** 2
-    fy_var += (FY_MODEL_REL * fy) ** 2
+    # the patch centre handed over by the in-plane fit (its 1 sigma from that fit's covariance)
+    # moves the fitted q_y along x by R times its error: Mz by |Fy| R times it; plus the floor
+    mz_var += (abs(fy) * model.tire.R * math.hypot(MZ_CENTRE_RES_RAD, _finite(centre_sd))) ** 2
     fy_sd, mz_sd = math.sqrt(max(fy_var, 0.0)), math.sqrt(max(mz_var, 0.0))
-    nz, ndof = residual_noise(phi, r, 0.0, phi_r)
-    if noise_ue is not None and math.isfinite(noise_ue):
-        nz_ref, ndof_ref = float(noise_ue), int(noise_dof or ndof)
-    else:
-        nz_ref, ndof_ref = nz, ndof
     ref = max(nz_ref, NOISE_FLOOR_UE) if math.isfinite(nz_ref) else NOISE_FLOOR_UE
     tol = MODEL_TOL * float(np.ptp(d))
-    poor = not (s2 <= misfit_limit(dof, ndof_ref) * ref**2 + tol**2)
+    poor = not (rss / dof <= misfit_limit(dof, ndof_ref) * ref**2 + tol**2)
     return LateralFit(
         fy_n=fy, fy_sd_n=fy_sd, mz_nm=mz, mz_sd_nm=mz_sd, coef=x[:n_terms], offset_ue=float(x[n_terms]),
         residual_ue=math.sqrt(rss / len(d)), noise_ue=nz, noise_dof=ndof, dof=dof, rss=rss, poor_fit=poor,
         signal_ue=float(np.std(d)),
     )  # fmt: skip
+
+
+def _lstsq(A: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Least squares with column scaling: ``x``, the residual and ``(A^T A)^-1``."""
+    s = 1.0 / np.sqrt(np.einsum("ij,ij->j", A, A) + 1e-300)
+    As = A * s
+    Minv = np.linalg.inv(As.T @ As)
+    x = (Minv @ (As.T @ d)) * s
+    return x, d - A @ x, Minv * s[:, None] * s[None, :]
 
 
 def predicted_curvature_strain(
@@ -512,8 +543,9 @@ def lateral_pass(
                 pooled = float(np.median([s for s, _ in noise_pool])) if noise_pool else None
                 pdof = int(sum(d for _, d in noise_pool)) if noise_pool else None
                 fit = fit_lateral(
-                    model, phi, diff[sl], pair.dz_m, res.phi_r, noise_ue=pooled, noise_dof=pdof, fx_n=res.fx_n
-                )
+                    model, phi, diff[sl], pair.dz_m, res.phi_r, noise_ue=pooled, noise_dof=pdof,
+                    fx_n=res.fx_n, centre_sd=res.theta_c_sd,
+                )  # fmt: skip
                 if math.isfinite(fit.noise_ue) and fit.noise_ue > 0:
                     noise_pool.append((fit.noise_ue, fit.noise_dof))
                     del noise_pool[:-32]

@@ -1,6 +1,6 @@
 """The lateral inversion (estimator/lateral_fit.py) and its wiring in the offline pipeline:
 zero at zero slip, accuracy, the in-plane coupling removed, the slip angle where identifiable,
-a right wheel, the 2-sigma coverage of Fy, and validation against other physics than the
+a right wheel, the 2-sigma coverage of Fy and Mz, and validation against other physics than the
 fit's own (docs/lateral.md, "Validation"). Strain from tests/lateral_sim.py."""
 
 from __future__ import annotations
@@ -106,17 +106,22 @@ def test_right_wheel_mirrors_the_outboard_offsets():
     assert fy_l == pytest.approx(-truth.fy_n, rel=0.01)
 
 
-def test_fy_two_sigma_coverage_is_calibrated():
-    """Seeded: over slip angles, loads, speeds, rates and noise levels, the applied Fy lies within
-    2 sd of the fused estimate for 90-98 % of revolutions."""
+def test_fy_and_mz_two_sigma_coverage_is_calibrated():
+    """Seeded, over the benchmark's axes (bench/bench_lateral.py): |slip angle| 0.5-8 deg either
+    sign, load 300-1500 N, Fx within +-10 % of Fz, 20-120 km/h, 1 and 2 kHz, 1 and 5 ue: the
+    applied Fy and Mz lie within 2 sd of the fused estimate for 90-98 % of revolutions each.
+    Fails with the sd from RSS / dof (Fy over-covered at high load), without the next-term
+    truncation estimate (Fy under-covered at 0.5-1 deg) or without the patch centre's sd (Mz)."""
     rng = np.random.default_rng(13)
-    hit = total = 0
-    for k in range(16):
+    hit_fy = hit_mz = total = 0
+    for k in range(30):
+        alpha = float(rng.uniform(0.5, 8.0)) * float(rng.choice([-1.0, 1.0]))
+        fz = float(rng.uniform(300, 1500))
         rec, truth = corner(
-            float(rng.choice([0.5, 1.0, 2.0, 3.0, 5.0, -1.5])),
-            fz=float(rng.uniform(300, 1500)),
-            fx=float(rng.uniform(-0.15, 0.15)) * 500.0,
-            speed_kmh=float(rng.choice([20.0, 60.0, 100.0])),
+            alpha,
+            fz=fz,
+            fx=float(rng.uniform(-0.1, 0.1)) * fz,
+            speed_kmh=float(rng.uniform(20, 120)),
             rate_hz=float(rng.choice([1000.0, 2000.0])),
             noise_ue=float(rng.choice([1.0, 5.0])),
             seed=100 + k,
@@ -125,9 +130,11 @@ def test_fy_two_sigma_coverage_is_calibrated():
         for e in rows(res, "fused"):
             if math.isfinite(e.fy_n):
                 total += 1
-                hit += abs(e.fy_n - truth.fy_n) <= 2 * e.fy_sd_n
-    assert total >= 70
-    assert 0.90 <= hit / total <= 0.98, f"{hit}/{total}"
+                hit_fy += abs(e.fy_n - truth.fy_n) <= 2 * e.fy_sd_n
+                hit_mz += abs(e.mz_nm - truth.mz_nm) <= 2 * e.mz_sd_nm
+    assert total >= 120  # 30 cases of 4-5 finite revolutions: a level without estimates fails
+    assert 0.90 <= hit_fy / total <= 0.98, f"Fy {hit_fy}/{total}"
+    assert 0.90 <= hit_mz / total <= 0.98, f"Mz {hit_mz}/{total}"
 
 
 @pytest.mark.parametrize(
