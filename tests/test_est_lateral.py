@@ -109,9 +109,8 @@ def test_right_wheel_mirrors_the_outboard_offsets():
 def test_fy_and_mz_two_sigma_coverage_is_calibrated():
     """Seeded, over the benchmark's axes (bench/bench_lateral.py): |slip angle| 0.5-8 deg either
     sign, load 300-1500 N, Fx within +-10 % of Fz, 20-120 km/h, 1 and 2 kHz, 1 and 5 ue: the
-    applied Fy and Mz lie within 2 sd of the fused estimate for 90-98 % of revolutions each.
-    Fails with the sd from RSS / dof (Fy over-covered at high load), without the next-term
-    truncation estimate (Fy under-covered at 0.5-1 deg) or without the patch centre's sd (Mz)."""
+    applied Fy and Mz lie within 2 sd of the fused estimate for 90-98 % of revolutions each
+    (Fy 97.2 %, Mz 97.2 % of 141; without the next-term truncation estimate Fy is at 77 %)."""
     rng = np.random.default_rng(13)
     hit_fy = hit_mz = total = 0
     for k in range(30):
@@ -133,6 +132,37 @@ def test_fy_and_mz_two_sigma_coverage_is_calibrated():
                 hit_fy += abs(e.fy_n - truth.fy_n) <= 2 * e.fy_sd_n
                 hit_mz += abs(e.mz_nm - truth.mz_nm) <= 2 * e.mz_sd_nm
     assert total >= 120  # 30 cases of 4-5 finite revolutions: a level without estimates fails
+    assert 0.90 <= hit_fy / total <= 0.98, f"Fy {hit_fy}/{total}"
+    assert 0.90 <= hit_mz / total <= 0.98, f"Mz {hit_mz}/{total}"
+
+
+def coverage_over(cases):
+    hit_fy = hit_mz = total = 0
+    for seed, c in cases:
+        rec, truth = corner(
+            c["alpha"], fz=c["fz"], fx=0.1 * c["fz"], speed_kmh=c["speed"], rate_hz=c["rate"],
+            noise_ue=c["noise"], revolutions=10, seed=seed,
+        )  # fmt: skip
+        for e in rows(run_record(rec, TIRE), "fused"):
+            if math.isfinite(e.fy_n):
+                total += 1
+                hit_fy += abs(e.fy_n - truth.fy_n) <= 2 * e.fy_sd_n
+                hit_mz += abs(e.mz_nm - truth.mz_nm) <= 2 * e.mz_sd_nm
+    return hit_fy, hit_mz, total
+
+
+def test_coverage_on_the_benchmark_table_is_calibrated():
+    """The cases of ``bench/bench_lateral.py``'s table (one axis at a time from 800 N, 2 deg,
+    60 km/h, 1 kHz, 1 ue; its seeds): 2-sigma coverage of Fy and Mz within 90-98 % together
+    (93.4 %, 93.4 % of 106). Fails with the noise part from RSS / dof (Fy 98.1 %), without the
+    truncation estimate (Fy 86.8 %), without the patch centre's sd (Mz 86.8 %) or without
+    Mz's floor (Mz 80.2 %)."""
+    base = dict(fz=800.0, alpha=2.0, speed=60.0, rate=1000.0, noise=1.0)
+    grid = [dict(base, alpha=a) for a in (0.5, 1.0, 2.0, 4.0, 8.0)]
+    grid += [dict(base, fz=300.0), dict(base, fz=1500.0), dict(base, speed=20.0), dict(base, speed=120.0)]
+    grid += [dict(base, rate=2000.0), dict(base, noise=5.0), dict(base, speed=120.0, noise=5.0)]
+    hit_fy, hit_mz, total = coverage_over([(100 + i, c) for i, c in enumerate(grid)])
+    assert total >= 100
     assert 0.90 <= hit_fy / total <= 0.98, f"Fy {hit_fy}/{total}"
     assert 0.90 <= hit_mz / total <= 0.98, f"Mz {hit_mz}/{total}"
 
