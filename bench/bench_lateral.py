@@ -15,6 +15,8 @@ the lateral pass) with the correct tire file. Per case and quantity:
 
 Run: ``.venv/bin/python bench/bench_lateral.py [--revs N] [--quick]``; ``--coupling`` prints the
 in-plane Fz/Fx error of each rosette with the lateral bending left in and removed instead;
+``--regimes`` per case the 2-sigma coverage, the reported sd and the rms error with the
+case's noise and without noise (what is noise and what is the fit's resolution);
 ``--validation`` the table of strain with other physics than the fit's own (another band, other
 bristles, offsets and cross-sections other than configured, noise), whose bounds
 ``tests/test_est_lateral.py::test_validation_against_other_physics`` asserts.
@@ -137,6 +139,25 @@ VALIDATION = (
 )
 
 
+def regimes(revs: int) -> None:
+    """Per case: the rms error and mean sd of Fy and Mz with the case's noise, the rms error of
+    the same revolutions without noise (the fit's resolution), and the 2-sigma coverage."""
+    cols = ("rms", "sd", "rms@0", "cover")
+    print(f"{'case':<16} {'n':>3} " + " ".join(f"{'Fy ' + c:>9}" for c in cols) + " "
+          + " ".join(f"{'Mz ' + c:>9}" for c in cols))  # fmt: skip
+    for i, (name, c) in enumerate(cases(False)):
+        truth, r, _, n = run_case(c, revs, seed=100 + i)
+        _, r0, _, _ = run_case({**c, "noise_ue": 0.0}, revs, seed=100 + i)
+        cells = []
+        for q, ref in (("fy", truth.fy_n), ("mz", truth.mz_nm)):
+            e, e0 = r[q] - ref, r0[q] - ref
+            cover = 100 * np.mean(np.abs(e) <= 2 * r[q + "_sd"])
+            cells += [np.sqrt(np.mean(e**2)), np.mean(r[q + "_sd"]), np.sqrt(np.mean(e0**2)), cover]
+        fy_s = " ".join(f"{v:>9.3f}" for v in cells[:3]) + f" {cells[3]:>8.0f}%"
+        mz_s = " ".join(f"{v:>9.4f}" for v in cells[4:7]) + f" {cells[7]:>8.0f}%"
+        print(f"{name:<16} {n:>3} {fy_s} {mz_s}")
+
+
 def validation(revs: int) -> None:
     """Fy and Mz error of the lateral pass's own fits (poor or not) against the applied values,
     the share of lateral fits flagged poor, of the pair-mean in-plane fits flagged poor, and of
@@ -174,7 +195,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="the first four cases only")
     ap.add_argument("--coupling", action="store_true", help="the in-plane coupling table instead")
     ap.add_argument("--validation", action="store_true", help="the validation table instead")
+    ap.add_argument("--regimes", action="store_true", help="per-case coverage, noisy and noise-free error")
     args = ap.parse_args(argv)
+    if args.regimes:
+        regimes(args.revs or 8)
+        return 0
     if args.validation:
         validation(args.revs or 4)
         return 0
