@@ -671,7 +671,7 @@ def pair_revolution(
         return None
     phi = rev_a.theta_rad - res.theta_c
     try:
-        fit = fit_lateral(model, phi, ea - eb, pair.dz_m, res.phi_r, fx_n=res.fx_n)
+        fit = fit_lateral(model, phi, ea - eb, pair.dz_m, res.phi_r, fx_n=res.fx_n, centre_sd=res.theta_c_sd)
     except (EstimationError, np.linalg.LinAlgError):
         return LivePair(None, math.nan, math.nan, ea, eb)
     slip = (math.nan, math.nan)
