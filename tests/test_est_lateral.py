@@ -1,6 +1,6 @@
 """The lateral inversion (estimator/lateral_fit.py) and its wiring in the offline pipeline:
 zero at zero slip, accuracy, the in-plane coupling removed, the slip angle where identifiable,
-a right wheel, the 2-sigma coverage of Fy, and validation against other physics than the
+a right wheel, the 2-sigma coverage of Fy and Mz, and validation against other physics than the
 fit's own (docs/lateral.md, "Validation"). Strain from tests/lateral_sim.py."""
 
 from __future__ import annotations
@@ -106,17 +106,21 @@ def test_right_wheel_mirrors_the_outboard_offsets():
     assert fy_l == pytest.approx(-truth.fy_n, rel=0.01)
 
 
-def test_fy_two_sigma_coverage_is_calibrated():
-    """Seeded: over slip angles, loads, speeds, rates and noise levels, the applied Fy lies within
-    2 sd of the fused estimate for 90-98 % of revolutions."""
+def test_fy_and_mz_two_sigma_coverage_is_calibrated():
+    """Seeded, over the benchmark's axes (bench/bench_lateral.py): |slip angle| 0.5-8 deg either
+    sign, load 300-1500 N, Fx within +-10 % of Fz, 20-120 km/h, 1 and 2 kHz, 1 and 5 ue: the
+    applied Fy and Mz lie within 2 sd of the fused estimate for 90-98 % of revolutions each
+    (Fy 97.2 %, Mz 97.2 % of 141; without the next-term truncation estimate Fy is at 77 %)."""
     rng = np.random.default_rng(13)
-    hit = total = 0
-    for k in range(16):
+    hit_fy = hit_mz = total = 0
+    for k in range(30):
+        alpha = float(rng.uniform(0.5, 8.0)) * float(rng.choice([-1.0, 1.0]))
+        fz = float(rng.uniform(300, 1500))
         rec, truth = corner(
-            float(rng.choice([0.5, 1.0, 2.0, 3.0, 5.0, -1.5])),
-            fz=float(rng.uniform(300, 1500)),
-            fx=float(rng.uniform(-0.15, 0.15)) * 500.0,
-            speed_kmh=float(rng.choice([20.0, 60.0, 100.0])),
+            alpha,
+            fz=fz,
+            fx=float(rng.uniform(-0.1, 0.1)) * fz,
+            speed_kmh=float(rng.uniform(20, 120)),
             rate_hz=float(rng.choice([1000.0, 2000.0])),
             noise_ue=float(rng.choice([1.0, 5.0])),
             seed=100 + k,
@@ -125,9 +129,42 @@ def test_fy_two_sigma_coverage_is_calibrated():
         for e in rows(res, "fused"):
             if math.isfinite(e.fy_n):
                 total += 1
-                hit += abs(e.fy_n - truth.fy_n) <= 2 * e.fy_sd_n
-    assert total >= 70
-    assert 0.90 <= hit / total <= 0.98, f"{hit}/{total}"
+                hit_fy += abs(e.fy_n - truth.fy_n) <= 2 * e.fy_sd_n
+                hit_mz += abs(e.mz_nm - truth.mz_nm) <= 2 * e.mz_sd_nm
+    assert total >= 120  # 30 cases of 4-5 finite revolutions: a level without estimates fails
+    assert 0.90 <= hit_fy / total <= 0.98, f"Fy {hit_fy}/{total}"
+    assert 0.90 <= hit_mz / total <= 0.98, f"Mz {hit_mz}/{total}"
+
+
+def coverage_over(cases):
+    hit_fy = hit_mz = total = 0
+    for seed, c in cases:
+        rec, truth = corner(
+            c["alpha"], fz=c["fz"], fx=0.1 * c["fz"], speed_kmh=c["speed"], rate_hz=c["rate"],
+            noise_ue=c["noise"], revolutions=10, seed=seed,
+        )  # fmt: skip
+        for e in rows(run_record(rec, TIRE), "fused"):
+            if math.isfinite(e.fy_n):
+                total += 1
+                hit_fy += abs(e.fy_n - truth.fy_n) <= 2 * e.fy_sd_n
+                hit_mz += abs(e.mz_nm - truth.mz_nm) <= 2 * e.mz_sd_nm
+    return hit_fy, hit_mz, total
+
+
+def test_coverage_on_the_benchmark_table_is_calibrated():
+    """The cases of ``bench/bench_lateral.py``'s table (one axis at a time from 800 N, 2 deg,
+    60 km/h, 1 kHz, 1 ue; its seeds): 2-sigma coverage of Fy and Mz within 90-98 % together
+    (93.4 %, 93.4 % of 106). Fails with the noise part from RSS / dof (Fy 98.1 %), without the
+    truncation estimate (Fy 86.8 %), without the patch centre's sd (Mz 86.8 %) or without
+    Mz's floor (Mz 80.2 %)."""
+    base = dict(fz=800.0, alpha=2.0, speed=60.0, rate=1000.0, noise=1.0)
+    grid = [dict(base, alpha=a) for a in (0.5, 1.0, 2.0, 4.0, 8.0)]
+    grid += [dict(base, fz=300.0), dict(base, fz=1500.0), dict(base, speed=20.0), dict(base, speed=120.0)]
+    grid += [dict(base, rate=2000.0), dict(base, noise=5.0), dict(base, speed=120.0, noise=5.0)]
+    hit_fy, hit_mz, total = coverage_over([(100 + i, c) for i, c in enumerate(grid)])
+    assert total >= 100
+    assert 0.90 <= hit_fy / total <= 0.98, f"Fy {hit_fy}/{total}"
+    assert 0.90 <= hit_mz / total <= 0.98, f"Mz {hit_mz}/{total}"
 
 
 @pytest.mark.parametrize(
@@ -152,14 +189,23 @@ def test_fy_two_sigma_coverage_is_calibrated():
             (-0.01, 0.01),
             True,
         ),
+        (
+            "r2 1 deg off",
+            {},
+            {"mounts_rad": {"r1": 0.0, "r2": math.radians(1.0), "r3": 2.16}},
+            (-0.01, 0.01),
+            True,
+        ),
+        # noise alone: no bias, not flagged
+        ("noise 5 ue", {}, {"noise_ue": 5.0}, (-0.01, 0.01), False),
     ],
 )
 def test_validation_against_other_physics(label, sim, kw, fy_bound, flagged):
-    """The lateral pass's own fits (poor or not) give the bias; in the pipeline's rows a poor
+    """The table of ``bench/bench_lateral.py --validation`` (docs/lateral.md). The lateral
+    pass's own fits (poor or not) give the bias; in the pipeline's rows a poor
     lateral fit leaves the pair's lateral fields NaN."""
-    rec, truth = corner(
-        2.0, tire=TIRE.with_(**sim) if sim else TIRE, speed_kmh=60.0, noise_ue=1.0, seed=3, **kw
-    )
+    kw = {"speed_kmh": 60.0, "noise_ue": 1.0, **kw}  # the cases of bench_lateral.py --validation
+    rec, truth = corner(2.0, tire=TIRE.with_(**sim) if sim else TIRE, seed=3, **kw)
     pairs = lateral_fit.cross_section_pairs(DEFAULT_LAYOUT, ["r1.circ", "r2.circ", "r3.circ"])
     params = SegmenterParams(mode="auto", radius_m=TIRE.R)
     lp = lateral_fit.lateral_pass(rec, TIRE, pairs, DEFAULT_LAYOUT, params, slip_angle=False)
