@@ -50,6 +50,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import can  # noqa: E402
+from bench_daq_ingest import logger_loop as can_logger_loop  # noqa: E402  (python-can's can.logger loop)
 
 from itire.config import config_from_dict  # noqa: E402
 from itire.service import LoggerService, ServiceOptions  # noqa: E402
@@ -164,19 +165,6 @@ class Publisher(threading.Thread):
             self.error = exc
         finally:
             self.done.set()
-
-
-def can_logger_loop(bus, path: str, stop: threading.Event, count: list[int]) -> None:
-    """python-can's ``can.logger`` main loop (can/logger.py: ``bus.recv(1)``, ``logger(msg)``), stoppable."""
-    logger = can.Logger(filename=path)
-    try:
-        while not stop.is_set():
-            msg = bus.recv(1)
-            if msg is not None:
-                logger(msg)
-                count[0] += 1
-    finally:
-        logger.stop()
 
 
 def percentiles(x: list[float]) -> str:
