@@ -310,6 +310,21 @@ class FitModel:
         return w[1] @ self.fx_per_coef[g : g + 4]
 
 
+def _gather_rows(lower: np.ndarray, upper: np.ndarray | None, a: float, g: int, i0: np.ndarray) -> np.ndarray:
+    """The four Catmull-Rom rows ``g .. g+3`` of the tables at the angle cells ``i0`` and ``i0 + 1``,
+    (4, B, 2n), blended between two speed nodes (``lower + a (upper - lower)``, as :class:`_Blender`)
+    when ``upper`` is given: the one gather of :func:`_basis` and the search's ``evaluate``."""
+    idx = np.concatenate([i0, i0 + 1])
+    rows = lower[g : g + 4].take(idx, axis=2)
+    if upper is not None:
+        lo = rows
+        rows = upper[g : g + 4].take(idx, axis=2)
+        rows -= lo
+        rows *= a
+        rows += lo
+    return rows
+
+
 def _basis(model: FitModel, spd, phi_r: float, theta: np.ndarray, derivatives: bool):
     """:meth:`FitModel.basis` (the same arithmetic as the search's, so that a regeneration
     reproduces a fit's residual to rounding)."""
@@ -321,15 +336,8 @@ def _basis(model: FitModel, spd, phi_r: float, theta: np.ndarray, derivatives: b
     i0 = x.astype(np.intp)
     f = x - i0
     n = len(i0)
-    idx = np.concatenate([i0, i0 + 1])
-    rows = lower[g : g + 4].take(idx, axis=2)  # (4, B, 2n)
+    rows = _gather_rows(lower, upper, a, g, i0)
     nb = rows.shape[1]
-    if upper is not None:  # as _Blender: lower + a (upper - lower)
-        lo = rows
-        rows = upper[g : g + 4].take(idx, axis=2)
-        rows -= lo
-        rows *= a
-        rows += lo
     rows = rows.reshape(4, -1)
     a2 = (w[0].astype(rows.dtype) @ rows).reshape(nb, 2, n)
     da = a2[:, 1] - a2[:, 0]
@@ -655,17 +663,7 @@ def fit_revolution(
         x[x < 0.0] += m  # ... [0, m]: m itself only by rounding, which the two wrap rows cover
         i0 = x.astype(np.intp)
         f = (x - i0).astype(rows_dtype)
-        idx = np.empty(2 * n, np.intp)
-        idx[:n] = i0
-        np.add(i0, 1, out=idx[n:])
-        rows = tab[g : g + 4].take(idx, axis=2)  # (4, B, 2n)
-        if utab is not None:
-            lo_rows = rows
-            rows = utab[g : g + 4].take(idx, axis=2)
-            rows -= lo_rows
-            rows *= a_w
-            rows += lo_rows
-        rows = rows.reshape(4, -1)
+        rows = _gather_rows(tab, utab, a_w, g, i0).reshape(4, -1)
         a2 = (w[0].astype(rows.dtype) @ rows).reshape(cnb, 2, n)
         da = a2[:, 1] - a2[:, 0]
         At = np.empty((cnb + 1, n))
