@@ -6,9 +6,11 @@ import io
 import logging
 import re
 import time
+from pathlib import Path
 
 import pytest
 
+from itire.cli import main
 from itire.errors import ConfigError
 from itire.service import faults, logs
 
@@ -81,6 +83,40 @@ def test_fault_plan_parses_every_hook():
 def test_malformed_fault_names_the_entry(spec):
     with pytest.raises(ConfigError, match=r"^ITIRE_FAULT: '"):
         faults.parse_faults(spec)
+
+
+@pytest.mark.parametrize("spec", ["no-such-fault@3", "hang@1,worker_crash@2", "clock-step@1:+5, hang2"])
+def test_unknown_fault_name_is_refused_with_the_known_names(spec):
+    bad = next(p.strip() for p in spec.split(",") if p.strip().partition("@")[0] not in faults.FAULT_NAMES)
+    with pytest.raises(ConfigError) as exc:
+        faults.parse_faults(spec)
+    msg = str(exc.value)
+    assert msg.startswith(f"ITIRE_FAULT: {bad!r}: unknown fault")
+    assert all(name in msg for name in faults.FAULT_NAMES)
+
+
+def test_trailing_comma_and_spaces_are_not_unknown_faults():
+    assert faults.parse_faults(" hang@2 , ") == faults.FaultPlan(hang_s=2.0)
+
+
+@pytest.mark.parametrize(
+    ("spec", "expected"),
+    [
+        ("no-such-fault@3", "ITIRE_FAULT: 'no-such-fault@3': unknown fault 'no-such-fault' (known: "),
+        ("worker-crash@x", "ITIRE_FAULT: 'worker-crash@x': expected worker-crash@SECONDS"),
+    ],
+)
+def test_itire_run_refuses_a_bad_fault_plan_before_storing(spec, expected, monkeypatch, tmp_path, capsys):
+    """Through the CLI: one line on stderr, exit 2, no traceback, no database created."""
+    monkeypatch.setenv("ITIRE_FAULT", spec)
+    config = Path(__file__).resolve().parents[1] / "examples" / "itire.yaml"
+    db = tmp_path / "x.db"
+    argv = ["run", "--config", str(config), "--db", str(db), "--simulate", "drive-demo", "--duration", "1"]
+    rc = main(argv)
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.strip().splitlines() == [err.strip()] and expected in err and "Traceback" not in err
+    assert not db.exists()
 
 
 def test_wall_clock_step_and_back(monkeypatch):

@@ -13,8 +13,10 @@
     ``OFFSET`` seconds, as an NTP step would. The service's timing (ticks, watchdog, rates, the
     stop deadline) uses the monotonic clock only, so a step changes timestamps, never timing.
 
-A malformed entry is a :class:`~itire.errors.ConfigError` naming it. :func:`parse_faults` is
-pure; :func:`step_wall_clock` is the only function here with an effect.
+A malformed entry, and an entry whose name is none of these (:data:`FAULT_NAMES`), is a
+:class:`~itire.errors.ConfigError` naming it (the unknown one with the known names): a typo in a
+fault plan must not run a campaign that injects nothing. :func:`parse_faults` is pure;
+:func:`step_wall_clock` is the only function here with an effect.
 """
 
 from __future__ import annotations
@@ -23,6 +25,9 @@ import time
 from dataclasses import dataclass
 
 from itire.errors import ConfigError
+
+#: every fault name ``ITIRE_FAULT`` knows (the entries of the module docstring)
+FAULT_NAMES = ("worker-crash", "hang", "clock-step")
 
 #: the process's real wall clocks, before any step
 REAL_TIME = time.time
@@ -74,8 +79,28 @@ def clock_step(spec: str | None) -> tuple[float, float] | None:
     return None
 
 
+def check_fault_names(spec: str | None) -> None:
+    """Raise :class:`~itire.errors.ConfigError` for the first entry of ``spec`` whose name is not
+    one of :data:`FAULT_NAMES` (empty entries, e.g. of a trailing comma, are skipped)."""
+    if not spec:
+        return
+    for part in spec.split(","):
+        entry = part.strip()
+        name = entry.partition("@")[0]
+        if entry and name not in FAULT_NAMES:
+            known = ", ".join(FAULT_NAMES)
+            raise ConfigError(f"ITIRE_FAULT: {entry!r}: unknown fault {name!r} (known: {known})")
+
+
 def parse_faults(spec: str | None) -> FaultPlan:
-    """The :class:`FaultPlan` of an ``ITIRE_FAULT`` value (None or empty: no fault)."""
+    """The :class:`FaultPlan` of an ``ITIRE_FAULT`` value (None or empty: no fault).
+
+    Raises
+    ------
+    ConfigError
+        An entry names an unknown fault, or its argument is malformed.
+    """
+    check_fault_names(spec)
     return FaultPlan(
         worker_crash_s=fault_time(spec, "worker-crash"),
         hang_s=fault_time(spec, "hang"),
