@@ -33,6 +33,7 @@ from itire.errors import EstimationError, InputError
 from itire.estimator.fusion import EXCLUDE_FLAGS
 from itire.estimator.metrics import match_truth
 from itire.estimator.pipeline import estimate_record
+from itire.fileio import write_atomic
 from itire.layout import DEFAULT_LAYOUT, SensorLayout
 from itire.records import Estimate, StrainRecord, TruthRevolution
 from itire.tire import TireParams
@@ -187,13 +188,19 @@ _LINEAR_SCALE = {"cw": 100.0, "cv": 100.0, "dp": 1.0e4}  # N s/m^2, N s/m^2, Pa 
 class LoadCellRecord:
     """A drum rig's load-cell record: ``time_s`` (N,) s on the strain record's time axis, ``fz_n``
     (N,) N > 0 load, ``fx_n`` (N,) N > 0 traction, ``pressure_pa`` (N,) Pa gauge, or None when the
-    rig does not log it (the tire file's ``p0`` then)."""
+    rig does not log it (the tire file's ``p0`` then). For the lateral calibration
+    (:func:`calibrate_lateral`): ``fy_n`` (N,) N, + to the left (ISO 8855), ``mz_nm`` (N,) N m,
+    + counter-clockwise seen from above, ``slip_angle_rad`` (N,) the rig's ISO slip angle, rad;
+    each None when not logged."""
 
     time_s: np.ndarray
     fz_n: np.ndarray
     fx_n: np.ndarray
     pressure_pa: np.ndarray | None = None
     source: str = ""
+    fy_n: np.ndarray | None = None
+    mz_nm: np.ndarray | None = None
+    slip_angle_rad: np.ndarray | None = None
 
     def window(self, t0: float, t1: float) -> tuple[float, float, float]:
         """Mean ``(Fz, Fx, pressure)`` over ``[t0, t1)`` (NaN without samples there)."""
@@ -203,13 +210,43 @@ class LoadCellRecord:
         p = math.nan if self.pressure_pa is None else float(np.mean(self.pressure_pa[i0:i1]))
         return float(np.mean(self.fz_n[i0:i1])), float(np.mean(self.fx_n[i0:i1])), p
 
+    def lateral_window(self, t0: float, t1: float) -> tuple[float, float, float]:
+        """Mean ``(Fy, Mz, slip angle)`` over ``[t0, t1)`` (NaN without samples or the column)."""
+        i0, i1 = np.searchsorted(self.time_s, [t0, t1])
+
+        def mean(a: np.ndarray | None) -> float:
+            return math.nan if a is None or i1 <= i0 else float(np.mean(a[i0:i1]))
+
+        return mean(self.fy_n), mean(self.mz_nm), mean(self.slip_angle_rad)
+
+    def lateral_window_sd(self, t0: float, t1: float) -> tuple[float, float]:
+        """The sd of the means of ``(Fy, Mz)`` over ``[t0, t1)``: the samples' sd over the root of
+        their count (NaN with fewer than two samples or without the column)."""
+        i0, i1 = np.searchsorted(self.time_s, [t0, t1])
+
+        def sd(a: np.ndarray | None) -> float:
+            if a is None or i1 - i0 < 2:
+                return math.nan
+            return float(np.std(a[i0:i1], ddof=1) / math.sqrt(i1 - i0))
+
+        return sd(self.fy_n), sd(self.mz_nm)
+
 
 LOAD_COLUMNS = ("time_s", "fz_n", "fx_n")
+#: optional columns of a load-cell CSV, each a group of alternatives (at most one of a group):
+#: name -> factor to SI (the record's unit: Pa, N, N m, rad)
+OPTIONAL_LOAD_COLUMNS = (
+    {"pressure_pa": 1.0, "pressure_bar": 1.0e5},
+    {"fy_n": 1.0},
+    {"mz_nm": 1.0},
+    {"slip_angle_rad": 1.0, "slip_angle_deg": math.pi / 180.0},
+)
 
 
 def read_load_csv(path: str | Path) -> LoadCellRecord:
-    """Read a load-cell CSV: columns ``time_s, fz_n, fx_n`` and optionally ``pressure_pa`` or
-    ``pressure_bar``. Errors name the file, the column and the row (:class:`InputError`)."""
+    """Read a load-cell CSV: columns ``time_s, fz_n, fx_n``, optionally ``pressure_pa`` or
+    ``pressure_bar``, ``fy_n``, ``mz_nm`` and ``slip_angle_rad`` or ``slip_angle_deg`` (ISO 8855
+    signs). Errors name the file, the column and the row (:class:`InputError`)."""
     p = Path(path)
     try:
         text = p.read_text()
@@ -225,8 +262,13 @@ def read_load_csv(path: str | Path) -> LoadCellRecord:
             raise InputError(
                 f"{p}: no column {c!r} (header: {', '.join(head)}; expected {', '.join(LOAD_COLUMNS)})"
             )
-    pcol = next((c for c in ("pressure_pa", "pressure_bar") if c in head), None)
-    want = [*LOAD_COLUMNS, *([pcol] if pcol else [])]
+    optional: list[tuple[str, float]] = []
+    for group in OPTIONAL_LOAD_COLUMNS:
+        present = [c for c in group if c in head]
+        if len(present) > 1:
+            raise InputError(f"{p}: columns {' and '.join(map(repr, present))}: give one of the two")
+        optional += [(c, group[c]) for c in present]
+    want = [*LOAD_COLUMNS, *(c for c, _ in optional)]
     idx = [head.index(c) for c in want]
     data = np.empty((len(rows) - 1, len(want)))
     for k, r in enumerate(rows[1:]):
@@ -244,21 +286,29 @@ def read_load_csv(path: str | Path) -> LoadCellRecord:
     if np.any(np.diff(data[:, 0]) <= 0):
         k = int(np.flatnonzero(np.diff(data[:, 0]) <= 0)[0])
         raise InputError(f"{p}: row {k + 3}, column 'time_s': time does not increase")
-    pr = None
-    if pcol:
-        pr = data[:, 3] * (1.0e5 if pcol == "pressure_bar" else 1.0)
-    return LoadCellRecord(data[:, 0], data[:, 1], data[:, 2], pr, str(p))
+    extra = {c.rsplit("_", 1)[0]: data[:, 3 + j] * f for j, (c, f) in enumerate(optional)}
+    return LoadCellRecord(
+        data[:, 0], data[:, 1], data[:, 2], extra.get("pressure"), str(p),
+        extra.get("fy"), extra.get("mz"), extra.get("slip_angle"),
+    )  # fmt: skip
 
 
 def write_load_csv(rec: LoadCellRecord, path: str | Path) -> None:
-    """Write a load-cell CSV (``pressure_pa`` column when the record has one), atomically."""
+    """Write a load-cell CSV (``pressure_pa``, ``fy_n``, ``mz_nm``, ``slip_angle_rad`` columns when
+    the record has them), atomically."""
     p = Path(path)
-    cols = [rec.time_s, rec.fz_n, rec.fx_n] + ([rec.pressure_pa] if rec.pressure_pa is not None else [])
-    head = ",".join([*LOAD_COLUMNS, *(["pressure_pa"] if rec.pressure_pa is not None else [])])
+    extra = [
+        (name, a)
+        for name, a in (
+            ("pressure_pa", rec.pressure_pa), ("fy_n", rec.fy_n), ("mz_nm", rec.mz_nm),
+            ("slip_angle_rad", rec.slip_angle_rad),
+        )
+        if a is not None
+    ]  # fmt: skip
+    cols = [rec.time_s, rec.fz_n, rec.fx_n] + [a for _, a in extra]
+    head = ",".join([*LOAD_COLUMNS, *(n for n, _ in extra)])
     body = "\n".join(",".join(repr(float(v)) for v in row) for row in zip(*cols, strict=True))
-    tmp = p.with_name(f".{p.name}.tmp")
-    tmp.write_text(head + "\n" + body + "\n")
-    tmp.replace(p)
+    write_atomic(p, head + "\n" + body + "\n")
 
 
 def load_cell_from_truth(
@@ -267,9 +317,13 @@ def load_cell_from_truth(
     noise_n: float = 0.0,
     pressure_pa: float | None = None,
     seed: int = 0,
+    lateral: bool = False,
+    noise_nm: float = 0.0,
 ) -> LoadCellRecord:
     """A simulated load-cell record of a simulator run: the applied loads sampled at ``rate_hz``
-    with white noise ``noise_n`` (N rms, seeded) and a constant pressure reading (Pa) or none."""
+    with white noise ``noise_n`` (N rms, seeded) and a constant pressure reading (Pa) or none.
+    With ``lateral`` also ``fy_n`` (noise ``noise_n``), ``mz_nm`` (noise ``noise_nm``, N m) and
+    the applied slip angle (exact)."""
     t0, t1 = truth[0].t_start_s, truth[-1].t_end_s
     t = np.arange(t0, t1, 1.0 / rate_hz)
     starts = np.array([r.t_start_s for r in truth])
@@ -281,7 +335,12 @@ def load_cell_from_truth(
         fz = fz + noise_n * rng.standard_normal(len(t))
         fx = fx + noise_n * rng.standard_normal(len(t))
     pr = None if pressure_pa is None else np.full(len(t), float(pressure_pa))
-    return LoadCellRecord(t, fz, fx, pr, "simulated load cell")
+    if not lateral:
+        return LoadCellRecord(t, fz, fx, pr, "simulated load cell")
+    fy = np.array([r.fy_n for r in truth])[i] + noise_n * rng.standard_normal(len(t))
+    mz = np.array([r.mz_nm for r in truth])[i] + noise_nm * rng.standard_normal(len(t))
+    alpha = np.array([r.slip_angle_rad for r in truth])[i]
+    return LoadCellRecord(t, fz, fx, pr, "simulated load cell", fy, mz, alpha)
 
 
 @dataclass(frozen=True, slots=True)
@@ -717,4 +776,511 @@ def validate_rig(
     return ValidationErrors(
         len(dz), rz, rx, float(dz.mean()), float(dx.mean()),
         100 * rz / float(np.mean(a_fz)), 100 * rx / max(float(np.mean(a_fx)), 1e-9),
+    )  # fmt: skip
+
+
+# ---------------------------------------------------------------------------------------------
+# Lateral rig calibration: the out-of-plane band (ky, EIy), a scale of the rosettes' lateral
+# offsets and the lateral bristles (kby) from revolutions with a known Fy (and Mz, slip angle).
+# ---------------------------------------------------------------------------------------------
+
+#: parameters :func:`calibrate_lateral` can fit: the band's sidewall foundation ``ky`` and in-plane
+#: bending stiffness ``EIy`` (tire file), ``offset_scale`` (the true lateral offsets of the
+#: rosettes over the configured ones, the same factor for every rosette) and the lateral bristle
+#: stiffness ``kby`` (needs the rig's slip angle); each fitted as ln(p / p_start)
+LATERAL_PARAMETERS = ("ky", "EIy", "offset_scale", "kby")
+#: Legendre terms of q_y in the calibration's residual (the fit's 4 plus room for the brush's
+#: adhesion/sliding kink, so that q_y's truncation is not read as a band stiffness)
+LATERAL_CAL_TERMS = 6
+#: floors of the weights' sd: the load cell's Fy and Mz means (N, N m), the strain (microstrain)
+FY_SD_FLOOR_N = 0.01
+MZ_SD_FLOOR_NM = 1e-4
+NOISE_FLOOR_UE = 0.05
+
+
+@dataclass(frozen=True, slots=True)
+class LateralRigRevolution:
+    """One revolution of one rosette pair with its known lateral loads: what
+    :func:`calibrate_lateral` fits.
+
+    ``phi_rad`` (n,) sample angles from the patch centre of the pair's in-plane fit, rad;
+    ``diff_ue`` (n,) the pair's circumferential difference ``eps_a - eps_b``, microstrain;
+    ``dz_m`` the configured ``z_a - z_b`` (ISO y), m; ``phi_r`` the in-plane fit's patch
+    half-angle, rad; ``fz_n``, ``fx_n`` the load cell's (N); ``fy_n`` (N, + left), ``mz_nm``
+    (N m, + counter-clockwise from above; NaN: not logged), ``slip_angle_rad`` (ISO; NaN: not
+    logged) the load cell's means over the revolution, ``fy_sd_n``, ``mz_sd_nm`` the sd of those
+    means (N, N m); ``noise_ue`` the pair difference's noise (the lateral fit's, microstrain);
+    ``pressure_pa`` the load cell's pressure reading (NaN: the tire file's ``p0``): the inflation
+    tension ``p0 b R`` is part of the band's stiffness."""
+
+    run: int
+    pair: str
+    index: int
+    phi_rad: np.ndarray
+    diff_ue: np.ndarray
+    dz_m: float
+    phi_r: float
+    fz_n: float
+    fx_n: float
+    fy_n: float
+    mz_nm: float
+    slip_angle_rad: float
+    noise_ue: float
+    pressure_pa: float = math.nan
+    fy_sd_n: float = math.nan
+    mz_sd_nm: float = math.nan
+
+
+def lateral_rig_revolutions(
+    runs: Sequence[tuple[StrainRecord, LoadCellRecord]],
+    tire: TireParams,
+    layout: SensorLayout = DEFAULT_LAYOUT,
+    side: str = "left",
+    strain_model: str = "bending",
+    stride: int = 1,
+    skip_edges: int = 1,
+    pressure_offset_pa: float = 0.0,
+) -> list[LateralRigRevolution]:
+    """Cut the runs into the revolutions of every rosette pair (:func:`itire.estimator.lateral_fit.
+    cross_section_pairs`) and attach the load cell's Fy (required), Mz and slip angle.
+
+    The pair's in-plane fit (its offset-weighted mean: no lateral strain, whatever a common
+    scale of the offsets) gives the patch centre and half-angle; revolutions next to a change
+    of the mean Fz or Fy (2 %), flagged ones and those without a finite Fy are left out. With a
+    pressure reading in the load cell, each run is fitted at its mean reading plus
+    ``pressure_offset_pa`` (the in-plane calibration's ``dp``)."""
+    from itire.estimator import lateral_fit
+    from itire.estimator.pipeline import default_channels
+    from itire.estimator.segmentation import SegmenterParams
+
+    out: list[LateralRigRevolution] = []
+    params = SegmenterParams(radius_m=tire.R)
+    for run, (record, loads) in enumerate(runs):
+        if loads.fy_n is None:
+            src = loads.source or "load cell"
+            raise InputError(f"{src}: no column 'fy_n': the lateral calibration needs Fy")
+        run_tire = tire
+        p_run = math.nan
+        if loads.pressure_pa is not None:
+            p_run = float(np.mean(loads.pressure_pa)) + pressure_offset_pa
+            run_tire = replace(tire, p0=max(p_run, 0.0))
+        pairs = lateral_fit.cross_section_pairs(layout, default_channels(record), side)
+        if not pairs:
+            raise InputError(
+                f"{record.source or '<record>'}: no rosette pair of one cross-section at different "
+                "lateral offsets (lateral_offset_mm): nothing to calibrate the lateral model on"
+            )
+        lp = lateral_fit.lateral_pass(
+            record, run_tire, pairs, layout, params, strain_model=strain_model, side=side, slip_angle=False
+        )
+        for pair in pairs:
+            ca, cb = pair.channels
+            diff = record.channel(ca) - record.channel(cb)
+            rows = []
+            for pr in lp.revolutions:
+                if pr.pair is not pair or pr.fit is None or pr.inplane_flags & EXCLUDE_FLAGS:
+                    continue
+                t = record.time_s[pr.sl]
+                fz, fx, _ = loads.window(float(t[0]), float(t[-1]))
+                fy, mz, alpha = loads.lateral_window(float(t[0]), float(t[-1]))
+                fy_sd, mz_sd = loads.lateral_window_sd(float(t[0]), float(t[-1]))
+                if not all(math.isfinite(v) for v in (fz, fx, fy)):
+                    continue
+                # a noise-free load cell: the sd floor keeps the weights finite
+                fy_sd = max(fy_sd, FY_SD_FLOOR_N) if math.isfinite(fy_sd) else FY_SD_FLOOR_N
+                mz_sd = max(mz_sd, MZ_SD_FLOOR_NM) if math.isfinite(mz_sd) else MZ_SD_FLOOR_NM
+                rows.append((pr, fz, fx, fy, mz, alpha, fy_sd, mz_sd))
+            keep = [a and b for a, b in zip(
+                _steady(rows, skip_edges), _steady([(r[0], r[3]) for r in rows], skip_edges), strict=True
+            )]  # fmt: skip
+            for j, (pr, fz, fx, fy, mz, alpha, fy_sd, mz_sd) in enumerate(
+                r for r, k in zip(rows, keep, strict=True) if k
+            ):
+                if j % stride:
+                    continue
+                nz = pr.fit.noise_ue if math.isfinite(pr.fit.noise_ue) else NOISE_FLOOR_UE
+                out.append(
+                    LateralRigRevolution(
+                        run, f"{pair.a.name}-{pair.b.name}", pr.index,
+                        np.asarray(pr.theta_rad - pr.theta_c, float), np.asarray(diff[pr.sl], float),
+                        pair.dz_m, pr.phi_r, fz, fx, fy, mz, alpha,
+                        max(nz, NOISE_FLOOR_UE), p_run, fy_sd, mz_sd,
+                    )
+                )  # fmt: skip
+    if len(out) < 2:
+        raise EstimationError("lateral calibration: fewer than two revolutions with a known Fy")
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class LateralCalibration:
+    """What :func:`calibrate_lateral` found.
+
+    Attributes
+    ----------
+    tire : the calibrated tire (``ky``, ``EIy``, ``kby`` as fitted).
+    offset_scale : the fitted scale of the rosettes' lateral offsets (1: as configured).
+    names : the fitted parameters, in order.
+    start, value, se : per name: starting value, fitted value, standard error.
+    corr : (k, k) correlation matrix of the fitted parameters (``names`` order).
+    identifiable_without_loads : per strain-fitted name, whether the strain alone (Fy, Mz not
+        imposed) determines it: False for ``offset_scale`` (a pure scale of the strain).
+    revolutions : revolutions used; ``uses_mz``: the load cell's Mz was imposed too.
+    misfit_before, misfit_after : reduced chi-square of the weighted residuals (strain over its
+        measured noise, the load cell's Fy, Mz over the sd of their means) with the start and
+        the fit (about 1 when the model explains the data).
+    fy_rms_before_n, fy_rms_after_n : rms of the brush's Fy at the rig's slip angles minus the
+        load cell's (``kby`` fitted; NaN otherwise).
+    nfev : residual evaluations; ``converged`` whether least_squares met a tolerance.
+    """
+
+    tire: TireParams
+    offset_scale: float
+    names: tuple[str, ...]
+    start: dict[str, float]
+    value: dict[str, float]
+    se: dict[str, float]
+    corr: np.ndarray
+    identifiable_without_loads: dict[str, bool]
+    revolutions: int
+    uses_mz: bool
+    misfit_before: float
+    misfit_after: float
+    fy_rms_before_n: float
+    fy_rms_after_n: float
+    nfev: int
+    converged: bool
+
+    def describe(self) -> str:
+        """A table: parameter, start, fitted, standard error, change; the correlations; what the
+        strain alone cannot tell."""
+        used = "Fy and Mz" if self.uses_mz else "Fy"
+        lines = [
+            f"lateral calibration on {self.revolutions} pair revolutions (strain and the load cell's "
+            f"{used}): reduced chi-square {self.misfit_before:.4g} -> {self.misfit_after:.4g}"
+            + ("" if self.converged else " (NOT converged: raise --max-evals)"),
+            f"{'param':>12} {'start':>12} {'fitted':>12} {'std err':>11} {'change':>9}",
+        ]
+        for n in self.names:
+            a, b, s = self.start[n], self.value[n], self.se[n]
+            lines.append(f"{n:>12} {a:>12.6g} {b:>12.6g} {s:>11.3g} {(b / a - 1) * 100:>+8.1f}%")
+        if len(self.names) > 1:
+            lines.append("correlations: " + ", ".join(
+                f"{self.names[i]}-{self.names[j]} {self.corr[i, j]:+.2f}"
+                for i in range(len(self.names)) for j in range(i + 1, len(self.names))
+            ))  # fmt: skip
+        blind = [n for n, ok in self.identifiable_without_loads.items() if not ok]
+        if blind:
+            lines.append(
+                f"not identifiable from the strain alone (without the load cell): {', '.join(blind)}"
+            )
+        if math.isfinite(self.fy_rms_after_n):
+            lines.append(
+                f"Fy of the brush at the rig's slip angles vs the load cell: rms {self.fy_rms_before_n:.3g} "
+                f"-> {self.fy_rms_after_n:.3g} N"
+            )
+        return "\n".join(lines)
+
+
+class _LateralResidual:
+    """Per revolution, the weighted residual of the pair difference and of the load cell's Fy (and
+    Mz) against the lateral band model, ``q_y``'s Legendre coefficients and the DC offset
+    projected out (weighted linear least squares; the loads are measurements with their own
+    uncertainty, not constraints: the strain alone fixes Fy to ~0.05 N, better than a load cell's
+    mean over one revolution)."""
+
+    def __init__(self, revs: Sequence[LateralRigRevolution], use_mz: bool, n_terms: int) -> None:
+        self.revs = list(revs)
+        self.use_mz = use_mz
+        self.n_terms = n_terms
+
+    def residual(self, tire: TireParams, scale: float) -> np.ndarray:
+        """The stacked, weighted residuals of every revolution (strain samples, then Fy, Mz),
+        each in units of its own 1 sigma."""
+        from itire.estimator.lateral_fit import LateralModel
+
+        models: dict[float, LateralModel] = {}
+        out = []
+        for r in self.revs:
+            p0 = round(r.pressure_pa, 0) if math.isfinite(r.pressure_pa) else tire.p0
+            model = models.get(p0)
+            if model is None:
+                model = models[p0] = LateralModel(replace(tire, p0=max(p0, 0.0)))
+            A, w_fy, w_mz, w_u = model.design(r.phi_rad, r.phi_r, scale * r.dz_m, self.n_terms)
+            rows = [A / r.noise_ue, np.append(w_fy, 0.0)[None, :] / r.fy_sd_n]
+            y = [r.diff_ue / r.noise_ue, [r.fy_n / r.fy_sd_n]]
+            if self.use_mz:
+                rows.append(np.append(w_mz - r.fx_n * w_u, 0.0)[None, :] / r.mz_sd_nm)
+                y.append([r.mz_nm / r.mz_sd_nm])
+            B, v = np.vstack(rows), np.concatenate(y)
+            Q, _ = np.linalg.qr(B)
+            out.append(v - Q @ (Q.T @ v))
+        return np.concatenate(out)
+
+    def free_columns(self) -> int:
+        return self.n_terms + 1
+
+
+def _brush_fy(tire: TireParams, r: LateralRigRevolution) -> float:
+    """The brush's Fy (N, + left) at the revolution's slip angle and the load cell's Fz, Fx: the
+    full patch (the default 100 points and band modes, not the slip-angle inversion's faster 40
+    points and 60 modes, whose ~0.1 % in Fy would move kby by ~0.7 %: Fy depends on kby only
+    through the bristles' share of the lateral compliance)."""
+    from itire.physics import lateral as lat
+
+    if math.isfinite(r.pressure_pa):
+        tire = replace(tire, p0=max(r.pressure_pa, 0.0))
+    return lat.lateral_patch(tire, r.fz_n, r.fx_n, r.slip_angle_rad, slip_xtol=1e-9).fy_n
+
+
+def calibrate_lateral(
+    revolutions: Sequence[LateralRigRevolution],
+    tire: TireParams,
+    fit: Sequence[str] = ("ky", "EIy", "offset_scale"),
+    use_mz: bool | None = None,
+    n_terms: int = LATERAL_CAL_TERMS,
+    max_evals: int = 100,
+) -> LateralCalibration:
+    """Fit the lateral model's parameters to pair revolutions with a known Fy (scipy ``least_squares``).
+
+    The residual is the pair difference of every revolution minus the lateral band model
+    (:class:`itire.estimator.lateral_fit.LateralModel`) with the load cell's ``Fy`` (and ``Mz``
+    when every revolution has it and ``use_mz`` is not False) imposed on ``q_y``'s Legendre
+    coefficients; the remaining shape of ``q_y`` (``n_terms`` terms) and the DC offset are
+    projected out per revolution; the patch (centre, half-angle) is the in-plane fit's. ``ky``
+    and ``EIy`` change the shape of ``u''`` around the patch, ``offset_scale`` multiplies the
+    whole difference: with the loads imposed it is fixed by the strain's size. Without the load
+    cell it is a pure scale of the strain (the free ``q_y`` absorbs it): such a scale cannot be
+    detected from the strain, which :attr:`LateralCalibration.identifiable_without_loads` states.
+
+    ``kby`` (the lateral bristles) does not change the strain for a given ``q_y``: it sets how
+    ``Fy`` follows the slip angle. It is fitted second, given the fitted band, to the load cell's
+    Fy at the rig's slip angles through the brush (:func:`itire.physics.lateral.lateral_patch`
+    with the default friction coefficients and the patch law, as the estimator's slip-angle
+    inversion uses them), its standard error from those force residuals plus the band's
+    uncertainty propagated through the brush (the fit is sequential).
+
+    Standard errors: ``s^2 (J^T J)^-1``, ``s^2`` the residual variance per degree of freedom
+    (samples less the projected columns and the parameters); log-scale parameters by the delta
+    method.
+    """
+    from scipy.optimize import least_squares
+
+    names = tuple(fit)
+    bad = [n for n in names if n not in LATERAL_PARAMETERS]
+    if bad or not names or len(set(names)) != len(names):
+        raise InputError(
+            f"calibrate: --fit {','.join(names)}: expected distinct names of {', '.join(LATERAL_PARAMETERS)}"
+        )
+    revs = list(revolutions)
+    have_mz = all(math.isfinite(r.mz_nm) for r in revs)
+    if use_mz and not have_mz:
+        raise InputError("lateral calibration: Mz imposed but the load cell has no finite 'mz_nm' everywhere")
+    use_mz = have_mz if use_mz is None else bool(use_mz)
+    strain_names = tuple(n for n in names if n != "kby")
+    start = {n: (1.0 if n == "offset_scale" else float(getattr(tire, n))) for n in names}
+    resid = _LateralResidual(revs, use_mz, n_terms)
+
+    def tire_of(x: np.ndarray, names_: tuple[str, ...]) -> tuple[TireParams, float]:
+        ch = {n: start[n] * math.exp(v) for n, v in zip(names_, x, strict=True)}
+        sc = ch.pop("offset_scale", 1.0)
+        return (replace(tire, **ch) if ch else tire), sc
+
+    def fun(x: np.ndarray) -> np.ndarray:
+        t, sc = tire_of(x, strain_names)
+        return resid.residual(t, sc)
+
+    k = len(strain_names)
+    r0 = fun(np.zeros(k))
+    dof = max(len(r0) - len(revs) * resid.free_columns() - k, 1)
+    value: dict[str, float] = {}
+    se: dict[str, float] = {}
+    cov_x = np.zeros((0, 0))
+    nfev, converged, r1 = 0, True, r0
+    t_fit, scale = tire, 1.0
+    if k:
+        res = least_squares(fun, np.zeros(k), method="trf", x_scale="jac", xtol=1e-8, ftol=1e-8,
+                            diff_step=1e-5, max_nfev=max_evals)  # fmt: skip
+        nfev, converged, r1 = int(res.nfev), bool(res.status > 0), res.fun
+        J = np.asarray(res.jac)
+        s2 = float(r1 @ r1) / dof
+        cov_x = np.linalg.pinv(J.T @ J) * s2
+        t_fit, scale = tire_of(res.x, strain_names)
+        for j, n in enumerate(strain_names):
+            value[n] = scale if n == "offset_scale" else float(getattr(t_fit, n))
+            se[n] = value[n] * math.sqrt(max(cov_x[j, j], 0.0))
+    # which parameters the strain alone determines: the same Jacobian without the loads imposed
+    blind = _identifiable_without_loads(revs, t_fit, scale, strain_names, n_terms)
+    fy0 = fy1 = math.nan
+    kby_var = 0.0
+    cross = np.zeros(k)
+    if "kby" in names:
+        fit_revs = [r for r in revs if math.isfinite(r.slip_angle_rad)]
+        if len(fit_revs) < 2:
+            raise InputError(
+                "lateral calibration: kby needs the slip angle (a slip_angle_rad or slip_angle_deg column)"
+            )
+        fy_cell = np.array([r.fy_n for r in fit_revs])
+        cache: dict[float, np.ndarray] = {}
+
+        def fy_res(x: np.ndarray) -> np.ndarray:
+            key = round(float(x[0]), 9)
+            if key not in cache:
+                tk = replace(t_fit, kby=start["kby"] * math.exp(float(x[0])))
+                cache[key] = np.array([_brush_fy(tk, r) for r in fit_revs]) - fy_cell
+            return cache[key]
+
+        f0 = fy_res(np.zeros(1))
+        rk = least_squares(fy_res, np.zeros(1), method="trf", diff_step=1e-4, xtol=1e-8, max_nfev=max_evals)
+        nfev += int(rk.nfev)
+        converged = converged and bool(rk.status > 0)
+        fy0, fy1 = float(np.sqrt(np.mean(f0**2))), float(np.sqrt(np.mean(rk.fun**2)))
+        Jk = np.asarray(rk.jac)[:, 0]
+        jj = max(float(Jk @ Jk), 1e-300)
+        kby_var = float(rk.fun @ rk.fun) / max(len(rk.fun) - 1, 1) / jj  # the load cell's scatter
+        t_fit = replace(t_fit, kby=start["kby"] * math.exp(float(rk.x[0])))
+        # the band's uncertainty moves kby too (a sequential fit): kby's log moves by G times the
+        # band's logs, G = -(Jk^T Jk)^-1 Jk^T J_band; its variance gains G cov G^T, and kby
+        # correlates with the band through G cov
+        G = np.zeros(k)
+        for j, n in enumerate(strain_names):
+            if n in ("ky", "EIy"):
+                h = 1e-4
+                tb = replace(t_fit, **{n: getattr(t_fit, n) * math.exp(h)})
+                col = (np.array([_brush_fy(tb, r) for r in fit_revs]) - fy_cell - rk.fun) / h
+                G[j] = -float(Jk @ col) / jj
+        cross = G @ cov_x if k else np.zeros(0)
+        kby_var += float(G @ cov_x @ G) if k else 0.0
+        value["kby"] = t_fit.kby
+        se["kby"] = t_fit.kby * math.sqrt(kby_var)
+    # the covariance in ``names`` order (log scale: relative), for the correlations
+    cov = np.zeros((len(names), len(names)))
+    for i, a in enumerate(names):
+        for j, b in enumerate(names):
+            if a in strain_names and b in strain_names:
+                cov[i, j] = cov_x[strain_names.index(a), strain_names.index(b)]
+            elif a == b == "kby":
+                cov[i, j] = kby_var
+            elif a == "kby":
+                cov[i, j] = cross[strain_names.index(b)]
+            elif b == "kby":
+                cov[i, j] = cross[strain_names.index(a)]
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    corr = cov / np.outer(sd, sd) if np.all(sd > 0) else np.full(cov.shape, np.nan)
+    return LateralCalibration(
+        tire=t_fit, offset_scale=scale, names=names, start=start, value=value, se=se, corr=corr,
+        identifiable_without_loads=blind, revolutions=len(revs), uses_mz=use_mz,
+        misfit_before=float(r0 @ r0) / dof, misfit_after=float(r1 @ r1) / dof,
+        fy_rms_before_n=fy0, fy_rms_after_n=fy1, nfev=nfev, converged=converged,
+    )  # fmt: skip
+
+
+def _identifiable_without_loads(
+    revs: Sequence[LateralRigRevolution], tire: TireParams, scale: float, names: tuple[str, ...], n_terms: int
+) -> dict[str, bool]:
+    """Per name: does the pair difference alone (``q_y`` entirely free, no load imposed) change
+    when the parameter does? A parameter whose projected Jacobian column is below 1e-6 of the
+    largest is a pure scale of what ``q_y`` can already do (``offset_scale``)."""
+    from itire.estimator.lateral_fit import LateralModel
+
+    if not names:
+        return {}
+
+    def free_resid(t: TireParams, sc: float) -> np.ndarray:
+        out = []
+        for r in revs[: min(len(revs), 8)]:
+            p0 = r.pressure_pa if math.isfinite(r.pressure_pa) else t.p0
+            A = LateralModel(replace(t, p0=max(p0, 0.0))).design(r.phi_rad, r.phi_r, sc * r.dz_m, n_terms)[0]
+            Q, _ = np.linalg.qr(A)
+            out.append(r.diff_ue - Q @ (Q.T @ r.diff_ue))
+        return np.concatenate(out)
+
+    base = free_resid(tire, scale)
+    h = 1e-4
+    norms = {}
+    for n in names:
+        if n == "offset_scale":
+            d = free_resid(tire, scale * math.exp(h)) - base
+        else:
+            d = free_resid(replace(tire, **{n: getattr(tire, n) * math.exp(h)}), scale) - base
+        norms[n] = float(np.linalg.norm(d)) / h
+    top = max(norms.values())
+    return {n: bool(v > 1e-6 * top) if top > 0 else False for n, v in norms.items()}
+
+
+def scaled_layout(layout: SensorLayout, scale: float) -> SensorLayout:
+    """``layout`` with every rosette's lateral offset multiplied by ``scale``."""
+    return SensorLayout(
+        tuple(replace(r, lateral_offset_m=r.lateral_offset_m * scale) for r in layout.rosettes)
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class LateralValidationErrors:
+    """The lateral fits' Fy and Mz against the load cell on held-out runs: pair revolutions
+    compared, rms and mean errors (N, N m), rms in % of the mean applied |Fy|, |Mz|, and the
+    share (%) of those fits flagged ``poor_fit`` (the estimator then reports no Fy for them)."""
+
+    revolutions: int
+    fy_rms_n: float
+    fy_mean_n: float
+    mz_rms_nm: float
+    mz_mean_nm: float
+    fy_rms_pct: float
+    mz_rms_pct: float
+    poor_fit_pct: float
+
+
+def validate_lateral(
+    runs: Sequence[tuple[StrainRecord, LoadCellRecord]],
+    tire: TireParams,
+    layout: SensorLayout = DEFAULT_LAYOUT,
+    side: str = "left",
+    strain_model: str = "bending",
+    pressure_offset_pa: float = 0.0,
+) -> LateralValidationErrors:
+    """Run the estimator's lateral pass (:func:`itire.estimator.lateral_fit.lateral_pass`: the
+    pair's in-plane fit, then the lateral fit) with ``tire`` and ``layout`` on each run and compare
+    every pair revolution's Fy and Mz with the load cell's mean over it (Mz only where the load
+    cell logs it), whether the fit is flagged ``poor_fit`` or not (the share flagged is reported:
+    a wrong band or offsets show as a misfit). ``p0``: the run's mean pressure reading +
+    ``pressure_offset_pa`` when the load cell logs pressure, else ``tire.p0``."""
+    from itire.estimator import lateral_fit
+    from itire.estimator.pipeline import default_channels
+    from itire.estimator.segmentation import SegmenterParams
+
+    dfy, dmz, afy, amz, poor = [], [], [], [], []
+    for record, loads in runs:
+        if loads.fy_n is None:
+            raise InputError(f"{loads.source or 'load cell'}: no column 'fy_n': cannot validate Fy")
+        t = tire
+        if loads.pressure_pa is not None:
+            t = replace(tire, p0=max(float(np.mean(loads.pressure_pa)) + pressure_offset_pa, 0.0))
+        pairs = lateral_fit.cross_section_pairs(layout, default_channels(record), side)
+        lp = lateral_fit.lateral_pass(
+            record, t, pairs, layout, SegmenterParams(radius_m=t.R), strain_model=strain_model, side=side,
+            slip_angle=False,
+        )  # fmt: skip
+        for pr in lp.revolutions:
+            if pr.fit is None:
+                continue
+            ts = record.time_s[pr.sl]
+            fy, mz, _ = loads.lateral_window(float(ts[0]), float(ts[-1]))
+            if not math.isfinite(fy):
+                continue
+            dfy.append(pr.fit.fy_n - fy)
+            afy.append(abs(fy))
+            poor.append(pr.fit.poor_fit)
+            if math.isfinite(mz):
+                dmz.append(pr.fit.mz_nm - mz)
+                amz.append(abs(mz))
+    if not dfy:
+        raise EstimationError("lateral validation: no lateral fit overlaps the load cell's Fy")
+    fy_e = np.array(dfy)
+    mz_e = np.array(dmz) if dmz else np.full(1, math.nan)
+    rf, rm = float(np.sqrt(np.mean(fy_e**2))), float(np.sqrt(np.mean(mz_e**2)))
+    ref_mz = float(np.mean(amz)) if amz else math.nan
+    return LateralValidationErrors(
+        len(fy_e), rf, float(fy_e.mean()), rm, float(mz_e.mean()),
+        100 * rf / max(float(np.mean(afy)), 1e-9), 100 * rm / max(ref_mz, 1e-9), 100 * float(np.mean(poor)),
     )  # fmt: skip
