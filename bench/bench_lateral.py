@@ -15,8 +15,9 @@ the lateral pass) with the correct tire file. Per case and quantity:
 
 Run: ``.venv/bin/python bench/bench_lateral.py [--revs N] [--quick]``; ``--coupling`` prints the
 in-plane Fz/Fx error of each rosette with the lateral bending left in and removed instead;
-``--regimes`` per case the 2-sigma coverage, the reported sd and the rms error with the
-case's noise and without noise (what is noise and what is the fit's resolution);
+``--regimes`` per case (30 revolutions: a coverage per regime needs them) the 2-sigma
+coverage, the reported sd and the rms error with the case's noise and without noise (what is
+noise and what is the fit's resolution);
 ``--validation`` the table of strain with other physics than the fit's own (another band, other
 bristles, offsets and cross-sections other than configured, noise), whose bounds
 ``tests/test_est_lateral.py::test_validation_against_other_physics`` asserts.
@@ -191,14 +192,16 @@ def validation(revs: int) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--revs", type=int, default=None, help="revolutions per case (8; --validation 4)")
+    ap.add_argument(
+        "--revs", type=int, default=None, help="revolutions per case (8; --validation 4, --regimes 30)"
+    )
     ap.add_argument("--quick", action="store_true", help="the first four cases only")
     ap.add_argument("--coupling", action="store_true", help="the in-plane coupling table instead")
     ap.add_argument("--validation", action="store_true", help="the validation table instead")
     ap.add_argument("--regimes", action="store_true", help="per-case coverage, noisy and noise-free error")
     args = ap.parse_args(argv)
     if args.regimes:
-        regimes(args.revs or 8)
+        regimes(args.revs or 30)  # a coverage per regime needs more than 8 revolutions
         return 0
     if args.validation:
         validation(args.revs or 4)

@@ -31,14 +31,16 @@ Uncertainty and misfit (as :mod:`itire.estimator.frtm_fit`)
     ``mz_sd_nm`` (not ``RSS / (n - p)``: the residual also holds model error, which at 1500 N
     made Fy's sd twice its error). Added in quadrature:
 
-    * the truncation of ``q_y`` to :data:`N_TERMS` terms, estimated by the next term: the
-      change of Fy and Mz when term K + 1 is fitted too, less the variance noise alone gives
-      that change (nested least squares: the difference of the two variances). It follows
-      the brush's adhesion/sliding kink at small slip angles (0.5-1 deg: 0.04-0.07 N, what
-      noise-free runs show) and is ~0 where 4 terms suffice;
+    * the truncation of ``q_y`` to :data:`N_TERMS` terms, estimated by the next term of the
+      quantity's parity: the change of Fy (``P_0``'s weight, even) when the next even term is
+      fitted too, of Mz (``P_1``'s first moment, odd) when the next odd term is, less the
+      variance noise alone gives that change (nested least squares: the difference of the two
+      variances). For Fy it follows the brush's adhesion/sliding kink at small slip angles
+      (0.5-1 deg: 0.04-0.07 N, what noise-free runs show); for Mz it is the 0.15-0.36 % that
+      four terms leave even with the true patch handed over (it used to be an empirical floor,
+      ``MZ_CENTRE_RES_RAD = 1e-4`` rad: the next term, P_4, is even and barely moves Mz);
     * Mz only: the patch centre handed over by the in-plane fit, ``|Fy| R theta_c_sd``
-      (``FitResult.theta_c_sd``, that fit's covariance) and the floor
-      :data:`MZ_CENTRE_RES_RAD` (empirical).
+      (``FitResult.theta_c_sd``, that fit's covariance).
 
     ``patch_sd`` propagates given patch uncertainties by refits instead, not used by the
     pipeline (the in-plane fit's ``phi_r_sd`` made Mz's sd 10-100 times its actual error).
@@ -61,6 +63,7 @@ Slip angle
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
@@ -87,12 +90,6 @@ MODEL_TOL = 2e-3  # rms model error tolerated by the misfit test, fraction of th
 NOISE_FLOOR_UE = 0.05  # the misfit test's noise level is at least this
 ALPHA_SD_MAX_RAD = math.radians(2.0)  # a slip angle less certain than this is not reported
 MIN_DZ_M = 1e-3  # a pair closer than this laterally has no lateral lever
-#: Mz's resolution floor as a patch-centre equivalent, rad: ``|Fy| R MZ_CENTRE_RES_RAD`` is added
-#: in quadrature to Mz's sd. Empirical, not derived: noise-free revolutions of the benchmark's
-#: cases (bench/bench_lateral.py) leave Mz 0.2-0.5 % low even with the true patch handed over
-#: (not the Legendre truncation, the patch quadrature, the band modes nor the q_x shape: the
-#: source is not pinned down), 0.3-2.6e-4 rad times |Fy| R, rms ~1e-4 over the cases
-MZ_CENTRE_RES_RAD = 1e-4
 SLIP_CONTACT = ContactParams(patch_points=40)  # the slip-angle inversion's patch (40 points: 0.1 %)
 SLIP_MODES = 60  # and its band modes (u converges like n^-4)
 #: slip angles scanned for the shape of |Fy(alpha)| (peak, trough) before the root is bracketed
@@ -233,11 +230,11 @@ def fit_lateral(
     p = n_terms + 1
     if len(d) <= p + 2 or not (0 < phi_r < math.pi / 2):
         raise EstimationError(f"lateral fit: {len(d)} samples, phi_r {phi_r!r}: nothing to fit")
-    # one design with the next Legendre term: its first K columns (and the offset) are the fit's
-    A1, w_fy1, w_mz1, w_u1 = model.design(phi, phi_r, dz_m, n_terms + 1)
+    # one design with the next two Legendre terms: its first K columns (and the offset) are the fit's
+    A1, w_fy1, w_mz1, w_u1 = model.design(phi, phi_r, dz_m, n_terms + 2)
     if math.isfinite(fx_n):
         w_mz1 = w_mz1 - fx_n * w_u1
-    keep = [*range(n_terms), n_terms + 1]
+    keep = [*range(n_terms), n_terms + 2]
     A = A1[:, keep]
     x, r, cov1 = _lstsq(A, d)
     rss = float(r @ r)
@@ -257,14 +254,22 @@ def fit_lateral(
     fy_var = float(wf @ cov @ wf)
     mz_var = float(wm @ cov @ wm)
     if len(d) > p + 3:
-        # the truncation error of K terms, estimated by the next term (K + 1): the change of Fy
-        # and Mz when it is added, less what noise alone makes of that change (for nested least
-        # squares under the same s^2 its variance is the difference of the two variances)
-        x1, _, c1 = _lstsq(A1, d)
-        wf1, wm1 = np.append(w_fy1, 0.0), np.append(w_mz1, 0.0)
-        dfy, dmz = float(wf1 @ x1) - fy, float(wm1 @ x1) - mz
-        fy_var += max(dfy**2 - s2 * (float(wf1 @ c1 @ wf1) - float(wf @ cov1 @ wf)), 0.0)
-        mz_var += max(dmz**2 - s2 * (float(wm1 @ c1 @ wm1) - float(wm @ cov1 @ wm)), 0.0)
+        # the truncation error of K terms, estimated by the next term of each one's parity: the
+        # change of Fy (the even P_0's weight) when the next even term is fitted too, of Mz (the
+        # odd P_1's first moment) when the next odd term is; less what noise alone makes of that
+        # change (nested least squares under the same s^2: the difference of the two variances).
+        # By parity the next term of the other kind hardly moves it: with K = 4 the fifth term
+        # (P_4) left Mz's truncation (0.15-0.36 % noise-free, the old empirical floor) unseen.
+        for j, (w1, w0, q) in enumerate(((w_fy1, wf, fy), (w_mz1, wm, mz))):
+            m = n_terms + 1 if (n_terms + j) % 2 == 0 else n_terms + 2  # terms up to the next of parity j
+            x1, _, c1 = _lstsq(A1[:, [*range(m), n_terms + 2]], d)
+            wj = np.append(w1[:m], 0.0)
+            dq = float(wj @ x1) - q
+            var = max(dq**2 - s2 * (float(wj @ c1 @ wj) - float(w0 @ cov1 @ w0)), 0.0)
+            if j == 0:
+                fy_var += var
+            else:
+                mz_var += var
     if patch_sd is not None:
         # the patch centre and half-angle come from the in-plane fit with their own 1 sigma:
         # the linear fit's response to each (refit under the shifted patch) adds in quadrature
@@ -284,8 +289,8 @@ def fit_lateral(
             fy_var += (dfy / (2 * h) * sd) ** 2
             mz_var += (dmz / (2 * h) * sd) ** 2
     # the patch centre handed over by the in-plane fit (its 1 sigma from that fit's covariance)
-    # moves the fitted q_y along x by R times its error: Mz by |Fy| R times it; plus the floor
-    mz_var += (abs(fy) * model.tire.R * math.hypot(MZ_CENTRE_RES_RAD, _finite(centre_sd))) ** 2
+    # moves the fitted q_y along x by R times its error: Mz by |Fy| R times it
+    mz_var += (abs(fy) * model.tire.R * _finite(centre_sd)) ** 2
     fy_sd, mz_sd = math.sqrt(max(fy_var, 0.0)), math.sqrt(max(mz_var, 0.0))
     ref = max(nz_ref, NOISE_FLOOR_UE) if math.isfinite(nz_ref) else NOISE_FLOOR_UE
     tol = MODEL_TOL * float(np.ptp(d))
@@ -385,6 +390,39 @@ def slip_angle_from_fy(
     if not sd <= ALPHA_SD_MAX_RAD:
         return nan
     return (a if fy_n <= 0 else -a), float(sd)
+
+
+#: revolutions of a pair whose in-plane patch centres measure the centre's scatter (and the least)
+CENTRE_POOL = 16
+CENTRE_POOL_MIN = 5
+#: the live pairs' centre pools, one per pair fitter (:func:`pair_revolution`)
+_LIVE_CENTRES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def pool_centre(pool: list[float], theta_c: float) -> None:
+    """Append a revolution's in-plane patch centre (rad) to a pair's pool, keeping the last
+    :data:`CENTRE_POOL`."""
+    if math.isfinite(theta_c):
+        pool.append(float(theta_c))
+        del pool[:-CENTRE_POOL]
+
+
+def centre_sd(theta_c_sd: float, pool: Sequence[float]) -> float:
+    """The 1 sigma (rad) of the patch centre a pair's lateral fit is handed: measured from the
+    scatter of the previous revolutions' centres when the pool holds at least
+    :data:`CENTRE_POOL_MIN` of them, else the in-plane fit's own ``theta_c_sd``.
+
+    The angle reference fixes where the patch is, so revolution to revolution the fitted centre
+    moves by its error alone: noise, and the in-plane fit's model error, which depends on where
+    the samples fall on the patch and so changes from one revolution to the next (noise-free,
+    1.5e-4 rad at 1500 N and 3.3e-4 rad at 120 km/h and 1 kHz, 4-15x the fit's covariance; at
+    120 km/h the covariance, scaled by RSS/dof, is also 2-4x too large with noise). The scale of
+    successive differences, ``median(|d theta|) / (0.6745 sqrt 2)``, measures it and is robust
+    to a step of the true centre (a load change moving the pressure centroid)."""
+    if len(pool) >= CENTRE_POOL_MIN:
+        d = np.abs(np.diff(np.asarray(pool, float)))
+        return float(np.median(d)) / (0.6745 * math.sqrt(2.0))
+    return theta_c_sd
 
 
 def _finite(x: float) -> float:
@@ -529,6 +567,7 @@ def lateral_pass(
         revs = segment_record(tmp, [ca], layout, seg_params, wheel, saturated=sat)[ca]
         fitter = FrtmFitter(tire, strain_model, n_modes)
         noise_pool: list[tuple[float, int]] = []
+        centre_pool: list[float] = []
         for rev in revs:
             est = fitter.estimate(rev)
             res = fitter.last_fit
@@ -539,12 +578,14 @@ def lateral_pass(
             fit = None
             slip = (math.nan, math.nan)
             phi = rev.theta_rad - res.theta_c
+            sd_c = centre_sd(res.theta_c_sd, centre_pool)  # from the previous revolutions
+            pool_centre(centre_pool, res.theta_c)
             try:
                 pooled = float(np.median([s for s, _ in noise_pool])) if noise_pool else None
                 pdof = int(sum(d for _, d in noise_pool)) if noise_pool else None
                 fit = fit_lateral(
                     model, phi, diff[sl], pair.dz_m, res.phi_r, noise_ue=pooled, noise_dof=pdof,
-                    fx_n=res.fx_n, centre_sd=res.theta_c_sd,
+                    fx_n=res.fx_n, centre_sd=sd_c,
                 )  # fmt: skip
                 if math.isfinite(fit.noise_ue) and fit.noise_ue > 0:
                     noise_pool.append((fit.noise_ue, fit.noise_dof))
@@ -651,12 +692,16 @@ def pair_revolution(
     rev_b,
     *,
     slip_angle: bool = False,
+    centre_pool: list[float] | None = None,
 ) -> LivePair | None:
     """The live form of :func:`lateral_pass` for one revolution of a pair whose two windows are
     the same samples (one cross-section): the in-plane fit of the offset-weighted mean (with
     ``fitter``, kept apart from the sensors' fitters for its warm start), the lateral fit of the
     difference, and both windows with the fitted lateral bending removed (not when the lateral
-    fit is poor). None when the windows differ or the in-plane fit fails."""
+    fit is poor). None when the windows differ or the in-plane fit fails.
+
+    ``centre_pool``: the pair's recent in-plane patch centres for Mz's sd (:func:`centre_sd`),
+    updated here; by default one pool per ``fitter`` (a pair's fitter lives as long as the pair)."""
     from dataclasses import replace
 
     ea, eb = rev_a.strain_ue, rev_b.strain_ue
@@ -670,8 +715,11 @@ def pair_revolution(
     if not math.isfinite(res.fz_n):
         return None
     phi = rev_a.theta_rad - res.theta_c
+    pool = centre_pool if centre_pool is not None else _LIVE_CENTRES.setdefault(fitter, [])
+    sd_c = centre_sd(res.theta_c_sd, pool)
+    pool_centre(pool, res.theta_c)
     try:
-        fit = fit_lateral(model, phi, ea - eb, pair.dz_m, res.phi_r, fx_n=res.fx_n, centre_sd=res.theta_c_sd)
+        fit = fit_lateral(model, phi, ea - eb, pair.dz_m, res.phi_r, fx_n=res.fx_n, centre_sd=sd_c)
     except (EstimationError, np.linalg.LinAlgError):
         return LivePair(None, math.nan, math.nan, ea, eb)
     slip = (math.nan, math.nan)

@@ -167,6 +167,33 @@ def test_coverage_on_the_benchmark_table_is_calibrated():
     assert 0.90 <= hit_mz / total <= 0.98, f"Mz {hit_mz}/{total}"
 
 
+def test_mz_sd_follows_the_error_in_every_regime_of_the_table():
+    """Per case of the benchmark table (``bench/bench_lateral.py --regimes``, its seeds, 24-25
+    revolutions each): the robust scale (median |z| / 0.6745) of Mz's normalised error
+    z = error / sd lies within 0.6-1.6, and the 2-sigma coverage is at least 80 %. Now 0.78-1.37
+    and 83-100 %. It fails with the old Mz sd (an empirical floor of 1e-4 rad, the in-plane fit's
+    own centre sd): at 1 deg the scale is 0.53 (and 1500 N had 55 % coverage in the bench)."""
+    base = dict(fz=800.0, alpha=2.0, speed=60.0, rate=1000.0, noise=1.0)
+    grid = [dict(base, alpha=a) for a in (0.5, 1.0, 2.0, 4.0, 8.0)]
+    grid += [dict(base, fz=300.0), dict(base, fz=1500.0), dict(base, speed=20.0), dict(base, speed=120.0)]
+    grid += [dict(base, rate=2000.0), dict(base, noise=5.0), dict(base, speed=120.0, noise=5.0)]
+    for i, c in enumerate(grid):
+        rec, truth = corner(
+            c["alpha"], fz=c["fz"], fx=0.1 * c["fz"], speed_kmh=c["speed"], rate_hz=c["rate"],
+            noise_ue=c["noise"], revolutions=26, seed=100 + i,
+        )  # fmt: skip
+        es = [e for e in rows(run_record(rec, TIRE), "fused") if math.isfinite(e.mz_nm)]
+        assert len(es) >= 20, c
+        err = np.array([e.mz_nm - truth.mz_nm for e in es])
+        sd = np.array([e.mz_sd_nm for e in es])
+        # the robust scale of z (1 if calibrated: one wrong-centre revolution at 8 deg, z = -6.7,
+        # would decide an rms); the tails are the coverage's business
+        ratio = float(np.median(np.abs(err / sd)) / 0.6745)
+        cover = float(np.mean(np.abs(err) <= 2 * sd))
+        print(f"{c}: scale(err/sd) {ratio:.2f}, 2-sigma coverage {100 * cover:.0f} % of {len(es)}")
+        assert 0.6 <= ratio <= 1.6 and cover >= 0.80, (c, ratio, cover)
+
+
 @pytest.mark.parametrize(
     "label, sim, kw, fy_bound, flagged",
     [
