@@ -110,7 +110,7 @@ def test_fy_and_mz_two_sigma_coverage_is_calibrated():
     """Seeded, over the benchmark's axes (bench/bench_lateral.py): |slip angle| 0.5-8 deg either
     sign, load 300-1500 N, Fx within +-10 % of Fz, 20-120 km/h, 1 and 2 kHz, 1 and 5 ue: the
     applied Fy and Mz lie within 2 sd of the fused estimate for 90-98 % of revolutions each
-    (Fy 97.2 %, Mz 97.2 % of 141; without the next-term truncation estimate Fy is at 77 %)."""
+    (Fy 97.2 %, Mz 96.5 % of 141; without the next-term truncation estimate Fy is at 77 %)."""
     rng = np.random.default_rng(13)
     hit_fy = hit_mz = total = 0
     for k in range(30):
@@ -154,9 +154,10 @@ def coverage_over(cases):
 def test_coverage_on_the_benchmark_table_is_calibrated():
     """The cases of ``bench/bench_lateral.py``'s table (one axis at a time from 800 N, 2 deg,
     60 km/h, 1 kHz, 1 ue; its seeds): 2-sigma coverage of Fy and Mz within 90-98 % together
-    (93.4 %, 93.4 % of 106). Fails with the noise part from RSS / dof (Fy 98.1 %), without the
-    truncation estimate (Fy 86.8 %), without the patch centre's sd (Mz 86.8 %) or without
-    Mz's floor (Mz 80.2 %)."""
+    (Fy 93.4 %, Mz 95.3 % of 106). Fails with the noise part from RSS / dof (Fy 98.1 %), without
+    the truncation estimate (Fy 86.8 %) or without the patch centre's sd (Mz 86.8 %, measured
+    with the old floor); with the in-plane fit's centre sd instead of the pair's pooled centres
+    Mz is 94.3 % (the per-regime test below is the one that needs the pool)."""
     base = dict(fz=800.0, alpha=2.0, speed=60.0, rate=1000.0, noise=1.0)
     grid = [dict(base, alpha=a) for a in (0.5, 1.0, 2.0, 4.0, 8.0)]
     grid += [dict(base, fz=300.0), dict(base, fz=1500.0), dict(base, speed=20.0), dict(base, speed=120.0)]
