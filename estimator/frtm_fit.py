@@ -90,7 +90,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotrs as _potrs
-from scipy.stats import f as f_dist
+from scipy.special import fdtri
 
 from itire.errors import EstimationError
 from itire.physics import frtm
@@ -907,8 +907,9 @@ def _cold_start(cost_at, theta, y, lo, hi, theta_c_bound, centres=None) -> np.nd
 def misfit_limit(dof: int, noise_dof: int, alpha: float = MISFIT_ALPHA) -> float:
     """The reduced chi-square above which a fit is poor: the ``1 - alpha`` quantile of
     ``F(dof, noise_dof / 1.94)`` (a mean of squared second differences of white noise has
-    the variance of ``noise_dof / 1.94`` independent squares)."""
-    return float(f_dist.ppf(1.0 - alpha, max(dof, 1), max(noise_dof / 1.944, 1.0)))
+    the variance of ``noise_dof / 1.94`` independent squares). ``scipy.special.fdtri`` is the
+    quantile ``scipy.stats.f.ppf`` itself computes, without its ~40 us of argument handling."""
+    return float(fdtri(max(dof, 1), max(noise_dof / 1.944, 1.0), 1.0 - alpha))
 
 
 class FrtmFitter:

@@ -115,6 +115,8 @@ class LateralFit:
     dof : samples minus fitted parameters.
     rss : residual sum of squares, microstrain^2.
     poor_fit : the misfit test failed.
+    columns : (n, K) the design's ``u''`` columns at the fit's angles (before the ``-z/R^2``
+        scale), for :func:`gauge_strain` without a second design matrix.
     fy_fz_cov : not used (0); kept for a joint fit.
     """
 
@@ -131,6 +133,7 @@ class LateralFit:
     rss: float
     poor_fit: bool
     signal_ue: float = math.nan
+    columns: np.ndarray | None = None
 
     @property
     def misfit(self) -> float:
@@ -165,18 +168,20 @@ class LateralModel:
         dz_m: float,
         n_terms: int = N_TERMS,
         patch_points: int = PATCH_POINTS,
+        columns: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Design matrix (n, K + 1) of the difference (microstrain per N/m of each Legendre
         coefficient, then the offset column), the Fy and ``sum x q_y dx`` weights (K,) of the
-        coefficients, and the weights (K,) of the band's mean deflection over the patch (m)."""
+        coefficients, and the weights (K,) of the band's mean deflection over the patch (m).
+        ``columns``: :meth:`columns` of the same arguments, when the caller has them."""
         R = self.tire.R
         phi0, dphi = _patch(phi_r, patch_points)
         xi = -phi0 / phi_r  # x / a, + forward
         P = npleg.legvander(xi, n_terms - 1)  # (Pp, K)
-        psi = np.subtract.outer(np.asarray(phi, float), phi0)  # (n, Pp)
-        g = frtm.sample_periodic(self.curvature_grid, psi)  # u'' per unit Qy
+        if columns is None:
+            columns = self.columns(phi, phi_r, n_terms, patch_points)
         A = np.empty((len(phi), n_terms + 1))
-        A[:, :n_terms] = (-dz_m / R**2 * 1e6) * (g @ (P * dphi))
+        A[:, :n_terms] = (-dz_m / R**2 * 1e6) * columns
         A[:, n_terms] = 1.0
         dx = R * dphi
         w_fy = dx * P.sum(axis=0)
@@ -184,6 +189,28 @@ class LateralModel:
         gu = frtm.sample_periodic(self.deflection_grid, np.subtract.outer(phi0, phi0))
         w_u = np.mean(gu @ (P * dphi), axis=0)
         return A, w_fy, w_mz, w_u
+
+    def unit_curvature(self, phi: np.ndarray, phi_r: float, patch_points: int = PATCH_POINTS) -> np.ndarray:
+        """(n, Pp): ``u''`` at ``phi`` of a unit line load at each patch point (the grid
+        interpolated at n x ``patch_points`` angles: the costly part of :meth:`design`)."""
+        phi0, _ = _patch(phi_r, patch_points)
+        return frtm.sample_periodic(self.curvature_grid, np.subtract.outer(np.asarray(phi, float), phi0))
+
+    def columns(
+        self,
+        phi: np.ndarray,
+        phi_r: float,
+        n_terms: int = N_TERMS,
+        patch_points: int = PATCH_POINTS,
+        unit: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """(n, K): ``u''`` at ``phi`` (m per N/m) of each Legendre term of ``q_y`` on the patch, the
+        design's columns before their ``-z/R^2`` scale; ``unit``: :meth:`unit_curvature` of the
+        same ``phi, phi_r``, when the caller has it."""
+        phi0, dphi = _patch(phi_r, patch_points)
+        P = npleg.legvander(-phi0 / phi_r, n_terms - 1)  # (Pp, K)
+        g = self.unit_curvature(phi, phi_r, patch_points) if unit is None else unit
+        return g @ (P * dphi)
 
 
 def _patch(phi_r: float, patch_points: int) -> tuple[np.ndarray, float]:
@@ -234,7 +261,9 @@ def fit_lateral(
     if len(d) <= p + 2 or not (0 < phi_r < math.pi / 2):
         raise EstimationError(f"lateral fit: {len(d)} samples, phi_r {phi_r!r}: nothing to fit")
     # one design with the next Legendre term: its first K columns (and the offset) are the fit's
-    A1, w_fy1, w_mz1, w_u1 = model.design(phi, phi_r, dz_m, n_terms + 1)
+    g = model.unit_curvature(phi, phi_r)  # once: the fit's design and the gauges' lateral strain
+    G1 = model.columns(phi, phi_r, n_terms + 1, unit=g)
+    A1, w_fy1, w_mz1, w_u1 = model.design(phi, phi_r, dz_m, n_terms + 1, columns=G1)
     if math.isfinite(fx_n):
         w_mz1 = w_mz1 - fx_n * w_u1
     keep = [*range(n_terms), n_terms + 1]
@@ -293,7 +322,7 @@ def fit_lateral(
     return LateralFit(
         fy_n=fy, fy_sd_n=fy_sd, mz_nm=mz, mz_sd_nm=mz_sd, coef=x[:n_terms], offset_ue=float(x[n_terms]),
         residual_ue=math.sqrt(rss / len(d)), noise_ue=nz, noise_dof=ndof, dof=dof, rss=rss, poor_fit=poor,
-        signal_ue=float(np.std(d)),
+        signal_ue=float(np.std(d)), columns=model.columns(phi, phi_r, n_terms, unit=g),
     )  # fmt: skip
 
 
@@ -314,6 +343,14 @@ def predicted_curvature_strain(
     K = len(fit.coef)
     A = model.design(phi, phi_r, z_m, K)[0]
     return A[:, :K] @ fit.coef
+
+
+def gauge_strain(model: LateralModel, fit: LateralFit, z_m: float) -> np.ndarray:
+    """:func:`predicted_curvature_strain` at the fit's own angles, from the fit's design columns
+    (no second interpolation of the grid): the same operations on the same columns."""
+    if fit.columns is None:
+        raise ValueError("this LateralFit carries no design columns")
+    return ((-z_m / model.tire.R**2 * 1e6) * fit.columns) @ fit.coef
 
 
 # --------------------------------------------------------------------------- slip angle
@@ -681,6 +718,7 @@ def pair_revolution(
         slip = slip_angle_from_fy(
             fitter.tire, res.fz_n, res.fx_n, fit.fy_n, fit.fy_sd_n, fz_sd_n=res.fz_sd_n, fx_sd_n=res.fx_sd_n
         )
-    ca = ea - predicted_curvature_strain(model, fit, phi, res.phi_r, pair.z_a)
-    cb = eb - predicted_curvature_strain(model, fit, phi, res.phi_r, pair.z_b)
+    # the gauges sit on the fit's own angles: its design columns serve (one grid interpolation)
+    ca = ea - gauge_strain(model, fit, pair.z_a)
+    cb = eb - gauge_strain(model, fit, pair.z_b)
     return LivePair(fit, slip[0], slip[1], ca, cb)

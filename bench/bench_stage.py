@@ -1,0 +1,284 @@
+"""Where the logger's non-DAQ CPU goes, per wheel revolution: the estimation stage replayed in one thread.
+
+    python bench/bench_stage.py [--minutes 1] [--wheels 4] [--out rows.csv] [--compare rows.csv]
+
+The drive of ``bench/bench_e2e.py`` (the same seeded scenarios, 4 wheels x 3 rosettes x 3 grids
+at 1 kHz) is cut into the blocks the DAQ hands on (one per wheel every ``--block-ms``, 25 ms by
+default, as ``daq.batch_interval_s: 0.025``) and replayed, as fast as it goes, through what the
+live logger runs after the DAQ:
+
+* the :class:`itire.service.estimation.EstimationStage` (segmentation, the FRTM fits, the
+  lateral pass of the r1/r2 pair, fusion, Kalman), its commands and outputs pickled and
+  unpickled as the estimator process's pipes do (:func:`itire.service.estimation.encode_outputs`);
+* the alert engine (:class:`itire.health.AlertEngine`);
+* the storage writer's transaction (:meth:`itire.storage.writer.StorageWriter._write`) on a
+  SQLite file, one per command with rows, as the service's wake-up after each command does.
+
+Every part is timed on the thread's CPU clock (``time.thread_time``) by wrapping the functions
+named in the table (inclusive times: a row includes the rows indented under it); the table gives
+ms of CPU per wheel revolution (a wheel revolution = 3 sensor rows + fused + smoothed). The
+machine is shared: the absolute figures move with its load, the shares less.
+
+``--out FILE`` writes every stored row (``Estimate.as_row``, full precision) to a CSV;
+``--compare FILE`` compares this run's rows with such a file (the same rows, values within a
+relative 1e-9) and exits 1 when they differ: how a change is checked for "results unchanged".
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import functools
+import math
+import pickle
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from bench_e2e import drive  # noqa: E402
+
+from itire.config import config_from_dict  # noqa: E402
+from itire.records import Estimate, SampleBlock  # noqa: E402
+from itire.service import estimation as est_mod  # noqa: E402
+from itire.simulator.generate import simulate  # noqa: E402
+from itire.simulator.scenario import scenario_from_dict  # noqa: E402
+
+ACC: dict[str, float] = defaultdict(float)
+CALLS: dict[str, int] = defaultdict(int)
+
+
+def timed(name: str, fn):
+    """``fn`` with its CPU time (inclusive) added to ``ACC[name]``."""
+
+    @functools.wraps(fn)
+    def wrapper(*a, **k):
+        t0 = time.thread_time()
+        try:
+            return fn(*a, **k)
+        finally:
+            ACC[name] += time.thread_time() - t0
+            CALLS[name] += 1
+
+    return wrapper
+
+
+def patch(owner, attr: str, name: str) -> None:
+    setattr(owner, attr, timed(name, getattr(owner, attr)))
+
+
+def instrument() -> list[tuple[str, int]]:
+    """Wrap the parts; returns the table's rows (name, indent)."""
+    from itire.estimator import frtm_fit, fusion, lateral_fit, segmentation, smoothing
+    from itire.health import AlertEngine
+
+    S = est_mod.EstimationStage
+    patch(segmentation.RevolutionSegmenter, "process_block", "segmentation")
+    patch(S, "_estimate_one", "sensor estimate (FRTM fit + flags)")
+    patch(frtm_fit.FrtmFitter, "fit", "FRTM fits (all)")
+    patch(frtm_fit, "misfit_limit", "misfit_limit (F quantile)")
+    patch(lateral_fit, "misfit_limit", "misfit_limit (F quantile)")
+    patch(lateral_fit, "pair_revolution", "lateral pair (mean fit, lateral fit, decoupling)")
+    patch(lateral_fit, "fit_lateral", "lateral fit")
+    patch(lateral_fit.LateralModel, "design", "lateral design matrix")
+    patch(lateral_fit.LateralModel, "unit_curvature", "lateral grid interpolation")
+    patch(lateral_fit, "gauge_strain", "lateral strain removed")
+    patch(S, "_finish", "group: fusion + smoothing")
+    patch(fusion, "fuse_revolution", "fusion")
+    patch(smoothing.ForceSmoother, "step", "Kalman steps")
+    patch(AlertEngine, "process_revolution", "alerts")
+    return [
+        ("segmentation", 1),
+        ("sensor estimate (FRTM fit + flags)", 1),
+        ("lateral pair (mean fit, lateral fit, decoupling)", 1),
+        ("lateral fit", 2),
+        ("lateral grid interpolation", 3),
+        ("lateral design matrix", 3),
+        ("lateral strain removed", 2),
+        ("FRTM fits (all)", 1),
+        ("misfit_limit (F quantile)", 1),
+        ("group: fusion + smoothing", 1),
+        ("fusion", 2),
+        ("Kalman steps", 2),
+    ]
+
+
+def blocks_of(minutes: float, wheels: int, block_ms: float):
+    """The drive's SampleBlocks in time order (one per wheel and block interval)."""
+    per_wheel = []
+    for w in range(wheels):
+        res = simulate(scenario_from_dict(drive(minutes, w), f"bench w{w + 1}"), seed=w)
+        rec = res.record
+        keep = rec.time_s <= minutes * 60.0
+        t, x, ang = rec.time_s[keep], rec.strain_ue[keep], rec.angle_rad[keep]
+        step = max(1, round(block_ms * 1e-3 * rec.sample_rate_hz))
+        sat = np.zeros((step, x.shape[1]), bool)
+        blks = []
+        for a in range(0, len(t), step):
+            b = min(len(t), a + step)
+            blks.append(
+                SampleBlock(f"w{w + 1}", tuple(rec.channels), a, t[a:b].copy(), x[a:b].copy(),
+                            sat[: b - a].copy(), ang[a:b].copy())
+            )  # fmt: skip
+        per_wheel.append(blks)
+    out = [b for blks in per_wheel for b in blks]
+    out.sort(key=lambda b: (float(b.time_s[-1]), b.wheel))
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--minutes", type=float, default=1.0)
+    ap.add_argument("--wheels", type=int, default=4, choices=(1, 2, 3, 4))
+    ap.add_argument("--block-ms", type=float, default=25.0)
+    ap.add_argument("--no-lateral", action="store_true")
+    ap.add_argument("--out", type=Path, help="write every stored row to this CSV")
+    ap.add_argument("--compare", type=Path, help="compare the rows with this CSV (exit 1 when they differ)")
+    args = ap.parse_args()
+
+    from itire.health import AlertEngine
+    from itire.service.core import alert_config_for
+    from itire.storage.api import start_session
+    from itire.storage.db import open_database
+    from itire.storage.writer import FlagUpdate, StorageWriter
+
+    rows_order = instrument()
+    what = f"{args.minutes:g} min of {args.wheels} wheels, {args.block_ms:g} ms blocks"
+    print(f"bench_stage: {what} ...", flush=True)
+    blocks = blocks_of(args.minutes, args.wheels, args.block_ms)
+    cfg = config_from_dict(
+        {
+            "bus": {"interface": "virtual", "channel": "bench-stage"},
+            "wheels": [{"name": f"w{i + 1}", "node": i} for i in range(args.wheels)],
+            **({"estimator": {"lateral": False}} if args.no_lateral else {}),
+        },
+        source="bench_stage",
+    )
+    stage = est_mod.EstimationStage(cfg)
+    alerts = AlertEngine(alert_config_for(cfg))
+    tmp = tempfile.mkdtemp(prefix="itire-bench-stage-")
+    engine = open_database(str(Path(tmp) / "stage.db"))
+    sid = start_session(engine, source="bench_stage")
+    writer = StorageWriter(engine, sid)
+    writer._seq = 0
+    encode = getattr(est_mod, "encode_outputs", None)
+    decode = getattr(est_mod, "decode_outputs", None)
+    stored: list[Estimate] = []
+    commits = 0
+    for blk in blocks:
+        # command down the pipe
+        t0 = time.thread_time()
+        cmd = pickle.loads(pickle.dumps(("block", blk), protocol=pickle.HIGHEST_PROTOCOL))
+        ACC["IPC: block down (pickle + unpickle)"] += time.thread_time() - t0
+        t0 = time.thread_time()
+        outs = est_mod._dispatch(stage, *cmd)
+        ACC["estimation stage (child process)"] += time.thread_time() - t0
+        t0 = time.thread_time()
+        if encode is not None:
+            outs = decode(pickle.loads(pickle.dumps(encode(outs), protocol=pickle.HIGHEST_PROTOCOL)))
+        else:
+            outs = pickle.loads(pickle.dumps(("batch", outs, 0, 0), protocol=pickle.HIGHEST_PROTOCOL))[1]
+        ACC["IPC: outputs up (pickle + unpickle)"] += time.thread_time() - t0
+        # the service's output thread: alerts, rows for the writer, one transaction per command
+        t0 = time.thread_time()
+        batch: list = []
+        for kind, obj in outs:
+            if kind == "estimate":
+                batch.append(obj)
+            elif kind == "result":
+                batch.extend(obj.derived())
+                batch.extend(FlagUpdate(e.wheel, e.channel, e.revolution, e.flags) for e in obj.flag_updates)
+                alerts.process_revolution(obj.alert_group())
+        ACC["output thread (alerts, rows)"] += time.thread_time() - t0
+        if batch:
+            t0 = time.thread_time()
+            writer._write(batch)
+            ACC["writer transaction"] += time.thread_time() - t0
+            commits += 1
+            stored.extend(b for b in batch if isinstance(b, Estimate))
+    t0 = time.thread_time()
+    outs = est_mod._dispatch(stage, "flush", None)
+    ACC["estimation stage (child process)"] += time.thread_time() - t0
+    for kind, obj in outs:
+        if kind == "estimate":
+            stored.append(obj)
+        elif kind == "result":
+            stored.extend(obj.derived())
+    engine.dispose()
+
+    fused = sum(1 for e in stored if e.channel == "fused")
+    n = max(fused, 1)
+    print(f"  {len(blocks)} blocks, {stage.revolutions} sensor revolutions, {fused} wheel revolutions "
+          f"(fused rows), {len(stored)} rows in {commits} transactions; "
+          f"estimate errors {stage.estimate_errors}")  # fmt: skip
+    print("  CPU per wheel revolution, ms (thread CPU clock; indented rows are parts of the one above):")
+    total = 0.0
+    top = [
+        "IPC: block down (pickle + unpickle)",
+        "estimation stage (child process)",
+        "IPC: outputs up (pickle + unpickle)",
+        "output thread (alerts, rows)",
+        "writer transaction",
+    ]
+    for name in top:
+        v = ACC[name] * 1e3 / n
+        total += v
+        print(f"    {name:<52s} {v:7.3f}")
+        if name == "estimation stage (child process)":
+            for sub, ind in rows_order:
+                print(f"    {'  ' * ind + sub:<52s} {ACC[sub] * 1e3 / n:7.3f}   ({CALLS[sub]} calls)")
+        if name == "output thread (alerts, rows)":
+            print(f"    {'  alerts':<52s} {ACC['alerts'] * 1e3 / n:7.3f}")
+    print(f"    {'total':<52s} {total:7.3f}")
+    rate = fused / (args.minutes * 60.0)
+    print(f"  at the drive's {rate:.1f} wheel revolutions/s: {total * rate / 10:.1f} % of a core")
+
+    rows = [e.as_row() for e in stored]
+    rows.sort(key=lambda r: (r["wheel"], r["revolution"], r["channel"]))
+    if args.out:
+        with args.out.open("w", newline="") as f:
+            wr = csv.DictWriter(f, fieldnames=list(rows[0]))
+            wr.writeheader()
+            for r in rows:
+                wr.writerow({k: repr(v) if isinstance(v, float) else v for k, v in r.items()})
+        print(f"  rows written to {args.out}")
+    if args.compare:
+        return compare(rows, args.compare)
+    return 0
+
+
+def compare(rows: list[dict], path: Path) -> int:
+    with path.open() as f:
+        ref = list(csv.DictReader(f))
+    if len(ref) != len(rows):
+        print(f"  compare: {len(rows)} rows, {path} has {len(ref)}: DIFFERENT")
+        return 1
+    worst: dict[str, float] = {}
+    for a, b in zip(rows, ref, strict=True):
+        for k, v in a.items():
+            w = b[k]
+            if isinstance(v, float):
+                x = float(w)
+                if math.isnan(v) and math.isnan(x):
+                    continue
+                d = abs(v - x) / max(abs(x), 1e-12) if not (math.isnan(v) or math.isnan(x)) else math.inf
+                worst[k] = max(worst.get(k, 0.0), d)
+            elif str(v) != w:
+                where = f"{a['wheel']} rev {a['revolution']} {a['channel']} {k}"
+                print(f"  compare: {where}: {v!r} vs {w!r}: DIFFERENT")
+                return 1
+    bad = {k: d for k, d in worst.items() if d > 1e-9}
+    top = sorted(worst.items(), key=lambda kv: -kv[1])[:4]
+    print("  compare: largest relative differences: " + ", ".join(f"{k} {d:.2g}" for k, d in top))
+    same = "identical" if not any(worst.values()) else "the same within 1e-9"
+    print(f"  compare: {len(rows)} rows, " + (same if not bad else f"DIFFERENT in {sorted(bad)}"))
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
