@@ -57,6 +57,9 @@ _FLAG_UPDATE = (
     .values(flags=bindparam("b_flags"))
 )  # fmt: skip
 
+#: the ``write_batches`` columns the writer fills (``id`` is generated)
+_BATCH_COLUMNS = ("session_id", "seq", "revolutions", "events", "alerts", "committed_s")
+
 STORAGE_RULE = "storage"
 STORAGE_WHEEL = "*"
 
@@ -475,16 +478,10 @@ class StorageWriter:
 
     def _insert_batch(self, seq, counts, revs, flag_updates, events, raws, alerts) -> None:
         with self.engine.begin() as conn:
-            conn.execute(
-                insert(m.WriteBatch).values(
-                    session_id=self.session_id,
-                    seq=seq,
-                    revolutions=counts[0],
-                    events=counts[1],
-                    alerts=counts[2],
-                    committed_s=time.time(),
-                )
-            )
+            # a positional driver-level INSERT: Core's insert().values() built, keyed and looked up
+            # in the compiled cache per batch cost ~4x this statement's own execution
+            row = (self.session_id, seq, counts[0], counts[1], counts[2], time.time())
+            conn.exec_driver_sql(insert_sql(conn, "write_batches", _BATCH_COLUMNS), row)
             if revs:
                 _insert_revolutions(conn, revs)
             if flag_updates:
