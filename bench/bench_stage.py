@@ -9,7 +9,8 @@ live logger runs after the DAQ:
 
 * the :class:`itire.service.estimation.EstimationStage` (segmentation, the FRTM fits, the
   lateral pass of the r1/r2 pair, fusion, Kalman), its commands and outputs pickled and
-  unpickled as the estimator process's pipes do (:func:`itire.service.estimation.encode_outputs`);
+  unpickled as the estimator process's pipes do (blocks packed by
+  :func:`itire.service.estimation.encode_block`);
 * the alert engine (:class:`itire.health.AlertEngine`);
 * the storage writer's transaction (:meth:`itire.storage.writer.StorageWriter._write`) on a
   SQLite file, one per command with rows, as the service's wake-up after each command does.
@@ -166,22 +167,21 @@ def main() -> int:
     sid = start_session(engine, source="bench_stage")
     writer = StorageWriter(engine, sid)
     writer._seq = 0
-    encode = getattr(est_mod, "encode_outputs", None)
-    decode = getattr(est_mod, "decode_outputs", None)
+    # the commands as the pipe to the estimator process carries them
+    encode = getattr(est_mod, "_encode_command", lambda k, o: (k, o))
+    decode = getattr(est_mod, "_decode_command", lambda k, o: (k, o))
     stored: list[Estimate] = []
     commits = 0
     for blk in blocks:
         # command down the pipe
         t0 = time.thread_time()
-        cmd = pickle.loads(pickle.dumps(("block", blk), protocol=pickle.HIGHEST_PROTOCOL))
+        cmd = decode(*pickle.loads(pickle.dumps(encode("block", blk), protocol=pickle.HIGHEST_PROTOCOL)))
         ACC["IPC: block down (pickle + unpickle)"] += time.thread_time() - t0
         t0 = time.thread_time()
         outs = est_mod._dispatch(stage, *cmd)
         ACC["estimation stage (child process)"] += time.thread_time() - t0
         t0 = time.thread_time()
-        if encode is not None:
-            outs = decode(pickle.loads(pickle.dumps(encode(outs), protocol=pickle.HIGHEST_PROTOCOL)))
-        else:
+        if outs:  # the child sends nothing up for a command without outputs
             outs = pickle.loads(pickle.dumps(("batch", outs, 0, 0), protocol=pickle.HIGHEST_PROTOCOL))[1]
         ACC["IPC: outputs up (pickle + unpickle)"] += time.thread_time() - t0
         # the service's output thread: alerts, rows for the writer, one transaction per command

@@ -466,25 +466,37 @@ class LoggerService:
     def _work_loop(self) -> None:
         """Forward queued blocks and events, in order, to the estimation backend."""
         crash_at = self.faults.worker_crash_s
-        get = self._queue.get
-        send = self.backend.send
-        while True:
+        get, get_nowait = self._queue.get, self._queue.get_nowait
+        send_many = self.backend.send_many
+        stop = False
+        while not stop:
             ready = self._t_ready
             if crash_at is not None and ready is not None and self.monotonic() - ready >= crash_at:
                 raise RuntimeError("ITIRE_FAULT worker-crash: injected failure of the estimation worker")
             try:
-                item = get(timeout=0.1)
+                items = [get(timeout=0.1)]
             except queue.Empty:
                 continue
-            if item is _STOP:
-                break
-            if isinstance(item, SampleBlock):
-                send("block", item)
-            elif isinstance(item, DaqEvent):
-                if item.wheel is not None and item.kind in FLUSH_EVENTS:
-                    send("flush_pending", item.wheel)  # what came before the gap, first
-                send("event", item)
-        send("flush")  # estimate what is complete; the backend answers "done" last
+            # what else is queued (the other wheels' blocks of the same DAQ batch) goes in one message
+            while len(items) < 64:
+                try:
+                    items.append(get_nowait())
+                except queue.Empty:
+                    break
+            cmds: list[tuple[str, object]] = []
+            for item in items:
+                if item is _STOP:
+                    stop = True
+                    break
+                if isinstance(item, SampleBlock):
+                    cmds.append(("block", item))
+                elif isinstance(item, DaqEvent):
+                    if item.wheel is not None and item.kind in FLUSH_EVENTS:
+                        cmds.append(("flush_pending", item.wheel))  # what came before the gap, first
+                    cmds.append(("event", item))
+            if cmds:
+                send_many(cmds)
+        send_many([("flush", None)])  # estimate what is complete; the backend answers "done" last
 
     def _handle(self, kind: str, obj) -> None:
         """One output of the estimation backend (one thread: the worker, or the process reader)."""

@@ -441,6 +441,46 @@ def _dispatch(stage: EstimationStage, kind: str, obj) -> list[tuple[str, object]
     return out
 
 
+def encode_block(block: SampleBlock) -> tuple:
+    """A :class:`~itire.records.SampleBlock` as one flat tuple with its arrays in one ``bytes``
+    (times, strain, saturation, angle: float64, float64, bool, float64, C order) for the pipe to
+    the estimator process: pickling the dataclass and its four arrays one by one cost ~60 us a
+    block, this ~7 us (there and back; :func:`decode_block`)."""
+    n, ang = len(block.time_s), block.angle_rad
+    parts = [
+        np.ascontiguousarray(block.time_s, np.float64).tobytes(),
+        np.ascontiguousarray(block.strain_ue, np.float64).tobytes(),
+        np.ascontiguousarray(block.saturated, np.bool_).tobytes(),
+    ]
+    if ang is not None:
+        parts.append(np.ascontiguousarray(ang, np.float64).tobytes())
+    return (block.wheel, block.channels, block.counter0, block.gap_before, block.pressure_pa,
+            block.temperature_c, n, ang is not None, b"".join(parts))  # fmt: skip
+
+
+def decode_block(packed: tuple) -> SampleBlock:
+    """The :class:`~itire.records.SampleBlock` of :func:`encode_block` (its arrays writable views
+    of one buffer)."""
+    wheel, chans, counter0, gap, pressure, temperature, n, has_angle, raw = packed
+    buf, c = bytearray(raw), len(chans)
+    time_s = np.frombuffer(buf, np.float64, n, 0)
+    off = 8 * n
+    strain = np.frombuffer(buf, np.float64, n * c, off).reshape(n, c)
+    off += 8 * n * c
+    sat = np.frombuffer(buf, np.bool_, n * c, off).reshape(n, c)
+    off += n * c
+    angle = np.frombuffer(buf, np.float64, n, off) if has_angle else None
+    return SampleBlock(wheel, chans, counter0, time_s, strain, sat, angle, gap, pressure, temperature)
+
+
+def _encode_command(kind: str, obj) -> tuple[str, object]:
+    return ("packed_block", encode_block(obj)) if kind == "block" else (kind, obj)
+
+
+def _decode_command(kind: str, obj) -> tuple[str, object]:
+    return ("block", decode_block(obj)) if kind == "packed_block" else (kind, obj)
+
+
 class InlineBackend:
     """The stage in the calling thread: :meth:`send` runs the command and hands outputs to ``handle``."""
 
@@ -471,6 +511,11 @@ class InlineBackend:
         if outs:
             self.handle("batch_end", None)
 
+    def send_many(self, commands: list[tuple[str, object]]) -> None:
+        """Several commands in order (:meth:`send` each)."""
+        for kind, obj in commands:
+            self.send(kind, obj)
+
     def alive(self) -> bool:
         return True
 
@@ -493,13 +538,16 @@ def _child_main(
     tx.send(("ready", None, 0, 0))
     while True:
         try:
-            kind, obj = rx.recv()
+            msg = rx.recv()
         except EOFError:  # the parent is gone
             return
-        outs = _dispatch(stage, kind, obj)
-        tx.send(("batch", outs, stage.revolutions, stage.estimate_errors))
-        if kind == "flush":
-            return
+        for kind, obj in msg[1] if msg[0] == "many" else (msg,):
+            outs = _dispatch(stage, *_decode_command(kind, obj))
+            # a command's outputs go up at once (latency); one without any (most blocks) sends nothing
+            if outs or kind == "flush":
+                tx.send(("batch", outs, stage.revolutions, stage.estimate_errors))
+            if kind == "flush":
+                return
 
 
 class ProcessBackend:
@@ -509,6 +557,11 @@ class ProcessBackend:
     outputs in the same order and calls ``handle``, then ``handle("batch_end", None)`` after the
     outputs of each command, as :class:`InlineBackend` does; so the alert engine and the writer are
     fed from one thread. The child's death (EOF on the pipe) is a failure of that thread.
+
+    The pipes' cost is per message and wake-up, not per byte: :meth:`send_many` sends what the
+    service's queue holds (the wheels' blocks of one DAQ batch) as one message, blocks travel
+    packed (:func:`encode_block`), and the child answers only the commands that have outputs (a
+    revolution's estimates; most blocks complete none), each at once.
     """
 
     process = True
@@ -565,7 +618,16 @@ class ProcessBackend:
 
     def send(self, kind: str, obj=None) -> None:
         with self._lock:
-            self._down_w.send((kind, obj))
+            self._down_w.send(_encode_command(kind, obj))
+
+    def send_many(self, commands: list[tuple[str, object]]) -> None:
+        """Several commands in order, as one message."""
+        if len(commands) == 1:
+            self.send(*commands[0])
+            return
+        msg = ("many", [_encode_command(k, o) for k, o in commands])
+        with self._lock:
+            self._down_w.send(msg)
 
     def _read(self) -> None:
         try:
