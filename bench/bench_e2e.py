@@ -208,6 +208,23 @@ def main() -> int:
     kwargs = cfg.bus.bus_kwargs()
     svc = LoggerService(cfg, bus_factory=lambda: can.Bus(**kwargs),
                         options=ServiceOptions(status_path=Path(tmp) / "status.json"))  # fmt: skip
+    # latency decomposition: when each block was queued for the estimator (DAQ worker thread) and
+    # when each revolution's group came back from it (output thread); instance attributes set
+    # before start(), which hands these bound methods to the reader and the backend
+    queued: dict[str, list[tuple[float, float]]] = {}  # wheel -> [(last sample time, host time)]
+    returned: dict[tuple[str, int], float] = {}  # (wheel, revolution) -> host time of its result
+    on_block, handle = svc._on_block, svc._handle
+
+    def timed_block(block) -> None:
+        queued.setdefault(block.wheel, []).append((float(block.time_s[-1]), time.time()))
+        on_block(block)
+
+    def timed_handle(kind: str, obj) -> None:
+        if kind == "result":
+            returned[(obj.wheel, obj.revolution)] = time.time()
+        handle(kind, obj)
+
+    svc._on_block, svc._handle = timed_block, timed_handle
     svc.start()
     commit_done: dict[int, float] = {}  # batch seq -> host time after its COMMIT returned
     svc.writer.on_commit = lambda seq, _n: commit_done.__setitem__(seq, time.time())
@@ -227,7 +244,7 @@ def main() -> int:
     def mark(name: str, now: float) -> None:
         rss_child = rss_mb(child) if child else 0.0
         marks[name] = (now, process_cpu_s(), thread_cpu_s(pub.tid), rss_mb() + rss_child, pid_cpu_s(child),
-                       time.time())  # fmt: skip
+                       time.time(), getattr(svc.backend, "stage_cpu_s", 0.0))  # fmt: skip
         threads_at[name] = threads_cpu_s()
         child_rss[0] = rss_child
 
@@ -248,7 +265,7 @@ def main() -> int:
     t_end = time.perf_counter()
     # CPU and RSS at the publisher's last tick (before the stop flush), read while everything ran
     last = marks["pub_last"]
-    t_last, cpu1, pcpu1, rss1, ccpu1, epoch_last = last
+    t_last, cpu1, pcpu1, rss1, ccpu1, epoch_last, stage1 = last
     pub.bus.shutdown()
     if lthread is not None:
         lstop.set()
@@ -267,6 +284,18 @@ def main() -> int:
         rows = con.execute(q.format(cond), (sid,))
         return [(t, commit_done[b] - t) for t, b in rows if b in commit_done]
 
+    # fused rows: last sample -> its block queued -> the group back from the estimator -> committed
+    blocks_at = {w: np.array(v) for w, v in queued.items()}
+    parts: list[tuple[float, float, float, float]] = []  # (t_end, daq, estimation, storage)
+    rows = con.execute("SELECT wheel, revolution, t_end_s, batch FROM revolutions WHERE session_id = ? "
+                       "AND channel = 'fused'", (sid,))  # fmt: skip
+    for wheel, rev, te, b in rows:
+        bt, back = blocks_at.get(wheel), returned.get((wheel, rev))
+        if bt is None or back is None or b not in commit_done:
+            continue
+        k = int(np.searchsorted(bt[:, 0], te - 1e-9))  # the first block holding the last sample
+        if k < len(bt):
+            parts.append((te, bt[k, 1] - te, back - bt[k, 1], commit_done[b] - back))
     lat_f = latencies("= 'fused'")
     lat_s = latencies("LIKE 'r%'")
     n_fused = con.execute("SELECT COUNT(*) FROM revolutions WHERE channel='fused'").fetchone()[0]
@@ -277,6 +306,7 @@ def main() -> int:
     missing = sum(v for k, v in counters.items() if k.endswith(".missing_samples"))
     lost = (pub.sent - received) + counters["queue_dropped"] + svc.blocks_dropped
     mw = marks.get("warm")
+    rev_in_window = sum(1 for t, _ in lat_f if mw is not None and mw[5] <= t <= epoch_last)
     print(
         f"\nbench_e2e: {args.wheels} wheels x 3 rosettes x 3 grids at 1 kHz, {wall:.0f} s measured (exit {code})"  # noqa: E501
     )
@@ -304,6 +334,22 @@ def main() -> int:
             ((100.0 * (t1s[k] - t0s.get(k, 0.0)) / span, k) for k in t1s if k != pub.name), reverse=True
         )
         print("  main process by thread: " + ", ".join(f"{k} {v:.1f} %" for v, k in per if v >= 0.05))
+        th = {k: 100.0 * (t1s[k] - t0s.get(k, 0.0)) / span for k in t1s}
+        daq = sum(v for k, v in th.items() if k.startswith("itire-daq"))
+        fwd = th.get("itire-estimation", 0.0) + th.get("itire-estimation-out", 0.0)
+        store = sum(v for k, v in th.items() if k.startswith("storage-writer"))
+        rest = main_w - daq - fwd - store
+        stage_w = 100.0 * (stage1 - mw[6]) / span
+        per_rev = 1000.0 * (ccpu1 - mw[4]) / max(1, rev_in_window)
+        est_w = child_w + fwd
+        print(f"  logger by stage: DAQ (rx + worker) {daq:.1f} %; estimation {est_w:.1f} % (estimator "
+              f"process {child_w:.1f} %: in the stage {stage_w:.1f} %, pipes/wake-ups/interpreter "
+              f"{child_w - stage_w:.1f} %; forwarding + output threads {fwd:.1f} %); storage writer "
+              f"{store:.1f} %; service main thread and the rest {rest:.1f} %")  # fmt: skip
+        if lthread is not None and cl_w > 0:
+            print(f"  as multiples of can.logger: DAQ {daq / cl_w:.2f}x + estimation {est_w / cl_w:.2f}x "
+                  f"+ storage {store / cl_w:.2f}x + rest {rest / cl_w:.2f}x = {logger / cl_w:.2f}x; "
+                  f"estimator process {per_rev:.1f} ms of CPU per wheel revolution")  # fmt: skip
         print(f"  RSS (main + estimator process): {mw[3]:.1f} MB after warm-up ({warm:.0f} s) -> {rss1:.1f} MB at the "  # noqa: E501
               f"end of the drive: growth {rss1 - mw[3]:+.1f} MB (the main process holds the simulated "
               f"nodes' {frames_mb:.0f} MB of frames; estimator process {child_rss[0]:.0f} MB)")  # fmt: skip  # noqa: E501
@@ -312,6 +358,16 @@ def main() -> int:
         steady_s = [x for t, x in lat_s if w0 <= t <= w1]
         print(f"  latency last sample -> committed row, after warm-up: fused {percentiles(steady_f)}")
         print(f"                                                      sensors {percentiles(steady_s)}")
+        steady_p = np.array([p[1:] for p in parts if w0 <= p[0] <= w1]) * 1000.0
+        if len(steady_p):
+            pct = np.percentile(steady_p, [50, 99], axis=0)
+            q = ", ".join(
+                f"{name} p50 {pct[0, i]:.1f} / p99 {pct[1, i]:.1f} ms"
+                for i, name in enumerate(("DAQ (last sample -> block queued)",
+                                          "estimation (queue, segmentation, fits, pipes)",
+                                          "storage (wake-up, transaction)"))
+            )  # fmt: skip
+            print(f"  fused latency by part, after warm-up: {q}")
     else:
         print(f"  CPU (% of one core), whole run: process {total:.1f} % (run shorter than the warm-up)")
     print(

@@ -18,7 +18,9 @@ live logger runs after the DAQ:
 Every part is timed on the thread's CPU clock (``time.thread_time``) by wrapping the functions
 named in the table (inclusive times: a row includes the rows indented under it); the table gives
 ms of CPU per wheel revolution (a wheel revolution = 3 sensor rows + fused + smoothed). The
-machine is shared: the absolute figures move with its load, the shares less.
+machine is shared: the absolute figures move with its load, the shares less. ``--paced``
+replays in real time, sleeping between blocks as the live estimator process does: the same work
+then costs more CPU (caches and branch predictors gone cold, other processes in between).
 
 ``--out FILE`` writes every stored row (``Estimate.as_row``, full precision) to a CSV;
 ``--compare FILE`` compares this run's rows with such a file (the same rows, values within a
@@ -138,6 +140,7 @@ def main() -> int:
     ap.add_argument("--wheels", type=int, default=4, choices=(1, 2, 3, 4))
     ap.add_argument("--block-ms", type=float, default=25.0)
     ap.add_argument("--no-lateral", action="store_true")
+    ap.add_argument("--paced", action="store_true", help="replay in real time (sleeping between blocks)")
     ap.add_argument("--out", type=Path, help="write every stored row to this CSV")
     ap.add_argument("--compare", type=Path, help="compare the rows with this CSV (exit 1 when they differ)")
     args = ap.parse_args()
@@ -172,7 +175,11 @@ def main() -> int:
     decode = getattr(est_mod, "_decode_command", lambda k, o: (k, o))
     stored: list[Estimate] = []
     commits = 0
+    t_wall0, t_data0 = time.perf_counter(), float(blocks[0].time_s[-1])
     for blk in blocks:
+        if args.paced:  # as live: each block when its last sample is due, the caches gone cold meanwhile
+            while (ahead := t_wall0 + float(blk.time_s[-1]) - t_data0 - time.perf_counter()) > 0:
+                time.sleep(ahead)
         # command down the pipe
         t0 = time.thread_time()
         cmd = decode(*pickle.loads(pickle.dumps(encode("block", blk), protocol=pickle.HIGHEST_PROTOCOL)))

@@ -530,22 +530,27 @@ def _child_main(
     wheels, source: str, settings: EstimatorSettings, keep_windows: bool, rx, tx
 ) -> None:  # pragma: no cover (child)
     import signal
+    import time
 
     # the parent decides when to stop (it sends "flush"); systemd signals the whole cgroup
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     stage = EstimationStage(_WheelsOnly(wheels, source), settings, keep_windows)
-    tx.send(("ready", None, 0, 0))
+    tx.send(("ready", None, 0, 0, 0.0))
+    cpu = time.thread_time
+    stage_cpu = 0.0  # CPU seconds inside the stage (the rest of the process: pipes, wake-ups)
     while True:
         try:
             msg = rx.recv()
         except EOFError:  # the parent is gone
             return
         for kind, obj in msg[1] if msg[0] == "many" else (msg,):
+            t0 = cpu()
             outs = _dispatch(stage, *_decode_command(kind, obj))
+            stage_cpu += cpu() - t0
             # a command's outputs go up at once (latency); one without any (most blocks) sends nothing
             if outs or kind == "flush":
-                tx.send(("batch", outs, stage.revolutions, stage.estimate_errors))
+                tx.send(("batch", outs, stage.revolutions, stage.estimate_errors, stage_cpu))
             if kind == "flush":
                 return
 
@@ -591,6 +596,7 @@ class ProcessBackend:
         self.start_timeout_s = start_timeout_s
         self.revolutions = 0
         self.estimate_errors = 0
+        self.stage_cpu_s = 0.0  # the child's CPU inside the stage, as of its last answer
         self.exception: BaseException | None = None
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._read, name="itire-estimation-out", daemon=True)
@@ -633,7 +639,7 @@ class ProcessBackend:
         try:
             while True:
                 try:
-                    _, outs, self.revolutions, self.estimate_errors = self._up_r.recv()
+                    _, outs, self.revolutions, self.estimate_errors, self.stage_cpu_s = self._up_r.recv()
                 except EOFError:
                     raise RuntimeError(f"estimator process died (exit code {self.proc.exitcode})") from None
                 for out in outs:
