@@ -312,7 +312,12 @@ class AngleStrategy(SegmentationStrategy):
         self._psi = np.concatenate([self._psi, self._unwrap(time_s, np.asarray(angle_rad, float))])
 
     def _unwrap(self, t: np.ndarray, angle: np.ndarray) -> np.ndarray:
-        psi = np.unwrap(angle)
+        # most blocks hold no wrap: np.unwrap's result is then the angle itself (its corrections
+        # are all 0), at a tenth of its cost on a 25-sample block
+        if len(angle) < 2 or float(np.abs(np.diff(angle)).max()) < math.pi:
+            psi = angle.astype(float, copy=True)
+        else:
+            psi = np.unwrap(angle)
         if self._last_psi is not None:
             t_last, psi_last, rate = self._last_psi
             predicted = psi_last + rate * (t[0] - t_last)
@@ -327,10 +332,14 @@ class AngleStrategy(SegmentationStrategy):
         return psi
 
     def _emit_channel(self, buf: SampleBuffer, st: _AngleChannel, final: bool) -> list[Revolution]:
-        theta_u = self._psi + st.mount  # unwrapped gauge angle
-        out = []
+        psi = self._psi
         if st.next_k is None:
-            st.next_k = int(math.ceil((theta_u[0] + math.pi - 1e-9) / TWO_PI))  # first window fully inside
+            # the first window fully inside
+            st.next_k = int(math.ceil((psi[0] + st.mount + math.pi - 1e-9) / TWO_PI))
+        elif not final and psi[-1] + st.mount < TWO_PI * st.next_k + math.pi:
+            return []  # the pending window is not complete (most blocks): theta_u not needed
+        theta_u = psi + st.mount  # unwrapped gauge angle
+        out = []
         step = float(theta_u[-1] - theta_u[-2]) if len(theta_u) >= 2 else 0.0
         t = buf.t
         while True:
