@@ -103,28 +103,36 @@ def fuse_revolution(
             t_peak_s=float(np.nanmedian(t_ref)),
         )  # fmt: skip
         return fused, ests
-    fz = np.array([ests[i].fz_n for i in valid])
-    fx = np.array([ests[i].fx_n for i in valid])
-    inl = np.ones(len(valid), bool)
+    # a handful of numbers: plain floats (numpy's per-call overhead was most of fusion's cost), the
+    # same operations in numpy's order (its sums of fewer than 8 terms run left to right: _sum)
+    fz = [ests[i].fz_n for i in valid]
+    fx = [ests[i].fx_n for i in valid]
+    inl = [True] * len(valid)
     if len(valid) >= 3:
         for v in (fz, fx):
-            med = np.median(v)
-            mad = 1.4826 * np.median(np.abs(v - med))
-            lim = max(p.k * mad, p.rel * abs(np.median(fz)), p.abs_n)
-            inl &= np.abs(v - med) <= lim
+            med = _median(v)
+            mad = 1.4826 * _median([abs(x - med) for x in v])
+            lim = max(p.k * mad, p.rel * abs(_median(fz)), p.abs_n)
+            inl = [ok and abs(x - med) <= lim for ok, x in zip(inl, v, strict=True)]
     out = list(ests)
     for j, i in enumerate(valid):
         if not inl[j]:
             out[i] = replace(ests[i], flags=ests[i].flags | FLAG_OUTLIER)
     sel = [valid[j] for j in range(len(valid)) if inl[j]]
-    res = np.array([ests[i].residual_ue for i in sel])
-    w = 1.0 / res**2 if np.all(np.isfinite(res)) and np.all(res > 0) else np.ones(len(sel))
-    w = w / w.sum()
+    res = [ests[i].residual_ue for i in sel]
+    if all(math.isfinite(r) and r > 0 for r in res):
+        w = [1.0 / (r * r) for r in res]
+    else:
+        w = [1.0] * len(sel)
+    total = _sum(w)
+    w = [x / total for x in w]
 
-    def avg(attr: str, weights: np.ndarray = w) -> float:
-        vals = np.array([getattr(ests[i], attr) for i in sel], float)
-        ok = np.isfinite(vals)
-        return float(np.sum(weights[ok] * vals[ok]) / np.sum(weights[ok])) if ok.any() else float("nan")
+    def avg(attr: str, weights: list[float] = w) -> float:
+        pairs = [(wi, getattr(ests[i], attr)) for wi, i in zip(weights, sel, strict=True)]
+        pairs = [(wi, float(x)) for wi, x in pairs if math.isfinite(x)]
+        if not pairs:
+            return float("nan")
+        return _sum([wi * x for wi, x in pairs]) / _sum([wi for wi, _ in pairs])
 
     fz_n, fz_sd = _inverse_variance([ests[i].fz_n for i in sel], [ests[i].fz_sd_n for i in sel])
     fx_n, fx_sd = _inverse_variance([ests[i].fx_n for i in sel], [ests[i].fx_sd_n for i in sel])
@@ -135,7 +143,7 @@ def fuse_revolution(
     flags = 0
     for i in sel:
         flags |= ests[i].flags
-    equal = np.ones(len(sel))
+    equal = [1.0] * len(sel)
     fused = Estimate(
         revolution=base.revolution,
         channel=FUSED,
@@ -150,7 +158,7 @@ def fuse_revolution(
         residual_ue=avg("residual_ue"),
         flags=flags,
         wheel=base.wheel,
-        t_peak_s=float(np.median([t_ref[i] for i in sel])),
+        t_peak_s=_median([t_ref[i] for i in sel]),
         fz_sd_n=fz_sd,
         fx_sd_n=fx_sd,
         noise_ue=avg("noise_ue"),
@@ -165,29 +173,53 @@ def _inverse_variance(values: Sequence[float], sds: Sequence[float]) -> tuple[fl
     """Inverse-variance mean and its 1-sigma (Birge-inflated, see the module docstring).
 
     ``(nan, nan)`` unless every sd is finite and > 0."""
-    v = np.asarray(values, float)
-    sd = np.asarray(sds, float)
-    if len(v) == 0 or not (np.all(np.isfinite(sd)) and np.all(sd > 0)):
+    v = [float(x) for x in values]
+    sd = [float(x) for x in sds]
+    if len(v) == 0 or not all(math.isfinite(x) and x > 0 for x in sd):
         return float("nan"), float("nan")
-    wi = 1.0 / sd**2
-    mean = float(np.sum(wi * v) / np.sum(wi))
-    s = math.sqrt(1.0 / float(np.sum(wi)))
+    wi = [1.0 / (x * x) for x in sd]
+    sw = _sum(wi)
+    mean = _sum([a * b for a, b in zip(wi, v, strict=True)]) / sw
+    s = math.sqrt(1.0 / sw)
     if len(v) >= 2:
-        chi2 = float(np.sum(wi * (v - mean) ** 2))
+        chi2 = _sum([a * ((b - mean) * (b - mean)) for a, b in zip(wi, v, strict=True)])
         s *= max(1.0, math.sqrt(chi2 / (len(v) - 1)))
     return mean, s
 
 
-def _reference_speed(ests: Sequence[Estimate], sel: list[int], w: np.ndarray, layout: SensorLayout) -> float:
+def _sum(xs: Sequence[float]) -> float:
+    """``float(np.sum(xs))``: left to right below 8 terms (numpy's pairwise sum starts at 8)."""
+    if len(xs) >= 8:
+        return float(np.sum(np.asarray(xs, float)))
+    r = 0.0
+    for x in xs:
+        r += x
+    return r
+
+
+def _median(xs: Sequence[float]) -> float:
+    """``float(np.median(xs))`` of a short list (NaN if any is NaN, as numpy's)."""
+    if any(x != x for x in xs):
+        return float("nan")
+    s = sorted(xs)
+    n = len(s)
+    if n == 0:
+        return float("nan")
+    h = n // 2
+    return float(s[h]) if n % 2 else (s[h - 1] + s[h]) / 2.0
+
+
+def _reference_speed(ests: Sequence[Estimate], sel: list[int], w: list[float], layout: SensorLayout) -> float:
     """Speed of the reference turn: from the inliers mounted with the reference rosette (mount
     angle 0) when there are any; rosettes elsewhere see a turn shifted in time, which differs
     under acceleration."""
     ref = [j for j, i in enumerate(sel) if abs(_mount(ests[i].channel, layout)) < 1e-9]
     use = ref or list(range(len(sel)))
-    v = np.array([ests[sel[j]].speed_mps for j in use])
-    ww = w[use]
-    ok = np.isfinite(v)
-    return float(np.sum(ww[ok] * v[ok]) / np.sum(ww[ok])) if ok.any() else float("nan")
+    pairs = [(w[j], float(ests[sel[j]].speed_mps)) for j in use]
+    pairs = [(a, b) for a, b in pairs if math.isfinite(b)]
+    if not pairs:
+        return float("nan")
+    return _sum([a * b for a, b in pairs]) / _sum([a for a, _ in pairs])
 
 
 def _mount(channel: str, layout: SensorLayout) -> float:
