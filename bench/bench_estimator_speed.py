@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -112,6 +113,125 @@ def table(rates, noises) -> None:
                     f"{r['fx_rms'] / r['fx_crb']:>5.2f} | {r['fz_sd']:>6.2f} {r['fx_sd']:>6.2f} "
                     f"{r['flagged']:>5.2f} {r['ms']:>5.2f}"
                 )
+
+
+def bound_at(model, rev, y_ideal, phi_r, theta_c, n_terms, sigma):
+    """Cramer-Rao bound (N) of Fz and Fx at given nonlinear parameters (the truth's): the model
+    of ``n_terms`` tau terms, its linear unknowns projected from the noise-free strain
+    ``y_ideal``, its Jacobian over every fitted parameter (Fz, tau_j, offset, phi_r, theta_c),
+    ``sigma sqrt(diag(E^T (J^T J)^-1 E))`` for Fz and for ``Fx = fxc(phi_r) . tau``."""
+    omega = 2 * math.pi / rev.dt_turn_s
+    nb = 1 + n_terms
+    B, dphi, dth = model.basis(phi_r, rev.theta_rad - theta_c, derivatives=True, omega=omega)
+    A = np.column_stack([B[:, :nb], np.ones(len(y_ideal))])
+    coef = np.linalg.lstsq(A, y_ideal, rcond=None)[0]
+    cb = coef[:nb]
+    J = np.column_stack([A, dphi[:, :nb] @ cb, -(dth[:, :nb] @ cb)])
+    tau = coef[1:nb]
+    E = np.zeros((J.shape[1], 2))
+    E[0, 0] = 1.0
+    E[1:nb, 1] = model.fx_coefficients(phi_r)[:n_terms]
+    E[nb + 1, 1] = float(model.fx_coefficients_derivative(phi_r)[:n_terms] @ tau)
+    X = np.linalg.solve(J.T @ J, E)
+    return sigma * np.sqrt((E * X).sum(axis=0))
+
+
+def _fits(revs, terms, sims_truth):
+    """Warm-started FrtmFitter over the revolutions: (errors (n, 2), the fits, the estimates)."""
+    fitter = FrtmFitter(TIRE, n_legendre=terms)
+    out, fits = [], []
+    for r in revs:
+        e = fitter.estimate(r)
+        t = sims_truth[match_truth(e, sims_truth)]
+        out.append((e.fz_n - t.fz_n, e.fx_n - t.fx_n))
+        fits.append(fitter.last_fit)
+    return np.array(out), fits
+
+
+def _ci(x: np.ndarray, den: float, rng, n_boot: int = 2000) -> tuple[float, float]:
+    """95 % bootstrap interval (over revolutions) of ``rms(x) / den``."""
+    i = rng.integers(0, len(x), (n_boot, len(x)))
+    r = np.sqrt(np.mean(x[i] ** 2, axis=1)) / den
+    return float(np.percentile(r, 2.5)), float(np.percentile(r, 97.5))
+
+
+def decompose_row(speed_kmh: float, fs: float, noise: float, seeds: int) -> dict:
+    """One row of the error decomposition: bias (the same revolutions noise-free), spread (the
+    noisy fits minus that bias), the bound at the truth and at each fit's own point."""
+    sc = scenario(speed_kmh, fs, noise)
+    ideal = simulate(replace(sc, measurement=MeasurementParams(ideal=True)), seed=0)
+    truth = ideal.truth
+    irevs = segment_record(ideal.record, ["r1.circ"])["r1.circ"]
+    terms = TERMS[0]
+    bias, ifits = _fits(irevs, terms, truth)
+    fitter = FrtmFitter(TIRE, n_legendre=terms)
+    fitter.model.speed(2 * math.pi * speed_kmh * KMH / TIRE.R)
+    err, spread, own, at_truth, sig = [], [], [], [], []
+    for seed in range(seeds):
+        sim = simulate(sc, seed=seed)
+        revs = segment_record(sim.record, ["r1.circ"])["r1.circ"]
+        assert len(revs) == len(irevs)
+        e, fits = _fits(revs, terms, truth)
+        err.append(e)
+        spread.append(e - bias)
+        for r, ir, f in zip(revs, irevs, fits, strict=True):
+            sig.append(float(np.std(r.strain_ue - ir.strain_ue)))
+            s = math.sqrt(f.rss / f.dof)
+            own.append((f.fz_sd_n * noise / s, f.fx_sd_n * noise / s))
+    sigma = float(np.sqrt(np.mean(np.square(sig))))
+    for ir in irevs:
+        t = truth[int(np.searchsorted([x.t_start_s for x in truth], ir.t_peak_s, side="right")) - 1]
+        nl = fitter.terms_for(ir, t.patch_half_angle_rad)
+        at_truth.append(bound_at(fitter.model, ir, ir.strain_ue, t.patch_half_angle_rad, 0.0, nl, noise))
+    err, spread = np.concatenate(err), np.concatenate(spread)
+    own, at_truth = np.array(own), np.array(at_truth)
+    return {
+        "n": len(irevs[1].strain_ue),
+        "revs": len(err),
+        "sigma": sigma,
+        "rms": np.sqrt(np.mean(err**2, axis=0)),
+        "bias": np.sqrt(np.mean(bias**2, axis=0)),
+        "spread": np.sqrt(np.mean(spread**2, axis=0)),
+        "crb_truth": np.sqrt(np.mean(at_truth**2, axis=0)),
+        "crb_own": np.sqrt(np.nanmean(own**2, axis=0)),
+        "err": err,
+        "spread_e": spread,
+        "theta_c": float(np.sqrt(np.mean([f.theta_c**2 for f in ifits]))),
+    }
+
+
+def decompose(rates, noise: float, seeds: int) -> None:
+    """Per row: rms error, its bias part (noise-free fits of the same revolutions) and spread,
+    the bound at the truth and at the fits' own points, the ratio with its 95 % interval."""
+    rng = np.random.default_rng(0)
+    print(
+        f"FRTM-fit error decomposition: damped Table 2 tire, matching file, {noise:g} ue, "
+        f"{TERMS[0]} tau terms, {seeds} seeds x 48 revolutions a row; CRB at the truth "
+        "(phi_r true, theta_c 0, linear "
+        "unknowns projected from the noise-free strain); ratio = rms / CRB(truth), [95 % bootstrap]"
+    )
+    for name, k in (("Fz", 0), ("Fx", 1)):
+        print(f"{name}:")
+        print(
+            f"{'km/h':>5} {'kHz':>4} {'n/rev':>5} {'sig ue':>6} | {'rms':>6} {'bias':>6} {'spread':>6} | "
+            f"{'CRB tr':>6} {'CRB own':>7} | {'ratio':>5} {'95 % CI':>11} {'spread/CRB':>10}"
+        )
+        for fs in rates:
+            for v in (10, 30, 60, 90, 120):
+                key = (fs, v)
+                if key not in ROWS:
+                    ROWS[key] = decompose_row(v, fs, noise, seeds)
+                r = ROWS[key]
+                c = r["crb_truth"][k]
+                lo, hi = _ci(r["err"][:, k], c, rng)
+                print(
+                    f"{v:>5} {fs / 1000:>4.0f} {r['n']:>5} {r['sigma']:>6.3f} | {r['rms'][k]:>6.3f} "
+                    f"{r['bias'][k]:>6.3f} {r['spread'][k]:>6.3f} | {c:>6.3f} {r['crb_own'][k]:>7.3f} | "
+                    f"{r['rms'][k] / c:>5.2f} [{lo:>4.2f}, {hi:>4.2f}] {r['spread'][k] / c:>10.2f}"
+                )
+
+
+ROWS: dict = {}
 
 
 def must_show() -> None:
@@ -198,8 +318,16 @@ if __name__ == "__main__":
         "--flags", action="store_true", help="poor_fit rates on a matching tire file, 20-130 km/h"
     )
     ap.add_argument("--terms", type=int, default=5, help="Legendre terms of tau in the fitter (default 5)")
+    ap.add_argument(
+        "--decompose", action="store_true", help="1 ue rows: rms = bias + spread, CRB at the truth, ratio CI"
+    )
+    ap.add_argument("--seeds", type=int, default=4, help="noise seeds per row of --decompose (default 4)")
+    ap.add_argument("--rates", default="1,2", help="kHz of --decompose (default 1,2)")
     args = ap.parse_args()
     TERMS[0] = args.terms
+    if args.decompose:
+        decompose(tuple(1000.0 * float(x) for x in args.rates.split(",")), 1.0, args.seeds)
+        raise SystemExit(0)
     if args.flags:
         flag_rates()
         raise SystemExit(0)
