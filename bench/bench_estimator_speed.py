@@ -34,7 +34,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from itire.estimator.frtm_fit import FrtmFitter, fit_model, fit_revolution
+from itire.estimator.frtm_fit import N_LEGENDRE, FrtmFitter, fit_model, fit_revolution
 from itire.estimator.metrics import level_errors, match_truth, max_fx_abs_error
 from itire.estimator.segmentation import segment_record
 from itire.simulator.generate import simulate
@@ -43,7 +43,12 @@ from itire.tire import TireParams
 
 TIRE = TireParams(cw=100.0, cv=100.0)
 LOADS = ((400.0, 0.01), (700.0, 0.02), (1000.0, -0.015), (600.0, 0.0))
-TERMS = [5]  # --terms: the fitter's Legendre terms of tau (7: the patch searched with 5, forces with 7)
+TERMS = [5]  # --terms: FrtmFitter's many_terms (the model has max(terms, 6); 7: searched with 6, then 7)
+
+
+def fitter_for(terms: int) -> FrtmFitter:
+    """The fitter of ``--terms``: the default one for 5."""
+    return FrtmFitter(TIRE, n_legendre=max(terms, N_LEGENDRE), many_terms=terms)
 
 
 def scenario(speed_kmh: float, fs: float, noise: float, revolutions: int = 12) -> Scenario:
@@ -59,7 +64,7 @@ def row(speed_kmh: float, fs: float, noise: float, seed: int = 0) -> dict[str, f
     sc = scenario(speed_kmh, fs, noise)
     sim = simulate(sc, seed=seed)
     revs = segment_record(sim.record, ["r1.circ"])["r1.circ"]
-    fitter = FrtmFitter(TIRE, n_legendre=TERMS[0])
+    fitter = fitter_for(TERMS[0])
     fitter.model.speed(2 * math.pi * speed_kmh * KMH / TIRE.R)  # build the speed nodes first
     ests, crb, dt = [], [], 0.0
     for r in revs:
@@ -97,7 +102,7 @@ def row(speed_kmh: float, fs: float, noise: float, seed: int = 0) -> dict[str, f
 def table(rates, noises) -> None:
     print(
         "FRTM-fit vs speed x rate x noise: damped Table 2 tire, matching tire file, seed 0, "
-        f"{TERMS[0]} tau terms"
+        f"many_terms {TERMS[0]}"
     )
     print(f"{'km/h':>5} {'kHz':>4} {'ue':>3} {'n/rev':>5} | {'Fz %':>6} {'Fx %':>6} {'|Fx0|N':>6} | "
           f"{'Fz rms':>7} {'CRB':>6} {'ratio':>5} | {'Fx rms':>7} {'CRB':>6} {'ratio':>5} | "
@@ -136,14 +141,27 @@ def bound_at(model, rev, y_ideal, phi_r, theta_c, n_terms, sigma):
     return sigma * np.sqrt((E * X).sum(axis=0))
 
 
-def _fits(revs, terms, sims_truth):
-    """Warm-started FrtmFitter over the revolutions: (errors (n, 2), the fits, the estimates)."""
-    fitter = FrtmFitter(TIRE, n_legendre=terms)
+class _AtNoise(FrtmFitter):
+    """FrtmFitter whose pooled noise is the nominal one: the noise-free run of the decomposition
+    chooses its tau terms (``terms_for``) as the noisy runs do."""
+
+    def __init__(self, terms: int, noise: float) -> None:
+        super().__init__(TIRE, n_legendre=max(terms, N_LEGENDRE), many_terms=terms)
+        self.level = noise
+
+    def pooled_noise(self, channel: str) -> tuple[float, int]:
+        return self.level, 1000
+
+
+def _fits(revs, terms, sims_truth, noise):
+    """Warm-started FrtmFitter over the revolutions: errors (n, 3) of Fz (N), Fx (N) and the
+    contact half-angle (relative), and the fits."""
+    fitter = _AtNoise(terms, noise)
     out, fits = [], []
     for r in revs:
         e = fitter.estimate(r)
         t = sims_truth[match_truth(e, sims_truth)]
-        out.append((e.fz_n - t.fz_n, e.fx_n - t.fx_n))
+        out.append((e.fz_n - t.fz_n, e.fx_n - t.fx_n, e.patch_half_angle_rad / t.patch_half_angle_rad - 1.0))
         fits.append(fitter.last_fit)
     return np.array(out), fits
 
@@ -163,15 +181,15 @@ def decompose_row(speed_kmh: float, fs: float, noise: float, seeds: int) -> dict
     truth = ideal.truth
     irevs = segment_record(ideal.record, ["r1.circ"])["r1.circ"]
     terms = TERMS[0]
-    bias, ifits = _fits(irevs, terms, truth)
-    fitter = FrtmFitter(TIRE, n_legendre=terms)
+    bias, ifits = _fits(irevs, terms, truth, noise)
+    fitter = _AtNoise(terms, noise)
     fitter.model.speed(2 * math.pi * speed_kmh * KMH / TIRE.R)
     err, spread, own, at_truth, sig = [], [], [], [], []
     for seed in range(seeds):
         sim = simulate(sc, seed=seed)
         revs = segment_record(sim.record, ["r1.circ"])["r1.circ"]
         assert len(revs) == len(irevs)
-        e, fits = _fits(revs, terms, truth)
+        e, fits = _fits(revs, terms, truth, noise)
         err.append(e)
         spread.append(e - bias)
         for r, ir, f in zip(revs, irevs, fits, strict=True):
@@ -196,17 +214,17 @@ def decompose_row(speed_kmh: float, fs: float, noise: float, seeds: int) -> dict
         "crb_own": np.sqrt(np.nanmean(own**2, axis=0)),
         "err": err,
         "spread_e": spread,
-        "theta_c": float(np.sqrt(np.mean([f.theta_c**2 for f in ifits]))),
+        "phi_r_pct": 100 * float(np.sqrt(np.mean(err[:, 2] ** 2))),
     }
 
 
 def decompose(rates, noise: float, seeds: int) -> None:
-    """Per row: rms error, its bias part (noise-free fits of the same revolutions) and spread,
+    """Per row (``noise`` ue): rms error, its bias part (noise-free fits of the same revolutions) and spread,
     the bound at the truth and at the fits' own points, the ratio with its 95 % interval."""
     rng = np.random.default_rng(0)
     print(
         f"FRTM-fit error decomposition: damped Table 2 tire, matching file, {noise:g} ue, "
-        f"{TERMS[0]} tau terms, {seeds} seeds x 48 revolutions a row; CRB at the truth "
+        f"many_terms {TERMS[0]}, {seeds} seeds x 48 revolutions a row; CRB at the truth "
         "(phi_r true, theta_c 0, linear "
         "unknowns projected from the noise-free strain); ratio = rms / CRB(truth), [95 % bootstrap]"
     )
@@ -215,6 +233,7 @@ def decompose(rates, noise: float, seeds: int) -> None:
         print(
             f"{'km/h':>5} {'kHz':>4} {'n/rev':>5} {'sig ue':>6} | {'rms':>6} {'bias':>6} {'spread':>6} | "
             f"{'CRB tr':>6} {'CRB own':>7} | {'ratio':>5} {'95 % CI':>11} {'spread/CRB':>10}"
+            + (f" | {'phi_r rms %':>11}" if k == 0 else "")
         )
         for fs in rates:
             for v in (10, 30, 60, 90, 120):
@@ -228,6 +247,7 @@ def decompose(rates, noise: float, seeds: int) -> None:
                     f"{v:>5} {fs / 1000:>4.0f} {r['n']:>5} {r['sigma']:>6.3f} | {r['rms'][k]:>6.3f} "
                     f"{r['bias'][k]:>6.3f} {r['spread'][k]:>6.3f} | {c:>6.3f} {r['crb_own'][k]:>7.3f} | "
                     f"{r['rms'][k] / c:>5.2f} [{lo:>4.2f}, {hi:>4.2f}] {r['spread'][k] / c:>10.2f}"
+                    + (f" | {r['phi_r_pct']:>11.2f}" if k == 0 else "")
                 )
 
 
@@ -317,16 +337,19 @@ if __name__ == "__main__":
     ap.add_argument(
         "--flags", action="store_true", help="poor_fit rates on a matching tire file, 20-130 km/h"
     )
-    ap.add_argument("--terms", type=int, default=5, help="Legendre terms of tau in the fitter (default 5)")
+    ap.add_argument(
+        "--terms", type=int, default=5, help="tau terms from 12 samples across the patch (default 5)"
+    )
     ap.add_argument(
         "--decompose", action="store_true", help="1 ue rows: rms = bias + spread, CRB at the truth, ratio CI"
     )
     ap.add_argument("--seeds", type=int, default=4, help="noise seeds per row of --decompose (default 4)")
     ap.add_argument("--rates", default="1,2", help="kHz of --decompose (default 1,2)")
+    ap.add_argument("--noise", type=float, default=1.0, help="noise of --decompose, ue rms (default 1)")
     args = ap.parse_args()
     TERMS[0] = args.terms
     if args.decompose:
-        decompose(tuple(1000.0 * float(x) for x in args.rates.split(",")), 1.0, args.seeds)
+        decompose(tuple(1000.0 * float(x) for x in args.rates.split(",")), args.noise, args.seeds)
         raise SystemExit(0)
     if args.flags:
         flag_rates()

@@ -98,7 +98,7 @@ from itire.records import FLAG_NOT_CONVERGED, FLAG_POOR_FIT, FLAG_SATURATED, FLA
 from itire.tire import TireParams
 
 TWO_PI = 2.0 * math.pi
-N_LEGENDRE = 5  # tangential-stress terms (docs/estimator.md: the phi_r bound against the terms)
+N_LEGENDRE = 6  # tangential-stress terms of the default model (FrtmFitter.terms_for picks 3-6)
 P0_QUANTUM_PA = 500.0  # fit models are built for p0 rounded to 0.005 bar
 SPEED_TOL = 1e-5  # Omega-interpolation error bound, fraction of the peak unit strain
 MAX_NODES = 4  # speed nodes kept per model (least recently used dropped)
@@ -113,8 +113,16 @@ FEW_PATCH_SAMPLES = 4.5  # below this many samples across the patch (2 phi_r / d
 FEW_TERMS = 3  # ... the tangential stress gets this many Legendre terms (docs/estimator.md)
 MODEL_REL_FLOOR = 1e-4  # the fit's own resolution, fraction of Fz: 1e-4 + MODEL_REL_FEW * ...
 MODEL_REL_FEW = 1.0e-3  # ... min(1, (6 / samples across the patch)^2) (model_sd, noise-free runs)
-SEARCH_TERMS = 5  # tau terms of the (phi_r, theta_c) search with many samples
-MANY_PATCH_SAMPLES = 12.0  # from this many samples across the patch the forces get all terms
+SEARCH_TERMS = 6  # at most this many tau terms in the (phi_r, theta_c) search (more: searched again)
+MID_TERMS = 5  # tau terms from FEW_PATCH_SAMPLES across the patch ...
+MANY_PATCH_SAMPLES = 12.0  # ... and from this many: FrtmFitter.many_terms (default MANY_TERMS)
+MANY_TERMS = 5  # (6 lowers Fz's bias there at no cost but moves the contact length: terms_for)
+QUIET_NOISE_UE = 2.0  # a channel this quiet (pooled noise, ue) gets more terms below MANY_PATCH_SAMPLES:
+QUIET_MID_TERMS = 6  # ... this many from MANY_PATCH_SAMPLES_QUIET samples across the patch ...
+MANY_PATCH_SAMPLES_QUIET = 5.5
+QUIET_FEW_TERMS = 4  # ... and this many from FEW_PATCH_SAMPLES_QUIET to FEW_PATCH_SAMPLES
+FEW_PATCH_SAMPLES_QUIET = 3.2
+CONTACT_SEARCH_MAX_TERMS = 4  # a fit with at most this many terms searches with CONTACT_TERMS first
 CONTACT_TERMS = 1  # few samples across the patch: the search for phi_r, theta_c uses 1 tau term
 NOISE_POOL = 32  # revolutions pooled per channel for the misfit test's noise level
 GATHER_BLEND_SAMPLES = 300  # up to this many samples a revolution blends speed nodes per gather
@@ -310,15 +318,25 @@ class FitModel:
         return w[1] @ self.fx_per_coef[g : g + 4]
 
 
-def _gather_rows(lower: np.ndarray, upper: np.ndarray | None, a: float, g: int, i0: np.ndarray) -> np.ndarray:
+def _gather_rows(
+    lower: np.ndarray, upper: np.ndarray | None, a: float, g: int, i0: np.ndarray, nb: int | None = None
+) -> np.ndarray:
     """The four Catmull-Rom rows ``g .. g+3`` of the tables at the angle cells ``i0`` and ``i0 + 1``,
     (4, B, 2n), blended between two speed nodes (``lower + a (upper - lower)``, as :class:`_Blender`)
-    when ``upper`` is given: the one gather of :func:`_basis` and the search's ``evaluate``."""
+    when ``upper`` is given: the one gather of :func:`_basis` and the search's ``evaluate``.
+
+    ``nb``: only the leading ``nb`` unit loads (B = nb). They are cut from the gathered rows,
+    not from the tables: ``take`` on a view that is not contiguous copies the whole view first
+    (+33 % per gather for 6 of 7 unit loads)."""
     idx = np.concatenate([i0, i0 + 1])
     rows = lower[g : g + 4].take(idx, axis=2)
+    if nb is not None and nb < rows.shape[1]:
+        rows = rows[:, :nb]
     if upper is not None:
         lo = rows
         rows = upper[g : g + 4].take(idx, axis=2)
+        if nb is not None and nb < rows.shape[1]:
+            rows = rows[:, :nb]
         rows -= lo
         rows *= a
         rows += lo
@@ -638,17 +656,16 @@ def fit_revolution(
         lower, upper = blender.table, None
     # few samples: blend the gathered samples of both nodes at each evaluation (cheaper than
     # whole rows of m angles; the same arithmetic, lower + a (upper - lower))
-    full = lower[:, :nb] if nl < model.n_legendre else lower  # leading tau terms: views
-    ufull = None if upper is None else upper[:, :nb] if nl < model.n_legendre else upper
+    # the search gathers the leading snb (then nb) unit loads of the whole tables (_gather_rows)
     snb = nb if search_terms is None else 1 + max(1, min(int(search_terms), nl))
-    cur = [full[:, :snb], None if ufull is None else ufull[:, :snb], snb]  # tables and B of the search
+    cur = [lower, upper, snb]  # tables and B of the search
     grid = model.phi_r_grid
     m = model.m
     n_eval = 0
     dof0 = max(n - n_par, 1)
     xs = theta * (m / TWO_PI)
     xs %= m
-    rows_dtype = full.dtype
+    rows_dtype = lower.dtype
 
     def evaluate(p: np.ndarray) -> list:
         """The projected fit at ``p``: [cost, r, coef, A^T (B + 1, n), A^T A, factor, gathered rows]."""
@@ -663,7 +680,7 @@ def fit_revolution(
         x[x < 0.0] += m  # ... [0, m]: m itself only by rounding, which the two wrap rows cover
         i0 = x.astype(np.intp)
         f = (x - i0).astype(rows_dtype)
-        rows = _gather_rows(tab, utab, a_w, g, i0).reshape(4, -1)
+        rows = _gather_rows(tab, utab, a_w, g, i0, cnb).reshape(4, -1)
         a2 = (w[0].astype(rows.dtype) @ rows).reshape(cnb, 2, n)
         da = a2[:, 1] - a2[:, 0]
         At = np.empty((cnb + 1, n))
@@ -816,7 +833,7 @@ def fit_revolution(
     p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter, pt0)
     contact_phi_r = float(p[0])
     if snb < nb:  # the patch found with few terms (identifiable); all terms polish from there
-        cur[:] = [full, ufull, nb]
+        cur[:] = [lower, upper, nb]
         p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter)
     phi_r, theta_c = float(p[0]), float(p[1])
     if not (lo < phi_r < hi) or (theta_c_bound is not None and abs(theta_c) >= theta_c_bound):
@@ -920,7 +937,9 @@ class FrtmFitter:
     strain_model : ``"bending"`` (default) or ``"paper"``.
     n_modes : modes of the responses (default :data:`itire.physics.frtm.DEFAULT_MODES`).
     model : a prebuilt :class:`FitModel` (overrides the three above).
-    n_legendre : tangential-stress terms (default :data:`N_LEGENDRE`).
+    n_legendre : tangential-stress terms of the model (default :data:`N_LEGENDRE`).
+    many_terms : the terms with many samples across the patch (:meth:`terms_for`; default
+        :data:`MANY_TERMS`).
 
     The misfit test compares each revolution's residual variance with the channel's noise
     level pooled over its last :data:`NOISE_POOL` revolutions (median), so a revolution's
@@ -934,8 +953,10 @@ class FrtmFitter:
         n_modes: int | None = None,
         model: FitModel | None = None,
         n_legendre: int = N_LEGENDRE,
+        many_terms: int = MANY_TERMS,
     ) -> None:
         self.model = model if model is not None else fit_model(tire, strain_model, n_modes, n_legendre)
+        self.many_terms = int(many_terms)
         self.tire = self.model.tire
         # channel -> (phi_r, theta_c, residual, Fz) of its last revolution
         self._warm: dict[str, tuple[float, float, float, float]] = {}
@@ -948,10 +969,10 @@ class FrtmFitter:
         omega = TWO_PI / rev.dt_turn_s if rev.dt_turn_s > 0 else 0.0
         start = None if warm is None else warm[:2]
         terms = self.terms_for(rev, 0.15 if warm is None else warm[0])
-        if terms <= FEW_TERMS:
-            search = CONTACT_TERMS  # few samples: the patch from a 1-term search
+        if terms <= CONTACT_SEARCH_MAX_TERMS:
+            search = CONTACT_TERMS  # few samples (3-4 terms): the patch from a 1-term search
         elif terms > SEARCH_TERMS:
-            search = SEARCH_TERMS  # many: the patch from 5 terms, the forces from all
+            search = SEARCH_TERMS  # many: the patch from SEARCH_TERMS terms, the forces from all
         else:
             search = None
         res = fit_revolution(
@@ -972,20 +993,48 @@ class FrtmFitter:
         return res
 
     def terms_for(self, rev: Revolution, phi_r: float) -> int:
-        """Legendre terms the revolution supports: :data:`FEW_TERMS` when the patch spans fewer
-        than :data:`FEW_PATCH_SAMPLES` samples (at 1 kHz above ~65 km/h), up to
-        :data:`SEARCH_TERMS` below :data:`MANY_PATCH_SAMPLES`, else all of the model's. A model
-        with more than :data:`SEARCH_TERMS` terms (``n_legendre=7``) searches the patch with
-        :data:`SEARCH_TERMS` (the contact length) and fits the forces with all, searching again:
-        1.0x the Cramer-Rao bound of Fz at 1 ue where 5 terms give 1.4-1.7x, at twice the
-        evaluations (``docs/estimator.md``)."""
-        n = len(rev.strain_ue)
-        across = 2.0 * phi_r * n / TWO_PI
+        """Legendre terms of tau for the revolution (at most the model's), by the samples across
+        the patch (``2 phi_r / dtheta``) and the channel's pooled noise:
+
+        ============================  ============  ======================================
+        samples across the patch      terms         (1 kHz, 1 ue: the benchmark's speeds)
+        ============================  ============  ======================================
+        >= 12                         ``many_terms`` (5)   10 km/h
+        5.5 - 12, noise <= 2 ue       6             30, 60 (1000 N) km/h
+        4.5 - 12                      5             60 km/h; 30 km/h at 5 ue
+        3.2 - 4.5, noise <= 2 ue      4             90 km/h (700, 1000 N)
+        below                         3             120 km/h; 90 km/h at 5 ue
+        ============================  ============  ======================================
+
+        The choice is the bias-variance trade that ``bench/bench_estimator_speed.py
+        --decompose`` measures (``docs/estimator.md`` section 7.1). The Legendre tau does not
+        follow the brush model's adhesion/sliding jump, and the truncation biases Fz: the bias
+        falls with more terms while the Cramer-Rao bound grows, the more so the fewer samples
+        cross the patch; the bias does not depend on the noise, the variance goes with its
+        square. 60 km/h, 1000 N, 1 ue: 5 terms bias 1.15 N, bound 0.44; 6 terms 0.37 and 0.53
+        (Fx bound 1.57 -> 1.82 N): worth it at 1-2 ue, not at 5 ue (bound 2.2 -> 2.65 N).
+        90 km/h, 700 N / +0.02: 3 terms 2.15 N and 0.63, 4 terms 0.07 and 0.72. With >= 12
+        samples the 6th term costs no variance (10 km/h: Fz bound 0.090 N with 5 and with 6)
+        and takes the bias from 0.11 to 0.04 N rms, but it moves the contact length of the
+        noise-free paper test 1 by -1.6 to -2.1 % (``phi_r`` trades off against the odd 6th
+        term; 5 terms: within 0.6 %), past that test's 2 %: ``FrtmFitter(tire, many_terms=6)``
+        opts in (same cost: up to :data:`SEARCH_TERMS` terms are searched directly). A model
+        with more than :data:`SEARCH_TERMS` terms (``n_legendre=7, many_terms=7``) searches the
+        patch with :data:`SEARCH_TERMS` and fits the forces with all, searching again (twice
+        the evaluations)."""
+        nmax = self.model.n_legendre
+        across = 2.0 * phi_r * len(rev.strain_ue) / TWO_PI
         if across >= MANY_PATCH_SAMPLES:
-            return self.model.n_legendre
+            return min(self.many_terms, nmax)
+        quiet = False
+        if across >= FEW_PATCH_SAMPLES_QUIET:
+            noise = self.pooled_noise(rev.channel)[0]
+            quiet = math.isfinite(noise) and noise <= QUIET_NOISE_UE
+        if quiet and across >= MANY_PATCH_SAMPLES_QUIET:
+            return min(QUIET_MID_TERMS, nmax)
         if across >= FEW_PATCH_SAMPLES:
-            return min(SEARCH_TERMS, self.model.n_legendre)
-        return min(FEW_TERMS, self.model.n_legendre)
+            return min(MID_TERMS, nmax)
+        return min(QUIET_FEW_TERMS if quiet else FEW_TERMS, nmax)
 
     def model_sd(self, rev: Revolution, res: FitResult) -> tuple[float, float]:
         """The fit's own resolution (N, 1 sigma) for Fz and Fx, added in quadrature to the

@@ -60,7 +60,10 @@ def regenerate_strain(
         c0 = fx_n / model.fx_coefficients(phi_r)[0]  # uniform tau with the given Fx
         tau_coef = np.zeros(nl)
         tau_coef[0] = c0
-    coef = np.concatenate([[fz_n], np.asarray(tau_coef, float)[:nl]])
+    tau = np.zeros(nl)  # a fit with fewer terms than the model (FrtmFitter.terms_for): the rest 0
+    t = np.asarray(tau_coef, float)[:nl]
+    tau[: len(t)] = t
+    coef = np.concatenate([[fz_n], tau])
     return B @ coef + offset_ue
 
 

@@ -97,7 +97,8 @@ def test_warm_start_agrees_with_cold_fit():
     model = fit_model(sc.tire, "bending")
     for rev in res.revolutions["r1.circ"][12:16]:
         warm = res.fits[("r1.circ", rev.index)]
-        cold = fit_revolution(model, rev.theta_rad, rev.strain_ue, None)
+        # the same tau terms as the warm fit (FrtmFitter.terms_for), from a cold start
+        cold = fit_revolution(model, rev.theta_rad, rev.strain_ue, None, n_terms=len(warm.tau_coef))
         assert warm.converged and cold.converged
         assert warm.fz_n == pytest.approx(cold.fz_n, abs=0.05)
         assert warm.fx_n == pytest.approx(cold.fx_n, abs=0.2)
