@@ -5,6 +5,9 @@
     python bench/bench_estimator_speed.py --must-show  # 20-130 km/h, 1 kHz, 1-2 ue, with bounds
     python bench/bench_estimator_speed.py --flags      # poor_fit rates, matching tire file, 20-130 km/h
     python bench/bench_estimator_speed.py --terms 7 --no-legendre   # the table with 7 tau terms
+    python bench/bench_estimator_speed.py --decompose   # 1 ue: bias + spread, CRB at the truth, CI (~3 min)
+    python bench/bench_estimator_speed.py --decompose --noise 5 --rates 1   # the same at 5 ue, 1 kHz
+    python bench/bench_estimator_speed.py --ml --seeds 1   # 60-120 km/h: the fitter against exact ML (~30 s)
 
 A damped Table 2 tire (cw = cv = 100 N s/m^2) with the matching tire file, four load levels
 of 12 revolutions each (400 N / +0.01 slip, 700 N / +0.02, 1000 N / -0.015, 600 N free
@@ -23,6 +26,18 @@ Then the identifiability of the contact length against the number of Legendre te
 tangential stress (30 and 90 km/h, 1 kHz, 5 ue, fits warm-started from the previous
 revolution as FrtmFitter does): the median bound on ``phi_r`` (each fit's own Jacobian)
 and its rms error against the truth.
+
+``--decompose`` (issue 9's per-revolution goal): the same scenario, ``--seeds`` noise seeds
+(default 4: 192 revolutions a row), each revolution also simulated noise-free. The
+noise-free fit's error is the *bias* (basis truncation, patch discretisation, speed
+interpolation: deterministic); the noisy error minus it is the *spread*. The bound is
+computed at the truth: the true ``phi_r``, ``theta_c = 0`` (angle reference), the linear
+unknowns projected from the noise-free strain, the model of the terms the fitter uses
+there (``terms_for``), the nominal noise; "CRB own" is the old column (each fit's Jacobian
+at its own point). The ratio rms / CRB(truth) carries a 95 % bootstrap interval over the
+revolutions. ``--ml``: per revolution the exact maximum-likelihood estimate of the same
+model (a dense grid over ``phi_r`` and ``theta_c``, the linear unknowns projected out,
+polished by a local fit) beside the fitter's, and how often its cost is lower.
 """
 
 from __future__ import annotations
@@ -251,6 +266,79 @@ def decompose(rates, noise: float, seeds: int) -> None:
                 )
 
 
+def _projected_cost(model, rev, omega, phi_r, theta_c, nl) -> float:
+    """RSS of the linear unknowns projected out at ``(phi_r, theta_c)`` (``nl`` tau terms)."""
+    B = model.basis(phi_r, rev.theta_rad - theta_c, omega=omega)
+    A = np.column_stack([B[:, : 1 + nl], np.ones(len(rev.theta_rad))])
+    c, res, *_ = np.linalg.lstsq(A, rev.strain_ue, rcond=None)
+    r = rev.strain_ue - A @ c
+    return float(r @ r)
+
+
+def ml_row(speed_kmh: float, fs: float, noise: float, seeds: int, grid: int = 41) -> dict:
+    """The fitter against the exact maximum-likelihood estimate of the same model: per revolution a
+    dense ``grid x grid`` search over ``(phi_r, theta_c)`` (phi_r +-25 % of the fitter's, theta_c
+    +-0.04 rad), the linear unknowns projected out, polished by fit_revolution from the grid's
+    best point; the fitter's tau terms (``terms_for``) for both."""
+    sc = scenario(speed_kmh, fs, noise)
+    fitter_err, ml_err, lower_cost, gap = [], [], 0, []
+    for seed in range(seeds):
+        sim = simulate(sc, seed=seed)
+        revs = segment_record(sim.record, ["r1.circ"])["r1.circ"]
+        fitter = fitter_for(TERMS[0])
+        for r in revs:
+            e = fitter.estimate(r)
+            f = fitter.last_fit
+            t = sim.truth[match_truth(e, sim.truth)]
+            nl = len(f.tau_coef)
+            omega = 2 * math.pi / r.dt_turn_s
+            best = (math.inf, 0.0, 0.0)
+            for pr in np.linspace(0.75 * f.phi_r, 1.25 * f.phi_r, grid):
+                for tc in np.linspace(f.theta_c - 0.04, f.theta_c + 0.04, grid):
+                    c = _projected_cost(fitter.model, r, omega, pr, tc, nl)
+                    if c < best[0]:
+                        best = (c, pr, tc)
+            ml = fit_revolution(fitter.model, r.theta_rad, r.strain_ue, best[1:], omega, n_terms=nl)
+            if ml.rss > best[0]:  # the polish must not lose the grid's point
+                ml = None
+            ml_fz = ml.fz_n if ml is not None else math.nan
+            ml_fx = ml.fx_n if ml is not None else math.nan
+            ml_rss = ml.rss if ml is not None else best[0]
+            fitter_err.append((f.fz_n - t.fz_n, f.fx_n - t.fx_n))
+            ml_err.append((ml_fz - t.fz_n, ml_fx - t.fx_n))
+            lower_cost += ml_rss < f.rss * (1 - 1e-6)
+            gap.append(f.rss - ml_rss)
+    fe, me = np.array(fitter_err), np.array(ml_err)
+    return {
+        "n": len(revs[1].strain_ue),
+        "revs": len(fe),
+        "fitter": np.sqrt(np.mean(fe**2, axis=0)),
+        "ml": np.sqrt(np.nanmean(me**2, axis=0)),
+        "ml_finite": int(np.isfinite(me[:, 0]).sum()),
+        "lower": lower_cost,
+        "gap_max": float(np.max(gap)),
+    }
+
+
+def ml_table(speeds, fs: float, noise: float, seeds: int) -> None:
+    """Fitter vs exact ML (dense grid) per row: is the excess the search's or the problem's?"""
+    print(
+        f"FRTM-fit vs the maximum-likelihood estimate of the same model (dense 41 x 41 grid over phi_r, "
+        f"theta_c, linear unknowns projected, polished): {fs / 1000:g} kHz, {noise:g} ue, {seeds} seed(s)"
+    )
+    print(
+        f"{'km/h':>5} {'n/rev':>5} {'revs':>4} | {'Fz fit':>7} {'Fz ML':>7} | {'Fx fit':>7} {'Fx ML':>7} | "
+        f"{'ML cost lower':>13} {'max RSS gap':>11}"
+    )
+    for v in speeds:
+        r = ml_row(v, fs, noise, seeds)
+        print(
+            f"{v:>5} {r['n']:>5} {r['revs']:>4} | {r['fitter'][0]:>7.3f} {r['ml'][0]:>7.3f} | "
+            f"{r['fitter'][1]:>7.3f} {r['ml'][1]:>7.3f} | {r['lower']:>6} of {r['revs']:<4} "
+            f"{r['gap_max']:>11.3g}"
+        )
+
+
 ROWS: dict = {}
 
 
@@ -346,8 +434,14 @@ if __name__ == "__main__":
     ap.add_argument("--seeds", type=int, default=4, help="noise seeds per row of --decompose (default 4)")
     ap.add_argument("--rates", default="1,2", help="kHz of --decompose (default 1,2)")
     ap.add_argument("--noise", type=float, default=1.0, help="noise of --decompose, ue rms (default 1)")
+    ap.add_argument(
+        "--ml", action="store_true", help="60-120 km/h, 1 kHz: the fitter against the exact ML estimate"
+    )
     args = ap.parse_args()
     TERMS[0] = args.terms
+    if args.ml:
+        ml_table((60, 90, 120), 1000.0, args.noise, args.seeds)
+        raise SystemExit(0)
     if args.decompose:
         decompose(tuple(1000.0 * float(x) for x in args.rates.split(",")), args.noise, args.seeds)
         raise SystemExit(0)
