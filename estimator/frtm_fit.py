@@ -6,9 +6,10 @@ The model (``docs/estimator.md`` has the derivation and the figures)
 
     * linear unknowns: the normal load ``Fz`` (parabolic pressure of Eq. 9, including its
       ``1/cos(phi)`` factor, normalised so that ``R sum(q_z dphi) = Fz``), the tangential
-      stress ``tau(phi) = sum_j c_j P_j(phi / phi_r)`` (Legendre, :data:`N_LEGENDRE` = 5
-      terms by default; it enters Eq. 9 as ``q_w += tau sin(phi)``, ``q_v = tau cos(phi)``)
-      and a DC strain offset;
+      stress ``tau(phi) = sum_j c_j P_j(phi / phi_r)`` (Legendre; the model holds
+      :data:`N_LEGENDRE` = 6 terms, a revolution gets 3-6 by its samples across the patch and
+      its channel's noise, :meth:`FrtmFitter.terms_for`; it enters Eq. 9 as
+      ``q_w += tau sin(phi)``, ``q_v = tau cos(phi)``) and a DC strain offset;
     * nonlinear unknowns: the patch half-angle ``phi_r`` and the patch-centre angle
       ``theta_c`` (the sample angles are ``theta - theta_c`` from the patch centre).
 
@@ -35,9 +36,9 @@ Tire and pressure
     the tire's ``p0`` is first rounded to :data:`P0_QUANTUM_PA` (0.005 bar), so a live
     pressure maps to a small set of models; the rounding costs at most ~0.2 % of Fz and
     ~0.03 % of Fx (half a quantum, 250 Pa, on the Table 2 tire at 1 bar: 500 Pa measured
-    -0.42 % Fz, -0.06 % Fx; ``docs/estimator.md``). A model node holds 11.6 MB (float32
-    tables, :data:`TABLE_DTYPE`, 5 terms; 23.3 MB in float64); :data:`MAX_NODES` per model and
-    six models are kept (``bench/bench_estimator_memory.py``).
+    -0.42 % Fz, -0.06 % Fx; ``docs/estimator.md``). A model node holds ~13.6 MB (float32
+    tables, :data:`TABLE_DTYPE`, 6 terms: 7 unit loads; 11.6 MB with 5); :data:`MAX_NODES` per
+    model and six models are kept (``bench/bench_estimator_memory.py``).
 
 Search
     Variable projection: for given ``(phi_r, theta_c)`` the linear unknowns come from one
@@ -1007,7 +1008,7 @@ class FrtmFitter:
         ============================  ============  ======================================
 
         The choice is the bias-variance trade that ``bench/bench_estimator_speed.py
-        --decompose`` measures (``docs/estimator.md`` section 7.1). The Legendre tau does not
+        --decompose`` measures (``docs/estimator-bound.md``). The Legendre tau does not
         follow the brush model's adhesion/sliding jump, and the truncation biases Fz: the bias
         falls with more terms while the Cramer-Rao bound grows, the more so the fewer samples
         cross the patch; the bias does not depend on the noise, the variance goes with its
