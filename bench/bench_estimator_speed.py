@@ -2,7 +2,8 @@
 
     python bench/bench_estimator_speed.py            # the whole table (~2-4 min)
     python bench/bench_estimator_speed.py --quick    # 1 kHz, 1 ue only
-    python bench/bench_estimator_speed.py --must-show  # 20-130 km/h, 1 kHz, 1-2 ue, with bounds
+    python bench/bench_estimator_speed.py --must-show  # 20-130 km/h, 1 kHz, 1-2 ue: bias +- se, bounds
+    python bench/bench_estimator_speed.py --must-show --revolutions 50 --seeds 8   # finer
     python bench/bench_estimator_speed.py --flags      # poor_fit rates, matching tire file, 20-130 km/h
     python bench/bench_estimator_speed.py --terms 7 --no-legendre   # the table with 7 tau terms
 
@@ -34,7 +35,7 @@ import time
 import numpy as np
 
 from itire.estimator.frtm_fit import FrtmFitter, fit_model, fit_revolution
-from itire.estimator.metrics import level_errors, match_truth, max_fx_abs_error
+from itire.estimator.metrics import FX_NEAR_ZERO, level_errors, match_truth, max_fx_abs_error, truth_levels
 from itire.estimator.segmentation import segment_record
 from itire.simulator.generate import simulate
 from itire.simulator.scenario import KMH, MeasurementParams, Scenario, Segment
@@ -114,20 +115,93 @@ def table(rates, noises) -> None:
                 )
 
 
-def must_show() -> None:
-    """Issue 9's figure: 20-130 km/h at 1 kHz, 1 and 2 ue, mean trend beside what the bound
-    allows for a level's mean (2 sigma of the mean of its revolutions, from the CRB)."""
-    print("mean trend, damped tire, correct tire file, 1 kHz; 'allows' = 2 CRB / sqrt(revs) of the level")
-    head = f"{'km/h':>5} {'ue':>3} {'n/rev':>5} | {'Fz %':>6} {'allows':>6} | "
-    print(head + f"{'Fx %':>6} {'allows':>6} | flag")
+def phase_start(speed_kmh: float, fs: float, seed: int) -> float:
+    """r1's start angle for a seed: -pi plus a seed-dependent fraction of one sample's angle.
+    At 80 or 100 km/h and 1 kHz a revolution is within 0.03 samples of a whole number (65.03,
+    52.02): every revolution then samples the patch at the same phase, and a level's mean
+    cannot average the phase-dependent error of a fit with 3-4 samples across the patch. The
+    seeds spread the phase over a sample (golden-ratio steps); within a run it still drifts."""
+    dtheta = speed_kmh * KMH / TIRE.R / fs
+    return -math.pi + dtheta * ((seed * 0.6180339887) % 1.0)
+
+
+def level_stats(speed_kmh: float, fs: float, noise: float, revolutions: int, seeds: int) -> dict:
+    """Per load level, pooled over seeds (each at its own sample phase): the mean error of
+    Fz and Fx against the truth (the level's bias) with its standard error, the median CRB
+    (the fit's Jacobian at its fitted point, scaled to the simulated noise), the share of
+    flagged revolutions and the finite count."""
+    per: dict[int, list] = {}
+    flagged = total = n_rev = 0
+    for seed in range(seeds):
+        sc = scenario(speed_kmh, fs, noise, revolutions)
+        sc = Scenario(
+            name=sc.name, segments=sc.segments, sample_rate_hz=fs, tire=TIRE, measurement=sc.measurement,
+            start_angle_rad=phase_start(speed_kmh, fs, seed),
+        )  # fmt: skip
+        sim = simulate(sc, seed=seed)
+        lv = truth_levels(sim.truth)
+        revs = segment_record(sim.record, ["r1.circ"])["r1.circ"]
+        n_rev = len(revs[1].strain_ue)
+        fitter = FrtmFitter(TIRE, n_legendre=TERMS[0])
+        for r in revs:
+            e = fitter.estimate(r)
+            f = fitter.last_fit
+            i = match_truth(e, sim.truth)
+            if i is None:
+                continue
+            total += 1
+            flagged += e.flags != 0
+            t = sim.truth[i]
+            s = math.sqrt(f.rss / f.dof) if f is not None and f.rss > 0 else math.nan
+            crb = (f.fz_sd_n * noise / s, f.fx_sd_n * noise / s) if f is not None else (math.nan, math.nan)
+            per.setdefault(int(lv[i]), []).append((e.fz_n - t.fz_n, e.fx_n - t.fx_n, t.fz_n, t.fx_n, *crb))
+    levels = []
+    for k in sorted(per):
+        a = np.array(per[k])
+        finite = np.isfinite(a[:, 0]) & np.isfinite(a[:, 1])
+        if not finite.all():
+            bad = int((~finite).sum())
+            raise SystemExit(f"{speed_kmh} km/h, {noise} ue, level {k}: {bad} non-finite estimates")
+        n = len(a)
+        levels.append({
+            "n": n, "fz": float(np.mean(a[:, 2])), "fx": float(np.mean(a[:, 3])),
+            "fz_bias": float(np.mean(a[:, 0])), "fz_se": float(np.std(a[:, 0], ddof=1) / math.sqrt(n)),
+            "fx_bias": float(np.mean(a[:, 1])), "fx_se": float(np.std(a[:, 1], ddof=1) / math.sqrt(n)),
+            "fz_crb": float(np.median(a[:, 4])), "fx_crb": float(np.median(a[:, 5])),
+        })  # fmt: skip
+    return {"levels": levels, "n_rev": n_rev, "flagged": flagged / max(total, 1)}
+
+
+def must_show(revolutions: int = 50, seeds: int = 4) -> None:
+    """Issue 9's figure: 20-130 km/h at 1 kHz, 1 and 2 ue, each level's bias (its mean error
+    against the truth, pooled over seeds and sample phases) with its standard error, beside
+    what the bound allows for the mean of a paper-sized level (2 CRB / sqrt(12), the lightest
+    level's 400 N and 55.5 N of traction)."""
+    print(
+        f"mean trend, damped tire, correct tire file, 1 kHz, 4 levels x {revolutions} revolutions x {seeds} "
+        "seeds (sample phases); the worst level's |bias| in % +- its standard error; 'allows' = 2 CRB / "
+        "sqrt(12) of the 400 N level (Fz) and of its 55.5 N traction (Fx); |Fx0| the free-rolling level, N"
+    )
+    head = f"{'km/h':>5} {'ue':>3} {'n/rev':>5} | {'Fz %':>6} {'+-':>5} {'allows':>6} | "
+    print(head + f"{'Fx %':>6} {'+-':>5} {'allows':>6} | {'|Fx0|':>5} {'+-':>5} | flag")
     for noise in (1.0, 2.0):
         for v in (20, 40, 60, 80, 90, 100, 110, 120, 130):
-            r = row(v, 1000.0, noise)
-            fz_allow = 2 * r["fz_crb"] / math.sqrt(12) / 400.0 * 100  # the lightest level, 400 N
-            fx_allow = 2 * r["fx_crb"] / math.sqrt(12) / 55.5 * 100  # its 55.5 N of traction
+            st = level_stats(v, 1000.0, noise, revolutions, seeds)
+            lv = st["levels"]
+            fz_w = max(lv, key=lambda x: abs(x["fz_bias"]) / x["fz"])
+            forced = [x for x in lv if abs(x["fx"]) >= FX_NEAR_ZERO * x["fz"]]
+            fx_w = max(forced, key=lambda x: abs(x["fx_bias"]) / abs(x["fx"]))
+            free = [x for x in lv if abs(x["fx"]) < FX_NEAR_ZERO * x["fz"]]
+            fx0 = max(free, key=lambda x: abs(x["fx_bias"]))
+            light = min(lv, key=lambda x: x["fz"])
+            fz_allow = 2 * light["fz_crb"] / math.sqrt(12) / light["fz"] * 100
+            fx_allow = 2 * light["fx_crb"] / math.sqrt(12) / abs(light["fx"]) * 100
+            fz_pct, fz_se = (100 * fz_w[k] / fz_w["fz"] for k in ("fz_bias", "fz_se"))
+            fx_pct, fx_se = (100 * fx_w[k] / abs(fx_w["fx"]) for k in ("fx_bias", "fx_se"))
             print(
-                f"{v:>5} {noise:>3.0f} {r['n']:>5} | {r['fz_trend']:>6.3f} {fz_allow:>6.3f} | "
-                f"{r['fx_trend']:>6.2f} {fx_allow:>6.2f} | {r['flagged']:.2f}"
+                f"{v:>5} {noise:>3.0f} {st['n_rev']:>5} | {abs(fz_pct):>6.3f} {fz_se:>5.3f} "
+                f"{fz_allow:>6.3f} | {abs(fx_pct):>6.2f} {fx_se:>5.2f} {fx_allow:>6.2f} | "
+                f"{abs(fx0['fx_bias']):>5.2f} {fx0['fx_se']:>5.2f} | {st['flagged']:.3f}"
             )
 
 
@@ -198,13 +272,15 @@ if __name__ == "__main__":
         "--flags", action="store_true", help="poor_fit rates on a matching tire file, 20-130 km/h"
     )
     ap.add_argument("--terms", type=int, default=5, help="Legendre terms of tau in the fitter (default 5)")
+    ap.add_argument("--revolutions", type=int, default=50, help="--must-show: revolutions a level")
+    ap.add_argument("--seeds", type=int, default=4, help="--must-show: seeds (sample phases) pooled")
     args = ap.parse_args()
     TERMS[0] = args.terms
     if args.flags:
         flag_rates()
         raise SystemExit(0)
     if args.must_show:
-        must_show()
+        must_show(args.revolutions, args.seeds)
         raise SystemExit(0)
     if args.quick:
         table((1000.0,), (1.0,))
