@@ -52,6 +52,17 @@ Search
     maximum) and then ``phi_r``. A search that stalls without meeting its first-order test
     or ends on a ``phi_r`` bound is not converged.
 
+Warm starts and the patch-centre prior
+    A two-stage search (few samples across the patch) starts its first stage where the
+    previous revolution's first stage ended (``FitResult.contact_phi_r``, ``contact_theta_c``),
+    not at its polished patch, which can lie far up the uniform-tau cost. With an angle
+    reference, :meth:`FrtmFitter.centre_prior` adds a Gaussian prior on ``theta_c``
+    (:class:`CentrePrior`, :data:`CENTRE_PRIOR_SD_RAD` = 0.5 deg) centred on the median patch
+    centre of the channel's recent good revolutions: the search minimises
+    ``RSS + noise^2 ((theta_c - centre) / sd)^2``. At 1 kHz and 120 km/h (~2 samples across
+    the patch, 5 ue) it cuts the revolutions fitted at a patch > 0.01 rad off from ~6 % to ~1 %
+    (``tests/test_est_search.py``; ``docs/estimator.md``).
+
 Uncertainty and misfit
     The full Jacobian ``J`` of the model with respect to all fitted parameters (Fz, tau
     coefficients, offset, phi_r, theta_c) gives ``Cov = s^2 (J^T J)^-1`` with ``s^2`` the
@@ -117,6 +128,8 @@ SEARCH_TERMS = 5  # tau terms of the (phi_r, theta_c) search with many samples
 MANY_PATCH_SAMPLES = 12.0  # from this many samples across the patch the forces get all terms
 CONTACT_TERMS = 1  # few samples across the patch: the search for phi_r, theta_c uses 1 tau term
 NOISE_POOL = 32  # revolutions pooled per channel for the misfit test's noise level
+CENTRE_PRIOR_SD_RAD = math.radians(0.5)  # width of the patch-centre prior (FrtmFitter.centre_prior)
+CENTRE_PRIOR_MIN = 5  # angle-referenced revolutions of a channel before its centre prior is used
 GATHER_BLEND_SAMPLES = 300  # up to this many samples a revolution blends speed nodes per gather
 TABLE_DTYPE = np.float32  # the unit-response tables (docs/estimator.md: float32 against float64)
 
@@ -458,6 +471,8 @@ class FitResult:
     rss : residual sum of squares, microstrain^2.
     contact_phi_r : the patch half-angle the contact length is read from: ``phi_r`` of the
         search with ``search_terms`` (identifiable) when given, else ``phi_r``.
+    contact_theta_c : ``theta_c`` at the end of that search (else ``theta_c``): with
+        ``contact_phi_r`` the warm start of the next revolution's first search stage.
     """
 
     fz_n: float
@@ -480,6 +495,7 @@ class FitResult:
     dof: int = 0
     rss: float = math.nan
     contact_phi_r: float = math.nan
+    contact_theta_c: float = math.nan
 
     @property
     def misfit(self) -> float:
@@ -565,6 +581,28 @@ def residual_noise(theta: np.ndarray, r: np.ndarray, theta_c: float, phi_r: floa
     return math.sqrt(ss / (6.0 * count)), count
 
 
+@dataclass(frozen=True, slots=True)
+class CentrePrior:
+    """A Gaussian prior on a revolution's patch-centre angle ``theta_c``.
+
+    Attributes
+    ----------
+    centre_rad : the prior's centre, rad (in the revolution's ``theta`` frame).
+    sd_rad : its standard deviation, rad.
+    noise_ue : the strain noise (microstrain rms) that weighs it against the residual: the
+        search minimises ``RSS + noise_ue^2 ((theta_c - centre_rad) / sd_rad)^2``.
+    """
+
+    centre_rad: float
+    sd_rad: float
+    noise_ue: float
+
+    @property
+    def weight(self) -> float:
+        """``noise_ue^2 / sd_rad^2``, microstrain^2 per rad^2."""
+        return self.noise_ue**2 / self.sd_rad**2
+
+
 def fit_revolution(
     model: FitModel,
     theta: np.ndarray,
@@ -579,6 +617,7 @@ def fit_revolution(
     centres: tuple[float, ...] | None = None,
     search_terms: int | None = None,
     start_fz_n: float | None = None,
+    centre_prior: CentrePrior | None = None,
 ) -> FitResult:
     """Variable-projection fit of one revolution.
 
@@ -607,6 +646,10 @@ def fit_revolution(
     start_fz_n : Fz (N) of the revolution the warm start comes from: when the Fz fitted at
         ``start`` differs from it by more than 5 %, ``phi_r`` is first rescaled by the square
         root of the ratio (the patch law) if that lowers the cost.
+    centre_prior : a Gaussian prior on ``theta_c`` (:class:`CentrePrior`): the search minimises
+        ``RSS + noise^2 ((theta_c - centre) / sd)^2`` (the maximum a posteriori estimate for
+        white noise of that level) and the uncertainties include the prior's information;
+        ``rss``, ``residual_ue`` and the misfit stay those of the data alone.
     rtol, xtol : converged when an accepted step lowers the cost by less than ``rtol``
         (relative) or moves both unknowns by less than ``xtol`` rad; a step that cannot be
         improved counts as converged only when the Gauss-Newton prediction of the remaining
@@ -649,9 +692,12 @@ def fit_revolution(
     xs = theta * (m / TWO_PI)
     xs %= m
     rows_dtype = full.dtype
+    prior_w = 0.0 if centre_prior is None else centre_prior.weight  # ue^2 / rad^2
+    prior_c = 0.0 if centre_prior is None else float(centre_prior.centre_rad)
 
     def evaluate(p: np.ndarray) -> list:
-        """The projected fit at ``p``: [cost, r, coef, A^T (B + 1, n), A^T A, factor, gathered rows]."""
+        """The projected fit at ``p``: [cost, r, coef, A^T (B + 1, n), A^T A, factor, gathered rows,
+        theta_c]; the cost is the RSS plus the centre prior's penalty."""
         nonlocal n_eval
         n_eval += 1
         phi_r = float(p[0])
@@ -673,7 +719,10 @@ def fit_revolution(
         At[cnb] = 1.0  # the DC offset
         coef, AtA, fac = _solve(At, y)
         r = y - coef @ At
-        return [float(r @ r), r, coef, At, AtA, fac, (w, rows, da, f, cnb)]
+        cost = float(r @ r)
+        if prior_w:
+            cost += prior_w * _wrap(float(p[1]) - prior_c) ** 2
+        return [cost, r, coef, At, AtA, fac, (w, rows, da, f, cnb), float(p[1])]
 
     def derivatives(pt: list) -> np.ndarray:
         """(4, B, n): d(basis)/d(phi_r), d(basis)/d(theta), d2(basis)/d(phi_r)^2 and
@@ -709,7 +758,7 @@ def fit_revolution(
         dA/dtheta_c = -dB/dtheta. The second-order term matters: in phi_r the noise times the
         model's curvature was ~30 times J^T J on a 1 ue revolution at 10 km/h (Gauss-Newton
         overshot)."""
-        _, r, coef, At, AtA, fac, _ = pt
+        _, r, coef, At, AtA, fac, _, _ = pt
         cb = coef[:-1]
         cnb = len(cb)
         rD = D @ r  # (4, B): dB^T r for the four derivatives
@@ -728,7 +777,13 @@ def fit_revolution(
         S = np.array([[float(rD[2] @ cb), -float(rD[3] @ cb)], [0.0, 0.0]])  # r^T d2A_pq c
         S[1, 0] = S[0, 1]  # d2A/dphi_r dtheta_c = -d2B/dphi_r dtheta
         Hn = dcAtV.T + VtV - S - rhs[:, 2:].T @ dc  # -J^T V = (A dc + V)^T V
-        return -(V @ r), H, 0.5 * (Hn + Hn.T)
+        g = -(V @ r)
+        Hn = 0.5 * (Hn + Hn.T)
+        if prior_w:  # + prior_w (theta_c - centre)^2 / 2: its gradient and curvature
+            g[1] += prior_w * _wrap(pt[7] - prior_c)
+            H[1, 1] += prior_w
+            Hn[1, 1] += prior_w
+        return g, H, Hn
 
     def lm(p: np.ndarray, max_iter: int, pt: list | None = None):
         pt = evaluate(p) if pt is None else pt
@@ -814,11 +869,12 @@ def fit_revolution(
             if pt1[0] < pt0[0]:
                 p, pt0 = q, pt1
     p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter, pt0)
-    contact_phi_r = float(p[0])
+    contact_phi_r, contact_theta_c = float(p[0]), float(p[1])
     if snb < nb:  # the patch found with few terms (identifiable); all terms polish from there
         cur[:] = [full, ufull, nb]
         p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter)
     phi_r, theta_c = float(p[0]), float(p[1])
+    cost = float(r @ r)  # the data's RSS (without the centre prior's penalty)
     if not (lo < phi_r < hi) or (theta_c_bound is not None and abs(theta_c) >= theta_c_bound):
         converged = False
     tau = coef[1 : 1 + nl]
@@ -837,6 +893,8 @@ def fit_revolution(
     JtJ[nb + 1 :, nb + 1 :] = V.T @ V
     dof = n - n_par
     s2 = cost / dof
+    if centre_prior is not None:  # the prior's information on theta_c: 1 / sd^2, in units of s^2
+        JtJ[nb + 2, nb + 2] += s2 / centre_prior.sd_rad**2
     sc = 1.0 / np.sqrt(JtJ.diagonal() + 1e-300)
     E = np.zeros((n_par, 4))
     E[0, 0] = 1.0  # Fz
@@ -872,6 +930,7 @@ def fit_revolution(
         dof=dof,
         rss=cost,
         contact_phi_r=contact_phi_r if snb < nb else phi_r,
+        contact_theta_c=contact_theta_c if snb < nb else theta_c,
     )
 
 
@@ -937,16 +996,21 @@ class FrtmFitter:
     ) -> None:
         self.model = model if model is not None else fit_model(tire, strain_model, n_modes, n_legendre)
         self.tire = self.model.tire
-        # channel -> (phi_r, theta_c, residual, Fz) of its last revolution
-        self._warm: dict[str, tuple[float, float, float, float]] = {}
+        # channel -> (phi_r, theta_c, residual, Fz, contact_phi_r, contact_theta_c) of its last revolution
+        self._warm: dict[str, tuple[float, float, float, float, float, float]] = {}
         self._noise: dict[str, deque[tuple[float, int]]] = {}
+        # channel -> (theta_c, noise_ue) of its last angle-referenced revolutions (centre prior)
+        self._centres: dict[str, deque[tuple[float, float]]] = {}
         self.last_fit: FitResult | None = None
 
     def fit(self, rev: Revolution) -> FitResult:
         """Fit one revolution; raises EstimationError when it has too few samples."""
         warm = self._warm.get(rev.channel)
         omega = TWO_PI / rev.dt_turn_s if rev.dt_turn_s > 0 else 0.0
-        start = None if warm is None else warm[:2]
+        # the first search stage starts where the last revolution's first stage ended (a
+        # two-stage search: the polished patch of the last revolution can sit far off in the
+        # uniform-tau cost, 80x the noise on a 120 km/h revolution: the search then stalled)
+        start = None if warm is None else warm[4:6]
         terms = self.terms_for(rev, 0.15 if warm is None else warm[0])
         if terms <= FEW_TERMS:
             search = CONTACT_TERMS  # few samples: the patch from a 1-term search
@@ -954,22 +1018,48 @@ class FrtmFitter:
             search = SEARCH_TERMS  # many: the patch from 5 terms, the forces from all
         else:
             search = None
+        prior = self.centre_prior(rev)
         res = fit_revolution(
             self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, search_terms=search,
-            start_fz_n=None if warm is None else warm[3],
+            start_fz_n=None if warm is None else warm[3], centre_prior=prior,
         )  # fmt: skip
         if warm is not None and (not res.converged or res.residual_ue > 3.0 * warm[2] + 1.0):
             cold = fit_revolution(
-                self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, centres=(warm[1],),
-                search_terms=search,
+                self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, centres=(start[1],),
+                search_terms=search, centre_prior=prior,
             )  # fmt: skip
             if cold.residual_ue < res.residual_ue or (
                 cold.converged and not res.converged and cold.residual_ue <= 1.001 * res.residual_ue
             ):
                 res = cold
-        self._warm[rev.channel] = (res.phi_r, res.theta_c, res.residual_ue, res.fz_n)
+        self._warm[rev.channel] = (
+            res.phi_r, res.theta_c, res.residual_ue, res.fz_n, res.contact_phi_r, res.contact_theta_c,
+        )  # fmt: skip
         self.last_fit = res
         return res
+
+    def centre_prior(self, rev: Revolution) -> CentrePrior | None:
+        """The patch-centre prior of an angle-referenced revolution (None without an angle
+        reference, or before :data:`CENTRE_PRIOR_MIN` angle-referenced revolutions of the channel).
+
+        With an angle reference the patch centre of a channel stays where its rosette is mounted:
+        the prior is centred on the median ``theta_c`` of the channel's last :data:`NOISE_POOL`
+        angle-referenced estimates that were neither ``poor_fit`` nor ``not_converged`` (the
+        mount as the data place it: a rosette 1 deg off keeps its offset; one beyond the mount
+        check's :data:`MOUNT_TOL_RAD` is flagged and gets no prior) with the width
+        :data:`CENTRE_PRIOR_SD_RAD`, weighed by their pooled noise level (:meth:`estimate`
+        keeps the history; :meth:`fit` alone neither adds to it nor, before it fills, uses it). With ~2-4
+        samples across the patch (1 kHz above ~90 km/h) a revolution's own least squares can
+        put the patch a fraction of a sample off (a lower cost at a wrong patch, Fz several
+        percent off); the prior keeps it where the channel's other revolutions put it
+        (``docs/estimator.md``)."""
+        hist = self._centres.get(rev.channel)
+        if not rev.angle_referenced or hist is None or len(hist) < CENTRE_PRIOR_MIN:
+            return None
+        last = hist[-1][0]
+        centre = last + float(np.median([_wrap(tc - last) for tc, _ in hist]))
+        noise = max(float(np.median([nz for _, nz in hist])), NOISE_FLOOR_UE)
+        return CentrePrior(_wrap(centre), CENTRE_PRIOR_SD_RAD, noise)
 
     def terms_for(self, rev: Revolution, phi_r: float) -> int:
         """Legendre terms the revolution supports: :data:`FEW_TERMS` when the patch spans fewer
@@ -1035,6 +1125,10 @@ class FrtmFitter:
             flags |= FLAG_POOR_FIT  # clipped samples: the strain model does not hold there
         if rev.angle_referenced and abs(res.theta_c) > MOUNT_TOL_RAD:
             flags |= FLAG_POOR_FIT  # the patch is not where the layout's mount angle puts it
+        if rev.angle_referenced and not flags & (FLAG_POOR_FIT | FLAG_NOT_CONVERGED):
+            # a good angle-referenced fit: its patch centre joins the channel's centre prior
+            hist = self._centres.setdefault(rev.channel, deque(maxlen=NOISE_POOL))
+            hist.append((res.theta_c, ref))
         return Estimate(
             revolution=rev.index,
             channel=rev.channel,

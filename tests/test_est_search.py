@@ -1,0 +1,145 @@
+"""The FRTM fit's search at the car's top speed: the patch-centre prior from the angle
+reference and the two-stage search's warm start (1 kHz, 90-130 km/h: 2-4 samples across the
+patch). Seeded simulations with known truth; the damped Table 2 tire and its own file."""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+import pytest
+
+import itire.estimator.frtm_fit as ff
+from itire.estimator.frtm_fit import CentrePrior, FrtmFitter, fit_revolution
+from itire.estimator.metrics import match_truth, truth_levels
+from itire.estimator.segmentation import segment_record
+from itire.layout import Rosette, SensorLayout
+from itire.records import FLAG_POOR_FIT
+from itire.simulator.generate import simulate
+from itire.simulator.scenario import KMH, MeasurementParams, Scenario, Segment
+from itire.tire import TireParams
+
+TIRE = TireParams(cw=100.0, cv=100.0)
+LOADS = ((400.0, 0.01), (700.0, 0.02), (1000.0, -0.015), (600.0, 0.0))  # bench_estimator_speed's
+WRONG_PATCH_RAD = 0.01  # |theta_c| beyond this (0.57 deg, 7 % of a sample at 120 km/h): a wrong patch
+
+
+def scenario(speed_kmh, noise, revolutions, loads=LOADS, layout=None) -> Scenario:
+    segs = tuple(
+        Segment(revolutions=revolutions, fz_n=fz, speed_mps=speed_kmh * KMH, slip_ratio=s, mu_s=0.8, mu_d=0.6)
+        for fz, s in loads
+    )
+    kw = {} if layout is None else {"layout": layout}
+    meas = MeasurementParams(ideal=False, noise_ue_rms=noise)
+    return Scenario(name="search", segments=segs, tire=TIRE, measurement=meas, **kw)
+
+
+def run(sc: Scenario, seed: int):
+    """(theta_c, Fz error, Fx error, poor_fit, evaluations, truth level) per revolution, the
+    fitter, the revolutions."""
+    sim = simulate(sc, seed=seed)
+    lv = truth_levels(sim.truth)
+    revs = segment_record(sim.record, ["r1.circ"])["r1.circ"]
+    fitter = FrtmFitter(TIRE)
+    out = []
+    for r in revs:
+        e = fitter.estimate(r)
+        i = match_truth(e, sim.truth)
+        t = sim.truth[i]
+        f = fitter.last_fit
+        poor = bool(e.flags & FLAG_POOR_FIT)
+        out.append((f.theta_c, e.fz_n - t.fz_n, e.fx_n - t.fx_n, poor, f.n_eval, lv[i]))
+    a = np.array(out)
+    assert len(a) >= sc.revolutions - 2 and np.all(np.isfinite(a[:, 1:3]))
+    return a, fitter, revs
+
+
+@lru_cache(maxsize=4)
+def one_revolution():
+    """A 400 N revolution at 120 km/h, 1 kHz, 5 ue (43 samples) and the fitter's model."""
+    _, fitter, revs = run(scenario(120, 5.0, 6, loads=((400.0, 0.01),)), seed=2)
+    return revs[3], fitter.model
+
+
+def test_centre_prior_is_the_maximum_a_posteriori_estimate():
+    """With a CentrePrior the search minimises RSS + noise^2 ((theta_c - c) / sd)^2: no nearby
+    point is lower; theta_c moves toward the prior's centre, its sd shrinks, and rss is the
+    data's own residual at the fitted point."""
+    rev, model = one_revolution()
+    omega = 2 * math.pi / rev.dt_turn_s
+    free = fit_revolution(model, rev.theta_rad, rev.strain_ue, (0.13, 0.0), omega, n_terms=3, search_terms=1)
+    prior = CentrePrior(centre_rad=free.theta_c + 0.02, sd_rad=0.005, noise_ue=5.0)
+    fit = fit_revolution(
+        model, rev.theta_rad, rev.strain_ue, (0.13, 0.0), omega, n_terms=3, search_terms=1, centre_prior=prior
+    )
+    assert fit.converged
+
+    def at(phi_r, theta_c):  # the data's RSS with the linear unknowns projected at a fixed point
+        start = (phi_r, theta_c)
+        return fit_revolution(model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=3, max_iter=0).rss
+
+    def objective(phi_r, theta_c):
+        return at(phi_r, theta_c) + prior.weight * (theta_c - prior.centre_rad) ** 2
+
+    best = objective(fit.phi_r, fit.theta_c)
+    assert fit.rss == pytest.approx(at(fit.phi_r, fit.theta_c), rel=1e-9)  # no penalty in rss
+    s2 = fit.rss / fit.dof
+    for dp, dt in ((0.004, 0.0), (-0.004, 0.0), (0.0, 0.004), (0.0, -0.004)):
+        assert objective(fit.phi_r + dp, fit.theta_c + dt) > best - 0.05 * s2
+    assert abs(fit.theta_c - prior.centre_rad) < abs(free.theta_c - prior.centre_rad) - 0.005
+    assert fit.theta_c_sd < min(free.theta_c_sd, prior.sd_rad)
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_prior_keeps_the_patch_where_the_channel_has_it_at_120_kmh(seed, monkeypatch):
+    """120 km/h, 1 kHz, 5 ue, four levels of 25 revolutions: without the prior the least squares
+    puts the patch more than 0.01 rad off on ~6 % of the revolutions (a lower cost at a wrong
+    patch, Fz up to 8 % off); with it on <= 2 %, and the forces' rms error is no larger."""
+    sc = scenario(120, 5.0, 25)
+    with_prior, _, _ = run(sc, seed)
+    monkeypatch.setattr(ff, "CENTRE_PRIOR_MIN", 10**9)  # never enough history: no prior
+    without, _, _ = run(sc, seed)
+    n = len(with_prior)
+    wrong_with = int(np.sum(np.abs(with_prior[:, 0]) > WRONG_PATCH_RAD))
+    wrong_without = int(np.sum(np.abs(without[:, 0]) > WRONG_PATCH_RAD))
+    assert wrong_without >= 0.04 * n, wrong_without  # the problem is there without the prior
+    assert wrong_with <= 0.02 * n, wrong_with
+    rms = lambda a, k: float(np.sqrt(np.mean(a[:, k] ** 2)))  # noqa: E731
+    assert rms(with_prior, 1) <= rms(without, 1) * 1.02
+    assert rms(with_prior, 2) <= rms(without, 2) * 1.02
+
+
+def test_prior_learns_a_small_mount_offset_and_a_large_one_is_still_flagged():
+    """120 km/h, 2 ue: a rosette 1 deg off its configured mount: the prior centres on the offset
+    the data show (the forces as good as with a true mount); 5 deg off: poor_fit on every
+    revolution (the mount check), and no prior is learnt from flagged revolutions."""
+    loads = ((450.0, 0.015), (850.0, -0.02))
+    errs = {}
+    for deg in (0.0, 1.0, 5.0):
+        lay = SensorLayout((Rosette("r1", math.radians(deg)),))
+        a, fitter, revs = run(scenario(120, 2.0, 12, loads=loads, layout=lay), seed=7)
+        errs[deg] = tuple(float(np.mean(x)) for x in (np.abs(a[:, 1]), np.abs(a[:, 2]), a[:, 3]))
+        prior = fitter.centre_prior(revs[-1])
+        if deg < 5.0:
+            assert prior is not None
+            assert abs(math.degrees(prior.centre_rad) + deg) < 0.25  # the patch deg behind r1's mount
+        else:
+            assert prior is None
+    assert errs[0.0][2] == 0.0 and errs[1.0][2] <= 0.1
+    assert errs[1.0][0] <= 1.25 * errs[0.0][0] and errs[1.0][1] <= 1.25 * errs[0.0][1]
+    assert errs[5.0][2] >= 0.9
+
+
+def test_first_stage_warm_start_at_120_kmh():
+    """bench_estimator_speed's 120 km/h, 1 kHz, 5 ue row (seed 0): the fourth revolution's
+    uniform-tau stage used to start at the last revolution's 3-term patch, 80 times the noise
+    away in its own cost; it stalled there and the polish found a patch 0.03 rad off (Fz +8 %,
+    the level's mean +0.97 %). Starting where the last first stage ended, no revolution is
+    0.02 rad off and every level's mean Fz is within 0.5 %."""
+    a, _, _ = run(scenario(120, 5.0, 12), seed=0)
+    assert np.all(np.abs(a[:, 0]) < 0.02)
+    for k, (fz, _) in enumerate(LOADS):
+        level = a[a[:, 5] == k]
+        assert len(level) >= 10
+        assert abs(float(np.mean(level[:, 1]))) < 0.005 * fz
