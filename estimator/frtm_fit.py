@@ -681,17 +681,15 @@ def fit_revolution(
         lower, upper = blender.table, None
     # few samples: blend the gathered samples of both nodes at each evaluation (cheaper than
     # whole rows of m angles; the same arithmetic, lower + a (upper - lower))
-    full = lower[:, :nb] if nl < model.n_legendre else lower  # leading tau terms: views
-    ufull = None if upper is None else upper[:, :nb] if nl < model.n_legendre else upper
     snb = nb if search_terms is None else 1 + max(1, min(int(search_terms), nl))
-    cur = [full[:, :snb], None if ufull is None else ufull[:, :snb], snb]  # tables and B of the search
+    cur = [snb]  # the leading responses (Fz and tau terms) of the current search stage
     grid = model.phi_r_grid
     m = model.m
     n_eval = 0
     dof0 = max(n - n_par, 1)
     xs = theta * (m / TWO_PI)
     xs %= m
-    rows_dtype = full.dtype
+    rows_dtype = lower.dtype
     prior_w = 0.0 if centre_prior is None else centre_prior.weight  # ue^2 / rad^2
     prior_c = 0.0 if centre_prior is None else float(centre_prior.centre_rad)
 
@@ -703,13 +701,19 @@ def fit_revolution(
         phi_r = float(p[0])
         if blender is not None:
             blender.ensure(_cell(grid, phi_r))
-        tab, utab, cnb = cur
+        cnb = cur[0]
         g, w = _catmull_rom(grid, phi_r)
         x = xs - (float(p[1]) * (m / TWO_PI)) % m  # (-m, m) ...
         x[x < 0.0] += m  # ... [0, m]: m itself only by rounding, which the two wrap rows cover
         i0 = x.astype(np.intp)
         f = (x - i0).astype(rows_dtype)
-        rows = _gather_rows(tab, utab, a_w, g, i0).reshape(4, -1)
+        # gathered from the whole (contiguous) tables, then the leading cnb responses: numpy's
+        # take along the angle axis of a view sliced in B was 2-4 times slower (a search stage
+        # with fewer terms than the model's)
+        rows = _gather_rows(lower, upper, a_w, g, i0)
+        if cnb < rows.shape[1]:
+            rows = rows[:, :cnb]
+        rows = rows.reshape(4, -1)
         a2 = (w[0].astype(rows.dtype) @ rows).reshape(cnb, 2, n)
         da = a2[:, 1] - a2[:, 0]
         At = np.empty((cnb + 1, n))
@@ -871,7 +875,7 @@ def fit_revolution(
     p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter, pt0)
     contact_phi_r, contact_theta_c = float(p[0]), float(p[1])
     if snb < nb:  # the patch found with few terms (identifiable); all terms polish from there
-        cur[:] = [full, ufull, nb]
+        cur[0] = nb
         p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter)
     phi_r, theta_c = float(p[0]), float(p[1])
     cost = float(r @ r)  # the data's RSS (without the centre prior's penalty)
