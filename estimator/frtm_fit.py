@@ -97,6 +97,7 @@ import threading
 from collections import OrderedDict, deque
 from dataclasses import dataclass
 from functools import lru_cache
+from statistics import median  # of <= NOISE_POOL floats: ~20 times cheaper than np.median's call
 
 import numpy as np
 from scipy.linalg.lapack import dpotrf as _potrf
@@ -1061,8 +1062,8 @@ class FrtmFitter:
         if not rev.angle_referenced or hist is None or len(hist) < CENTRE_PRIOR_MIN:
             return None
         last = hist[-1][0]
-        centre = last + float(np.median([_wrap(tc - last) for tc, _ in hist]))
-        noise = max(float(np.median([nz for _, nz in hist])), NOISE_FLOOR_UE)
+        centre = last + median([_wrap(tc - last) for tc, _ in hist])
+        noise = max(median([nz for _, nz in hist]), NOISE_FLOOR_UE)
         return CentrePrior(_wrap(centre), CENTRE_PRIOR_SD_RAD, noise)
 
     def terms_for(self, rev: Revolution, phi_r: float) -> int:
@@ -1098,7 +1099,7 @@ class FrtmFitter:
         pool = self._noise.get(channel)
         if not pool:
             return math.nan, 0
-        return float(np.median([s for s, _ in pool])), int(sum(d for _, d in pool))
+        return float(median([s for s, _ in pool])), int(sum(d for _, d in pool))
 
     def estimate(self, rev: Revolution) -> Estimate:
         """An :class:`~itire.records.Estimate` (method ``frtm-fit``) for one revolution."""
