@@ -36,15 +36,18 @@ def _side_by_side(revs, tire, model, rounds: int = 9) -> dict[str, float]:
     """SBFE and FRTM-fit on the same revolutions, interleaved pass by pass (a shared machine's
     load hits both alike), in CPU time of this process (time.process_time: a process waiting for
     a core is not charged): the best pass of each, per revolution, and the median of the
-    per-pass ratios. The fitter is warm (one pass first); its cold start is timed apart."""
+    per-pass ratios. The fitter is warm (one pass first); its cold start is timed apart. Each round
+    times SBFE's estimate_revolution (an Estimate), FrtmFitter.fit (the fit alone, ``fit_ms``) and
+    FrtmFitter.estimate (the Estimate the logger stores: the fit, its misfit test and flags,
+    ``est_ms``); the fitter's estimates keep the channel's patch-centre prior as in the service."""
     fitter = FrtmFitter(tire, model=model)
     t0 = time.process_time()
-    fitter.fit(revs[0])
+    fitter.estimate(revs[0])
     cold = time.process_time() - t0
     cold_evals = fitter.last_fit.n_eval
     for r in revs[1:]:
-        fitter.fit(r)
-    sb, ft, ratios, evals = [], [], [], []
+        fitter.estimate(r)
+    sb, ft, es, ratios, est_ratios, evals = [], [], [], [], [], []
     for _ in range(rounds):
         t0 = time.process_time()
         for r in revs:
@@ -54,13 +57,20 @@ def _side_by_side(revs, tire, model, rounds: int = 9) -> dict[str, float]:
             fitter.fit(r)
             evals.append(fitter.last_fit.n_eval)
         t2 = time.process_time()
+        for r in revs:
+            fitter.estimate(r)
+        t3 = time.process_time()
         sb.append((t1 - t0) / len(revs))
         ft.append((t2 - t1) / len(revs))
+        es.append((t3 - t2) / len(revs))
         ratios.append(ft[-1] / sb[-1])
+        est_ratios.append(es[-1] / sb[-1])
     return {
         "sbfe_us": min(sb) * 1e6,
         "fit_ms": min(ft) * 1e3,
         "ratio": float(np.median(ratios)),
+        "est_ms": min(es) * 1e3,
+        "est_ratio": float(np.median(est_ratios)),
         "evals": float(np.mean(evals)),
         "cold_ms": cold * 1e3,
         "cold_evals": cold_evals,
@@ -107,7 +117,7 @@ def timing() -> None:
     print("warm fits (FrtmFitter from the previous revolution), the channel's one cold start apart.")
     print("Timing on a shared machine is noisy: read the ratio. Goal (issue 12): <= 1 ms, <= 20x SBFE.")
     head = f"{'case':40s} {'n/rev':>5} {'SBFE us':>8} {'fit ms':>7} {'ratio':>6} {'evals':>6} | "
-    print(head + f"{'cold ms':>7} {'evals':>5}")
+    print(head + f"{'est ms':>7} {'ratio':>6} | {'cold ms':>7} {'evals':>5}")
     cases = [
         ("paper-test-1, 1 kHz, 10 km/h, ideal", load_scenario("paper-test-1"), None),
         ("paper-test-1, 1 kHz, 10 km/h, 5+100 ue", load_scenario("paper-test-1", measurement=NOISY), None),
@@ -128,7 +138,8 @@ def timing() -> None:
         r = _side_by_side(revs, scb.tire, model)
         print(
             f"{label:40s} {r['n']:>5} {r['sbfe_us']:>8.1f} {r['fit_ms']:>7.3f} {r['ratio']:>6.1f} "
-            f"{r['evals']:>6.1f} | {r['cold_ms']:>7.2f} {r['cold_evals']:>5}"
+            f"{r['evals']:>6.1f} | {r['est_ms']:>7.3f} {r['est_ratio']:>6.1f} | {r['cold_ms']:>7.2f} "
+            f"{r['cold_evals']:>5}"
         )
 
 
