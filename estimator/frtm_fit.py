@@ -543,6 +543,17 @@ def _solve2(H: np.ndarray, ridge: float, g: np.ndarray) -> np.ndarray:
     return np.array([d * g[0] - b * g[1], a * g[1] - c * g[0]]) / det
 
 
+def _solve2_damped(M: np.ndarray, lam: float, ridge: float, g: np.ndarray) -> np.ndarray:
+    """:func:`_solve2` of ``M + lam diag(M)`` (the same arithmetic, without the 2 x 2 arrays)."""
+    m00, m01, m10, m11 = float(M[0, 0]), float(M[0, 1]), float(M[1, 0]), float(M[1, 1])
+    a, d = m00 + lam * m00 + ridge, m11 + lam * m11 + ridge
+    det = a * d - m01 * m10
+    if not det > 0.0:
+        return np.full(2, math.inf)
+    g0, g1 = float(g[0]), float(g[1])
+    return np.array([d * g0 - m01 * g1, a * g1 - m10 * g0]) / det
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % TWO_PI - math.pi
 
@@ -816,8 +827,8 @@ def fit_revolution(
             while True:
                 tries += 1
                 if delta is None:
-                    delta = -_solve2(M + lam * np.diag(M.diagonal()), 1e-12 * (M[0, 0] + M[1, 1]), g)
-                    if not np.all(np.isfinite(delta)):
+                    delta = -_solve2_damped(M, lam, 1e-12 * (M[0, 0] + M[1, 1]), g)
+                    if not (math.isfinite(delta[0]) and math.isfinite(delta[1])):
                         delta = None
                         lam *= 10.0
                         if lam > 1e8:
