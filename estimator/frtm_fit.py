@@ -118,7 +118,12 @@ NOISE_MARGIN_RAD = 0.25  # residual samples beyond phi_r + this from the centre 
 MISFIT_ALPHA = 0.002  # false-alarm probability of the chi-square test under a right model
 MOUNT_TOL_RAD = math.radians(2.5)  # angle-referenced patch centre farther than this: poor fit
 STALL_FRACTION = 1.0  # a search that cannot improve is converged if <= this x s^2 is left
-STOP_FRACTION = 0.02  # converged once the predicted decrease of the cost left is <= this x s^2
+STOP_FRACTION = 0.02
+# the two-stage search (few samples across the patch): its first stage gives the polish's start
+# and the contact length (stopped within ~0.3 sigma: <= 5 % more rms in quadrature, measured
+# none), the polish the forces (~0.22 sigma, <= 2.5 %): 1.2 fewer evaluations of ~9 at 120 km/h
+SEARCH_STOP = 0.1
+POLISH_STOP = 0.05  # converged once the predicted decrease of the cost left is <= this x s^2
 MODEL_TOL = 5e-4  # rms model error tolerated by the misfit test, fraction of the peak-to-peak
 NOISE_FLOOR_UE = 0.05  # the misfit test's noise level is at least this (ideal, noise-free data)
 FEW_PATCH_SAMPLES = 4.5  # below this many samples across the patch (2 phi_r / dtheta) ...
@@ -814,7 +819,7 @@ def fit_revolution(
             Hn[1, 1] += prior_w
         return g, H, Hn
 
-    def lm(p: np.ndarray, max_iter: int, pt: list | None = None):
+    def lm(p: np.ndarray, max_iter: int, pt: list | None = None, stop: float = STOP_FRACTION):
         pt = evaluate(p) if pt is None else pt
         D = derivatives(pt)
         lam = 1e-3
@@ -829,7 +834,7 @@ def fit_revolution(
             # the decrease of the cost still to be had: Newton's where the Hessian is positive
             # definite (the cost's own curvature), else Gauss-Newton's
             left = float(g @ _solve2(Hn, 0.0, g)) if newton else pred
-            if left <= STOP_FRACTION * s2:
+            if left <= stop * s2:
                 converged = True
                 break
             M = Hn if newton else H
@@ -897,11 +902,12 @@ def fit_revolution(
             pt1 = evaluate(q)
             if pt1[0] < pt0[0]:
                 p, pt0 = q, pt1
-    p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter, pt0)
+    # a two-stage search stops its stages a little earlier (their stops: the constants' comments)
+    p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter, pt0, SEARCH_STOP if snb < nb else STOP_FRACTION)
     contact_phi_r, contact_theta_c = float(p[0]), float(p[1])
     if snb < nb:  # the patch found with few terms (identifiable); all terms polish from there
         cur[0] = nb
-        p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter)
+        p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter, None, POLISH_STOP)
     phi_r, theta_c = float(p[0]), float(p[1])
     cost = float(r @ r)  # the data's RSS (without the centre prior's penalty)
     if not (lo < phi_r < hi) or (theta_c_bound is not None and abs(theta_c) >= theta_c_bound):
