@@ -5,7 +5,9 @@
 Prints SBFE microseconds per revolution (target <= 100 us), then FRTM-fit milliseconds per
 revolution timed side by side with SBFE on the same revolutions (issue 12: <= 1 ms and <= 20x
 SBFE at 1 kHz, 10 km/h, 5 ue + 100 ue; also 2 kHz and 120 km/h; ``--timing`` stops there,
-``--scaling`` prints only the fit time against samples per revolution), then the max-over-levels mean-trend
+``--scaling`` prints only the fit time against samples per revolution; ``--against FILE`` times
+another copy of ``frtm_fit.py`` against this one, e.g. ``git show main:estimator/frtm_fit.py >
+/tmp/main_fit.py``), then the max-over-levels mean-trend
 errors (the paper's metric) for numerical tests 1 and 2: sbfe and sbfe-paper on the
 printed (paper) strain model, frtm-fit on the bending model, noise-free and with 5 ue rms
 noise + 100 ue offset (bridge + 16-bit ADC chain), for r1.circ and the fused wheel.
@@ -211,9 +213,63 @@ def accuracy() -> None:
                 )
 
 
+def against(path: str, rounds: int = 15) -> None:
+    """Another ``frtm_fit.py`` (``path``, e.g. main's) against this one, loaded side by side in
+    one process, passes interleaved over the same revolutions (with SBFE's), CPU time: per case
+    the best pass of each, their evaluations, each one's median ratio to SBFE and the median of
+    the per-pass ratios this / other. Both make Estimates with their own default model."""
+    import importlib.util
+    import sys
+
+    spec = importlib.util.spec_from_file_location("other_frtm_fit", path)
+    other = importlib.util.module_from_spec(spec)
+    sys.modules["other_frtm_fit"] = other  # dataclasses look their module up
+    spec.loader.exec_module(other)
+    print(f"this frtm_fit against {path}: CPU time, best of {rounds} interleaved passes, 5+100 ue")
+    head = f"{'case':24s} {'n/rev':>5} | {'other ms':>8} {'evals':>5} {'x SBFE':>6} | "
+    print(head + f"{'this ms':>7} {'evals':>5} {'x SBFE':>6} | this/other")
+    for v, fs in ((120, 1000.0), (120, 2000.0), (10, 1000.0)):
+        seg = tuple(
+            Segment(8, fz, v * KMH, s, mu_s=0.8, mu_d=0.6) for fz, s in ((400.0, 0.01), (1000.0, -0.015))
+        )
+        scb = Scenario("t", seg, sample_rate_hz=fs, tire=DAMPED, measurement=NOISY)
+        revs = segment_record(simulate(scb, seed=0).record, ["r1.circ"])["r1.circ"]
+        fa, fb = other.FrtmFitter(DAMPED), FrtmFitter(DAMPED)
+        for f in (fa, fb):
+            f.model.speed(2 * math.pi / revs[1].dt_turn_s)
+            for r in revs:
+                f.estimate(r)
+        t = np.zeros((rounds, 3))
+        ev = np.zeros(2)
+        for k in range(rounds):
+            t0 = time.process_time()
+            for r in revs:
+                fa.estimate(r)
+                ev[0] += fa.last_fit.n_eval
+            t1 = time.process_time()
+            for r in revs:
+                fb.estimate(r)
+                ev[1] += fb.last_fit.n_eval
+            t2 = time.process_time()
+            for r in revs:
+                estimate_revolution(r, DAMPED, literal=True)
+            t[k] = (t1 - t0, t2 - t1, time.process_time() - t2)
+        t /= len(revs)
+        ev /= rounds * len(revs)
+        print(
+            f"{f'damped, {fs / 1000:.0f} kHz, {v} km/h':24s} {len(revs[1].strain_ue):>5} | "
+            f"{t[:, 0].min() * 1e3:>8.3f} {ev[0]:>5.1f} {np.median(t[:, 0] / t[:, 2]):>6.1f} | "
+            f"{t[:, 1].min() * 1e3:>7.3f} {ev[1]:>5.1f} {np.median(t[:, 1] / t[:, 2]):>6.1f} | "
+            f"{np.median(t[:, 1] / t[:, 0]):>10.3f}"
+        )
+
+
 if __name__ == "__main__":
     import sys
 
+    if "--against" in sys.argv[1:]:
+        against(sys.argv[sys.argv.index("--against") + 1])
+        raise SystemExit(0)
     if "--scaling" in sys.argv[1:]:
         scaling()
         raise SystemExit(0)

@@ -5,6 +5,7 @@
     python bench/bench_estimator_speed.py --must-show  # 20-130 km/h, 1 kHz, 1-2 ue: bias +- se, bounds
     python bench/bench_estimator_speed.py --must-show --revolutions 50 --seeds 8   # finer
     python bench/bench_estimator_speed.py --flags      # poor_fit rates, matching tire file, 20-130 km/h
+    python bench/bench_estimator_speed.py --prior      # the patch-centre prior off / on, 100-130 km/h
     python bench/bench_estimator_speed.py --terms 7 --no-legendre   # the table with 7 tau terms
 
 A damped Table 2 tire (cw = cv = 100 N s/m^2) with the matching tire file, four load levels
@@ -345,6 +346,54 @@ def must_show(revolutions: int = 50, seeds: int = 4) -> None:
             )
 
 
+def prior_effect(revolutions: int = 50, seeds: int = 4) -> None:
+    """The patch-centre prior (FrtmFitter.centre_prior) on and off on the same revolutions (the
+    bench's four levels, seeds at spread sample phases, 1 kHz): revolutions whose patch is
+    found > 0.01 / > 0.02 rad off, the rms error of Fz and Fx per level, the 2-sigma coverage and
+    the evaluations per revolution."""
+    import itire.estimator.frtm_fit as ff
+
+    print(
+        f"patch-centre prior off / on, damped tire, matching file, 1 kHz, 4 levels x {revolutions} "
+        f"revolutions x {seeds} seeds; rms per level (400 / 700 / 1000 / 600 N), N"
+    )
+    head = f"{'km/h':>5} {'ue':>3} {'prior':>5} | {'>0.01':>5} {'>0.02':>5} | {'Fz rms':>23} | "
+    print(head + f"{'Fx rms':>23} | {'cov Fz':>6} {'Fx':>5} | evals")
+    keep = ff.CENTRE_PRIOR_MIN
+    for v, noise in ((120, 5.0), (120, 1.0), (100, 2.0), (130, 2.0)):
+        sims = []
+        for seed in range(seeds):
+            sc = scenario(v, 1000.0, noise, revolutions)
+            sc = replace(sc, start_angle_rad=phase_start(v, 1000.0, seed))
+            sim = simulate(sc, seed=seed)
+            sims.append((sim, truth_levels(sim.truth), segment_record(sim.record, ["r1.circ"])["r1.circ"]))
+        for on in (False, True):
+            ff.CENTRE_PRIOR_MIN = keep if on else 10**9
+            rows = []
+            try:
+                for sim, lv, revs in sims:
+                    fitter = fitter_for(TERMS[0])
+                    for r in revs:
+                        e = fitter.estimate(r)
+                        i = match_truth(e, sim.truth)
+                        t = sim.truth[i]
+                        dz, dx = e.fz_n - t.fz_n, e.fx_n - t.fx_n
+                        cover = (abs(dz) <= 2 * e.fz_sd_n, abs(dx) <= 2 * e.fx_sd_n)
+                        rows.append((lv[i], dz, dx, fitter.last_fit.theta_c, *cover, fitter.last_fit.n_eval))
+            finally:
+                ff.CENTRE_PRIOR_MIN = keep
+            a = np.array(rows)
+            rms = [np.sqrt(np.mean(a[a[:, 0] == k][:, 1:3] ** 2, axis=0)) for k in range(len(LOADS))]
+            print(
+                f"{v:>5} {noise:>3.0f} {'on' if on else 'off':>5} | {int(np.sum(np.abs(a[:, 3]) > 0.01)):>5} "
+                f"{int(np.sum(np.abs(a[:, 3]) > 0.02)):>5} | "
+                + " ".join(f"{x[0]:>5.2f}" for x in rms)
+                + " | "
+                + " ".join(f"{x[1]:>5.1f}" for x in rms)
+                + f" | {np.mean(a[:, 4]):>6.3f} {np.mean(a[:, 5]):>5.3f} | {np.mean(a[:, 6]):.2f}"
+            )
+
+
 def flag_rates() -> None:
     """Issue 9's misfit goal on a matching tire file: poor_fit on <= 5 % of revolutions, 20-130
     km/h at 1 kHz, 1, 2 and 5 ue (four levels of 25 revolutions, seeds 0 and 1: 200 a row)."""
@@ -418,7 +467,8 @@ if __name__ == "__main__":
         "--decompose", action="store_true", help="1 ue rows: rms = bias + spread, CRB at the truth, ratio CI"
     )
     ap.add_argument("--seeds", type=int, default=4, help="seeds a row of --decompose and of --must-show")
-    ap.add_argument("--revolutions", type=int, default=50, help="--must-show: revolutions a level")
+    ap.add_argument("--revolutions", type=int, default=50, help="--must-show, --prior: revolutions a level")
+    ap.add_argument("--prior", action="store_true", help="the patch-centre prior off and on, 100-130 km/h")
     ap.add_argument("--rates", default="1,2", help="kHz of --decompose (default 1,2)")
     ap.add_argument("--noise", type=float, default=1.0, help="noise of --decompose, ue rms (default 1)")
     args = ap.parse_args()
@@ -431,6 +481,9 @@ if __name__ == "__main__":
         raise SystemExit(0)
     if args.must_show:
         must_show(args.revolutions, args.seeds)
+        raise SystemExit(0)
+    if args.prior:
+        prior_effect(args.revolutions, args.seeds)
         raise SystemExit(0)
     if args.quick:
         table((1000.0,), (1.0,))
