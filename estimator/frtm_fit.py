@@ -61,7 +61,7 @@ Warm starts and the patch-centre prior
     centre of the channel's recent good revolutions: the search minimises
     ``RSS + noise^2 ((theta_c - centre) / sd)^2``. At 1 kHz and 120 km/h (~2 samples across
     the patch, 5 ue) it cuts the revolutions fitted at a patch > 0.01 rad off from ~6 % to ~1 %
-    (``tests/test_est_search.py``; ``docs/estimator.md``).
+    (``tests/test_est_search.py``; ``docs/topspeed.md``).
 
 Uncertainty and misfit
     The full Jacobian ``J`` of the model with respect to all fitted parameters (Fz, tau
@@ -1091,7 +1091,7 @@ class FrtmFitter:
         samples across the patch (1 kHz above ~90 km/h) a revolution's own least squares can
         put the patch a fraction of a sample off (a lower cost at a wrong patch, Fz several
         percent off); the prior keeps it where the channel's other revolutions put it
-        (``docs/estimator.md``)."""
+        (``docs/topspeed.md`` section 2)."""
         hist = self._centres.get(rev.channel)
         if not rev.angle_referenced or hist is None or len(hist) < CENTRE_PRIOR_MIN:
             return None
