@@ -53,6 +53,17 @@ Search
     maximum) and then ``phi_r``. A search that stalls without meeting its first-order test
     or ends on a ``phi_r`` bound is not converged.
 
+Warm starts and the patch-centre prior
+    A two-stage search (few samples across the patch) starts its first stage where the
+    previous revolution's first stage ended (``FitResult.contact_phi_r``, ``contact_theta_c``),
+    not at its polished patch, which can lie far up the uniform-tau cost. With an angle
+    reference, :meth:`FrtmFitter.centre_prior` adds a Gaussian prior on ``theta_c``
+    (:class:`CentrePrior`, :data:`CENTRE_PRIOR_SD_RAD` = 0.5 deg) centred on the median patch
+    centre of the channel's recent good revolutions: the search minimises
+    ``RSS + noise^2 ((theta_c - centre) / sd)^2``. At 1 kHz and 120 km/h (~2 samples across
+    the patch, 5 ue) it cuts the revolutions fitted at a patch > 0.01 rad off from ~6 % to ~1 %
+    (``tests/test_est_search.py``; ``docs/topspeed.md``).
+
 Uncertainty and misfit
     The full Jacobian ``J`` of the model with respect to all fitted parameters (Fz, tau
     coefficients, offset, phi_r, theta_c) gives ``Cov = s^2 (J^T J)^-1`` with ``s^2`` the
@@ -87,6 +98,7 @@ import threading
 from collections import OrderedDict, deque
 from dataclasses import dataclass
 from functools import lru_cache
+from statistics import median  # of <= NOISE_POOL floats: ~20 times cheaper than np.median's call
 
 import numpy as np
 from scipy.linalg.lapack import dpotrf as _potrf
@@ -107,7 +119,12 @@ NOISE_MARGIN_RAD = 0.25  # residual samples beyond phi_r + this from the centre 
 MISFIT_ALPHA = 0.002  # false-alarm probability of the chi-square test under a right model
 MOUNT_TOL_RAD = math.radians(2.5)  # angle-referenced patch centre farther than this: poor fit
 STALL_FRACTION = 1.0  # a search that cannot improve is converged if <= this x s^2 is left
-STOP_FRACTION = 0.02  # converged once the predicted decrease of the cost left is <= this x s^2
+STOP_FRACTION = 0.02
+# the two-stage search (few samples across the patch): its first stage gives the polish's start
+# and the contact length (stopped within ~0.3 sigma: <= 5 % more rms in quadrature, measured
+# none), the polish the forces (~0.22 sigma, <= 2.5 %): 1.2 fewer evaluations of ~9 at 120 km/h
+SEARCH_STOP = 0.1
+POLISH_STOP = 0.05  # converged once the predicted decrease of the cost left is <= this x s^2
 MODEL_TOL = 5e-4  # rms model error tolerated by the misfit test, fraction of the peak-to-peak
 NOISE_FLOOR_UE = 0.05  # the misfit test's noise level is at least this (ideal, noise-free data)
 FEW_PATCH_SAMPLES = 4.5  # below this many samples across the patch (2 phi_r / dtheta) ...
@@ -126,6 +143,8 @@ FEW_PATCH_SAMPLES_QUIET = 3.2
 CONTACT_SEARCH_MAX_TERMS = 4  # a fit with at most this many terms searches with CONTACT_TERMS first
 CONTACT_TERMS = 1  # few samples across the patch: the search for phi_r, theta_c uses 1 tau term
 NOISE_POOL = 32  # revolutions pooled per channel for the misfit test's noise level
+CENTRE_PRIOR_SD_RAD = math.radians(0.5)  # width of the patch-centre prior (FrtmFitter.centre_prior)
+CENTRE_PRIOR_MIN = 5  # angle-referenced revolutions of a channel before its centre prior is used
 GATHER_BLEND_SAMPLES = 300  # up to this many samples a revolution blends speed nodes per gather
 TABLE_DTYPE = np.float32  # the unit-response tables (docs/estimator.md: float32 against float64)
 
@@ -477,6 +496,8 @@ class FitResult:
     rss : residual sum of squares, microstrain^2.
     contact_phi_r : the patch half-angle the contact length is read from: ``phi_r`` of the
         search with ``search_terms`` (identifiable) when given, else ``phi_r``.
+    contact_theta_c : ``theta_c`` at the end of that search (else ``theta_c``): with
+        ``contact_phi_r`` the warm start of the next revolution's first search stage.
     """
 
     fz_n: float
@@ -499,6 +520,7 @@ class FitResult:
     dof: int = 0
     rss: float = math.nan
     contact_phi_r: float = math.nan
+    contact_theta_c: float = math.nan
 
     @property
     def misfit(self) -> float:
@@ -545,6 +567,17 @@ def _solve2(H: np.ndarray, ridge: float, g: np.ndarray) -> np.ndarray:
     return np.array([d * g[0] - b * g[1], a * g[1] - c * g[0]]) / det
 
 
+def _solve2_damped(M: np.ndarray, lam: float, ridge: float, g: np.ndarray) -> np.ndarray:
+    """:func:`_solve2` of ``M + lam diag(M)`` (the same arithmetic, without the 2 x 2 arrays)."""
+    m00, m01, m10, m11 = float(M[0, 0]), float(M[0, 1]), float(M[1, 0]), float(M[1, 1])
+    a, d = m00 + lam * m00 + ridge, m11 + lam * m11 + ridge
+    det = a * d - m01 * m10
+    if not det > 0.0:
+        return np.full(2, math.inf)
+    g0, g1 = float(g[0]), float(g[1])
+    return np.array([d * g0 - m01 * g1, a * g1 - m10 * g0]) / det
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % TWO_PI - math.pi
 
@@ -584,6 +617,28 @@ def residual_noise(theta: np.ndarray, r: np.ndarray, theta_c: float, phi_r: floa
     return math.sqrt(ss / (6.0 * count)), count
 
 
+@dataclass(frozen=True, slots=True)
+class CentrePrior:
+    """A Gaussian prior on a revolution's patch-centre angle ``theta_c``.
+
+    Attributes
+    ----------
+    centre_rad : the prior's centre, rad (in the revolution's ``theta`` frame).
+    sd_rad : its standard deviation, rad.
+    noise_ue : the strain noise (microstrain rms) that weighs it against the residual: the
+        search minimises ``RSS + noise_ue^2 ((theta_c - centre_rad) / sd_rad)^2``.
+    """
+
+    centre_rad: float
+    sd_rad: float
+    noise_ue: float
+
+    @property
+    def weight(self) -> float:
+        """``noise_ue^2 / sd_rad^2``, microstrain^2 per rad^2."""
+        return self.noise_ue**2 / self.sd_rad**2
+
+
 def fit_revolution(
     model: FitModel,
     theta: np.ndarray,
@@ -598,6 +653,7 @@ def fit_revolution(
     centres: tuple[float, ...] | None = None,
     search_terms: int | None = None,
     start_fz_n: float | None = None,
+    centre_prior: CentrePrior | None = None,
 ) -> FitResult:
     """Variable-projection fit of one revolution.
 
@@ -626,6 +682,10 @@ def fit_revolution(
     start_fz_n : Fz (N) of the revolution the warm start comes from: when the Fz fitted at
         ``start`` differs from it by more than 5 %, ``phi_r`` is first rescaled by the square
         root of the ratio (the patch law) if that lowers the cost.
+    centre_prior : a Gaussian prior on ``theta_c`` (:class:`CentrePrior`): the search minimises
+        ``RSS + noise^2 ((theta_c - centre) / sd)^2`` (the maximum a posteriori estimate for
+        white noise of that level) and the uncertainties include the prior's information;
+        ``rss``, ``residual_ue`` and the misfit stay those of the data alone.
     rtol, xtol : converged when an accepted step lowers the cost by less than ``rtol``
         (relative) or moves both unknowns by less than ``xtol`` rad; a step that cannot be
         improved counts as converged only when the Gauss-Newton prediction of the remaining
@@ -659,7 +719,7 @@ def fit_revolution(
     # whole rows of m angles; the same arithmetic, lower + a (upper - lower))
     # the search gathers the leading snb (then nb) unit loads of the whole tables (_gather_rows)
     snb = nb if search_terms is None else 1 + max(1, min(int(search_terms), nl))
-    cur = [lower, upper, snb]  # tables and B of the search
+    cur = [snb]  # the leading responses (Fz and tau terms) of the current search stage
     grid = model.phi_r_grid
     m = model.m
     n_eval = 0
@@ -667,21 +727,24 @@ def fit_revolution(
     xs = theta * (m / TWO_PI)
     xs %= m
     rows_dtype = lower.dtype
+    prior_w = 0.0 if centre_prior is None else centre_prior.weight  # ue^2 / rad^2
+    prior_c = 0.0 if centre_prior is None else float(centre_prior.centre_rad)
 
     def evaluate(p: np.ndarray) -> list:
-        """The projected fit at ``p``: [cost, r, coef, A^T (B + 1, n), A^T A, factor, gathered rows]."""
+        """The projected fit at ``p``: [cost, r, coef, A^T (B + 1, n), A^T A, factor, gathered rows,
+        theta_c]; the cost is the RSS plus the centre prior's penalty."""
         nonlocal n_eval
         n_eval += 1
         phi_r = float(p[0])
         if blender is not None:
             blender.ensure(_cell(grid, phi_r))
-        tab, utab, cnb = cur
+        cnb = cur[0]
         g, w = _catmull_rom(grid, phi_r)
         x = xs - (float(p[1]) * (m / TWO_PI)) % m  # (-m, m) ...
         x[x < 0.0] += m  # ... [0, m]: m itself only by rounding, which the two wrap rows cover
         i0 = x.astype(np.intp)
         f = (x - i0).astype(rows_dtype)
-        rows = _gather_rows(tab, utab, a_w, g, i0, cnb).reshape(4, -1)
+        rows = _gather_rows(lower, upper, a_w, g, i0, cnb).reshape(4, -1)
         a2 = (w[0].astype(rows.dtype) @ rows).reshape(cnb, 2, n)
         da = a2[:, 1] - a2[:, 0]
         At = np.empty((cnb + 1, n))
@@ -691,7 +754,10 @@ def fit_revolution(
         At[cnb] = 1.0  # the DC offset
         coef, AtA, fac = _solve(At, y)
         r = y - coef @ At
-        return [float(r @ r), r, coef, At, AtA, fac, (w, rows, da, f, cnb)]
+        cost = float(r @ r)
+        if prior_w:
+            cost += prior_w * _wrap(float(p[1]) - prior_c) ** 2
+        return [cost, r, coef, At, AtA, fac, (w, rows, da, f, cnb), float(p[1])]
 
     def derivatives(pt: list) -> np.ndarray:
         """(4, B, n): d(basis)/d(phi_r), d(basis)/d(theta), d2(basis)/d(phi_r)^2 and
@@ -727,7 +793,7 @@ def fit_revolution(
         dA/dtheta_c = -dB/dtheta. The second-order term matters: in phi_r the noise times the
         model's curvature was ~30 times J^T J on a 1 ue revolution at 10 km/h (Gauss-Newton
         overshot)."""
-        _, r, coef, At, AtA, fac, _ = pt
+        _, r, coef, At, AtA, fac, _, _ = pt
         cb = coef[:-1]
         cnb = len(cb)
         rD = D @ r  # (4, B): dB^T r for the four derivatives
@@ -746,9 +812,15 @@ def fit_revolution(
         S = np.array([[float(rD[2] @ cb), -float(rD[3] @ cb)], [0.0, 0.0]])  # r^T d2A_pq c
         S[1, 0] = S[0, 1]  # d2A/dphi_r dtheta_c = -d2B/dphi_r dtheta
         Hn = dcAtV.T + VtV - S - rhs[:, 2:].T @ dc  # -J^T V = (A dc + V)^T V
-        return -(V @ r), H, 0.5 * (Hn + Hn.T)
+        g = -(V @ r)
+        Hn = 0.5 * (Hn + Hn.T)
+        if prior_w:  # + prior_w (theta_c - centre)^2 / 2: its gradient and curvature
+            g[1] += prior_w * _wrap(pt[7] - prior_c)
+            H[1, 1] += prior_w
+            Hn[1, 1] += prior_w
+        return g, H, Hn
 
-    def lm(p: np.ndarray, max_iter: int, pt: list | None = None):
+    def lm(p: np.ndarray, max_iter: int, pt: list | None = None, stop: float = STOP_FRACTION):
         pt = evaluate(p) if pt is None else pt
         D = derivatives(pt)
         lam = 1e-3
@@ -763,7 +835,7 @@ def fit_revolution(
             # the decrease of the cost still to be had: Newton's where the Hessian is positive
             # definite (the cost's own curvature), else Gauss-Newton's
             left = float(g @ _solve2(Hn, 0.0, g)) if newton else pred
-            if left <= STOP_FRACTION * s2:
+            if left <= stop * s2:
                 converged = True
                 break
             M = Hn if newton else H
@@ -774,8 +846,8 @@ def fit_revolution(
             while True:
                 tries += 1
                 if delta is None:
-                    delta = -_solve2(M + lam * np.diag(M.diagonal()), 1e-12 * (M[0, 0] + M[1, 1]), g)
-                    if not np.all(np.isfinite(delta)):
+                    delta = -_solve2_damped(M, lam, 1e-12 * (M[0, 0] + M[1, 1]), g)
+                    if not (math.isfinite(delta[0]) and math.isfinite(delta[1])):
                         delta = None
                         lam *= 10.0
                         if lam > 1e8:
@@ -831,12 +903,14 @@ def fit_revolution(
             pt1 = evaluate(q)
             if pt1[0] < pt0[0]:
                 p, pt0 = q, pt1
-    p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter, pt0)
-    contact_phi_r = float(p[0])
+    # a two-stage search stops its stages a little earlier (their stops: the constants' comments)
+    p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter, pt0, SEARCH_STOP if snb < nb else STOP_FRACTION)
+    contact_phi_r, contact_theta_c = float(p[0]), float(p[1])
     if snb < nb:  # the patch found with few terms (identifiable); all terms polish from there
-        cur[:] = [lower, upper, nb]
-        p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter)
+        cur[0] = nb
+        p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter, None, POLISH_STOP)
     phi_r, theta_c = float(p[0]), float(p[1])
+    cost = float(r @ r)  # the data's RSS (without the centre prior's penalty)
     if not (lo < phi_r < hi) or (theta_c_bound is not None and abs(theta_c) >= theta_c_bound):
         converged = False
     tau = coef[1 : 1 + nl]
@@ -855,6 +929,8 @@ def fit_revolution(
     JtJ[nb + 1 :, nb + 1 :] = V.T @ V
     dof = n - n_par
     s2 = cost / dof
+    if centre_prior is not None:  # the prior's information on theta_c: 1 / sd^2, in units of s^2
+        JtJ[nb + 2, nb + 2] += s2 / centre_prior.sd_rad**2
     sc = 1.0 / np.sqrt(JtJ.diagonal() + 1e-300)
     E = np.zeros((n_par, 4))
     E[0, 0] = 1.0  # Fz
@@ -890,6 +966,7 @@ def fit_revolution(
         dof=dof,
         rss=cost,
         contact_phi_r=contact_phi_r if snb < nb else phi_r,
+        contact_theta_c=contact_theta_c if snb < nb else theta_c,
     )
 
 
@@ -959,16 +1036,21 @@ class FrtmFitter:
         self.model = model if model is not None else fit_model(tire, strain_model, n_modes, n_legendre)
         self.many_terms = int(many_terms)
         self.tire = self.model.tire
-        # channel -> (phi_r, theta_c, residual, Fz) of its last revolution
-        self._warm: dict[str, tuple[float, float, float, float]] = {}
+        # channel -> (phi_r, theta_c, residual, Fz, contact_phi_r, contact_theta_c) of its last revolution
+        self._warm: dict[str, tuple[float, float, float, float, float, float]] = {}
         self._noise: dict[str, deque[tuple[float, int]]] = {}
+        # channel -> (theta_c, noise_ue) of its last angle-referenced revolutions (centre prior)
+        self._centres: dict[str, deque[tuple[float, float]]] = {}
         self.last_fit: FitResult | None = None
 
     def fit(self, rev: Revolution) -> FitResult:
         """Fit one revolution; raises EstimationError when it has too few samples."""
         warm = self._warm.get(rev.channel)
         omega = TWO_PI / rev.dt_turn_s if rev.dt_turn_s > 0 else 0.0
-        start = None if warm is None else warm[:2]
+        # the first search stage starts where the last revolution's first stage ended (a
+        # two-stage search: the polished patch of the last revolution can sit far off in the
+        # uniform-tau cost, 80x the noise on a 120 km/h revolution: the search then stalled)
+        start = None if warm is None else warm[4:6]
         terms = self.terms_for(rev, 0.15 if warm is None else warm[0])
         if terms <= CONTACT_SEARCH_MAX_TERMS:
             search = CONTACT_TERMS  # few samples (3-4 terms): the patch from a 1-term search
@@ -976,22 +1058,48 @@ class FrtmFitter:
             search = SEARCH_TERMS  # many: the patch from SEARCH_TERMS terms, the forces from all
         else:
             search = None
+        prior = self.centre_prior(rev)
         res = fit_revolution(
             self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, search_terms=search,
-            start_fz_n=None if warm is None else warm[3],
+            start_fz_n=None if warm is None else warm[3], centre_prior=prior,
         )  # fmt: skip
         if warm is not None and (not res.converged or res.residual_ue > 3.0 * warm[2] + 1.0):
             cold = fit_revolution(
-                self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, centres=(warm[1],),
-                search_terms=search,
+                self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, centres=(start[1],),
+                search_terms=search, centre_prior=prior,
             )  # fmt: skip
             if cold.residual_ue < res.residual_ue or (
                 cold.converged and not res.converged and cold.residual_ue <= 1.001 * res.residual_ue
             ):
                 res = cold
-        self._warm[rev.channel] = (res.phi_r, res.theta_c, res.residual_ue, res.fz_n)
+        self._warm[rev.channel] = (
+            res.phi_r, res.theta_c, res.residual_ue, res.fz_n, res.contact_phi_r, res.contact_theta_c,
+        )  # fmt: skip
         self.last_fit = res
         return res
+
+    def centre_prior(self, rev: Revolution) -> CentrePrior | None:
+        """The patch-centre prior of an angle-referenced revolution (None without an angle
+        reference, or before :data:`CENTRE_PRIOR_MIN` angle-referenced revolutions of the channel).
+
+        With an angle reference the patch centre of a channel stays where its rosette is mounted:
+        the prior is centred on the median ``theta_c`` of the channel's last :data:`NOISE_POOL`
+        angle-referenced estimates that were neither ``poor_fit`` nor ``not_converged`` (the
+        mount as the data place it: a rosette 1 deg off keeps its offset; one beyond the mount
+        check's :data:`MOUNT_TOL_RAD` is flagged and gets no prior) with the width
+        :data:`CENTRE_PRIOR_SD_RAD`, weighed by their pooled noise level (:meth:`estimate`
+        keeps the history; :meth:`fit` alone neither adds to it nor, before it fills, uses it). With ~2-4
+        samples across the patch (1 kHz above ~90 km/h) a revolution's own least squares can
+        put the patch a fraction of a sample off (a lower cost at a wrong patch, Fz several
+        percent off); the prior keeps it where the channel's other revolutions put it
+        (``docs/topspeed.md`` section 2)."""
+        hist = self._centres.get(rev.channel)
+        if not rev.angle_referenced or hist is None or len(hist) < CENTRE_PRIOR_MIN:
+            return None
+        last = hist[-1][0]
+        centre = last + median([_wrap(tc - last) for tc, _ in hist])
+        noise = max(median([nz for _, nz in hist]), NOISE_FLOOR_UE)
+        return CentrePrior(_wrap(centre), CENTRE_PRIOR_SD_RAD, noise)
 
     def terms_for(self, rev: Revolution, phi_r: float) -> int:
         """Legendre terms of tau for the revolution (at most the model's), by the samples across
@@ -1054,7 +1162,7 @@ class FrtmFitter:
         pool = self._noise.get(channel)
         if not pool:
             return math.nan, 0
-        return float(np.median([s for s, _ in pool])), int(sum(d for _, d in pool))
+        return float(median([s for s, _ in pool])), int(sum(d for _, d in pool))
 
     def estimate(self, rev: Revolution) -> Estimate:
         """An :class:`~itire.records.Estimate` (method ``frtm-fit``) for one revolution."""
@@ -1085,6 +1193,10 @@ class FrtmFitter:
             flags |= FLAG_POOR_FIT  # clipped samples: the strain model does not hold there
         if rev.angle_referenced and abs(res.theta_c) > MOUNT_TOL_RAD:
             flags |= FLAG_POOR_FIT  # the patch is not where the layout's mount angle puts it
+        if rev.angle_referenced and not flags & (FLAG_POOR_FIT | FLAG_NOT_CONVERGED):
+            # a good angle-referenced fit: its patch centre joins the channel's centre prior
+            hist = self._centres.setdefault(rev.channel, deque(maxlen=NOISE_POOL))
+            hist.append((res.theta_c, ref))
         return Estimate(
             revolution=rev.index,
             channel=rev.channel,
