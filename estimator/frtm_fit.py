@@ -345,22 +345,29 @@ def _gather_rows(
     (4, B, 2n), blended between two speed nodes (``lower + a (upper - lower)``, as :class:`_Blender`)
     when ``upper`` is given: the one gather of :func:`_basis` and the search's ``evaluate``.
 
-    ``nb``: only the leading ``nb`` unit loads (B = nb). They are cut from the gathered rows,
-    not from the tables: ``take`` on a view that is not contiguous copies the whole view first
-    (+33 % per gather for 6 of 7 unit loads)."""
+    ``nb``: only the leading ``nb`` unit loads (B = nb), gathered row by row from the tables'
+    contiguous ``(nb, m + 2)`` blocks into one contiguous result (``take`` on a view sliced
+    along B copies the whole view first, and slicing the gathered rows leaves a strided array
+    that the caller's reshape copies again: ~5 % of a 10 km/h fit)."""
     idx = np.concatenate([i0, i0 + 1])
-    rows = lower[g : g + 4].take(idx, axis=2)
-    if nb is not None and nb < rows.shape[1]:
-        rows = rows[:, :nb]
+    rows = _take_rows(lower, g, idx, nb)
     if upper is not None:
         lo = rows
-        rows = upper[g : g + 4].take(idx, axis=2)
-        if nb is not None and nb < rows.shape[1]:
-            rows = rows[:, :nb]
+        rows = _take_rows(upper, g, idx, nb)
         rows -= lo
         rows *= a
         rows += lo
     return rows
+
+
+def _take_rows(table: np.ndarray, g: int, idx: np.ndarray, nb: int | None) -> np.ndarray:
+    """``table[g : g + 4, :nb, idx]`` as a contiguous (4, nb, len(idx)) array (exact copies)."""
+    if nb is None or nb >= table.shape[1]:
+        return table[g : g + 4].take(idx, axis=2)
+    out = np.empty((4, nb, len(idx)), table.dtype)
+    for i in range(4):
+        table[g + i, :nb].take(idx, axis=1, out=out[i], mode="clip")  # in range: clip is exact
+    return out
 
 
 def _basis(model: FitModel, spd, phi_r: float, theta: np.ndarray, derivatives: bool):
