@@ -119,12 +119,12 @@ NOISE_MARGIN_RAD = 0.25  # residual samples beyond phi_r + this from the centre 
 MISFIT_ALPHA = 0.002  # false-alarm probability of the chi-square test under a right model
 MOUNT_TOL_RAD = math.radians(2.5)  # angle-referenced patch centre farther than this: poor fit
 STALL_FRACTION = 1.0  # a search that cannot improve is converged if <= this x s^2 is left
-STOP_FRACTION = 0.02
+STOP_FRACTION = 0.02  # converged once the predicted decrease of the cost left is <= this x s^2
 # the two-stage search (few samples across the patch): its first stage gives the polish's start
 # and the contact length (stopped within ~0.3 sigma: <= 5 % more rms in quadrature, measured
 # none), the polish the forces (~0.22 sigma, <= 2.5 %): 1.2 fewer evaluations of ~9 at 120 km/h
 SEARCH_STOP = 0.1
-POLISH_STOP = 0.05  # converged once the predicted decrease of the cost left is <= this x s^2
+POLISH_STOP = 0.05
 MODEL_TOL = 5e-4  # rms model error tolerated by the misfit test, fraction of the peak-to-peak
 NOISE_FLOOR_UE = 0.05  # the misfit test's noise level is at least this (ideal, noise-free data)
 FEW_PATCH_SAMPLES = 4.5  # below this many samples across the patch (2 phi_r / dtheta) ...

@@ -143,3 +143,52 @@ def test_first_stage_warm_start_at_120_kmh():
         level = a[a[:, 5] == k]
         assert len(level) >= 10
         assert abs(float(np.mean(level[:, 1]))) < 0.005 * fz
+
+
+@pytest.mark.parametrize("seed", [3, 4])
+def test_two_stage_search_stops_short_but_near_its_minimum(seed, monkeypatch):
+    """120 km/h, 1 kHz, 5 ue: the two-stage search (uniform-tau stage stopped at 0.1 s^2 of
+    predicted decrease left, polish at 0.05) takes <= 9.5 evaluations a warm revolution (main's
+    search: 11.5 and 13.2 on these seeds), and its forces are those of the same search run to
+    full convergence from the same start within 0.15 sigma (median; 0.35 sigma for 90 %), where
+    that search converged at a cost no higher."""
+    segs = tuple(
+        Segment(revolutions=10, fz_n=fz, speed_mps=120 * KMH, slip_ratio=s, mu_s=0.8, mu_d=0.6)
+        for fz, s in LOADS
+    )
+    sc = Scenario(
+        name="stop", segments=segs, tire=TIRE, measurement=MeasurementParams(ideal=False, noise_ue_rms=5.0)
+    )
+    revs = segment_record(simulate(sc, seed=seed).record, ["r1.circ"])["r1.circ"]
+    calls = []
+    plain = ff.fit_revolution
+
+    def spy(*args, **kw):
+        res = plain(*args, **kw)
+        calls.append((args, kw, res))
+        return res
+
+    monkeypatch.setattr(ff, "fit_revolution", spy)
+    fitter = FrtmFitter(TIRE)
+    warm = []
+    for r in revs:
+        calls.clear()
+        fitter.estimate(r)
+        if r.index > 0 and len(calls) == 1:  # a warm fit that needed no restart
+            warm.append(calls[0])
+    assert len(warm) >= 0.9 * (len(revs) - 1)
+    evals = [res.n_eval for _, kw, res in warm]
+    assert all(kw.get("search_terms") is not None for _, kw, _ in warm)  # two-stage at 120 km/h
+    assert float(np.mean(evals)) <= 9.5, np.mean(evals)
+    monkeypatch.setattr(ff, "STOP_FRACTION", 0.0)
+    monkeypatch.setattr(ff, "SEARCH_STOP", 0.0)
+    monkeypatch.setattr(ff, "POLISH_STOP", 0.0)
+    dz, dx = [], []
+    for args, kw, quick in warm[6:]:  # from the seventh: the centre prior is on
+        full = plain(*args, **{**kw, "max_iter": 200, "rtol": 1e-14, "xtol": 1e-10})
+        if full.converged and full.rss <= quick.rss * (1 + 1e-9):
+            dz.append(abs(quick.fz_n - full.fz_n) / full.fz_sd_n)
+            dx.append(abs(quick.fx_n - full.fx_n) / full.fx_sd_n)
+    assert len(dz) >= 0.75 * len(warm[6:])
+    for d in (dz, dx):
+        assert float(np.median(d)) <= 0.15 and float(np.percentile(d, 90)) <= 0.35, (np.median(d), max(d))
