@@ -431,6 +431,7 @@ class _Blender:
     def __init__(self, shape: tuple[int, ...]) -> None:
         self.table = np.empty(shape, TABLE_DTYPE)
         self.stamp = np.zeros(shape[0], np.int64)
+        self.cols = np.zeros(shape[0], np.int64)  # unit loads blended in the row this revolution
         self.token = 0
         self.lower = self.upper = self.table
         self.a = 0.0
@@ -439,14 +440,19 @@ class _Blender:
         self.token += 1
         self.lower, self.upper, self.a = lower, upper, a
 
-    def ensure(self, g0: int) -> None:
+    def ensure(self, g0: int, nb: int | None = None) -> None:
+        """Rows ``g0 .. g0+3`` blended for this revolution, their leading ``nb`` unit loads (all
+        when None: a 5-term fit on a 6-term model blends 6 of 7)."""
+        nb = self.table.shape[1] if nb is None else nb
         for g in range(g0, g0 + 4):
-            if self.stamp[g] != self.token:
-                row = self.table[g]
-                np.subtract(self.upper[g], self.lower[g], out=row)
+            done = int(self.cols[g]) if self.stamp[g] == self.token else 0
+            if done < nb:
+                row = self.table[g, done:nb]
+                np.subtract(self.upper[g, done:nb], self.lower[g, done:nb], out=row)
                 row *= self.a
-                row += self.lower[g]
+                row += self.lower[g, done:nb]
                 self.stamp[g] = self.token
+                self.cols[g] = nb
 
 
 def _cell(grid: np.ndarray, x: float) -> int:
@@ -744,7 +750,7 @@ def fit_revolution(
         n_eval += 1
         phi_r = float(p[0])
         if blender is not None:
-            blender.ensure(_cell(grid, phi_r))
+            blender.ensure(_cell(grid, phi_r), cur[0])
         cnb = cur[0]
         g, w = _catmull_rom(grid, phi_r)
         x = xs - (float(p[1]) * (m / TWO_PI)) % m  # (-m, m) ...
