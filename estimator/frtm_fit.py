@@ -6,9 +6,10 @@ The model (``docs/estimator.md`` has the derivation and the figures)
 
     * linear unknowns: the normal load ``Fz`` (parabolic pressure of Eq. 9, including its
       ``1/cos(phi)`` factor, normalised so that ``R sum(q_z dphi) = Fz``), the tangential
-      stress ``tau(phi) = sum_j c_j P_j(phi / phi_r)`` (Legendre, :data:`N_LEGENDRE` = 5
-      terms by default; it enters Eq. 9 as ``q_w += tau sin(phi)``, ``q_v = tau cos(phi)``)
-      and a DC strain offset;
+      stress ``tau(phi) = sum_j c_j P_j(phi / phi_r)`` (Legendre; the model holds
+      :data:`N_LEGENDRE` = 6 terms, a revolution gets 3-6 by its samples across the patch and
+      its channel's noise, :meth:`FrtmFitter.terms_for`; it enters Eq. 9 as
+      ``q_w += tau sin(phi)``, ``q_v = tau cos(phi)``) and a DC strain offset;
     * nonlinear unknowns: the patch half-angle ``phi_r`` and the patch-centre angle
       ``theta_c`` (the sample angles are ``theta - theta_c`` from the patch centre).
 
@@ -35,9 +36,9 @@ Tire and pressure
     the tire's ``p0`` is first rounded to :data:`P0_QUANTUM_PA` (0.005 bar), so a live
     pressure maps to a small set of models; the rounding costs at most ~0.2 % of Fz and
     ~0.03 % of Fx (half a quantum, 250 Pa, on the Table 2 tire at 1 bar: 500 Pa measured
-    -0.42 % Fz, -0.06 % Fx; ``docs/estimator.md``). A model node holds 11.6 MB (float32
-    tables, :data:`TABLE_DTYPE`, 5 terms; 23.3 MB in float64); :data:`MAX_NODES` per model and
-    six models are kept (``bench/bench_estimator_memory.py``).
+    -0.42 % Fz, -0.06 % Fx; ``docs/estimator.md``). A model node holds ~13.6 MB (float32
+    tables, :data:`TABLE_DTYPE`, 6 terms: 7 unit loads; 11.6 MB with 5); :data:`MAX_NODES` per
+    model and six models are kept (``bench/bench_estimator_memory.py``).
 
 Search
     Variable projection: for given ``(phi_r, theta_c)`` the linear unknowns come from one
@@ -51,6 +52,17 @@ Search
     start searches ``theta_c`` over the whole revolution (a coarse grid plus the strain
     maximum) and then ``phi_r``. A search that stalls without meeting its first-order test
     or ends on a ``phi_r`` bound is not converged.
+
+Warm starts and the patch-centre prior
+    A two-stage search (few samples across the patch) starts its first stage where the
+    previous revolution's first stage ended (``FitResult.contact_phi_r``, ``contact_theta_c``),
+    not at its polished patch, which can lie far up the uniform-tau cost. With an angle
+    reference, :meth:`FrtmFitter.centre_prior` adds a Gaussian prior on ``theta_c``
+    (:class:`CentrePrior`, :data:`CENTRE_PRIOR_SD_RAD` = 0.5 deg) centred on the median patch
+    centre of the channel's recent good revolutions: the search minimises
+    ``RSS + noise^2 ((theta_c - centre) / sd)^2``. At 1 kHz and 120 km/h (~2 samples across
+    the patch, 5 ue) it cuts the revolutions fitted at a patch > 0.01 rad off from ~6 % to ~1 %
+    (``tests/test_est_search.py``; ``docs/topspeed.md``).
 
 Uncertainty and misfit
     The full Jacobian ``J`` of the model with respect to all fitted parameters (Fz, tau
@@ -86,6 +98,7 @@ import threading
 from collections import OrderedDict, deque
 from dataclasses import dataclass
 from functools import lru_cache
+from statistics import median  # of <= NOISE_POOL floats: ~20 times cheaper than np.median's call
 
 import numpy as np
 from scipy.linalg.lapack import dpotrf as _potrf
@@ -98,7 +111,7 @@ from itire.records import FLAG_NOT_CONVERGED, FLAG_POOR_FIT, FLAG_SATURATED, FLA
 from itire.tire import TireParams
 
 TWO_PI = 2.0 * math.pi
-N_LEGENDRE = 5  # tangential-stress terms (docs/estimator.md: the phi_r bound against the terms)
+N_LEGENDRE = 6  # tangential-stress terms of the default model (FrtmFitter.terms_for picks 3-6)
 P0_QUANTUM_PA = 500.0  # fit models are built for p0 rounded to 0.005 bar
 SPEED_TOL = 1e-5  # Omega-interpolation error bound, fraction of the peak unit strain
 MAX_NODES = 4  # speed nodes kept per model (least recently used dropped)
@@ -107,16 +120,31 @@ MISFIT_ALPHA = 0.002  # false-alarm probability of the chi-square test under a r
 MOUNT_TOL_RAD = math.radians(2.5)  # angle-referenced patch centre farther than this: poor fit
 STALL_FRACTION = 1.0  # a search that cannot improve is converged if <= this x s^2 is left
 STOP_FRACTION = 0.02  # converged once the predicted decrease of the cost left is <= this x s^2
+# the two-stage search (few samples across the patch): its first stage gives the polish's start
+# and the contact length (stopped within ~0.3 sigma: <= 5 % more rms in quadrature, measured
+# none), the polish the forces (~0.22 sigma, <= 2.5 %): 1.2 fewer evaluations of ~9 at 120 km/h
+SEARCH_STOP = 0.1
+POLISH_STOP = 0.05
 MODEL_TOL = 5e-4  # rms model error tolerated by the misfit test, fraction of the peak-to-peak
 NOISE_FLOOR_UE = 0.05  # the misfit test's noise level is at least this (ideal, noise-free data)
 FEW_PATCH_SAMPLES = 4.5  # below this many samples across the patch (2 phi_r / dtheta) ...
 FEW_TERMS = 3  # ... the tangential stress gets this many Legendre terms (docs/estimator.md)
 MODEL_REL_FLOOR = 1e-4  # the fit's own resolution, fraction of Fz: 1e-4 + MODEL_REL_FEW * ...
 MODEL_REL_FEW = 1.0e-3  # ... min(1, (6 / samples across the patch)^2) (model_sd, noise-free runs)
-SEARCH_TERMS = 5  # tau terms of the (phi_r, theta_c) search with many samples
-MANY_PATCH_SAMPLES = 12.0  # from this many samples across the patch the forces get all terms
+SEARCH_TERMS = 6  # at most this many tau terms in the (phi_r, theta_c) search (more: searched again)
+MID_TERMS = 5  # tau terms from FEW_PATCH_SAMPLES across the patch ...
+MANY_PATCH_SAMPLES = 12.0  # ... and from this many: FrtmFitter.many_terms (default MANY_TERMS)
+MANY_TERMS = 5  # (6 lowers Fz's bias there at no cost but moves the contact length: terms_for)
+QUIET_NOISE_UE = 2.0  # a channel this quiet (pooled noise, ue) gets more terms below MANY_PATCH_SAMPLES:
+QUIET_MID_TERMS = 6  # ... this many from MANY_PATCH_SAMPLES_QUIET samples across the patch ...
+MANY_PATCH_SAMPLES_QUIET = 5.5
+QUIET_FEW_TERMS = 4  # ... and this many from FEW_PATCH_SAMPLES_QUIET to FEW_PATCH_SAMPLES
+FEW_PATCH_SAMPLES_QUIET = 3.2
+CONTACT_SEARCH_MAX_TERMS = 4  # a fit with at most this many terms searches with CONTACT_TERMS first
 CONTACT_TERMS = 1  # few samples across the patch: the search for phi_r, theta_c uses 1 tau term
 NOISE_POOL = 32  # revolutions pooled per channel for the misfit test's noise level
+CENTRE_PRIOR_SD_RAD = math.radians(0.5)  # width of the patch-centre prior (FrtmFitter.centre_prior)
+CENTRE_PRIOR_MIN = 5  # angle-referenced revolutions of a channel before its centre prior is used
 GATHER_BLEND_SAMPLES = 300  # up to this many samples a revolution blends speed nodes per gather
 TABLE_DTYPE = np.float32  # the unit-response tables (docs/estimator.md: float32 against float64)
 
@@ -310,19 +338,36 @@ class FitModel:
         return w[1] @ self.fx_per_coef[g : g + 4]
 
 
-def _gather_rows(lower: np.ndarray, upper: np.ndarray | None, a: float, g: int, i0: np.ndarray) -> np.ndarray:
+def _gather_rows(
+    lower: np.ndarray, upper: np.ndarray | None, a: float, g: int, i0: np.ndarray, nb: int | None = None
+) -> np.ndarray:
     """The four Catmull-Rom rows ``g .. g+3`` of the tables at the angle cells ``i0`` and ``i0 + 1``,
     (4, B, 2n), blended between two speed nodes (``lower + a (upper - lower)``, as :class:`_Blender`)
-    when ``upper`` is given: the one gather of :func:`_basis` and the search's ``evaluate``."""
+    when ``upper`` is given: the one gather of :func:`_basis` and the search's ``evaluate``.
+
+    ``nb``: only the leading ``nb`` unit loads (B = nb), gathered row by row from the tables'
+    contiguous ``(nb, m + 2)`` blocks into one contiguous result (``take`` on a view sliced
+    along B copies the whole view first, and slicing the gathered rows leaves a strided array
+    that the caller's reshape copies again: ~5 % of a 10 km/h fit)."""
     idx = np.concatenate([i0, i0 + 1])
-    rows = lower[g : g + 4].take(idx, axis=2)
+    rows = _take_rows(lower, g, idx, nb)
     if upper is not None:
         lo = rows
-        rows = upper[g : g + 4].take(idx, axis=2)
+        rows = _take_rows(upper, g, idx, nb)
         rows -= lo
         rows *= a
         rows += lo
     return rows
+
+
+def _take_rows(table: np.ndarray, g: int, idx: np.ndarray, nb: int | None) -> np.ndarray:
+    """``table[g : g + 4, :nb, idx]`` as a contiguous (4, nb, len(idx)) array (exact copies)."""
+    if nb is None or nb >= table.shape[1]:
+        return table[g : g + 4].take(idx, axis=2)
+    out = np.empty((4, nb, len(idx)), table.dtype)
+    for i in range(4):
+        table[g + i, :nb].take(idx, axis=1, out=out[i], mode="clip")  # in range: clip is exact
+    return out
 
 
 def _basis(model: FitModel, spd, phi_r: float, theta: np.ndarray, derivatives: bool):
@@ -386,6 +431,7 @@ class _Blender:
     def __init__(self, shape: tuple[int, ...]) -> None:
         self.table = np.empty(shape, TABLE_DTYPE)
         self.stamp = np.zeros(shape[0], np.int64)
+        self.cols = np.zeros(shape[0], np.int64)  # unit loads blended in the row this revolution
         self.token = 0
         self.lower = self.upper = self.table
         self.a = 0.0
@@ -394,14 +440,19 @@ class _Blender:
         self.token += 1
         self.lower, self.upper, self.a = lower, upper, a
 
-    def ensure(self, g0: int) -> None:
+    def ensure(self, g0: int, nb: int | None = None) -> None:
+        """Rows ``g0 .. g0+3`` blended for this revolution, their leading ``nb`` unit loads (all
+        when None: a 5-term fit on a 6-term model blends 6 of 7)."""
+        nb = self.table.shape[1] if nb is None else nb
         for g in range(g0, g0 + 4):
-            if self.stamp[g] != self.token:
-                row = self.table[g]
-                np.subtract(self.upper[g], self.lower[g], out=row)
+            done = int(self.cols[g]) if self.stamp[g] == self.token else 0
+            if done < nb:
+                row = self.table[g, done:nb]
+                np.subtract(self.upper[g, done:nb], self.lower[g, done:nb], out=row)
                 row *= self.a
-                row += self.lower[g]
+                row += self.lower[g, done:nb]
                 self.stamp[g] = self.token
+                self.cols[g] = nb
 
 
 def _cell(grid: np.ndarray, x: float) -> int:
@@ -458,6 +509,8 @@ class FitResult:
     rss : residual sum of squares, microstrain^2.
     contact_phi_r : the patch half-angle the contact length is read from: ``phi_r`` of the
         search with ``search_terms`` (identifiable) when given, else ``phi_r``.
+    contact_theta_c : ``theta_c`` at the end of that search (else ``theta_c``): with
+        ``contact_phi_r`` the warm start of the next revolution's first search stage.
     """
 
     fz_n: float
@@ -480,6 +533,7 @@ class FitResult:
     dof: int = 0
     rss: float = math.nan
     contact_phi_r: float = math.nan
+    contact_theta_c: float = math.nan
 
     @property
     def misfit(self) -> float:
@@ -526,6 +580,17 @@ def _solve2(H: np.ndarray, ridge: float, g: np.ndarray) -> np.ndarray:
     return np.array([d * g[0] - b * g[1], a * g[1] - c * g[0]]) / det
 
 
+def _solve2_damped(M: np.ndarray, lam: float, ridge: float, g: np.ndarray) -> np.ndarray:
+    """:func:`_solve2` of ``M + lam diag(M)`` (the same arithmetic, without the 2 x 2 arrays)."""
+    m00, m01, m10, m11 = float(M[0, 0]), float(M[0, 1]), float(M[1, 0]), float(M[1, 1])
+    a, d = m00 + lam * m00 + ridge, m11 + lam * m11 + ridge
+    det = a * d - m01 * m10
+    if not det > 0.0:
+        return np.full(2, math.inf)
+    g0, g1 = float(g[0]), float(g[1])
+    return np.array([d * g0 - m01 * g1, a * g1 - m10 * g0]) / det
+
+
 def _wrap(a: float) -> float:
     return (a + math.pi) % TWO_PI - math.pi
 
@@ -565,6 +630,28 @@ def residual_noise(theta: np.ndarray, r: np.ndarray, theta_c: float, phi_r: floa
     return math.sqrt(ss / (6.0 * count)), count
 
 
+@dataclass(frozen=True, slots=True)
+class CentrePrior:
+    """A Gaussian prior on a revolution's patch-centre angle ``theta_c``.
+
+    Attributes
+    ----------
+    centre_rad : the prior's centre, rad (in the revolution's ``theta`` frame).
+    sd_rad : its standard deviation, rad.
+    noise_ue : the strain noise (microstrain rms) that weighs it against the residual: the
+        search minimises ``RSS + noise_ue^2 ((theta_c - centre_rad) / sd_rad)^2``.
+    """
+
+    centre_rad: float
+    sd_rad: float
+    noise_ue: float
+
+    @property
+    def weight(self) -> float:
+        """``noise_ue^2 / sd_rad^2``, microstrain^2 per rad^2."""
+        return self.noise_ue**2 / self.sd_rad**2
+
+
 def fit_revolution(
     model: FitModel,
     theta: np.ndarray,
@@ -579,6 +666,7 @@ def fit_revolution(
     centres: tuple[float, ...] | None = None,
     search_terms: int | None = None,
     start_fz_n: float | None = None,
+    centre_prior: CentrePrior | None = None,
 ) -> FitResult:
     """Variable-projection fit of one revolution.
 
@@ -607,6 +695,10 @@ def fit_revolution(
     start_fz_n : Fz (N) of the revolution the warm start comes from: when the Fz fitted at
         ``start`` differs from it by more than 5 %, ``phi_r`` is first rescaled by the square
         root of the ratio (the patch law) if that lowers the cost.
+    centre_prior : a Gaussian prior on ``theta_c`` (:class:`CentrePrior`): the search minimises
+        ``RSS + noise^2 ((theta_c - centre) / sd)^2`` (the maximum a posteriori estimate for
+        white noise of that level) and the uncertainties include the prior's information;
+        ``rss``, ``residual_ue`` and the misfit stay those of the data alone.
     rtol, xtol : converged when an accepted step lowers the cost by less than ``rtol``
         (relative) or moves both unknowns by less than ``xtol`` rad; a step that cannot be
         improved counts as converged only when the Gauss-Newton prediction of the remaining
@@ -638,32 +730,34 @@ def fit_revolution(
         lower, upper = blender.table, None
     # few samples: blend the gathered samples of both nodes at each evaluation (cheaper than
     # whole rows of m angles; the same arithmetic, lower + a (upper - lower))
-    full = lower[:, :nb] if nl < model.n_legendre else lower  # leading tau terms: views
-    ufull = None if upper is None else upper[:, :nb] if nl < model.n_legendre else upper
+    # the search gathers the leading snb (then nb) unit loads of the whole tables (_gather_rows)
     snb = nb if search_terms is None else 1 + max(1, min(int(search_terms), nl))
-    cur = [full[:, :snb], None if ufull is None else ufull[:, :snb], snb]  # tables and B of the search
+    cur = [snb]  # the leading responses (Fz and tau terms) of the current search stage
     grid = model.phi_r_grid
     m = model.m
     n_eval = 0
     dof0 = max(n - n_par, 1)
     xs = theta * (m / TWO_PI)
     xs %= m
-    rows_dtype = full.dtype
+    rows_dtype = lower.dtype
+    prior_w = 0.0 if centre_prior is None else centre_prior.weight  # ue^2 / rad^2
+    prior_c = 0.0 if centre_prior is None else float(centre_prior.centre_rad)
 
     def evaluate(p: np.ndarray) -> list:
-        """The projected fit at ``p``: [cost, r, coef, A^T (B + 1, n), A^T A, factor, gathered rows]."""
+        """The projected fit at ``p``: [cost, r, coef, A^T (B + 1, n), A^T A, factor, gathered rows,
+        theta_c]; the cost is the RSS plus the centre prior's penalty."""
         nonlocal n_eval
         n_eval += 1
         phi_r = float(p[0])
         if blender is not None:
-            blender.ensure(_cell(grid, phi_r))
-        tab, utab, cnb = cur
+            blender.ensure(_cell(grid, phi_r), cur[0])
+        cnb = cur[0]
         g, w = _catmull_rom(grid, phi_r)
         x = xs - (float(p[1]) * (m / TWO_PI)) % m  # (-m, m) ...
         x[x < 0.0] += m  # ... [0, m]: m itself only by rounding, which the two wrap rows cover
         i0 = x.astype(np.intp)
         f = (x - i0).astype(rows_dtype)
-        rows = _gather_rows(tab, utab, a_w, g, i0).reshape(4, -1)
+        rows = _gather_rows(lower, upper, a_w, g, i0, cnb).reshape(4, -1)
         a2 = (w[0].astype(rows.dtype) @ rows).reshape(cnb, 2, n)
         da = a2[:, 1] - a2[:, 0]
         At = np.empty((cnb + 1, n))
@@ -673,7 +767,10 @@ def fit_revolution(
         At[cnb] = 1.0  # the DC offset
         coef, AtA, fac = _solve(At, y)
         r = y - coef @ At
-        return [float(r @ r), r, coef, At, AtA, fac, (w, rows, da, f, cnb)]
+        cost = float(r @ r)
+        if prior_w:
+            cost += prior_w * _wrap(float(p[1]) - prior_c) ** 2
+        return [cost, r, coef, At, AtA, fac, (w, rows, da, f, cnb), float(p[1])]
 
     def derivatives(pt: list) -> np.ndarray:
         """(4, B, n): d(basis)/d(phi_r), d(basis)/d(theta), d2(basis)/d(phi_r)^2 and
@@ -709,7 +806,7 @@ def fit_revolution(
         dA/dtheta_c = -dB/dtheta. The second-order term matters: in phi_r the noise times the
         model's curvature was ~30 times J^T J on a 1 ue revolution at 10 km/h (Gauss-Newton
         overshot)."""
-        _, r, coef, At, AtA, fac, _ = pt
+        _, r, coef, At, AtA, fac, _, _ = pt
         cb = coef[:-1]
         cnb = len(cb)
         rD = D @ r  # (4, B): dB^T r for the four derivatives
@@ -728,9 +825,15 @@ def fit_revolution(
         S = np.array([[float(rD[2] @ cb), -float(rD[3] @ cb)], [0.0, 0.0]])  # r^T d2A_pq c
         S[1, 0] = S[0, 1]  # d2A/dphi_r dtheta_c = -d2B/dphi_r dtheta
         Hn = dcAtV.T + VtV - S - rhs[:, 2:].T @ dc  # -J^T V = (A dc + V)^T V
-        return -(V @ r), H, 0.5 * (Hn + Hn.T)
+        g = -(V @ r)
+        Hn = 0.5 * (Hn + Hn.T)
+        if prior_w:  # + prior_w (theta_c - centre)^2 / 2: its gradient and curvature
+            g[1] += prior_w * _wrap(pt[7] - prior_c)
+            H[1, 1] += prior_w
+            Hn[1, 1] += prior_w
+        return g, H, Hn
 
-    def lm(p: np.ndarray, max_iter: int, pt: list | None = None):
+    def lm(p: np.ndarray, max_iter: int, pt: list | None = None, stop: float = STOP_FRACTION):
         pt = evaluate(p) if pt is None else pt
         D = derivatives(pt)
         lam = 1e-3
@@ -745,7 +848,7 @@ def fit_revolution(
             # the decrease of the cost still to be had: Newton's where the Hessian is positive
             # definite (the cost's own curvature), else Gauss-Newton's
             left = float(g @ _solve2(Hn, 0.0, g)) if newton else pred
-            if left <= STOP_FRACTION * s2:
+            if left <= stop * s2:
                 converged = True
                 break
             M = Hn if newton else H
@@ -756,8 +859,8 @@ def fit_revolution(
             while True:
                 tries += 1
                 if delta is None:
-                    delta = -_solve2(M + lam * np.diag(M.diagonal()), 1e-12 * (M[0, 0] + M[1, 1]), g)
-                    if not np.all(np.isfinite(delta)):
+                    delta = -_solve2_damped(M, lam, 1e-12 * (M[0, 0] + M[1, 1]), g)
+                    if not (math.isfinite(delta[0]) and math.isfinite(delta[1])):
                         delta = None
                         lam *= 10.0
                         if lam > 1e8:
@@ -813,12 +916,14 @@ def fit_revolution(
             pt1 = evaluate(q)
             if pt1[0] < pt0[0]:
                 p, pt0 = q, pt1
-    p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter, pt0)
-    contact_phi_r = float(p[0])
+    # a two-stage search stops its stages a little earlier (their stops: the constants' comments)
+    p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter, pt0, SEARCH_STOP if snb < nb else STOP_FRACTION)
+    contact_phi_r, contact_theta_c = float(p[0]), float(p[1])
     if snb < nb:  # the patch found with few terms (identifiable); all terms polish from there
-        cur[:] = [full, ufull, nb]
-        p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter)
+        cur[0] = nb
+        p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter, None, POLISH_STOP)
     phi_r, theta_c = float(p[0]), float(p[1])
+    cost = float(r @ r)  # the data's RSS (without the centre prior's penalty)
     if not (lo < phi_r < hi) or (theta_c_bound is not None and abs(theta_c) >= theta_c_bound):
         converged = False
     tau = coef[1 : 1 + nl]
@@ -837,6 +942,8 @@ def fit_revolution(
     JtJ[nb + 1 :, nb + 1 :] = V.T @ V
     dof = n - n_par
     s2 = cost / dof
+    if centre_prior is not None:  # the prior's information on theta_c: 1 / sd^2, in units of s^2
+        JtJ[nb + 2, nb + 2] += s2 / centre_prior.sd_rad**2
     sc = 1.0 / np.sqrt(JtJ.diagonal() + 1e-300)
     E = np.zeros((n_par, 4))
     E[0, 0] = 1.0  # Fz
@@ -872,6 +979,7 @@ def fit_revolution(
         dof=dof,
         rss=cost,
         contact_phi_r=contact_phi_r if snb < nb else phi_r,
+        contact_theta_c=contact_theta_c if snb < nb else theta_c,
     )
 
 
@@ -921,7 +1029,9 @@ class FrtmFitter:
     strain_model : ``"bending"`` (default) or ``"paper"``.
     n_modes : modes of the responses (default :data:`itire.physics.frtm.DEFAULT_MODES`).
     model : a prebuilt :class:`FitModel` (overrides the three above).
-    n_legendre : tangential-stress terms (default :data:`N_LEGENDRE`).
+    n_legendre : tangential-stress terms of the model (default :data:`N_LEGENDRE`).
+    many_terms : the terms with many samples across the patch (:meth:`terms_for`; default
+        :data:`MANY_TERMS`).
 
     The misfit test compares each revolution's residual variance with the channel's noise
     level pooled over its last :data:`NOISE_POOL` revolutions (median), so a revolution's
@@ -935,58 +1045,119 @@ class FrtmFitter:
         n_modes: int | None = None,
         model: FitModel | None = None,
         n_legendre: int = N_LEGENDRE,
+        many_terms: int = MANY_TERMS,
     ) -> None:
         self.model = model if model is not None else fit_model(tire, strain_model, n_modes, n_legendre)
+        self.many_terms = int(many_terms)
         self.tire = self.model.tire
-        # channel -> (phi_r, theta_c, residual, Fz) of its last revolution
-        self._warm: dict[str, tuple[float, float, float, float]] = {}
+        # channel -> (phi_r, theta_c, residual, Fz, contact_phi_r, contact_theta_c) of its last revolution
+        self._warm: dict[str, tuple[float, float, float, float, float, float]] = {}
         self._noise: dict[str, deque[tuple[float, int]]] = {}
+        # channel -> (theta_c, noise_ue) of its last angle-referenced revolutions (centre prior)
+        self._centres: dict[str, deque[tuple[float, float]]] = {}
         self.last_fit: FitResult | None = None
 
     def fit(self, rev: Revolution) -> FitResult:
         """Fit one revolution; raises EstimationError when it has too few samples."""
         warm = self._warm.get(rev.channel)
         omega = TWO_PI / rev.dt_turn_s if rev.dt_turn_s > 0 else 0.0
-        start = None if warm is None else warm[:2]
+        # the first search stage starts where the last revolution's first stage ended (a
+        # two-stage search: the polished patch of the last revolution can sit far off in the
+        # uniform-tau cost, 80x the noise on a 120 km/h revolution: the search then stalled)
+        start = None if warm is None else warm[4:6]
         terms = self.terms_for(rev, 0.15 if warm is None else warm[0])
-        if terms <= FEW_TERMS:
-            search = CONTACT_TERMS  # few samples: the patch from a 1-term search
+        if terms <= CONTACT_SEARCH_MAX_TERMS:
+            search = CONTACT_TERMS  # few samples (3-4 terms): the patch from a 1-term search
         elif terms > SEARCH_TERMS:
-            search = SEARCH_TERMS  # many: the patch from 5 terms, the forces from all
+            search = SEARCH_TERMS  # many: the patch from SEARCH_TERMS terms, the forces from all
         else:
             search = None
+        prior = self.centre_prior(rev)
         res = fit_revolution(
             self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, search_terms=search,
-            start_fz_n=None if warm is None else warm[3],
+            start_fz_n=None if warm is None else warm[3], centre_prior=prior,
         )  # fmt: skip
         if warm is not None and (not res.converged or res.residual_ue > 3.0 * warm[2] + 1.0):
             cold = fit_revolution(
-                self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, centres=(warm[1],),
-                search_terms=search,
+                self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, centres=(start[1],),
+                search_terms=search, centre_prior=prior,
             )  # fmt: skip
             if cold.residual_ue < res.residual_ue or (
                 cold.converged and not res.converged and cold.residual_ue <= 1.001 * res.residual_ue
             ):
                 res = cold
-        self._warm[rev.channel] = (res.phi_r, res.theta_c, res.residual_ue, res.fz_n)
+        self._warm[rev.channel] = (
+            res.phi_r, res.theta_c, res.residual_ue, res.fz_n, res.contact_phi_r, res.contact_theta_c,
+        )  # fmt: skip
         self.last_fit = res
         return res
 
+    def centre_prior(self, rev: Revolution) -> CentrePrior | None:
+        """The patch-centre prior of an angle-referenced revolution (None without an angle
+        reference, or before :data:`CENTRE_PRIOR_MIN` angle-referenced revolutions of the channel).
+
+        With an angle reference the patch centre of a channel stays where its rosette is mounted:
+        the prior is centred on the median ``theta_c`` of the channel's last :data:`NOISE_POOL`
+        angle-referenced estimates that were neither ``poor_fit`` nor ``not_converged`` (the
+        mount as the data place it: a rosette 1 deg off keeps its offset; one beyond the mount
+        check's :data:`MOUNT_TOL_RAD` is flagged and gets no prior) with the width
+        :data:`CENTRE_PRIOR_SD_RAD`, weighed by their pooled noise level (:meth:`estimate`
+        keeps the history; :meth:`fit` alone neither adds to it nor, before it fills, uses it). With ~2-4
+        samples across the patch (1 kHz above ~90 km/h) a revolution's own least squares can
+        put the patch a fraction of a sample off (a lower cost at a wrong patch, Fz several
+        percent off); the prior keeps it where the channel's other revolutions put it
+        (``docs/topspeed.md`` section 2)."""
+        hist = self._centres.get(rev.channel)
+        if not rev.angle_referenced or hist is None or len(hist) < CENTRE_PRIOR_MIN:
+            return None
+        last = hist[-1][0]
+        centre = last + median([_wrap(tc - last) for tc, _ in hist])
+        noise = max(median([nz for _, nz in hist]), NOISE_FLOOR_UE)
+        return CentrePrior(_wrap(centre), CENTRE_PRIOR_SD_RAD, noise)
+
     def terms_for(self, rev: Revolution, phi_r: float) -> int:
-        """Legendre terms the revolution supports: :data:`FEW_TERMS` when the patch spans fewer
-        than :data:`FEW_PATCH_SAMPLES` samples (at 1 kHz above ~65 km/h), up to
-        :data:`SEARCH_TERMS` below :data:`MANY_PATCH_SAMPLES`, else all of the model's. A model
-        with more than :data:`SEARCH_TERMS` terms (``n_legendre=7``) searches the patch with
-        :data:`SEARCH_TERMS` (the contact length) and fits the forces with all, searching again:
-        1.0x the Cramer-Rao bound of Fz at 1 ue where 5 terms give 1.4-1.7x, at twice the
-        evaluations (``docs/estimator.md``)."""
-        n = len(rev.strain_ue)
-        across = 2.0 * phi_r * n / TWO_PI
+        """Legendre terms of tau for the revolution (at most the model's), by the samples across
+        the patch (``2 phi_r / dtheta``) and the channel's pooled noise:
+
+        ============================  ============  ======================================
+        samples across the patch      terms         (1 kHz, 1 ue: the benchmark's speeds)
+        ============================  ============  ======================================
+        >= 12                         ``many_terms`` (5)   10 km/h
+        5.5 - 12, noise <= 2 ue       6             30, 60 (1000 N) km/h
+        4.5 - 12                      5             60 km/h; 30 km/h at 5 ue
+        3.2 - 4.5, noise <= 2 ue      4             90 km/h (700, 1000 N)
+        below                         3             120 km/h; 90 km/h at 5 ue
+        ============================  ============  ======================================
+
+        The choice is the bias-variance trade that ``bench/bench_estimator_speed.py
+        --decompose`` measures (``docs/estimator-bound.md``). The Legendre tau does not
+        follow the brush model's adhesion/sliding jump, and the truncation biases Fz: the bias
+        falls with more terms while the Cramer-Rao bound grows, the more so the fewer samples
+        cross the patch; the bias does not depend on the noise, the variance goes with its
+        square. 60 km/h, 1000 N, 1 ue: 5 terms bias 1.15 N, bound 0.44; 6 terms 0.37 and 0.53
+        (Fx bound 1.57 -> 1.82 N): worth it at 1-2 ue, not at 5 ue (bound 2.2 -> 2.65 N).
+        90 km/h, 700 N / +0.02: 3 terms 2.15 N and 0.63, 4 terms 0.07 and 0.72. With >= 12
+        samples the 6th term costs no variance (10 km/h: Fz bound 0.090 N with 5 and with 6)
+        and takes the bias from 0.11 to 0.04 N rms, but it moves the contact length of the
+        noise-free paper test 1 by -1.6 to -2.1 % (``phi_r`` trades off against the odd 6th
+        term; 5 terms: within 0.6 %), past that test's 2 %: ``FrtmFitter(tire, many_terms=6)``
+        opts in (same cost: up to :data:`SEARCH_TERMS` terms are searched directly). A model
+        with more than :data:`SEARCH_TERMS` terms (``n_legendre=7, many_terms=7``) searches the
+        patch with :data:`SEARCH_TERMS` and fits the forces with all, searching again (twice
+        the evaluations)."""
+        nmax = self.model.n_legendre
+        across = 2.0 * phi_r * len(rev.strain_ue) / TWO_PI
         if across >= MANY_PATCH_SAMPLES:
-            return self.model.n_legendre
+            return min(self.many_terms, nmax)
+        quiet = False
+        if across >= FEW_PATCH_SAMPLES_QUIET:
+            noise = self.pooled_noise(rev.channel)[0]
+            quiet = math.isfinite(noise) and noise <= QUIET_NOISE_UE
+        if quiet and across >= MANY_PATCH_SAMPLES_QUIET:
+            return min(QUIET_MID_TERMS, nmax)
         if across >= FEW_PATCH_SAMPLES:
-            return min(SEARCH_TERMS, self.model.n_legendre)
-        return min(FEW_TERMS, self.model.n_legendre)
+            return min(MID_TERMS, nmax)
+        return min(QUIET_FEW_TERMS if quiet else FEW_TERMS, nmax)
 
     def model_sd(self, rev: Revolution, res: FitResult) -> tuple[float, float]:
         """The fit's own resolution (N, 1 sigma) for Fz and Fx, added in quadrature to the
@@ -1005,7 +1176,7 @@ class FrtmFitter:
         pool = self._noise.get(channel)
         if not pool:
             return math.nan, 0
-        return float(np.median([s for s, _ in pool])), int(sum(d for _, d in pool))
+        return float(median([s for s, _ in pool])), int(sum(d for _, d in pool))
 
     def estimate(self, rev: Revolution) -> Estimate:
         """An :class:`~itire.records.Estimate` (method ``frtm-fit``) for one revolution."""
@@ -1036,6 +1207,10 @@ class FrtmFitter:
             flags |= FLAG_POOR_FIT  # clipped samples: the strain model does not hold there
         if rev.angle_referenced and abs(res.theta_c) > MOUNT_TOL_RAD:
             flags |= FLAG_POOR_FIT  # the patch is not where the layout's mount angle puts it
+        if rev.angle_referenced and not flags & (FLAG_POOR_FIT | FLAG_NOT_CONVERGED):
+            # a good angle-referenced fit: its patch centre joins the channel's centre prior
+            hist = self._centres.setdefault(rev.channel, deque(maxlen=NOISE_POOL))
+            hist.append((res.theta_c, ref))
         return Estimate(
             revolution=rev.index,
             channel=rev.channel,
