@@ -188,6 +188,52 @@ def _unwrap(raw: np.ndarray, ref: int) -> np.ndarray:
     return ref + d
 
 
+def _ranges(starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """``concatenate([arange(s, s + n) for s, n in zip(starts, lengths)])`` in three numpy calls
+    (int64; empty ranges allowed)."""
+    total = int(lengths.sum())
+    if total == 0:
+        return np.zeros(0, np.int64)
+    offsets = np.cumsum(lengths) - lengths
+    return np.repeat(np.asarray(starts, np.int64) - offsets, lengths) + np.arange(total, dtype=np.int64)
+
+
+#: segment stride of the keys that keep every node's counters apart in one sorted array
+_NODE_KEY = 1 << 40
+
+
+@dataclass(slots=True)
+class _NodePlan:
+    """One wheel's share of a batch, computed for all wheels at once by
+    :meth:`FrameProcessor._batch` and taken by :meth:`WheelAssembler._commit_batch`.
+
+    ``n`` strain frames continuing the stream at key index ``start`` (``u * 3 + rosette``);
+    ``t_max`` the newest arrival time, s; ``pending`` the new ``(p_u, p_k, p_c, p_t)``; the angle
+    points after the batch (``a_u`` None: unchanged); the emitted samples (``cu`` None: none):
+    ``cu`` (m,) counters, ``times`` (m,) s, ``counts`` (m, 9) int16, ``strain`` (m, 9)
+    microstrain before the zero, ``saturated`` (m, 9) bool (None: to be computed), ``angle``
+    (m,) rad or None, and the time anchor after them.
+    """
+
+    n: int
+    start: int
+    t_max: float
+    pending: tuple
+    a_u: np.ndarray | None = None
+    a_th: np.ndarray | None = None
+    a_om: np.ndarray | None = None
+    a_index: int | None = None
+    a_nan: bool = False
+    cu: np.ndarray | None = None
+    times: np.ndarray | None = None
+    counts: np.ndarray | None = None
+    strain: np.ndarray | None = None
+    saturated: np.ndarray | None = None
+    angle: np.ndarray | None = None
+    t_anchor: float | None = None
+    u_anchor: int = 0
+
+
 @dataclass(frozen=True, slots=True)
 class WheelSpec:
     """What the assembler needs of a wheel (built from :class:`itire.config.WheelConfig`)."""
@@ -254,7 +300,8 @@ class WheelAssembler:
     def _reset_state(self, initial: bool = False) -> None:
         self.high: int | None = None
         self.last_emitted: int | None = None
-        self.recent = np.zeros(0, dtype=np.int64)  # recently emitted counters (dup vs late)
+        self._recent_parts: list[np.ndarray] = []  # recently emitted counters (dup vs late), lazily joined
+        self._recent_n = 0
         self.ros_max = {int(k): None for k in self.expected}
         self.p_u = np.zeros(0, np.int64)
         self.p_k = np.zeros(0, np.int64)
@@ -273,6 +320,28 @@ class WheelAssembler:
 
     def _event(self, t: float, kind: str, count: int = 1, detail: str = "") -> None:
         self.events.append(DaqEvent(float(t), kind, self.spec.name, int(count), detail))
+
+    RECENT = 4096  # emitted counters remembered (a late frame's sample: duplicate or late)
+
+    def _recent_add(self, cu: np.ndarray) -> None:
+        """Remember emitted counters ``cu`` (joined only when :attr:`recent` is read: no copy per batch)."""
+        parts = self._recent_parts
+        parts.append(cu)
+        self._recent_n += cu.shape[0]
+        while self._recent_n - parts[0].shape[0] >= self.RECENT:
+            self._recent_n -= parts.pop(0).shape[0]
+
+    @property
+    def recent(self) -> np.ndarray:
+        """The last :attr:`RECENT` emitted counters (int64, in emission order)."""
+        parts = self._recent_parts
+        if not parts:
+            return np.zeros(0, np.int64)
+        if len(parts) > 1 or self._recent_n > self.RECENT:
+            joined = np.concatenate(parts)[-self.RECENT :]
+            parts[:] = [joined]
+            self._recent_n = joined.shape[0]
+        return parts[0]
 
     # ------------------------------------------------------------------ input
     def feed(
@@ -627,6 +696,74 @@ class WheelAssembler:
         if keep:
             self.a_nan = bool(np.isnan(self.a_om).any())
 
+    # ------------------------------------------------------------------ the batch across nodes
+    def _batch_first(self) -> int | None:
+        """Whether this wheel's next frames may take :meth:`FrameProcessor._batch` (the clean
+        state of :meth:`_feed_clean`, pending consecutive whole samples): the key index
+        ``u * 3 + rosette`` of the first pending frame, or None (the per-node path)."""
+        lk = self.last_key
+        if not (self.clean_path and self.p_clean and self._held is None and self.n_expected == 3
+                and self.high is not None and self.t_last is not None and lk >= 0 and (lk & 7) <= 2
+                and self.high == lk >> 3 and self._zero_pending is None and self._all_columns
+                and self._conv.table is not None and self._rails is not None):  # fmt: skip
+            return None
+        start = self.high * 3 + (lk & 7) + 1
+        npend = self.p_u.shape[0]
+        first = start - npend
+        if first % 3:
+            return None
+        if npend and (int(self.p_u[0]) * 3 + int(self.p_k[0]) != first
+                      or int(self.p_u[-1]) * 3 + int(self.p_k[-1]) != start - 1):  # fmt: skip
+            return None
+        return first
+
+    def _commit_batch(self, plan: _NodePlan) -> list[SampleBlock]:
+        """Take this wheel's share of a batch computed by :meth:`FrameProcessor._batch`: the same
+        state, counters, events and blocks :meth:`feed_frames` gives for those frames."""
+        self.t_last = max(self.t_last, plan.t_max)
+        if plan.a_u is not None:
+            self.a_u, self.a_th, self.a_om = plan.a_u, plan.a_th, plan.a_om
+            self.a_index, self.a_nan = plan.a_index, plan.a_nan
+        n, start = plan.n, plan.start
+        last = start + n - 1
+        self.stats["frames"] += n
+        for r in self.ros_max:
+            i_r = last - (last - r) % 3
+            if i_r >= start:
+                self.ros_max[r] = i_r // 3
+        self.last_key = (last // 3) * 8 + last % 3
+        self.high = last // 3
+        self.p_u, self.p_k, self.p_c, self.p_t = plan.pending
+        if plan.cu is None:
+            return []
+        self.t_anchor, self.u_anchor = plan.t_anchor, plan.u_anchor
+        cu, times = plan.cu, plan.times
+        prev = self.last_emitted
+        step = 1 if prev is None else int(cu[0]) - prev
+        self.last_emitted = int(cu[-1])
+        self._recent_add(cu)
+        self.stats["samples"] += int(cu.shape[0])
+        gap = step > 1 or self.gap_next
+        if step > 1:
+            missing = step - 1
+            self.stats["missing_samples"] += missing
+            self.stats["gaps"] += 1
+            self._event(times[0], "gap", missing, f"counter {int(cu[0]) - missing}..{int(cu[0]) - 1} missing")
+        self.gap_next = False
+        sat = plan.saturated
+        if sat is None:
+            sat = self._conv.saturated(plan.counts)
+            nsat = int(sat.any(axis=1).sum())
+            if nsat:
+                self.stats["saturated_samples"] += nsat
+                self._event(times[0], "saturated", nsat)
+        strain = plan.strain
+        if self._conv.zero_ue.any():
+            strain = strain - self._conv.zero_ue
+        return [SampleBlock(wheel=self.spec.name, channels=self.spec.channels, counter0=int(cu[0]),
+                            time_s=times, strain_ue=strain, saturated=sat, angle_rad=plan.angle,
+                            gap_before=gap)]  # fmt: skip
+
     # ------------------------------------------------------------------ output
     def flush(self) -> list[SampleBlock]:
         """Finalise everything pending (end of stream, silence, reset). Frames held after an
@@ -734,7 +871,7 @@ class WheelAssembler:
             steps = np.diff(np.concatenate([[cu[0] - 1 if prev is None else prev], cu]))
             breaks = np.flatnonzero(steps > 1)
         self.last_emitted = int(cu[-1])
-        self.recent = np.concatenate([self.recent, cu])[-4096:]
+        self._recent_add(cu)
         self.stats["samples"] += int(cu.shape[0])
         bounds = list(breaks) + [cu.shape[0]]
         if not bounds or bounds[0] != 0:
@@ -981,6 +1118,16 @@ class FrameProcessor:
         ends = [*starts[1:].tolist(), n] if starts.size else []
         bounds = {k: (a, b) for k, a, b in zip(nodes.tolist(), starts.tolist(), ends, strict=True)}
         st_nodes = set(np.unique(d.st_node).tolist()) if d.st_node.size else set()
+        plans: dict[int, _NodePlan] = {}
+        if self.batch_path:
+            cands = []
+            for node, (lo, hi) in bounds.items():
+                asm = self.assemblers.get(node)
+                first = asm._batch_first() if asm is not None else None
+                if first is not None:
+                    cands.append((node, asm, lo, hi, first))
+            if cands:
+                plans = self._batch(fr_all, cands)
         for node in sorted(set(bounds) | st_nodes):
             asm = self.assemblers.get(node)
             lo, hi = bounds.get(node, (0, 0))
@@ -988,9 +1135,10 @@ class FrameProcessor:
                 self.stats["other_nodes"] += hi - lo
                 continue
             name = asm.spec.name
-            fr = fr_all.take(slice(lo, hi)) if hi > lo else None
+            plan = plans.get(node)
+            fr = fr_all.take(slice(lo, hi)) if hi > lo and plan is None else None
             st = d.st_node == node if node in st_nodes else None
-            t_last = float(fr.ts.max()) if fr is not None else -math.inf
+            t_last = plan.t_max if plan is not None else float(fr.ts.max()) if fr is not None else -math.inf
             if st is not None:
                 t_last = max(t_last, float(ts[d.st_index[st]].max()))
             if node in self.silent:
@@ -998,13 +1146,214 @@ class FrameProcessor:
                 self._event(t_last, "resumed", name)
             seen = t_last if now is None else now
             self.last_seen[node] = max(self.last_seen.get(node, seen), seen)
-            blocks = asm.feed_frames(fr) if fr is not None else []
+            if plan is not None:
+                blocks = asm._commit_batch(plan)
+            else:
+                blocks = asm.feed_frames(fr) if fr is not None else []
             if st is not None:
                 self._status(node, name, d.st_state[st], d.st_sat_flags[st], ts[d.st_index[st]],
                              d.st_heartbeat[st], d.st_excitation_v[st])  # fmt: skip
                 self.temperature_c[name] = float(d.st_temperature_c[st][-1])
             out += self._stamp(name, blocks, t_last)
         return out
+
+    #: decode every clean wheel of a batch with one set of numpy calls (:meth:`_batch`); False: each
+    #: wheel on its own (:meth:`WheelAssembler.feed_frames`; the tests compare both)
+    batch_path = True
+
+    def _batch(self, fr: Frames, cands: list[tuple]) -> dict[int, _NodePlan]:
+        """The wheels of ``cands`` (``(node, assembler, lo, hi, first)``: the node's rows
+        ``fr[lo:hi]``, the assembler in the clean state, :meth:`WheelAssembler._batch_first`) with
+        one set of numpy calls for all of them: the off-stream and stall tests, the in-order test
+        of :meth:`WheelAssembler._feed_clean`, the angle points, the final samples, their times and
+        angles, the conversion and the saturation test. A wheel whose frames are anything but the
+        clean continuation of its stream is left out (it takes :meth:`WheelAssembler.feed_frames`);
+        for the others, :meth:`WheelAssembler._commit_batch` gives exactly what ``feed_frames``
+        gives. Returns ``{node: plan}``. Per wheel only Python scalars and slices are left."""
+        nc = len(cands)
+        asms = [c[1] for c in cands]
+        lo = np.array([c[2] for c in cands], np.int64)
+        hi = np.array([c[3] for c in cands], np.int64)
+        lens = hi - lo
+        if int(lo[0]) == 0 and int(hi[-1]) == len(fr) and bool((lo[1:] == hi[:-1]).all()):
+            sub = fr
+        else:
+            sub = fr.take(_ranges(lo, lens))
+        seg = np.cumsum(lens) - lens  # first row of each wheel in sub
+        sid = np.repeat(np.arange(nc), lens)
+        high = np.array([a.high for a in asms], np.int64)
+        lk7 = np.array([a.last_key & 7 for a in asms], np.int64)
+        win = np.array([a.window for a in asms], np.int64)
+        d = (sub.counter.astype(np.int64) - (high & 0xFFFF)[sid] + 32768) % 65536 - 32768  # u - high
+        # off the stream (_first_off_track): beyond the reorder window of the running highest counter
+        # (every wheel's keys 65536 apart, so one running maximum serves all); or an arrival-time
+        # jump that might be a stall
+        base = sid << 16
+        key = d + base
+        rh = np.empty_like(key)
+        rh[1:] = np.maximum.accumulate(np.maximum(key, base))[:-1]
+        rh[seg] = base[seg]
+        w = win[sid]
+        t_max = np.maximum.reduceat(sub.ts, seg)
+        t_last = np.array([a.t_last for a in asms])
+        stall = np.array([a.stall_slack_s for a in asms])
+        bad = np.logical_or.reduceat((key > rh + w) | (key < rh - w), seg) | (t_max - t_last > stall)
+        # strain frames: every rosette of consecutive samples continuing the stream (_feed_clean)
+        is_s = sub.kind == STRAIN
+        sidx = np.flatnonzero(is_s)
+        s_sid = sid[sidx]
+        ns = np.bincount(s_sid, minlength=nc)
+        bad |= (ns == 0) | (ns > WheelAssembler.CHUNK)
+        s_k = sub.rosette[sidx]
+        rel = d[sidx] * 3 + s_k
+        brk = (rel[1:] - rel[:-1] != 1) & (s_sid[1:] == s_sid[:-1])
+        bad[s_sid[1:][brk]] = True
+        s_lo = np.cumsum(ns) - ns
+        has = ns > 0
+        bad[has] |= rel[s_lo[has]] != lk7[has] + 1
+        # angle points: in counter order (else _angle_points sorts: the per-wheel path)
+        aidx = np.flatnonzero(~is_s)
+        a_sid = sid[aidx]
+        na = np.bincount(a_sid, minlength=nc)
+        a_lo = np.cumsum(na) - na
+        ua = high[a_sid] + d[aidx]
+        back = (ua[1:] < ua[:-1]) & (a_sid[1:] == a_sid[:-1])
+        bad[a_sid[1:][back]] = True
+        n_old = np.array([a.a_u.shape[0] for a in asms], np.int64)
+        for i in np.flatnonzero((na > 0) & (n_old > 0)).tolist():
+            if int(asms[i].a_u[-1]) > int(ua[a_lo[i]]):
+                bad[i] = True
+        bad |= n_old + na > 100_000
+        if bad.any():
+            good = [c for c, b in zip(cands, bad.tolist(), strict=True) if not b]
+            return self._batch(fr, good) if good else {}
+
+        # the final samples of every wheel: the first 3 m frames of pending + new
+        first = np.array([c[4] for c in cands], np.int64)
+        start = high * 3 + lk7 + 1
+        m = np.maximum((start + ns - 1) // 3 - win - first // 3 + 1, 0)
+        npend = start - first
+        s_u = high[s_sid] + d[sidx]
+        s_c = sub.counts[sidx]
+        s_t = sub.ts[sidx]
+        e_p = np.minimum(3 * m, npend)
+        p_off = np.cumsum(npend) - npend
+        nm = int(m.sum())
+        if nm:
+            take = _ranges(np.stack([p_off, int(npend.sum()) + s_lo], 1).reshape(-1),
+                           np.stack([e_p, 3 * m - e_p], 1).reshape(-1))  # fmt: skip
+            pool_c = np.concatenate([a.p_c for a in asms] + [s_c])
+            pool_t = np.concatenate([a.p_t for a in asms] + [s_t])
+            counts9 = pool_c[take].reshape(nm, 9)
+            t_host = pool_t[take].reshape(nm, 3).min(axis=1)
+            # times (_times): each wheel's anchor from the low quantile of its samples' residuals
+            ssid = np.repeat(np.arange(nc), m)
+            e_lo = np.cumsum(m) - m
+            cu = _ranges(first // 3, m)
+            period = np.array([a.period for a in asms])
+            per = period[ssid]
+            anchored = [a.t_anchor is not None for a in asms]
+            u0 = (first // 3).tolist()  # each wheel's first final sample
+            uref = np.array([a.u_anchor if an else u for a, an, u in zip(asms, anchored, u0, strict=True)],
+                            np.int64)  # fmt: skip
+            x = t_host - (cu - uref[ssid]) * per
+            xs = x[np.lexsort((x, ssid))]
+            emits = np.flatnonzero(m)
+            qv = dict(zip(emits.tolist(), xs[e_lo[emits] + (0.1 * (m[emits] - 1)).astype(np.int64)].tolist(),
+                          strict=True))  # fmt: skip
+            t_anc = np.zeros(nc)
+            u_anc = uref.copy()
+            for i, a in enumerate(asms):
+                if i not in qv:
+                    continue
+                if anchored[i]:
+                    q = 0.25 * a.period
+                    t_anc[i] = a.t_anchor + min(q, max(-q, 0.05 * (qv[i] - a.t_anchor)))
+                else:
+                    t_anc[i] = qv[i]
+            times = t_anc[ssid] + (cu - u_anc[ssid]) * per
+            # conversion: one gather when the wheels share the table; saturation: two reductions
+            tables = {id(asms[i]._conv.table): asms[i]._conv.table for i in emits.tolist()}
+            if len(tables) == 1:
+                strain = next(iter(tables.values()))[counts9.view(np.uint16)]
+            else:
+                strain = np.empty(counts9.shape)
+                for i in emits.tolist():
+                    sl = slice(int(e_lo[i]), int(e_lo[i] + m[i]))
+                    strain[sl] = asms[i]._conv.table[counts9[sl].view(np.uint16)]
+            r_lo = max(asms[i]._rails[0] for i in emits.tolist())
+            r_hi = min(asms[i]._rails[1] for i in emits.tolist())
+            no_rail = r_lo < int(counts9.min()) and int(counts9.max()) < r_hi
+            sat = np.zeros(counts9.shape, bool) if no_rail else None
+        # angle points after the batch, every wheel's in one array (old points, then new)
+        npts = n_old + na
+        ptot = int(npts.sum())
+        angle = None
+        if ptot:
+            iref = np.array([a.a_index if a.a_index is not None else int(sub.index_count[aidx[a_lo[i]]])
+                             if na[i] else 0 for i, a in enumerate(asms)], np.int64)  # fmt: skip
+            ir = iref[a_sid]
+            ui = ir + ((sub.index_count[aidx].astype(np.int64) - (ir & 0xFFFF) + 32768) % 65536 - 32768)
+            th_new = TWO_PI * ui + sub.angle_rad[aidx]
+            om_new = sub.omega[aidx]
+            a_nan = np.array([a.a_nan for a in asms])
+            a_nan |= np.bincount(a_sid[np.isnan(om_new)], minlength=nc) > 0
+            order = _ranges(np.stack([np.cumsum(n_old) - n_old, int(n_old.sum()) + a_lo], 1).reshape(-1),
+                            np.stack([n_old, na], 1).reshape(-1))  # fmt: skip
+            u_all = np.concatenate([a.a_u for a in asms] + [ua])[order]
+            th_all = np.concatenate([a.a_th for a in asms] + [th_new])[order]
+            om_all = np.concatenate([a.a_om for a in asms] + [om_new])[order]
+            p_lo = np.cumsum(npts) - npts
+            if nm and (npts[emits] > 0).any():  # _angles: from the last point at or before each sample
+                pt_sid = np.repeat(np.arange(nc), npts)
+                gi = np.searchsorted((u_all - high[pt_sid]) + pt_sid * _NODE_KEY,
+                                     (cu - high[ssid]) + ssid * _NODE_KEY, side="right") - 1  # fmt: skip
+                local = gi - p_lo[ssid]
+                last_local = local[e_lo[emits] + m[emits] - 1]
+                gi = np.minimum(p_lo[ssid] + np.maximum(local, 0), ptot - 1)
+                om = om_all
+                if a_nan.any():  # FD frames: slope from the previous point (the next for a wheel's first)
+                    per_pt = period[pt_sid]
+                    with np.errstate(divide="ignore", invalid="ignore"):
+                        slope = np.diff(th_all) / (np.diff(u_all) * per_pt[1:])
+                    back_s = np.empty(ptot)
+                    back_s[1:] = slope
+                    two = npts >= 2
+                    back_s[p_lo[npts > 0]] = 0.0
+                    back_s[p_lo[two]] = slope[p_lo[two]]
+                    nan_pt = a_nan[pt_sid]
+                    om = np.where(nan_pt & np.isnan(om), back_s, om)
+                    om = np.where(nan_pt & ~np.isfinite(om), 0.0, om)
+                th = th_all[gi] + om[gi] * (cu - u_all[gi]) * per
+                angle = (th + math.pi) % TWO_PI - math.pi
+                drop = dict(zip(emits.tolist(), np.maximum(last_local - 1, 0).tolist(), strict=True))
+        # every wheel's share (Python per wheel: slices and scalars)
+        plans: dict[int, _NodePlan] = {}
+        s_hi = s_lo + ns
+        for i, (node, a) in enumerate(zip((c[0] for c in cands), asms, strict=True)):
+            mi, npi, j0, j1 = int(m[i]), int(npend[i]), int(s_lo[i]), int(s_hi[i])
+            if 3 * mi >= npi:
+                j = j0 + 3 * mi - npi
+                pending = (s_u[j:j1], s_k[j:j1], s_c[j:j1], s_t[j:j1])
+            else:
+                j = 3 * mi
+                olds, news = (a.p_u, a.p_k, a.p_c, a.p_t), (s_u, s_k, s_c, s_t)
+                pending = tuple(np.concatenate([p[j:], q[j0:j1]]) for p, q in zip(olds, news, strict=True))
+            plan = _NodePlan(n=int(ns[i]), start=int(start[i]), t_max=float(t_max[i]), pending=pending)
+            if npts[i] and (na[i] or mi):
+                k0 = int(p_lo[i]) + (drop[i] if mi and angle is not None else 0)
+                k1 = int(p_lo[i] + npts[i])
+                plan.a_u, plan.a_th, plan.a_om = u_all[k0:k1], th_all[k0:k1], om_all[k0:k1]
+                plan.a_index = int(ui[a_lo[i] + na[i] - 1]) if na[i] else a.a_index
+                plan.a_nan = bool(a_nan[i])
+            if mi:
+                sl = slice(int(e_lo[i]), int(e_lo[i]) + mi)
+                plan.cu, plan.times, plan.counts, plan.strain = cu[sl], times[sl], counts9[sl], strain[sl]
+                plan.saturated = None if sat is None else sat[sl]
+                plan.angle = angle[sl] if angle is not None and npts[i] else None
+                plan.t_anchor, plan.u_anchor = float(t_anc[i]), int(u_anc[i])
+            plans[node] = plan
+        return plans
 
     def _stamp(self, name: str, blocks: list[SampleBlock], now: float) -> list[SampleBlock]:
         """The wheel's latest pressure and temperature on its blocks (NaN when there are none)."""

@@ -34,9 +34,10 @@ def stream(seed: int, faults: bool):
     return frames
 
 
-def run(frames, cuts, clean: bool):
+def run(frames, cuts, clean: bool, batch: bool = False):
     cfg = make_config(reorder_window=8)
     proc = FrameProcessor(cfg.wheels, cfg.contract(), cfg.daq.reorder_window)
+    proc.batch_path = batch  # the batch across wheels: tests/test_daq_batch.py
     for asm in proc.assemblers.values():
         asm.clean_path = clean
     blocks = []
