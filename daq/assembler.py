@@ -44,6 +44,7 @@ import math
 from collections import Counter, deque
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -202,36 +203,25 @@ def _ranges(starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
 _NODE_KEY = 1 << 40
 
 
-@dataclass(slots=True)
-class _NodePlan:
+class _NodePlan(NamedTuple):
     """One wheel's share of a batch, computed for all wheels at once by
     :meth:`FrameProcessor._batch` and taken by :meth:`WheelAssembler._commit_batch`.
 
     ``n`` strain frames continuing the stream at key index ``start`` (``u * 3 + rosette``);
-    ``t_max`` the newest arrival time, s; ``pending`` the new ``(p_u, p_k, p_c, p_t)``; the angle
-    points after the batch (``a_u`` None: unchanged); the emitted samples (``cu`` None: none):
-    ``cu`` (m,) counters, ``times`` (m,) s, ``counts`` (m, 9) int16, ``strain`` (m, 9)
-    microstrain before the zero, ``saturated`` (m, 9) bool (None: to be computed), ``angle``
-    (m,) rad or None, and the time anchor after them.
+    ``t_max`` the newest arrival time, s; ``pending`` the new ``(p_u, p_k, p_c, p_t)``;
+    ``angles`` the angle points after the batch ``(a_u, a_th, a_om, a_index, a_nan)`` (None:
+    unchanged); ``emit`` the final samples (None: none) ``(cu, times, counts, strain, saturated,
+    angle, t_anchor, u_anchor)``: counters (m,), times (m,) s, counts (m, 9) int16, microstrain
+    (m, 9) before the zero, saturated (m, 9) bool (None: to be computed), angle (m,) rad or None,
+    and the time anchor after them.
     """
 
     n: int
     start: int
     t_max: float
     pending: tuple
-    a_u: np.ndarray | None = None
-    a_th: np.ndarray | None = None
-    a_om: np.ndarray | None = None
-    a_index: int | None = None
-    a_nan: bool = False
-    cu: np.ndarray | None = None
-    times: np.ndarray | None = None
-    counts: np.ndarray | None = None
-    strain: np.ndarray | None = None
-    saturated: np.ndarray | None = None
-    angle: np.ndarray | None = None
-    t_anchor: float | None = None
-    u_anchor: int = 0
+    angles: tuple | None
+    emit: tuple | None
 
 
 @dataclass(frozen=True, slots=True)
@@ -293,6 +283,7 @@ class WheelAssembler:
         b = spec.conversion.bridges
         self._rails = (b[0].count_min, b[0].count_max) if spec.conversion.same_bridge and b else None
         self._held: Frames | None = None  # frames after an unconfirmed jump (decided by later frames)
+        self._zero_seen, self._zero_any = None, False  # the zero last tested by _commit_batch
         self.t_last: float | None = None  # arrival time of the newest accepted frame
         self._reset_state(initial=True)
 
@@ -717,16 +708,17 @@ class WheelAssembler:
             return None
         return first
 
-    def _commit_batch(self, plan: _NodePlan) -> list[SampleBlock]:
+    def _commit_batch(self, plan: _NodePlan) -> tuple | None:
         """Take this wheel's share of a batch computed by :meth:`FrameProcessor._batch`: the same
-        state, counters, events and blocks :meth:`feed_frames` gives for those frames."""
+        state, counters and events :meth:`feed_frames` gives for those frames; returns the one
+        block's fields for :meth:`_block` (None: no sample final yet)."""
         self.t_last = max(self.t_last, plan.t_max)
-        if plan.a_u is not None:
-            self.a_u, self.a_th, self.a_om = plan.a_u, plan.a_th, plan.a_om
-            self.a_index, self.a_nan = plan.a_index, plan.a_nan
+        if plan.angles is not None:
+            self.a_u, self.a_th, self.a_om, self.a_index, self.a_nan = plan.angles
         n, start = plan.n, plan.start
         last = start + n - 1
-        self.stats["frames"] += n
+        stats = self.stats
+        stats["frames"] += n
         for r in self.ros_max:
             i_r = last - (last - r) % 3
             if i_r >= start:
@@ -734,35 +726,40 @@ class WheelAssembler:
         self.last_key = (last // 3) * 8 + last % 3
         self.high = last // 3
         self.p_u, self.p_k, self.p_c, self.p_t = plan.pending
-        if plan.cu is None:
-            return []
-        self.t_anchor, self.u_anchor = plan.t_anchor, plan.u_anchor
-        cu, times = plan.cu, plan.times
+        if plan.emit is None:
+            return None
+        cu, times, counts, strain, sat, angle, self.t_anchor, self.u_anchor = plan.emit
+        cu0 = int(cu[0])
         prev = self.last_emitted
-        step = 1 if prev is None else int(cu[0]) - prev
-        self.last_emitted = int(cu[-1])
+        step = 1 if prev is None else cu0 - prev
+        self.last_emitted = cu0 + cu.shape[0] - 1  # consecutive
         self._recent_add(cu)
-        self.stats["samples"] += int(cu.shape[0])
+        stats["samples"] += cu.shape[0]
         gap = step > 1 or self.gap_next
         if step > 1:
             missing = step - 1
-            self.stats["missing_samples"] += missing
-            self.stats["gaps"] += 1
-            self._event(times[0], "gap", missing, f"counter {int(cu[0]) - missing}..{int(cu[0]) - 1} missing")
+            stats["missing_samples"] += missing
+            stats["gaps"] += 1
+            self._event(times[0], "gap", missing, f"counter {cu0 - missing}..{cu0 - 1} missing")
         self.gap_next = False
-        sat = plan.saturated
         if sat is None:
-            sat = self._conv.saturated(plan.counts)
+            sat = self._conv.saturated(counts)
             nsat = int(sat.any(axis=1).sum())
             if nsat:
-                self.stats["saturated_samples"] += nsat
+                stats["saturated_samples"] += nsat
                 self._event(times[0], "saturated", nsat)
-        strain = plan.strain
-        if self._conv.zero_ue.any():
-            strain = strain - self._conv.zero_ue
-        return [SampleBlock(wheel=self.spec.name, channels=self.spec.channels, counter0=int(cu[0]),
-                            time_s=times, strain_ue=strain, saturated=sat, angle_rad=plan.angle,
-                            gap_before=gap)]  # fmt: skip
+        zero = self._conv.zero_ue
+        if zero is not self._zero_seen:  # the zero changes rarely (start-up): test it once
+            self._zero_seen, self._zero_any = zero, bool(zero.any())
+        if self._zero_any:
+            strain = strain - zero
+        return cu0, times, strain, sat, angle, gap
+
+    def _block(self, fields: tuple, pressure_pa: float, temperature_c: float) -> SampleBlock:
+        """A SampleBlock of :meth:`_commit_batch`'s fields."""
+        cu0, times, strain, sat, angle, gap = fields
+        return SampleBlock(self.spec.name, self.spec.channels, cu0, times, strain, sat, angle, gap,
+                           pressure_pa, temperature_c)  # fmt: skip
 
     # ------------------------------------------------------------------ output
     def flush(self) -> list[SampleBlock]:
@@ -1147,14 +1144,20 @@ class FrameProcessor:
             seen = t_last if now is None else now
             self.last_seen[node] = max(self.last_seen.get(node, seen), seen)
             if plan is not None:
-                blocks = asm._commit_batch(plan)
+                fields = asm._commit_batch(plan)
+                blocks = []
             else:
                 blocks = asm.feed_frames(fr) if fr is not None else []
             if st is not None:
                 self._status(node, name, d.st_state[st], d.st_sat_flags[st], ts[d.st_index[st]],
                              d.st_heartbeat[st], d.st_excitation_v[st])  # fmt: skip
                 self.temperature_c[name] = float(d.st_temperature_c[st][-1])
-            out += self._stamp(name, blocks, t_last)
+            if plan is not None:
+                if fields is not None:
+                    p = self.pressure.pressure_pa(name, t_last)
+                    out.append(asm._block(fields, p, self.temperature_c.get(name, math.nan)))
+            else:
+                out += self._stamp(name, blocks, t_last)
         return out
 
     #: decode every clean wheel of a batch with one set of numpy calls (:meth:`_batch`); False: each
@@ -1339,19 +1342,19 @@ class FrameProcessor:
                 j = 3 * mi
                 olds, news = (a.p_u, a.p_k, a.p_c, a.p_t), (s_u, s_k, s_c, s_t)
                 pending = tuple(np.concatenate([p[j:], q[j0:j1]]) for p, q in zip(olds, news, strict=True))
-            plan = _NodePlan(n=int(ns[i]), start=int(start[i]), t_max=float(t_max[i]), pending=pending)
+            angles = emit = None
             if npts[i] and (na[i] or mi):
                 k0 = int(p_lo[i]) + (drop[i] if mi and angle is not None else 0)
                 k1 = int(p_lo[i] + npts[i])
-                plan.a_u, plan.a_th, plan.a_om = u_all[k0:k1], th_all[k0:k1], om_all[k0:k1]
-                plan.a_index = int(ui[a_lo[i] + na[i] - 1]) if na[i] else a.a_index
-                plan.a_nan = bool(a_nan[i])
+                a_index = int(ui[a_lo[i] + na[i] - 1]) if na[i] else a.a_index
+                angles = (u_all[k0:k1], th_all[k0:k1], om_all[k0:k1], a_index, bool(a_nan[i]))
             if mi:
-                sl = slice(int(e_lo[i]), int(e_lo[i]) + mi)
-                plan.cu, plan.times, plan.counts, plan.strain = cu[sl], times[sl], counts9[sl], strain[sl]
-                plan.saturated = None if sat is None else sat[sl]
-                plan.angle = angle[sl] if angle is not None and npts[i] else None
-                plan.t_anchor, plan.u_anchor = float(t_anc[i]), int(u_anc[i])
+                e0 = int(e_lo[i])
+                sl = slice(e0, e0 + mi)
+                ang = angle[sl] if angle is not None and npts[i] else None
+                emit = (cu[sl], times[sl], counts9[sl], strain[sl], None if sat is None else sat[sl], ang,
+                        float(t_anc[i]), int(u_anc[i]))  # fmt: skip
+            plan = _NodePlan(int(ns[i]), int(start[i]), float(t_max[i]), pending, angles, emit)
             plans[node] = plan
         return plans
 

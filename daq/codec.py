@@ -389,7 +389,12 @@ def pack_payloads(payloads: list[bytes], width: int | None = 8) -> tuple[np.ndar
     ``width=None``: 8, or 64 when any payload is longer than 8 bytes (CAN FD). Fast path when
     every payload is exactly ``width`` bytes (one join + frombuffer).
     """
-    lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=len(payloads))
+    n = len(payloads)
+    if n and width in (None, 8):  # the common case, every payload 8 bytes: one join, one max()
+        joined = b"".join(payloads)
+        if len(joined) == 8 * n and max(map(len, payloads)) == 8:
+            return np.frombuffer(joined, dtype=np.uint8).reshape(n, 8), np.full(n, 8, np.int64)
+    lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=n)
     if width is None:
         width = 64 if lengths.size and lengths.max() > 8 else 8
     if lengths.size and (lengths == width).all():

@@ -71,7 +71,8 @@ def message_columns(msgs: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     n = len(msgs)
     ts = np.fromiter(map(_TS, msgs), np.float64, n)
     ids = np.fromiter(map(_ID, msgs), np.int64, n)
-    err = np.fromiter(map(_ERR, msgs), np.bool_, n)
+    # error frames are rare: a C-level any() first, the column only when there is one
+    err = np.fromiter(map(_ERR, msgs), np.bool_, n) if any(map(_ERR, msgs)) else np.zeros(n, np.bool_)
     data, lengths = pack_payloads(list(map(_DATA, msgs)), None)
     return ts, ids, data, lengths, err
 
