@@ -284,11 +284,14 @@ class WheelAssembler:
         self._rails = (b[0].count_min, b[0].count_max) if spec.conversion.same_bridge and b else None
         self._held: Frames | None = None  # frames after an unconfirmed jump (decided by later frames)
         self._zero_seen, self._zero_any = None, False  # the zero last tested by _commit_batch
+        #: _batch_first's answer after _commit_batch (None: ask again; every other path clears it)
+        self._batch_next: int | None = None
         self.t_last: float | None = None  # arrival time of the newest accepted frame
         self._reset_state(initial=True)
 
     # ------------------------------------------------------------------ state
     def _reset_state(self, initial: bool = False) -> None:
+        self._batch_next = None
         self.high: int | None = None
         self.last_emitted: int | None = None
         self._recent_parts: list[np.ndarray] = []  # recently emitted counters (dup vs late), lazily joined
@@ -365,6 +368,7 @@ class WheelAssembler:
 
     def feed_frames(self, fr: Frames) -> list[SampleBlock]:
         """Feed one node's strain and angle frames in arrival order (see the module docstring)."""
+        self._batch_next = None
         if self._held is not None:
             fr = Frames.concat([self._held, fr])
             self._held = None
@@ -692,6 +696,9 @@ class WheelAssembler:
         """Whether this wheel's next frames may take :meth:`FrameProcessor._batch` (the clean
         state of :meth:`_feed_clean`, pending consecutive whole samples): the key index
         ``u * 3 + rosette`` of the first pending frame, or None (the per-node path)."""
+        nxt = self._batch_next
+        if nxt is not None:  # right after _commit_batch: the state it left is clean by construction
+            return nxt if self.clean_path else None
         lk = self.last_key
         if not (self.clean_path and self.p_clean and self._held is None and self.n_expected == 3
                 and self.high is not None and self.t_last is not None and lk >= 0 and (lk & 7) <= 2
@@ -726,6 +733,7 @@ class WheelAssembler:
         self.last_key = (last // 3) * 8 + last % 3
         self.high = last // 3
         self.p_u, self.p_k, self.p_c, self.p_t = plan.pending
+        self._batch_next = start + n - self.p_u.shape[0]  # the first pending frame (whole samples)
         if plan.emit is None:
             return None
         cu, times, counts, strain, sat, angle, self.t_anchor, self.u_anchor = plan.emit
@@ -766,6 +774,7 @@ class WheelAssembler:
         """Finalise everything pending (end of stream, silence, reset). Frames held after an
         unconfirmed jump are decided with what there is (a jump at least two frames agree with is
         believed)."""
+        self._batch_next = None
         if self._held is not None:
             out: list[SampleBlock] = []
             saved, self.confirm_frames = self.confirm_frames, 2
@@ -1175,18 +1184,22 @@ class FrameProcessor:
         gives. Returns ``{node: plan}``. Per wheel only Python scalars and slices are left."""
         nc = len(cands)
         asms = [c[1] for c in cands]
-        lo = np.array([c[2] for c in cands], np.int64)
-        hi = np.array([c[3] for c in cands], np.int64)
+        # every wheel's state in two calls: (lo, hi, high, last_key & 7, window, angle points, first)
+        ints = np.array([(c[2], c[3], a.high, a.last_key & 7, a.window, a.a_u.shape[0], c[4])
+                         for c, a in zip(cands, asms, strict=True)], np.int64).T  # fmt: skip
+        lo, hi, high, lk7, win, n_old, first = ints
+        t_last, stall, period = np.array([(a.t_last, a.stall_slack_s, a.period) for a in asms]).T
         lens = hi - lo
-        if int(lo[0]) == 0 and int(hi[-1]) == len(fr) and bool((lo[1:] == hi[:-1]).all()):
+        if (
+            cands[0][2] == 0
+            and cands[-1][3] == len(fr)
+            and all(b[2] == a[3] for a, b in zip(cands[:-1], cands[1:], strict=True))
+        ):
             sub = fr
         else:
             sub = fr.take(_ranges(lo, lens))
         seg = np.cumsum(lens) - lens  # first row of each wheel in sub
         sid = np.repeat(np.arange(nc), lens)
-        high = np.array([a.high for a in asms], np.int64)
-        lk7 = np.array([a.last_key & 7 for a in asms], np.int64)
-        win = np.array([a.window for a in asms], np.int64)
         d = (sub.counter.astype(np.int64) - (high & 0xFFFF)[sid] + 32768) % 65536 - 32768  # u - high
         # off the stream (_first_off_track): beyond the reorder window of the running highest counter
         # (every wheel's keys 65536 apart, so one running maximum serves all); or an arrival-time
@@ -1198,8 +1211,6 @@ class FrameProcessor:
         rh[seg] = base[seg]
         w = win[sid]
         t_max = np.maximum.reduceat(sub.ts, seg)
-        t_last = np.array([a.t_last for a in asms])
-        stall = np.array([a.stall_slack_s for a in asms])
         bad = np.logical_or.reduceat((key > rh + w) | (key < rh - w), seg) | (t_max - t_last > stall)
         # strain frames: every rosette of consecutive samples continuing the stream (_feed_clean)
         is_s = sub.kind == STRAIN
@@ -1222,7 +1233,6 @@ class FrameProcessor:
         ua = high[a_sid] + d[aidx]
         back = (ua[1:] < ua[:-1]) & (a_sid[1:] == a_sid[:-1])
         bad[a_sid[1:][back]] = True
-        n_old = np.array([a.a_u.shape[0] for a in asms], np.int64)
         for i in np.flatnonzero((na > 0) & (n_old > 0)).tolist():
             if int(asms[i].a_u[-1]) > int(ua[a_lo[i]]):
                 bad[i] = True
@@ -1232,7 +1242,6 @@ class FrameProcessor:
             return self._batch(fr, good) if good else {}
 
         # the final samples of every wheel: the first 3 m frames of pending + new
-        first = np.array([c[4] for c in cands], np.int64)
         start = high * 3 + lk7 + 1
         m = np.maximum((start + ns - 1) // 3 - win - first // 3 + 1, 0)
         npend = start - first
@@ -1253,7 +1262,6 @@ class FrameProcessor:
             ssid = np.repeat(np.arange(nc), m)
             e_lo = np.cumsum(m) - m
             cu = _ranges(first // 3, m)
-            period = np.array([a.period for a in asms])
             per = period[ssid]
             anchored = [a.t_anchor is not None for a in asms]
             u0 = (first // 3).tolist()  # each wheel's first final sample
