@@ -199,6 +199,15 @@ def _ranges(starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     return np.repeat(np.asarray(starts, np.int64) - offsets, lengths) + np.arange(total, dtype=np.int64)
 
 
+def _contiguous(cands: list[tuple], lo: int, hi: int, n: int) -> bool:
+    """Whether the slices ``(c[lo], c[hi])`` of ``cands`` tile ``0..n`` in order."""
+    return (
+        cands[0][lo] == 0
+        and cands[-1][hi] == n
+        and all(b[lo] == a[hi] for a, b in zip(cands[:-1], cands[1:], strict=True))
+    )
+
+
 #: segment stride of the keys that keep every node's counters apart in one sorted array
 _NODE_KEY = 1 << 40
 
@@ -1098,51 +1107,51 @@ class FrameProcessor:
                 ts[d.malformed][0], "malformed", None, n_bad, "ids " + ",".join(f"0x{i:X}" for i in bad_ids)
             )
         out: list[SampleBlock] = []
-        # every node's strain and angle rows at once, grouped by node in arrival order (one stable
-        # sort of the batch; strain before angle within one FD frame), each node a slice
-        ns, na = d.s_node.shape[0], d.a_node.shape[0]
-        f_node = np.concatenate([d.s_node, d.a_node])
-        f_row = np.concatenate([d.s_index, d.a_index])
-        order = np.argsort(f_node * (ts.shape[0] + 1) + f_row, kind="stable")
-        f_node = f_node[order]
-        n = ns + na
-        kind = np.zeros(n, np.int8)
-        kind[ns:] = ANGLE
-        counter = np.concatenate([d.s_counter, d.a_counter])
-        rosette = np.zeros(n, np.int64)
-        rosette[:ns] = d.s_rosette
-        counts = np.zeros((n, 3), np.int16)
-        counts[:ns] = d.s_counts
-        angle = np.zeros(n, np.float64)
-        angle[ns:] = d.a_angle_rad
-        index = np.zeros(n, np.uint16)
-        index[ns:] = d.a_index_count
-        omega = np.zeros(n, np.float64)
-        omega[ns:] = d.a_omega
-        fr_all = Frames(kind, counter, ts[f_row], rosette, counts, angle, index, omega).take(order)
-        nodes, starts = np.unique(f_node, return_index=True)
-        ends = [*starts[1:].tolist(), n] if starts.size else []
-        bounds = {k: (a, b) for k, a, b in zip(nodes.tolist(), starts.tolist(), ends, strict=True)}
+        # strain rows and angle rows, each grouped by node in arrival order (a stable sort each; each
+        # node a slice); a node's Frames (both merged in arrival order) only where it is needed
+        n_rows = ts.shape[0]
+        so = np.argsort(d.s_node * n_rows + d.s_index, kind="stable")
+        s_row = d.s_index[so]
+        strain = (s_row, d.s_rosette[so], d.s_counter[so], d.s_counts[so], ts[s_row])
+        s_cnt = np.bincount(d.s_node, minlength=self.contract.max_nodes)
+        if d.a_node.shape[0]:
+            ao = np.argsort(d.a_node * n_rows + d.a_index, kind="stable")
+            a_row = d.a_index[ao]
+            angles = (a_row, d.a_counter[ao], d.a_angle_rad[ao], d.a_index_count[ao], d.a_omega[ao],
+                      ts[a_row])  # fmt: skip
+            a_cnt = np.bincount(d.a_node, minlength=self.contract.max_nodes)
+        else:
+            angles = (d.a_index, d.a_counter, d.a_angle_rad, d.a_index_count, d.a_omega, d.a_index * 0.0)
+            a_cnt = np.zeros_like(s_cnt)
+        s_end, a_end = np.cumsum(s_cnt).tolist(), np.cumsum(a_cnt).tolist()
+        bounds = {}
+        for k in np.flatnonzero(s_cnt + a_cnt).tolist():
+            sc, ac = int(s_cnt[k]), int(a_cnt[k])
+            bounds[k] = (s_end[k] - sc, s_end[k], a_end[k] - ac, a_end[k])
         st_nodes = set(np.unique(d.st_node).tolist()) if d.st_node.size else set()
         plans: dict[int, _NodePlan] = {}
         if self.batch_path:
             cands = []
-            for node, (lo, hi) in bounds.items():
+            for node, b in bounds.items():
                 asm = self.assemblers.get(node)
                 first = asm._batch_first() if asm is not None else None
                 if first is not None:
-                    cands.append((node, asm, lo, hi, first))
+                    cands.append((node, asm, *b, first))
             if cands:
-                plans = self._batch(fr_all, cands)
+                plans = self._batch(strain, angles, cands, n_rows)
         for node in sorted(set(bounds) | st_nodes):
             asm = self.assemblers.get(node)
-            lo, hi = bounds.get(node, (0, 0))
+            b = bounds.get(node)
             if asm is None:
-                self.stats["other_nodes"] += hi - lo
+                # other nodes' frames (an FD frame counts as its strain rows and its angle row)
+                self.stats["other_nodes"] += 0 if b is None else b[1] - b[0] + b[3] - b[2]
                 continue
             name = asm.spec.name
             plan = plans.get(node)
-            fr = fr_all.take(slice(lo, hi)) if hi > lo and plan is None else None
+            fr = None
+            if b is not None and plan is None:
+                s_sl, a_sl = slice(b[0], b[1]), slice(b[2], b[3])
+                fr = Frames.build(*(x[s_sl] for x in strain), *(x[a_sl] for x in angles))
             st = d.st_node == node if node in st_nodes else None
             t_last = plan.t_max if plan is not None else float(fr.ts.max()) if fr is not None else -math.inf
             if st is not None:
@@ -1173,81 +1182,88 @@ class FrameProcessor:
     #: wheel on its own (:meth:`WheelAssembler.feed_frames`; the tests compare both)
     batch_path = True
 
-    def _batch(self, fr: Frames, cands: list[tuple]) -> dict[int, _NodePlan]:
-        """The wheels of ``cands`` (``(node, assembler, lo, hi, first)``: the node's rows
-        ``fr[lo:hi]``, the assembler in the clean state, :meth:`WheelAssembler._batch_first`) with
-        one set of numpy calls for all of them: the off-stream and stall tests, the in-order test
-        of :meth:`WheelAssembler._feed_clean`, the angle points, the final samples, their times and
+    def _batch(self, strain: tuple, angles: tuple, cands: list[tuple], n_rows: int) -> dict[int, _NodePlan]:
+        """The wheels of ``cands`` with one set of numpy calls for all of them.
+
+        ``strain`` ``(row, rosette, counter, counts, ts)`` and ``angles`` ``(row, counter,
+        angle_rad, index_count, omega, ts)``: the batch's strain and angle rows, each grouped by
+        node in arrival order (``row``: the frame's place in the batch); ``cands`` ``(node,
+        assembler, s_lo, s_hi, a_lo, a_hi, first)``: the node's slices of both, its assembler in
+        the clean state (``first``: :meth:`WheelAssembler._batch_first`); ``n_rows`` the batch's frames.
+
+        For all wheels at once: the off-stream and stall tests of :meth:`WheelAssembler.feed_frames`
+        (the arrival order of strain and angle rows from their rows), the in-order test of
+        :meth:`WheelAssembler._feed_clean`, the angle points, the final samples, their times and
         angles, the conversion and the saturation test. A wheel whose frames are anything but the
-        clean continuation of its stream is left out (it takes :meth:`WheelAssembler.feed_frames`);
-        for the others, :meth:`WheelAssembler._commit_batch` gives exactly what ``feed_frames``
-        gives. Returns ``{node: plan}``. Per wheel only Python scalars and slices are left."""
+        clean continuation of its stream is left out (it takes ``feed_frames``); for the others,
+        :meth:`WheelAssembler._commit_batch` gives exactly what ``feed_frames`` gives. Returns
+        ``{node: plan}``. Per wheel only Python scalars and slices are left.
+        """
         nc = len(cands)
         asms = [c[1] for c in cands]
-        # every wheel's state in two calls: (lo, hi, high, last_key & 7, window, angle points, first)
-        ints = np.array([(c[2], c[3], a.high, a.last_key & 7, a.window, a.a_u.shape[0], c[4])
+        # every wheel's state in two calls
+        ints = np.array([(c[2], c[3], c[4], c[5], a.high, a.last_key & 7, a.window, a.a_u.shape[0], c[6])
                          for c, a in zip(cands, asms, strict=True)], np.int64).T  # fmt: skip
-        lo, hi, high, lk7, win, n_old, first = ints
+        s_lo0, s_hi0, a_lo0, a_hi0, high, lk7, win, n_old, first = ints
         t_last, stall, period = np.array([(a.t_last, a.stall_slack_s, a.period) for a in asms]).T
-        lens = hi - lo
-        if (
-            cands[0][2] == 0
-            and cands[-1][3] == len(fr)
-            and all(b[2] == a[3] for a, b in zip(cands[:-1], cands[1:], strict=True))
-        ):
-            sub = fr
-        else:
-            sub = fr.take(_ranges(lo, lens))
-        seg = np.cumsum(lens) - lens  # first row of each wheel in sub
-        sid = np.repeat(np.arange(nc), lens)
-        d = (sub.counter.astype(np.int64) - (high & 0xFFFF)[sid] + 32768) % 65536 - 32768  # u - high
-        # off the stream (_first_off_track): beyond the reorder window of the running highest counter
-        # (every wheel's keys 65536 apart, so one running maximum serves all); or an arrival-time
-        # jump that might be a stall
-        base = sid << 16
-        key = d + base
-        rh = np.empty_like(key)
-        rh[1:] = np.maximum.accumulate(np.maximum(key, base))[:-1]
-        rh[seg] = base[seg]
-        w = win[sid]
-        t_max = np.maximum.reduceat(sub.ts, seg)
-        bad = np.logical_or.reduceat((key > rh + w) | (key < rh - w), seg) | (t_max - t_last > stall)
+        ns, na = s_hi0 - s_lo0, a_hi0 - a_lo0
+        s_row, s_k, s_ctr, s_c, s_t = strain
+        a_row, a_ctr, a_ang, a_ic, a_om, a_t = angles
+        if not _contiguous(cands, 2, 3, s_row.shape[0]):
+            take = _ranges(s_lo0, ns)
+            s_row, s_k, s_ctr, s_c, s_t = (x[take] for x in strain)
+        if not _contiguous(cands, 4, 5, a_row.shape[0]):
+            take = _ranges(a_lo0, na)
+            a_row, a_ctr, a_ang, a_ic, a_om, a_t = (x[take] for x in angles)
+        s_lo = np.cumsum(ns) - ns  # each wheel's first strain row (and angle row) here
+        a_lo = np.cumsum(na) - na
+        s_sid = np.repeat(np.arange(nc), ns)
+        a_sid = np.repeat(np.arange(nc), na)
         # strain frames: every rosette of consecutive samples continuing the stream (_feed_clean)
-        is_s = sub.kind == STRAIN
-        sidx = np.flatnonzero(is_s)
-        s_sid = sid[sidx]
-        ns = np.bincount(s_sid, minlength=nc)
-        bad |= (ns == 0) | (ns > WheelAssembler.CHUNK)
-        s_k = sub.rosette[sidx]
-        rel = d[sidx] * 3 + s_k
+        d_s = (s_ctr.astype(np.int64) - (high & 0xFFFF)[s_sid] + 32768) % 65536 - 32768  # u - high
+        bad = (ns == 0) | (ns > WheelAssembler.CHUNK)
+        if bad.all():
+            return {}
+        rel = d_s * 3 + s_k
         brk = (rel[1:] - rel[:-1] != 1) & (s_sid[1:] == s_sid[:-1])
         bad[s_sid[1:][brk]] = True
-        s_lo = np.cumsum(ns) - ns
         has = ns > 0
         bad[has] |= rel[s_lo[has]] != lk7[has] + 1
-        # angle points: in counter order (else _angle_points sorts: the per-wheel path)
-        aidx = np.flatnonzero(~is_s)
-        a_sid = sid[aidx]
-        na = np.bincount(a_sid, minlength=nc)
-        a_lo = np.cumsum(na) - na
-        ua = high[a_sid] + d[aidx]
-        back = (ua[1:] < ua[:-1]) & (a_sid[1:] == a_sid[:-1])
-        bad[a_sid[1:][back]] = True
-        for i in np.flatnonzero((na > 0) & (n_old > 0)).tolist():
-            if int(asms[i].a_u[-1]) > int(ua[a_lo[i]]):
-                bad[i] = True
+        s_u = high[s_sid] + d_s
+        # arrival time: a jump that might be a stall (_first_off_track) takes the per-wheel path
+        t_max = np.full(nc, -np.inf)
+        t_max[has] = np.maximum.reduceat(s_t, s_lo[has])
+        has_a = na > 0
+        if a_row.shape[0]:
+            t_max[has_a] = np.maximum(t_max[has_a], np.maximum.reduceat(a_t, a_lo[has_a]))
+        bad |= t_max - t_last > stall
+        # angle points: in counter order (else _angle_points sorts), none off the stream: with the
+        # strain rows consecutive, a wheel's rows are all within the reorder window of the running
+        # highest counter when each angle point is within it of the strain row before it (or of
+        # ``high``) and the strain row after it is not more than the window below it
+        ua = high[a_sid] + (a_ctr.astype(np.int64) - (high & 0xFFFF)[a_sid] + 32768) % 65536 - 32768
+        if ua.shape[0]:
+            back = (ua[1:] < ua[:-1]) & (a_sid[1:] == a_sid[:-1])
+            bad[a_sid[1:][back]] = True
+            pos = np.searchsorted(s_sid * n_rows + s_row, a_sid * n_rows + a_row, side="right")
+            lo_s, hi_s = s_lo[a_sid], (s_lo + ns)[a_sid]
+            before = np.where(pos > lo_s, s_u[np.maximum(pos - 1, 0)], high[a_sid])
+            w_a = win[a_sid]
+            after = np.where(pos < hi_s, s_u[np.minimum(pos, s_u.shape[0] - 1)], ua)
+            off = (ua > before + w_a) | (ua < before - w_a) | (after < ua - w_a)
+            bad[a_sid[off]] = True
+            for i in np.flatnonzero(has_a & (n_old > 0)).tolist():
+                if int(asms[i].a_u[-1]) > int(ua[a_lo[i]]):
+                    bad[i] = True
         bad |= n_old + na > 100_000
         if bad.any():
             good = [c for c, b in zip(cands, bad.tolist(), strict=True) if not b]
-            return self._batch(fr, good) if good else {}
+            return self._batch(strain, angles, good, n_rows) if good else {}
 
         # the final samples of every wheel: the first 3 m frames of pending + new
         start = high * 3 + lk7 + 1
         m = np.maximum((start + ns - 1) // 3 - win - first // 3 + 1, 0)
         npend = start - first
-        s_u = high[s_sid] + d[sidx]
-        s_c = sub.counts[sidx]
-        s_t = sub.ts[sidx]
         e_p = np.minimum(3 * m, npend)
         p_off = np.cumsum(npend) - npend
         nm = int(m.sum())
@@ -1301,12 +1317,12 @@ class FrameProcessor:
         ptot = int(npts.sum())
         angle = None
         if ptot:
-            iref = np.array([a.a_index if a.a_index is not None else int(sub.index_count[aidx[a_lo[i]]])
+            iref = np.array([a.a_index if a.a_index is not None else int(a_ic[a_lo[i]])
                              if na[i] else 0 for i, a in enumerate(asms)], np.int64)  # fmt: skip
             ir = iref[a_sid]
-            ui = ir + ((sub.index_count[aidx].astype(np.int64) - (ir & 0xFFFF) + 32768) % 65536 - 32768)
-            th_new = TWO_PI * ui + sub.angle_rad[aidx]
-            om_new = sub.omega[aidx]
+            ui = ir + ((a_ic.astype(np.int64) - (ir & 0xFFFF) + 32768) % 65536 - 32768)
+            th_new = TWO_PI * ui + a_ang
+            om_new = a_om
             a_nan = np.array([a.a_nan for a in asms])
             a_nan |= np.bincount(a_sid[np.isnan(om_new)], minlength=nc) > 0
             order = _ranges(np.stack([np.cumsum(n_old) - n_old, int(n_old.sum()) + a_lo], 1).reshape(-1),
