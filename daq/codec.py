@@ -132,6 +132,11 @@ class Contract:
         for m in self.strain_msgs[1:]:
             if _dtype_of(m) != self.strain_dtype:
                 raise ConfigError(f"{self.dbc_path.name}: {m.name} differs from {self.strain_msgs[0].name}")
+        f = self.strain_dtype.fields
+        #: CIRC, DIAG, LAT int16 at bytes 2, 4, 6 (the DBC's layout): the counts are a view of the rows
+        self._grids_in_row = self.strain_dtype.itemsize % 2 == 0 and all(
+            f[g][0] == np.dtype("<i2") and f[g][1] == 2 + 2 * j for j, g in enumerate(GRID_SIGNALS)
+        )
         self.angle_dtype = _dtype_of(self.angle_msg)
         self.status_dtype = _dtype_of(self.status_msg)
         self.fd_dtype = _dtype_of(self.fd_msg)
@@ -322,10 +327,13 @@ class Contract:
             return idx, block.view(dtype).reshape(-1)
 
         # classical strain
-        s_idx, srec = rows(ok & (kind >= 0) & (kind <= 2), self.strain_dtype)
-        s_counts = (
-            np.stack([srec[g] for g in GRID_SIGNALS], axis=1) if s_idx.size else np.zeros((0, 3), np.int16)
-        )
+        s_idx, srec = rows(ok & (kind.view(np.uint8) <= 2), self.strain_dtype)  # kinds 0..2 (-1 is 255)
+        if not s_idx.size:
+            s_counts = np.zeros((0, 3), np.int16)
+        elif self._grids_in_row:  # the three grids side by side: a view, no copy
+            s_counts = srec.view(np.int16).reshape(-1, self.strain_dtype.itemsize // 2)[:, 1:4]
+        else:
+            s_counts = np.stack([srec[g] for g in GRID_SIGNALS], axis=1)
         s_node, s_ros, s_ctr = node[s_idx], kind[s_idx].astype(np.int64), srec["COUNTER"]
         # FD strain: expand into 3 instants x 3 rosettes
         f_idx, frec = rows(ok & (kind == KIND_FD), self.fd_dtype)
