@@ -1128,7 +1128,14 @@ class FrameProcessor:
         for k in np.flatnonzero(s_cnt + a_cnt).tolist():
             sc, ac = int(s_cnt[k]), int(a_cnt[k])
             bounds[k] = (s_end[k] - sc, s_end[k], a_end[k] - ac, a_end[k])
-        st_nodes = set(np.unique(d.st_node).tolist()) if d.st_node.size else set()
+        # status frames (10/s per node): their bookkeeping in plain Python, one tolist() per column
+        status: dict[int, list] = {}
+        if d.st_node.size:
+            cols = (d.st_state, d.st_sat_flags, ts[d.st_index], d.st_heartbeat, d.st_excitation_v,
+                    d.st_temperature_c)  # fmt: skip
+            for node, *row in zip(d.st_node.tolist(), *(c.tolist() for c in cols), strict=True):
+                status.setdefault(node, []).append(row)
+        st_nodes = status.keys()
         plans: dict[int, _NodePlan] = {}
         if self.batch_path:
             cands = []
@@ -1152,10 +1159,10 @@ class FrameProcessor:
             if b is not None and plan is None:
                 s_sl, a_sl = slice(b[0], b[1]), slice(b[2], b[3])
                 fr = Frames.build(*(x[s_sl] for x in strain), *(x[a_sl] for x in angles))
-            st = d.st_node == node if node in st_nodes else None
+            st = status.get(node)
             t_last = plan.t_max if plan is not None else float(fr.ts.max()) if fr is not None else -math.inf
             if st is not None:
-                t_last = max(t_last, float(ts[d.st_index[st]].max()))
+                t_last = max(t_last, max(r[2] for r in st))
             if node in self.silent:
                 self.silent.discard(node)
                 self._event(t_last, "resumed", name)
@@ -1167,9 +1174,8 @@ class FrameProcessor:
             else:
                 blocks = asm.feed_frames(fr) if fr is not None else []
             if st is not None:
-                self._status(node, name, d.st_state[st], d.st_sat_flags[st], ts[d.st_index[st]],
-                             d.st_heartbeat[st], d.st_excitation_v[st])  # fmt: skip
-                self.temperature_c[name] = float(d.st_temperature_c[st][-1])
+                self._status(node, name, *zip(*st, strict=True))
+                self.temperature_c[name] = st[-1][5]
             if plan is not None:
                 if fields is not None:
                     p = self.pressure.pressure_pa(name, t_last)
@@ -1395,33 +1401,37 @@ class FrameProcessor:
             for b in blocks
         ]  # fmt: skip
 
-    def _status(self, node, name, state, sat, ts, heartbeat, excitation) -> None:
+    def _status(self, node, name, state, sat, ts, heartbeat, excitation, temperature=None) -> None:
+        """One node's status frames of a batch (sequences in arrival order, Python numbers)."""
         st = self.wheel_stats[name]
-        st["status_frames"] += int(state.shape[0])
-        # lost status frames: jumps of the 16-bit heartbeat counter
-        hb = heartbeat.astype(np.int64)
+        st["status_frames"] += len(state)
+        # lost status frames: jumps of the 16-bit heartbeat counter; a step "back" (> half the
+        # range: 54 min of status frames at 10 Hz) is a node restart
         prev = self._heartbeat.get(node)
-        seq = np.concatenate([[prev], hb]) if prev is not None else hb
-        step = np.diff(seq) % 65536
-        # a step "back" (> half the range: 54 min of status frames at 10 Hz) is a node restart
-        lost = int(np.where((step > 0) & (step <= 32768), step - 1, 0).sum())
+        seq = heartbeat if prev is None else (prev, *heartbeat)
+        lost = 0
+        for a, b in zip(seq[:-1], seq[1:], strict=True):
+            step = (b - a) % 65536
+            if 0 < step <= 32768:
+                lost += step - 1
         if lost:
             st["status_lost"] += lost
             self._event(ts[0], "status_lost", name, lost, "heartbeat counter jumped")
-        self._heartbeat[node] = int(hb[-1])
+        self._heartbeat[node] = heartbeat[-1]
         # excitation against the configured bridge excitation (the conversion assumes it)
         want = self._excitation.get(node)
         if want:
-            off = np.abs(excitation - want) > self.excitation_tolerance * want
+            limit = self.excitation_tolerance * want
+            off = [i for i, e in enumerate(excitation) if abs(e - want) > limit]
             was = node in self._excitation_bad
-            if off.any() and not was:
-                i = int(np.flatnonzero(off)[0])
+            if off and not was:
+                i = off[0]
                 self._excitation_bad.add(node)
                 self._event(ts[i], "excitation", name, 1, f"{excitation[i]:.3f} V, configured {want:.3f} V")
-            elif not off.any() and was:
+            elif not off and was:
                 self._excitation_bad.discard(node)
                 self._event(ts[-1], "excitation_ok", name, 1, f"{excitation[-1]:.3f} V")
-        for s, f, t in zip(state.tolist(), sat.tolist(), ts.tolist(), strict=True):
+        for s, f, t in zip(state, sat, ts, strict=True):
             if self._node_state.get(node) != s:
                 if s != 1 or node in self._node_state:
                     self._event(
