@@ -316,18 +316,24 @@ class Contract:
         malformed = known & ((dlc != need) | (need > data.shape[1]))
         ok = known & ~malformed
         width = data.shape[1]
+        # frames of each kind (kind -1..15 -> 0..16) that decode: absent kinds cost nothing below
+        present = np.bincount(kind[ok].astype(np.intp) + 1, minlength=self.node_stride + 1)
+        words = data.view("<u8").reshape(-1) if width == 8 else None  # a classical frame as one word
 
-        def rows(mask: np.ndarray, dtype: np.dtype) -> tuple[np.ndarray, np.ndarray]:
-            idx = np.flatnonzero(mask)
-            if idx.size == 0:
-                return idx, np.zeros(0, dtype=dtype)
-            block = (
-                np.ascontiguousarray(data[idx, : dtype.itemsize]) if width != dtype.itemsize else data[idx]
-            )
+        def rows(mask, dtype: np.dtype, kinds: tuple) -> tuple[np.ndarray, np.ndarray]:
+            if not any(present[k + 1] for k in kinds):
+                return np.zeros(0, np.intp), np.zeros(0, dtype=dtype)
+            idx = np.flatnonzero(mask() if callable(mask) else mask)
+            if words is not None and dtype.itemsize == 8:
+                block = words[idx]  # one 8-byte gather per frame
+            elif width != dtype.itemsize:
+                block = np.ascontiguousarray(data[idx, : dtype.itemsize])
+            else:
+                block = data[idx]
             return idx, block.view(dtype).reshape(-1)
 
         # classical strain
-        s_idx, srec = rows(ok & (kind.view(np.uint8) <= 2), self.strain_dtype)  # kinds 0..2 (-1 is 255)
+        s_idx, srec = rows(lambda: ok & (kind.view(np.uint8) <= 2), self.strain_dtype, (0, 1, 2))  # -1 is 255
         if not s_idx.size:
             s_counts = np.zeros((0, 3), np.int16)
         elif self._grids_in_row:  # the three grids side by side: a view, no copy
@@ -336,8 +342,8 @@ class Contract:
             s_counts = np.stack([srec[g] for g in GRID_SIGNALS], axis=1)
         s_node, s_ros, s_ctr = node[s_idx], kind[s_idx].astype(np.int64), srec["COUNTER"]
         # FD strain: expand into 3 instants x 3 rosettes
-        f_idx, frec = rows(ok & (kind == KIND_FD), self.fd_dtype)
-        a_idx, arec = rows(ok & (kind == KIND_ANGLE), self.angle_dtype)
+        f_idx, frec = rows(lambda: ok & (kind == KIND_FD), self.fd_dtype, (KIND_FD,))
+        a_idx, arec = rows(lambda: ok & (kind == KIND_ANGLE), self.angle_dtype, (KIND_ANGLE,))
         a_node, a_ctr = node[a_idx], arec["COUNTER"]
         a_ang = arec["ANGLE"].astype(np.float64) * self.angle_scale
         a_ic, a_om = arec["INDEX_COUNT"], arec["OMEGA"].astype(np.float64) * self.omega_scale
@@ -360,7 +366,7 @@ class Contract:
             a_ang = np.concatenate([a_ang, frec["ANGLE"].astype(np.float64) * self.angle_scale])
             a_ic = np.concatenate([a_ic, frec["INDEX_COUNT"]])
             a_om = np.concatenate([a_om, np.full(nf, np.nan)])
-        st_idx, strec = rows(ok & (kind == KIND_STATUS), self.status_dtype)
+        st_idx, strec = rows(lambda: ok & (kind == KIND_STATUS), self.status_dtype, (KIND_STATUS,))
         return Decoded(
             s_node=s_node,
             s_rosette=s_ros,
