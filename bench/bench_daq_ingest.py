@@ -19,6 +19,7 @@ GIL; the sender's own cost (python-can deep-copies every frame per receiver) is 
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 import threading
 import time
@@ -182,7 +183,13 @@ def main() -> None:
     ap.add_argument("--batch-interval", type=float, action="append",
                     help="daq.batch_interval_s of the side-by-side phase, s (repeatable; default: the "
                          "example configuration's, 0.025)")  # fmt: skip
+    ap.add_argument("--switch-interval", type=float, default=None,
+                    help="sys.setswitchinterval for the whole process, s (both receivers alike; "
+                         "default: the interpreter's, 0.005): how often a thread holding the GIL is "
+                         "asked to yield")  # fmt: skip
     args = ap.parse_args()
+    if args.switch_interval is not None:
+        sys.setswitchinterval(args.switch_interval)
     faults = ("gaps", "missing", "dropped", "duplicates", "late", "malformed", "unknown")
     us = 1e6
     with tempfile.TemporaryDirectory() as tmp:
@@ -225,7 +232,8 @@ def side(args, tmp: str, batch_interval_s: float | None) -> None:
           f"(rx {rx_us:.1f} + worker {wk_us:.1f}), {n:,} frames, lost samples {r['lost']}")  # fmt: skip
     print(f"  python-can can.logger loop (recv -> candump .log):      {lg_us:.1f} us/frame, "
           f"{r['lcount']:,} frames")  # fmt: skip
-    print(f"  itire reader / can.logger = {(rx_us + wk_us) / lg_us:.2f}x (goal <= 1.0x)")
+    print(f"  itire reader / can.logger = {(rx_us + wk_us) / lg_us:.2f}x (goal <= 1.0x; {args.nodes} nodes, "
+          f"GIL switch interval {sys.getswitchinterval() * 1e3:g} ms)")  # fmt: skip
 
 
 if __name__ == "__main__":
