@@ -1144,7 +1144,7 @@ class FrameProcessor:
                 first = asm._batch_first() if asm is not None else None
                 if first is not None:
                     cands.append((node, asm, *b, first))
-            if cands:
+            if len(cands) >= self.batch_min_wheels:
                 plans = self._batch(strain, angles, cands, n_rows)
         for node in sorted(set(bounds) | st_nodes):
             asm = self.assemblers.get(node)
@@ -1187,6 +1187,9 @@ class FrameProcessor:
     #: decode every clean wheel of a batch with one set of numpy calls (:meth:`_batch`); False: each
     #: wheel on its own (:meth:`WheelAssembler.feed_frames`; the tests compare both)
     batch_path = True
+    #: fewest clean wheels for the batch: one wheel alone is cheaper on its own (``feed_frames``'s
+    #: one-pass clean path: 228 vs 380 us per 23-frame batch here; two wheels already gain)
+    batch_min_wheels = 2
 
     def _batch(self, strain: tuple, angles: tuple, cands: list[tuple], n_rows: int) -> dict[int, _NodePlan]:
         """The wheels of ``cands`` with one set of numpy calls for all of them.
@@ -1228,7 +1231,7 @@ class FrameProcessor:
         # strain frames: every rosette of consecutive samples continuing the stream (_feed_clean)
         d_s = (s_ctr.astype(np.int64) - (high & 0xFFFF)[s_sid] + 32768) % 65536 - 32768  # u - high
         bad = (ns == 0) | (ns > WheelAssembler.CHUNK)
-        if bad.all():
+        if (~bad).sum() < self.batch_min_wheels:
             return {}
         rel = d_s * 3 + s_k
         brk = (rel[1:] - rel[:-1] != 1) & (s_sid[1:] == s_sid[:-1])
@@ -1264,7 +1267,7 @@ class FrameProcessor:
         bad |= n_old + na > 100_000
         if bad.any():
             good = [c for c, b in zip(cands, bad.tolist(), strict=True) if not b]
-            return self._batch(strain, angles, good, n_rows) if good else {}
+            return self._batch(strain, angles, good, n_rows) if len(good) >= self.batch_min_wheels else {}
 
         # the final samples of every wheel: the first 3 m frames of pending + new
         start = high * 3 + lk7 + 1

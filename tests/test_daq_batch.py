@@ -112,6 +112,7 @@ def run(frames, cuts, batch: bool, clean: bool, zero_mode: str = "none"):
     cfg = config_from_dict(d, source="test", base_dir=EXAMPLE.parent)
     proc = FrameProcessor(cfg.wheels, cfg.contract(), cfg.daq.reorder_window)
     proc.batch_path = batch
+    proc.batch_min_wheels = 1  # the batch also when a single wheel is clean (the default waits for two)
     for asm in proc.assemblers.values():
         asm.clean_path = clean
     blocks = []
@@ -178,3 +179,25 @@ def test_batch_is_taken(monkeypatch):
     frames = stream(0, False, False)
     run(frames, list(range(0, len(frames), 200)) + [len(frames)], True, True)
     assert calls["batch"] > 40 and calls["alone"] <= 6  # the first batch per wheel (and a last stray one)
+
+
+def test_one_clean_wheel_takes_its_own_path(monkeypatch):
+    """By default the batch waits for two clean wheels: one alone is cheaper on its own path."""
+    calls = {"batch": 0}
+    orig = FrameProcessor._batch
+
+    def spy(self, *a):
+        calls["batch"] += 1
+        return orig(self, *a)
+
+    monkeypatch.setattr(FrameProcessor, "_batch", spy)
+    frames = [f for f in stream(0, False, False) if (f[1] - 0x100) // 16 == 0]  # node 0 only
+    cfg = config_from_dict(config(), source="test", base_dir=EXAMPLE.parent)
+    proc = FrameProcessor(cfg.wheels, cfg.contract(), cfg.daq.reorder_window)
+    for a in range(0, len(frames), 200):
+        proc.process(frames[a : a + 200])
+    assert calls["batch"] == 0 and proc.counters()["w1.samples"] > 1000
+    both = [f for f in stream(0, False, False) if (f[1] - 0x100) // 16 in (0, 1)]
+    for a in range(0, len(both), 200):
+        proc.process(both[a : a + 200])
+    assert calls["batch"] > 10
