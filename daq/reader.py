@@ -315,6 +315,7 @@ class Reader:
         limit = self.settings.queue_size
         delay = self.settings.reconnect_initial_s
         stop = self._stop
+        sleep = time.sleep  # the pause: cheaper than stop.wait (no Condition per pause), <= 5 ms
         timeout = self.recv_timeout
         chunk_max = self.chunk_frames
         drained = 0
@@ -374,7 +375,7 @@ class Reader:
             self.frames_received += n
             drained += n if draining else 0
             if not full and not draining and self.pace_s > 0:
-                stop.wait(self.pace_s)  # let frames gather in the bus (its queue / socket buffer)
+                sleep(self.pace_s)  # let frames gather in the bus (its queue / socket buffer)
 
     def _bulk_for(self, bus):
         """The bulk receiver of ``bus`` (SocketCAN: ``recvmmsg`` on its raw socket), or None."""
