@@ -173,6 +173,61 @@ def phase(nodes: int, rate: float, seconds: float, with_logger: bool, tmp: str, 
                 lcount=lcount[0], proc_cpu=cpu, snd_cpu=sender.cpu)  # fmt: skip
 
 
+def worker_only(nodes: int, fs: float, seconds: float, batch_s: float, repeat: int = 5) -> None:
+    """The worker's path alone (``chunk_columns`` + ``FrameProcessor.process_columns``, no threads)
+    over ``seconds`` of ``nodes`` nodes at ``fs`` cut into ``batch_s`` batches, classical frames
+    (3 strain frames per sample, an angle frame every 10) against CAN FD frames (one per three
+    instants); CPU per batch, per frame and per second of driving (best of ``repeat``)."""
+    from itire.daq.assembler import FrameProcessor
+    from itire.daq.reader import chunk_columns
+
+    c = default_contract()
+    cfg = make_config(nodes, 2_000_000, batch_s)
+    n = int(fs * seconds)
+    j = np.arange(n)
+    t = j / fs
+    print(f"worker only: {nodes} nodes at {fs:g} Hz, {seconds:g} s, {1e3 * batch_s:g} ms batches, "
+          f"best of {repeat}")  # fmt: skip
+    for fd in (False, True):
+        out = []
+        for node in range(nodes):
+            counts = ((3000 * np.sin(2 * np.pi * 5 * t))[:, None] + np.arange(9) * 100 + node).astype(
+                np.int64
+            )
+            ang, idx = (0.05 * j) % (2 * np.pi) - np.pi, (0.05 * j) // (2 * np.pi)
+            if fd:
+                ids, data = c.encode_fd(counts, 0, node, angle_rad=ang, index_count=idx)
+                tt = t[::3][: ids.shape[0]] + 2 / fs  # an FD frame leaves with its last instant
+            else:
+                ids, data = c.encode_strain(counts, 0, node)
+                sel = j[j % 10 == 0]
+                aids, adata = c.encode_angle(sel, ang[sel], idx[sel], np.full(sel.size, 50.0), node)
+                ids, data = np.concatenate([ids, aids]), np.concatenate([data, adata])
+                tt = np.concatenate([np.repeat(t, 3), t[sel] + 1e-5])
+            out += list(zip(tt.tolist(), ids.tolist(), [bytes(d) for d in data], strict=True))
+        out.sort(key=lambda f: f[0])
+        msgs = [can.Message(timestamp=1000.0 + a, arbitration_id=i, data=d, is_extended_id=False,
+                            is_fd=len(d) > 8) for a, i, d in out]  # fmt: skip
+        edges = np.searchsorted(
+            [m.timestamp for m in msgs], 1000.0 + np.arange(batch_s, seconds + batch_s, batch_s)
+        )
+        batches = [
+            [msgs[a:b]] for a, b in zip([0, *edges[:-1].tolist()], edges.tolist(), strict=True) if b > a
+        ]
+        best = float("inf")
+        for _ in range(repeat):
+            proc = FrameProcessor(cfg.wheels, cfg.contract(), cfg.daq.reorder_window)
+            t0 = time.process_time()
+            for ch in batches:
+                proc.process_columns(*chunk_columns(ch))
+            best = min(best, time.process_time() - t0)
+        per = len(msgs) / len(batches)
+        kind = "CAN FD   " if fd else "classical"
+        print(f"  {kind}: {len(msgs) / seconds:7,.0f} frames/s, {per:4.0f} frames/batch: "
+              f"worker {1e6 * best / len(batches):4.0f} us/batch, {1e6 * best / len(msgs):5.2f} us/frame, "
+              f"{100 * best / seconds:.2f} % of a core per second of driving")  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=60.0, help="phase 1 duration (default 60)")
@@ -187,9 +242,17 @@ def main() -> None:
                     help="sys.setswitchinterval for the whole process, s (both receivers alike; "
                          "default: the interpreter's, 0.005): how often a thread holding the GIL is "
                          "asked to yield")  # fmt: skip
+    ap.add_argument("--worker-only", action="store_true",
+                    help="only the worker's path, no threads: classical vs CAN FD frames of --nodes "
+                         "nodes at 1 kHz, CPU per batch and per second of driving (--side-seconds "
+                         "of driving)")  # fmt: skip
     args = ap.parse_args()
     if args.switch_interval is not None:
         sys.setswitchinterval(args.switch_interval)
+    if args.worker_only:
+        for bi in args.batch_interval or [0.025]:
+            worker_only(args.nodes, 1000.0, args.side_seconds, bi)
+        return
     faults = ("gaps", "missing", "dropped", "duplicates", "late", "malformed", "unknown")
     us = 1e6
     with tempfile.TemporaryDirectory() as tmp:
