@@ -44,6 +44,7 @@ import math
 from collections import Counter, deque
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -188,6 +189,50 @@ def _unwrap(raw: np.ndarray, ref: int) -> np.ndarray:
     return ref + d
 
 
+def _ranges(starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """``concatenate([arange(s, s + n) for s, n in zip(starts, lengths)])`` in three numpy calls
+    (int64; empty ranges allowed)."""
+    total = int(lengths.sum())
+    if total == 0:
+        return np.zeros(0, np.int64)
+    offsets = np.cumsum(lengths) - lengths
+    return np.repeat(np.asarray(starts, np.int64) - offsets, lengths) + np.arange(total, dtype=np.int64)
+
+
+def _contiguous(cands: list[tuple], lo: int, hi: int, n: int) -> bool:
+    """Whether the slices ``(c[lo], c[hi])`` of ``cands`` tile ``0..n`` in order."""
+    return (
+        cands[0][lo] == 0
+        and cands[-1][hi] == n
+        and all(b[lo] == a[hi] for a, b in zip(cands[:-1], cands[1:], strict=True))
+    )
+
+
+#: segment stride of the keys that keep every node's counters apart in one sorted array
+_NODE_KEY = 1 << 40
+
+
+class _NodePlan(NamedTuple):
+    """One wheel's share of a batch, computed for all wheels at once by
+    :meth:`FrameProcessor._batch` and taken by :meth:`WheelAssembler._commit_batch`.
+
+    ``n`` strain frames continuing the stream at key index ``start`` (``u * 3 + rosette``);
+    ``t_max`` the newest arrival time, s; ``pending`` the new ``(p_u, p_k, p_c, p_t)``;
+    ``angles`` the angle points after the batch ``(a_u, a_th, a_om, a_index, a_nan)`` (None:
+    unchanged); ``emit`` the final samples (None: none) ``(cu, times, counts, strain, saturated,
+    angle, t_anchor, u_anchor)``: counters (m,), times (m,) s, counts (m, 9) int16, microstrain
+    (m, 9) before the zero, saturated (m, 9) bool (None: to be computed), angle (m,) rad or None,
+    and the time anchor after them.
+    """
+
+    n: int
+    start: int
+    t_max: float
+    pending: tuple
+    angles: tuple | None
+    emit: tuple | None
+
+
 @dataclass(frozen=True, slots=True)
 class WheelSpec:
     """What the assembler needs of a wheel (built from :class:`itire.config.WheelConfig`)."""
@@ -247,14 +292,19 @@ class WheelAssembler:
         b = spec.conversion.bridges
         self._rails = (b[0].count_min, b[0].count_max) if spec.conversion.same_bridge and b else None
         self._held: Frames | None = None  # frames after an unconfirmed jump (decided by later frames)
+        self._zero_seen, self._zero_any = None, False  # the zero last tested by _commit_batch
+        #: _batch_first's answer after _commit_batch (None: ask again; every other path clears it)
+        self._batch_next: int | None = None
         self.t_last: float | None = None  # arrival time of the newest accepted frame
         self._reset_state(initial=True)
 
     # ------------------------------------------------------------------ state
     def _reset_state(self, initial: bool = False) -> None:
+        self._batch_next = None
         self.high: int | None = None
         self.last_emitted: int | None = None
-        self.recent = np.zeros(0, dtype=np.int64)  # recently emitted counters (dup vs late)
+        self._recent_parts: list[np.ndarray] = []  # recently emitted counters (dup vs late), lazily joined
+        self._recent_n = 0
         self.ros_max = {int(k): None for k in self.expected}
         self.p_u = np.zeros(0, np.int64)
         self.p_k = np.zeros(0, np.int64)
@@ -273,6 +323,28 @@ class WheelAssembler:
 
     def _event(self, t: float, kind: str, count: int = 1, detail: str = "") -> None:
         self.events.append(DaqEvent(float(t), kind, self.spec.name, int(count), detail))
+
+    RECENT = 4096  # emitted counters remembered (a late frame's sample: duplicate or late)
+
+    def _recent_add(self, cu: np.ndarray) -> None:
+        """Remember emitted counters ``cu`` (joined only when :attr:`recent` is read: no copy per batch)."""
+        parts = self._recent_parts
+        parts.append(cu)
+        self._recent_n += cu.shape[0]
+        while self._recent_n - parts[0].shape[0] >= self.RECENT:
+            self._recent_n -= parts.pop(0).shape[0]
+
+    @property
+    def recent(self) -> np.ndarray:
+        """The last :attr:`RECENT` emitted counters (int64, in emission order)."""
+        parts = self._recent_parts
+        if not parts:
+            return np.zeros(0, np.int64)
+        if len(parts) > 1 or self._recent_n > self.RECENT:
+            joined = np.concatenate(parts)[-self.RECENT :]
+            parts[:] = [joined]
+            self._recent_n = joined.shape[0]
+        return parts[0]
 
     # ------------------------------------------------------------------ input
     def feed(
@@ -305,6 +377,7 @@ class WheelAssembler:
 
     def feed_frames(self, fr: Frames) -> list[SampleBlock]:
         """Feed one node's strain and angle frames in arrival order (see the module docstring)."""
+        self._batch_next = None
         if self._held is not None:
             fr = Frames.concat([self._held, fr])
             self._held = None
@@ -627,11 +700,90 @@ class WheelAssembler:
         if keep:
             self.a_nan = bool(np.isnan(self.a_om).any())
 
+    # ------------------------------------------------------------------ the batch across nodes
+    def _batch_first(self) -> int | None:
+        """Whether this wheel's next frames may take :meth:`FrameProcessor._batch` (the clean
+        state of :meth:`_feed_clean`, pending consecutive whole samples): the key index
+        ``u * 3 + rosette`` of the first pending frame, or None (the per-node path)."""
+        nxt = self._batch_next
+        if nxt is not None:  # right after _commit_batch: the state it left is clean by construction
+            return nxt if self.clean_path else None
+        lk = self.last_key
+        if not (self.clean_path and self.p_clean and self._held is None and self.n_expected == 3
+                and self.high is not None and self.t_last is not None and lk >= 0 and (lk & 7) <= 2
+                and self.high == lk >> 3 and self._zero_pending is None and self._all_columns
+                and self._conv.table is not None and self._rails is not None):  # fmt: skip
+            return None
+        start = self.high * 3 + (lk & 7) + 1
+        npend = self.p_u.shape[0]
+        first = start - npend
+        if first % 3:
+            return None
+        if npend and (int(self.p_u[0]) * 3 + int(self.p_k[0]) != first
+                      or int(self.p_u[-1]) * 3 + int(self.p_k[-1]) != start - 1):  # fmt: skip
+            return None
+        return first
+
+    def _commit_batch(self, plan: _NodePlan) -> tuple | None:
+        """Take this wheel's share of a batch computed by :meth:`FrameProcessor._batch`: the same
+        state, counters and events :meth:`feed_frames` gives for those frames; returns the one
+        block's fields for :meth:`_block` (None: no sample final yet)."""
+        self.t_last = max(self.t_last, plan.t_max)
+        if plan.angles is not None:
+            self.a_u, self.a_th, self.a_om, self.a_index, self.a_nan = plan.angles
+        n, start = plan.n, plan.start
+        last = start + n - 1
+        stats = self.stats
+        stats["frames"] += n
+        for r in self.ros_max:
+            i_r = last - (last - r) % 3
+            if i_r >= start:
+                self.ros_max[r] = i_r // 3
+        self.last_key = (last // 3) * 8 + last % 3
+        self.high = last // 3
+        self.p_u, self.p_k, self.p_c, self.p_t = plan.pending
+        self._batch_next = start + n - self.p_u.shape[0]  # the first pending frame (whole samples)
+        if plan.emit is None:
+            return None
+        cu, times, counts, strain, sat, angle, self.t_anchor, self.u_anchor = plan.emit
+        cu0 = int(cu[0])
+        prev = self.last_emitted
+        step = 1 if prev is None else cu0 - prev
+        self.last_emitted = cu0 + cu.shape[0] - 1  # consecutive
+        self._recent_add(cu)
+        stats["samples"] += cu.shape[0]
+        gap = step > 1 or self.gap_next
+        if step > 1:
+            missing = step - 1
+            stats["missing_samples"] += missing
+            stats["gaps"] += 1
+            self._event(times[0], "gap", missing, f"counter {cu0 - missing}..{cu0 - 1} missing")
+        self.gap_next = False
+        if sat is None:
+            sat = self._conv.saturated(counts)
+            nsat = int(sat.any(axis=1).sum())
+            if nsat:
+                stats["saturated_samples"] += nsat
+                self._event(times[0], "saturated", nsat)
+        zero = self._conv.zero_ue
+        if zero is not self._zero_seen:  # the zero changes rarely (start-up): test it once
+            self._zero_seen, self._zero_any = zero, bool(zero.any())
+        if self._zero_any:
+            strain = strain - zero
+        return cu0, times, strain, sat, angle, gap
+
+    def _block(self, fields: tuple, pressure_pa: float, temperature_c: float) -> SampleBlock:
+        """A SampleBlock of :meth:`_commit_batch`'s fields."""
+        cu0, times, strain, sat, angle, gap = fields
+        return SampleBlock(self.spec.name, self.spec.channels, cu0, times, strain, sat, angle, gap,
+                           pressure_pa, temperature_c)  # fmt: skip
+
     # ------------------------------------------------------------------ output
     def flush(self) -> list[SampleBlock]:
         """Finalise everything pending (end of stream, silence, reset). Frames held after an
         unconfirmed jump are decided with what there is (a jump at least two frames agree with is
         believed)."""
+        self._batch_next = None
         if self._held is not None:
             out: list[SampleBlock] = []
             saved, self.confirm_frames = self.confirm_frames, 2
@@ -734,7 +886,7 @@ class WheelAssembler:
             steps = np.diff(np.concatenate([[cu[0] - 1 if prev is None else prev], cu]))
             breaks = np.flatnonzero(steps > 1)
         self.last_emitted = int(cu[-1])
-        self.recent = np.concatenate([self.recent, cu])[-4096:]
+        self._recent_add(cu)
         self.stats["samples"] += int(cu.shape[0])
         bounds = list(breaks) + [cu.shape[0]]
         if not bounds or bounds[0] != 0:
@@ -955,56 +1107,289 @@ class FrameProcessor:
                 ts[d.malformed][0], "malformed", None, n_bad, "ids " + ",".join(f"0x{i:X}" for i in bad_ids)
             )
         out: list[SampleBlock] = []
-        # every node's strain and angle rows at once, grouped by node in arrival order (one stable
-        # sort of the batch; strain before angle within one FD frame), each node a slice
-        ns, na = d.s_node.shape[0], d.a_node.shape[0]
-        f_node = np.concatenate([d.s_node, d.a_node])
-        f_row = np.concatenate([d.s_index, d.a_index])
-        order = np.argsort(f_node * (ts.shape[0] + 1) + f_row, kind="stable")
-        f_node = f_node[order]
-        n = ns + na
-        kind = np.zeros(n, np.int8)
-        kind[ns:] = ANGLE
-        counter = np.concatenate([d.s_counter, d.a_counter])
-        rosette = np.zeros(n, np.int64)
-        rosette[:ns] = d.s_rosette
-        counts = np.zeros((n, 3), np.int16)
-        counts[:ns] = d.s_counts
-        angle = np.zeros(n, np.float64)
-        angle[ns:] = d.a_angle_rad
-        index = np.zeros(n, np.uint16)
-        index[ns:] = d.a_index_count
-        omega = np.zeros(n, np.float64)
-        omega[ns:] = d.a_omega
-        fr_all = Frames(kind, counter, ts[f_row], rosette, counts, angle, index, omega).take(order)
-        nodes, starts = np.unique(f_node, return_index=True)
-        ends = [*starts[1:].tolist(), n] if starts.size else []
-        bounds = {k: (a, b) for k, a, b in zip(nodes.tolist(), starts.tolist(), ends, strict=True)}
-        st_nodes = set(np.unique(d.st_node).tolist()) if d.st_node.size else set()
+        # strain rows and angle rows, each grouped by node in arrival order (a stable sort each; each
+        # node a slice); a node's Frames (both merged in arrival order) only where it is needed
+        n_rows = ts.shape[0]
+        so = np.argsort(d.s_node * n_rows + d.s_index, kind="stable")
+        s_row = d.s_index[so]
+        strain = (s_row, d.s_rosette[so], d.s_counter[so], d.s_counts[so], ts[s_row])
+        s_cnt = np.bincount(d.s_node, minlength=self.contract.max_nodes)
+        if d.a_node.shape[0]:
+            ao = np.argsort(d.a_node * n_rows + d.a_index, kind="stable")
+            a_row = d.a_index[ao]
+            angles = (a_row, d.a_counter[ao], d.a_angle_rad[ao], d.a_index_count[ao], d.a_omega[ao],
+                      ts[a_row])  # fmt: skip
+            a_cnt = np.bincount(d.a_node, minlength=self.contract.max_nodes)
+        else:
+            angles = (d.a_index, d.a_counter, d.a_angle_rad, d.a_index_count, d.a_omega, d.a_index * 0.0)
+            a_cnt = np.zeros_like(s_cnt)
+        s_end, a_end = np.cumsum(s_cnt).tolist(), np.cumsum(a_cnt).tolist()
+        bounds = {}
+        for k in np.flatnonzero(s_cnt + a_cnt).tolist():
+            sc, ac = int(s_cnt[k]), int(a_cnt[k])
+            bounds[k] = (s_end[k] - sc, s_end[k], a_end[k] - ac, a_end[k])
+        # status frames (10/s per node): their bookkeeping in plain Python, one tolist() per column
+        status: dict[int, list] = {}
+        if d.st_node.size:
+            cols = (d.st_state, d.st_sat_flags, ts[d.st_index], d.st_heartbeat, d.st_excitation_v,
+                    d.st_temperature_c)  # fmt: skip
+            for node, *row in zip(d.st_node.tolist(), *(c.tolist() for c in cols), strict=True):
+                status.setdefault(node, []).append(row)
+        st_nodes = status.keys()
+        plans: dict[int, _NodePlan] = {}
+        if self.batch_path:
+            cands = []
+            for node, b in bounds.items():
+                asm = self.assemblers.get(node)
+                first = asm._batch_first() if asm is not None else None
+                if first is not None:
+                    cands.append((node, asm, *b, first))
+            if len(cands) >= self.batch_min_wheels:
+                plans = self._batch(strain, angles, cands, n_rows)
         for node in sorted(set(bounds) | st_nodes):
             asm = self.assemblers.get(node)
-            lo, hi = bounds.get(node, (0, 0))
+            b = bounds.get(node)
             if asm is None:
-                self.stats["other_nodes"] += hi - lo
+                # other nodes' frames (an FD frame counts as its strain rows and its angle row)
+                self.stats["other_nodes"] += 0 if b is None else b[1] - b[0] + b[3] - b[2]
                 continue
             name = asm.spec.name
-            fr = fr_all.take(slice(lo, hi)) if hi > lo else None
-            st = d.st_node == node if node in st_nodes else None
-            t_last = float(fr.ts.max()) if fr is not None else -math.inf
+            plan = plans.get(node)
+            fr = None
+            if b is not None and plan is None:
+                s_sl, a_sl = slice(b[0], b[1]), slice(b[2], b[3])
+                fr = Frames.build(*(x[s_sl] for x in strain), *(x[a_sl] for x in angles))
+            st = status.get(node)
+            t_last = plan.t_max if plan is not None else float(fr.ts.max()) if fr is not None else -math.inf
             if st is not None:
-                t_last = max(t_last, float(ts[d.st_index[st]].max()))
+                t_last = max(t_last, max(r[2] for r in st))
             if node in self.silent:
                 self.silent.discard(node)
                 self._event(t_last, "resumed", name)
             seen = t_last if now is None else now
             self.last_seen[node] = max(self.last_seen.get(node, seen), seen)
-            blocks = asm.feed_frames(fr) if fr is not None else []
+            if plan is not None:
+                fields = asm._commit_batch(plan)
+                blocks = []
+            else:
+                blocks = asm.feed_frames(fr) if fr is not None else []
             if st is not None:
-                self._status(node, name, d.st_state[st], d.st_sat_flags[st], ts[d.st_index[st]],
-                             d.st_heartbeat[st], d.st_excitation_v[st])  # fmt: skip
-                self.temperature_c[name] = float(d.st_temperature_c[st][-1])
-            out += self._stamp(name, blocks, t_last)
+                self._status(node, name, *zip(*st, strict=True))
+                self.temperature_c[name] = st[-1][5]
+            if plan is not None:
+                if fields is not None:
+                    p = self.pressure.pressure_pa(name, t_last)
+                    out.append(asm._block(fields, p, self.temperature_c.get(name, math.nan)))
+            else:
+                out += self._stamp(name, blocks, t_last)
         return out
+
+    #: decode every clean wheel of a batch with one set of numpy calls (:meth:`_batch`); False: each
+    #: wheel on its own (:meth:`WheelAssembler.feed_frames`; the tests compare both)
+    batch_path = True
+    #: fewest clean wheels for the batch: one wheel alone is cheaper on its own (``feed_frames``'s
+    #: one-pass clean path: 228 vs 380 us per 23-frame batch here; two wheels already gain)
+    batch_min_wheels = 2
+
+    def _batch(self, strain: tuple, angles: tuple, cands: list[tuple], n_rows: int) -> dict[int, _NodePlan]:
+        """The wheels of ``cands`` with one set of numpy calls for all of them.
+
+        ``strain`` ``(row, rosette, counter, counts, ts)`` and ``angles`` ``(row, counter,
+        angle_rad, index_count, omega, ts)``: the batch's strain and angle rows, each grouped by
+        node in arrival order (``row``: the frame's place in the batch); ``cands`` ``(node,
+        assembler, s_lo, s_hi, a_lo, a_hi, first)``: the node's slices of both, its assembler in
+        the clean state (``first``: :meth:`WheelAssembler._batch_first`); ``n_rows`` the batch's frames.
+
+        For all wheels at once: the off-stream and stall tests of :meth:`WheelAssembler.feed_frames`
+        (the arrival order of strain and angle rows from their rows), the in-order test of
+        :meth:`WheelAssembler._feed_clean`, the angle points, the final samples, their times and
+        angles, the conversion and the saturation test. A wheel whose frames are anything but the
+        clean continuation of its stream is left out (it takes ``feed_frames``); for the others,
+        :meth:`WheelAssembler._commit_batch` gives exactly what ``feed_frames`` gives. Returns
+        ``{node: plan}``. Per wheel only Python scalars and slices are left.
+        """
+        nc = len(cands)
+        asms = [c[1] for c in cands]
+        # every wheel's state in two calls
+        ints = np.array([(c[2], c[3], c[4], c[5], a.high, a.last_key & 7, a.window, a.a_u.shape[0], c[6])
+                         for c, a in zip(cands, asms, strict=True)], np.int64).T  # fmt: skip
+        s_lo0, s_hi0, a_lo0, a_hi0, high, lk7, win, n_old, first = ints
+        t_last, stall, period = np.array([(a.t_last, a.stall_slack_s, a.period) for a in asms]).T
+        ns, na = s_hi0 - s_lo0, a_hi0 - a_lo0
+        s_row, s_k, s_ctr, s_c, s_t = strain
+        a_row, a_ctr, a_ang, a_ic, a_om, a_t = angles
+        if not _contiguous(cands, 2, 3, s_row.shape[0]):
+            take = _ranges(s_lo0, ns)
+            s_row, s_k, s_ctr, s_c, s_t = (x[take] for x in strain)
+        if not _contiguous(cands, 4, 5, a_row.shape[0]):
+            take = _ranges(a_lo0, na)
+            a_row, a_ctr, a_ang, a_ic, a_om, a_t = (x[take] for x in angles)
+        s_lo = np.cumsum(ns) - ns  # each wheel's first strain row (and angle row) here
+        a_lo = np.cumsum(na) - na
+        s_sid = np.repeat(np.arange(nc), ns)
+        a_sid = np.repeat(np.arange(nc), na)
+        # strain frames: every rosette of consecutive samples continuing the stream (_feed_clean)
+        d_s = (s_ctr.astype(np.int64) - (high & 0xFFFF)[s_sid] + 32768) % 65536 - 32768  # u - high
+        bad = (ns == 0) | (ns > WheelAssembler.CHUNK)
+        if (~bad).sum() < self.batch_min_wheels:
+            return {}
+        rel = d_s * 3 + s_k
+        brk = (rel[1:] - rel[:-1] != 1) & (s_sid[1:] == s_sid[:-1])
+        bad[s_sid[1:][brk]] = True
+        has = ns > 0
+        bad[has] |= rel[s_lo[has]] != lk7[has] + 1
+        s_u = high[s_sid] + d_s
+        # arrival time: a jump that might be a stall (_first_off_track) takes the per-wheel path
+        t_max = np.full(nc, -np.inf)
+        t_max[has] = np.maximum.reduceat(s_t, s_lo[has])
+        has_a = na > 0
+        if a_row.shape[0]:
+            t_max[has_a] = np.maximum(t_max[has_a], np.maximum.reduceat(a_t, a_lo[has_a]))
+        bad |= t_max - t_last > stall
+        # angle points: in counter order (else _angle_points sorts), none off the stream: with the
+        # strain rows consecutive, a wheel's rows are all within the reorder window of the running
+        # highest counter when each angle point is within it of the strain row before it (or of
+        # ``high``) and the strain row after it is not more than the window below it
+        ua = high[a_sid] + (a_ctr.astype(np.int64) - (high & 0xFFFF)[a_sid] + 32768) % 65536 - 32768
+        if ua.shape[0]:
+            back = (ua[1:] < ua[:-1]) & (a_sid[1:] == a_sid[:-1])
+            bad[a_sid[1:][back]] = True
+            pos = np.searchsorted(s_sid * n_rows + s_row, a_sid * n_rows + a_row, side="right")
+            lo_s, hi_s = s_lo[a_sid], (s_lo + ns)[a_sid]
+            before = np.where(pos > lo_s, s_u[np.maximum(pos - 1, 0)], high[a_sid])
+            w_a = win[a_sid]
+            after = np.where(pos < hi_s, s_u[np.minimum(pos, s_u.shape[0] - 1)], ua)
+            off = (ua > before + w_a) | (ua < before - w_a) | (after < ua - w_a)
+            bad[a_sid[off]] = True
+            for i in np.flatnonzero(has_a & (n_old > 0)).tolist():
+                if int(asms[i].a_u[-1]) > int(ua[a_lo[i]]):
+                    bad[i] = True
+        bad |= n_old + na > 100_000
+        if bad.any():
+            good = [c for c, b in zip(cands, bad.tolist(), strict=True) if not b]
+            return self._batch(strain, angles, good, n_rows) if len(good) >= self.batch_min_wheels else {}
+
+        # the final samples of every wheel: the first 3 m frames of pending + new
+        start = high * 3 + lk7 + 1
+        m = np.maximum((start + ns - 1) // 3 - win - first // 3 + 1, 0)
+        npend = start - first
+        e_p = np.minimum(3 * m, npend)
+        p_off = np.cumsum(npend) - npend
+        nm = int(m.sum())
+        if nm:
+            take = _ranges(np.stack([p_off, int(npend.sum()) + s_lo], 1).reshape(-1),
+                           np.stack([e_p, 3 * m - e_p], 1).reshape(-1))  # fmt: skip
+            pool_c = np.concatenate([a.p_c for a in asms] + [s_c])
+            pool_t = np.concatenate([a.p_t for a in asms] + [s_t])
+            counts9 = pool_c[take].reshape(nm, 9)
+            t_host = pool_t[take].reshape(nm, 3).min(axis=1)
+            # times (_times): each wheel's anchor from the low quantile of its samples' residuals
+            ssid = np.repeat(np.arange(nc), m)
+            e_lo = np.cumsum(m) - m
+            cu = _ranges(first // 3, m)
+            per = period[ssid]
+            anchored = [a.t_anchor is not None for a in asms]
+            u0 = (first // 3).tolist()  # each wheel's first final sample
+            uref = np.array([a.u_anchor if an else u for a, an, u in zip(asms, anchored, u0, strict=True)],
+                            np.int64)  # fmt: skip
+            x = t_host - (cu - uref[ssid]) * per
+            xs = x[np.lexsort((x, ssid))]
+            emits = np.flatnonzero(m)
+            qv = dict(zip(emits.tolist(), xs[e_lo[emits] + (0.1 * (m[emits] - 1)).astype(np.int64)].tolist(),
+                          strict=True))  # fmt: skip
+            t_anc = np.zeros(nc)
+            u_anc = uref.copy()
+            for i, a in enumerate(asms):
+                if i not in qv:
+                    continue
+                if anchored[i]:
+                    q = 0.25 * a.period
+                    t_anc[i] = a.t_anchor + min(q, max(-q, 0.05 * (qv[i] - a.t_anchor)))
+                else:
+                    t_anc[i] = qv[i]
+            times = t_anc[ssid] + (cu - u_anc[ssid]) * per
+            # conversion: one gather when the wheels share the table; saturation: two reductions
+            tables = {id(asms[i]._conv.table): asms[i]._conv.table for i in emits.tolist()}
+            if len(tables) == 1:
+                strain = next(iter(tables.values()))[counts9.view(np.uint16)]
+            else:
+                strain = np.empty(counts9.shape)
+                for i in emits.tolist():
+                    sl = slice(int(e_lo[i]), int(e_lo[i] + m[i]))
+                    strain[sl] = asms[i]._conv.table[counts9[sl].view(np.uint16)]
+            r_lo = max(asms[i]._rails[0] for i in emits.tolist())
+            r_hi = min(asms[i]._rails[1] for i in emits.tolist())
+            no_rail = r_lo < int(counts9.min()) and int(counts9.max()) < r_hi
+            sat = np.zeros(counts9.shape, bool) if no_rail else None
+        # angle points after the batch, every wheel's in one array (old points, then new)
+        npts = n_old + na
+        ptot = int(npts.sum())
+        angle = None
+        if ptot:
+            iref = np.array([a.a_index if a.a_index is not None else int(a_ic[a_lo[i]])
+                             if na[i] else 0 for i, a in enumerate(asms)], np.int64)  # fmt: skip
+            ir = iref[a_sid]
+            ui = ir + ((a_ic.astype(np.int64) - (ir & 0xFFFF) + 32768) % 65536 - 32768)
+            th_new = TWO_PI * ui + a_ang
+            om_new = a_om
+            a_nan = np.array([a.a_nan for a in asms])
+            a_nan |= np.bincount(a_sid[np.isnan(om_new)], minlength=nc) > 0
+            order = _ranges(np.stack([np.cumsum(n_old) - n_old, int(n_old.sum()) + a_lo], 1).reshape(-1),
+                            np.stack([n_old, na], 1).reshape(-1))  # fmt: skip
+            u_all = np.concatenate([a.a_u for a in asms] + [ua])[order]
+            th_all = np.concatenate([a.a_th for a in asms] + [th_new])[order]
+            om_all = np.concatenate([a.a_om for a in asms] + [om_new])[order]
+            p_lo = np.cumsum(npts) - npts
+            if nm and (npts[emits] > 0).any():  # _angles: from the last point at or before each sample
+                pt_sid = np.repeat(np.arange(nc), npts)
+                gi = np.searchsorted((u_all - high[pt_sid]) + pt_sid * _NODE_KEY,
+                                     (cu - high[ssid]) + ssid * _NODE_KEY, side="right") - 1  # fmt: skip
+                local = gi - p_lo[ssid]
+                last_local = local[e_lo[emits] + m[emits] - 1]
+                gi = np.minimum(p_lo[ssid] + np.maximum(local, 0), ptot - 1)
+                om = om_all
+                if a_nan.any():  # FD frames: slope from the previous point (the next for a wheel's first)
+                    per_pt = period[pt_sid]
+                    with np.errstate(divide="ignore", invalid="ignore"):
+                        slope = np.diff(th_all) / (np.diff(u_all) * per_pt[1:])
+                    back_s = np.empty(ptot)
+                    back_s[1:] = slope
+                    two = npts >= 2
+                    back_s[p_lo[npts > 0]] = 0.0
+                    back_s[p_lo[two]] = slope[p_lo[two]]
+                    nan_pt = a_nan[pt_sid]
+                    om = np.where(nan_pt & np.isnan(om), back_s, om)
+                    om = np.where(nan_pt & ~np.isfinite(om), 0.0, om)
+                th = th_all[gi] + om[gi] * (cu - u_all[gi]) * per
+                angle = (th + math.pi) % TWO_PI - math.pi
+                drop = dict(zip(emits.tolist(), np.maximum(last_local - 1, 0).tolist(), strict=True))
+        # every wheel's share (Python per wheel: slices and scalars)
+        plans: dict[int, _NodePlan] = {}
+        s_hi = s_lo + ns
+        for i, (node, a) in enumerate(zip((c[0] for c in cands), asms, strict=True)):
+            mi, npi, j0, j1 = int(m[i]), int(npend[i]), int(s_lo[i]), int(s_hi[i])
+            if 3 * mi >= npi:
+                j = j0 + 3 * mi - npi
+                pending = (s_u[j:j1], s_k[j:j1], s_c[j:j1], s_t[j:j1])
+            else:
+                j = 3 * mi
+                olds, news = (a.p_u, a.p_k, a.p_c, a.p_t), (s_u, s_k, s_c, s_t)
+                pending = tuple(np.concatenate([p[j:], q[j0:j1]]) for p, q in zip(olds, news, strict=True))
+            angles = emit = None
+            if npts[i] and (na[i] or mi):
+                k0 = int(p_lo[i]) + (drop[i] if mi and angle is not None else 0)
+                k1 = int(p_lo[i] + npts[i])
+                a_index = int(ui[a_lo[i] + na[i] - 1]) if na[i] else a.a_index
+                angles = (u_all[k0:k1], th_all[k0:k1], om_all[k0:k1], a_index, bool(a_nan[i]))
+            if mi:
+                e0 = int(e_lo[i])
+                sl = slice(e0, e0 + mi)
+                ang = angle[sl] if angle is not None and npts[i] else None
+                emit = (cu[sl], times[sl], counts9[sl], strain[sl], None if sat is None else sat[sl], ang,
+                        float(t_anc[i]), int(u_anc[i]))  # fmt: skip
+            plan = _NodePlan(int(ns[i]), int(start[i]), float(t_max[i]), pending, angles, emit)
+            plans[node] = plan
+        return plans
 
     def _stamp(self, name: str, blocks: list[SampleBlock], now: float) -> list[SampleBlock]:
         """The wheel's latest pressure and temperature on its blocks (NaN when there are none)."""
@@ -1019,33 +1404,37 @@ class FrameProcessor:
             for b in blocks
         ]  # fmt: skip
 
-    def _status(self, node, name, state, sat, ts, heartbeat, excitation) -> None:
+    def _status(self, node, name, state, sat, ts, heartbeat, excitation, temperature=None) -> None:
+        """One node's status frames of a batch (sequences in arrival order, Python numbers)."""
         st = self.wheel_stats[name]
-        st["status_frames"] += int(state.shape[0])
-        # lost status frames: jumps of the 16-bit heartbeat counter
-        hb = heartbeat.astype(np.int64)
+        st["status_frames"] += len(state)
+        # lost status frames: jumps of the 16-bit heartbeat counter; a step "back" (> half the
+        # range: 54 min of status frames at 10 Hz) is a node restart
         prev = self._heartbeat.get(node)
-        seq = np.concatenate([[prev], hb]) if prev is not None else hb
-        step = np.diff(seq) % 65536
-        # a step "back" (> half the range: 54 min of status frames at 10 Hz) is a node restart
-        lost = int(np.where((step > 0) & (step <= 32768), step - 1, 0).sum())
+        seq = heartbeat if prev is None else (prev, *heartbeat)
+        lost = 0
+        for a, b in zip(seq[:-1], seq[1:], strict=True):
+            step = (b - a) % 65536
+            if 0 < step <= 32768:
+                lost += step - 1
         if lost:
             st["status_lost"] += lost
             self._event(ts[0], "status_lost", name, lost, "heartbeat counter jumped")
-        self._heartbeat[node] = int(hb[-1])
+        self._heartbeat[node] = heartbeat[-1]
         # excitation against the configured bridge excitation (the conversion assumes it)
         want = self._excitation.get(node)
         if want:
-            off = np.abs(excitation - want) > self.excitation_tolerance * want
+            limit = self.excitation_tolerance * want
+            off = [i for i, e in enumerate(excitation) if abs(e - want) > limit]
             was = node in self._excitation_bad
-            if off.any() and not was:
-                i = int(np.flatnonzero(off)[0])
+            if off and not was:
+                i = off[0]
                 self._excitation_bad.add(node)
                 self._event(ts[i], "excitation", name, 1, f"{excitation[i]:.3f} V, configured {want:.3f} V")
-            elif not off.any() and was:
+            elif not off and was:
                 self._excitation_bad.discard(node)
                 self._event(ts[-1], "excitation_ok", name, 1, f"{excitation[-1]:.3f} V")
-        for s, f, t in zip(state.tolist(), sat.tolist(), ts.tolist(), strict=True):
+        for s, f, t in zip(state, sat, ts, strict=True):
             if self._node_state.get(node) != s:
                 if s != 1 or node in self._node_state:
                     self._event(

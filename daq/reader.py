@@ -71,7 +71,8 @@ def message_columns(msgs: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     n = len(msgs)
     ts = np.fromiter(map(_TS, msgs), np.float64, n)
     ids = np.fromiter(map(_ID, msgs), np.int64, n)
-    err = np.fromiter(map(_ERR, msgs), np.bool_, n)
+    # error frames are rare: a C-level any() first, the column only when there is one
+    err = np.fromiter(map(_ERR, msgs), np.bool_, n) if any(map(_ERR, msgs)) else np.zeros(n, np.bool_)
     data, lengths = pack_payloads(list(map(_DATA, msgs)), None)
     return ts, ids, data, lengths, err
 
@@ -82,10 +83,19 @@ def chunk_columns(chunks: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     if all(isinstance(c, list) for c in chunks):
         return message_columns(chunks[0] if len(chunks) == 1 else list(itertools.chain.from_iterable(chunks)))
     parts = [message_columns(c) if isinstance(c, list) else c.columns() for c in chunks]
+    if len(parts) == 1:
+        return parts[0]
     width = max(p[2].shape[1] for p in parts)
-    data = [np.pad(p[2], ((0, 0), (0, width - p[2].shape[1]))) for p in parts]
+    data = [p[2] if p[2].shape[1] == width else _widen(p[2], width) for p in parts]
     ts, ids, lengths, err = (np.concatenate([p[j] for p in parts]) for j in (0, 1, 3, 4))
     return ts, ids, np.concatenate(data), lengths, err
+
+
+def _widen(data: np.ndarray, width: int) -> np.ndarray:
+    """(n, w) payloads zero padded to (n, width) (classical beside FD frames)."""
+    out = np.zeros((data.shape[0], width), np.uint8)
+    out[:, : data.shape[1]] = data
+    return out
 
 
 #: python-can writer class per recording format
@@ -305,6 +315,7 @@ class Reader:
         limit = self.settings.queue_size
         delay = self.settings.reconnect_initial_s
         stop = self._stop
+        sleep = time.sleep  # the pause: cheaper than stop.wait (no Condition per pause), <= 5 ms
         timeout = self.recv_timeout
         chunk_max = self.chunk_frames
         drained = 0
@@ -364,7 +375,7 @@ class Reader:
             self.frames_received += n
             drained += n if draining else 0
             if not full and not draining and self.pace_s > 0:
-                stop.wait(self.pace_s)  # let frames gather in the bus (its queue / socket buffer)
+                sleep(self.pace_s)  # let frames gather in the bus (its queue / socket buffer)
 
     def _bulk_for(self, bus):
         """The bulk receiver of ``bus`` (SocketCAN: ``recvmmsg`` on its raw socket), or None."""
