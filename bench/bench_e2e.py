@@ -183,6 +183,9 @@ def main() -> int:
     ap.add_argument("--reorder-window", type=int, default=32, help="daq.reorder_window, samples (default 32)")
     ap.add_argument("--no-can-logger", action="store_true", help="without python-can's can.logger beside it")
     ap.add_argument("--no-lateral", action="store_true", help="estimator.lateral: false (no Fy/Mz pass)")
+    ap.add_argument(
+        "--workers", type=int, default=1, choices=(0, 1, 2, 3, 4), help="estimator.workers (default 1)"
+    )
     args = ap.parse_args()
 
     print(f"bench_e2e: generating {args.minutes:g} min of {args.wheels} sensor nodes ...", flush=True)
@@ -201,7 +204,7 @@ def main() -> int:
             "wheels": [{"name": f"w{i + 1}", "node": i} for i in range(args.wheels)],
             "storage": {"database": str(db)},
             "daq": {"batch_interval_s": args.batch_interval, "reorder_window": args.reorder_window},
-            **({"estimator": {"lateral": False}} if args.no_lateral else {}),
+            "estimator": {"workers": args.workers, **({"lateral": False} if args.no_lateral else {})},
         },
         source="bench_e2e",
     )
@@ -242,8 +245,9 @@ def main() -> int:
     child_rss = [0.0]
 
     def mark(name: str, now: float) -> None:
-        rss_child = rss_mb(child) if child else 0.0
-        marks[name] = (now, process_cpu_s(), thread_cpu_s(pub.tid), rss_mb() + rss_child, pid_cpu_s(child),
+        rss_child = sum(rss_mb(c) for c in children)
+        marks[name] = (now, process_cpu_s(), thread_cpu_s(pub.tid), rss_mb() + rss_child,
+                       sum(pid_cpu_s(c) for c in children),
                        time.time(), getattr(svc.backend, "stage_cpu_s", 0.0))  # fmt: skip
         threads_at[name] = threads_cpu_s()
         child_rss[0] = rss_child
@@ -256,7 +260,7 @@ def main() -> int:
             mark("pub_last", now)
         return pub.done.is_set()
 
-    child = svc.backend.proc.pid if getattr(svc.backend, "process", False) else None
+    children = svc.backend.pids if getattr(svc.backend, "process", False) else []
     t_start = time.perf_counter()
     cpu0 = process_cpu_s()
     pub.start()

@@ -13,7 +13,8 @@ Threads
       segmenter never joins samples across the hole).
     * ``itire-estimation``: forwards the queued blocks and events, in order, to the estimation
       backend: by default a child process (``itire-estimator``, ``estimator.workers: 1``, so the
-      FRTM fits run on another core than CAN reception, without the GIL) holding the
+      FRTM fits run on another core than CAN reception, without the GIL; ``workers: N`` shares the
+      wheels out over N children, ``itire-estimator-<k>``) holding the
       :class:`~itire.service.estimation.EstimationStage` (segmenter, FRTM-fit per channel,
       fusion, Kalman); its outputs come back in order on ``itire-estimation-out``, the only
       feeder of the :class:`itire.health.AlertEngine` and of the

@@ -51,7 +51,7 @@ The ``estimator:`` section of the configuration (validated by :func:`parse_estim
       strain_model: bending     # FRTM-fit model: bending | paper
       channels: [r1.circ, r2.circ, r3.circ]   # default: every *.circ channel of each wheel
       segmentation: auto        # auto | angle | timing
-      workers: 1                # 1: estimation in a child process (another core); 0: in a thread
+      workers: 1                # N: estimation in N child processes (the wheels shared out); 0: in a thread
       fusion: {k: 4.0, rel: 0.05, abs_n: 10.0, exclude_poor_fit: true}   # itire.estimator.fusion.FusionParams
       smoothing: {r_fz_n: 5.0, r_fx_n: 5.0, gate: 5.0}  # itire.estimator.smoothing.SmootherParams
 """
@@ -113,7 +113,9 @@ class EstimatorSettings:
         None, description="channels estimated (default: every *.circ channel)"
     )
     segmentation: Literal["auto", "angle", "timing"] = "auto"
-    workers: Literal[0, 1] = Field(1, description="1: estimation in a child process; 0: in a thread")
+    workers: Annotated[int, Field(strict=True, ge=0, le=4)] = Field(
+        1, description="N >= 1: estimation in N child processes, the wheels shared out; 0: in a thread"
+    )
     fusion: FusionSettings = Field(
         default_factory=lambda: FusionSettings(), description="itire.estimator.fusion.FusionParams fields"
     )
@@ -556,17 +558,21 @@ def _child_main(
 
 
 class ProcessBackend:
-    """The stage in a child process (``spawn``), so FRTM fits run on another core than CAN reception.
+    """The stage in child processes (``spawn``), so FRTM fits run on other cores than CAN reception.
 
-    Commands go down one pipe in order; a reader thread (``itire-estimation-out``) receives the
-    outputs in the same order and calls ``handle``, then ``handle("batch_end", None)`` after the
+    ``estimator.workers: N`` children, the wheels shared out round-robin (wheel ``i`` to child
+    ``i % N``; at most one child per wheel), each with its own stage (and its own copy of the fit
+    models, ~190 MB of RSS a child). Commands go down each child's pipe in order; one reader
+    thread (``itire-estimation-out``) receives every child's outputs (each child's in order; the
+    wheels are independent) and calls ``handle``, then ``handle("batch_end", None)`` after the
     outputs of each command, as :class:`InlineBackend` does; so the alert engine and the writer are
-    fed from one thread. The child's death (EOF on the pipe) is a failure of that thread.
+    fed from one thread. A child's death (EOF on its pipe) is a failure of that thread; ``"done"``
+    is handed on once every child has flushed.
 
     The pipes' cost is per message and wake-up, not per byte: :meth:`send_many` sends what the
-    service's queue holds (the wheels' blocks of one DAQ batch) as one message, blocks travel
-    packed (:func:`encode_block`), and the child answers only the commands that have outputs (a
-    revolution's estimates; most blocks complete none), each at once.
+    service's queue holds (the wheels' blocks of one DAQ batch) as one message a child, blocks
+    travel packed (:func:`encode_block`), and a child answers only the commands that have outputs
+    (a revolution's estimates; most blocks complete none), each at once.
     """
 
     process = True
@@ -584,95 +590,162 @@ class ProcessBackend:
 
         self.handle = handle
         self._channels = {w.name: EstimationStage.channels_for(w, settings) for w in config.wheels}
+        n = max(1, min(int(settings.workers), len(config.wheels)))
+        self._route = {w.name: i % n for i, w in enumerate(config.wheels)}
         ctx = mp.get_context("spawn")
-        self._down_r, self._down_w = ctx.Pipe(duplex=False)
-        self._up_r, self._up_w = ctx.Pipe(duplex=False)
-        self.proc = ctx.Process(
-            target=_child_main,
-            args=(config.wheels, config.source, settings, keep_windows, self._down_r, self._up_w),
-            name="itire-estimator",
-            daemon=True,
-        )
+        self._down: list = []  # parent's write ends
+        self._up: list = []  # parent's read ends
+        self._child_ends: list = []
+        self.procs = []
+        for j in range(n):
+            down_r, down_w = ctx.Pipe(duplex=False)
+            up_r, up_w = ctx.Pipe(duplex=False)
+            wheels = [w for i, w in enumerate(config.wheels) if i % n == j]
+            self.procs.append(
+                ctx.Process(
+                    target=_child_main,
+                    args=(wheels, config.source, settings, keep_windows, down_r, up_w),
+                    name="itire-estimator" if n == 1 else f"itire-estimator-{j + 1}",
+                    daemon=True,
+                )
+            )
+            self._down.append(down_w)
+            self._up.append(up_r)
+            self._child_ends += [down_r, up_w]
         self.start_timeout_s = start_timeout_s
-        self.revolutions = 0
-        self.estimate_errors = 0
-        self.stage_cpu_s = 0.0  # the child's CPU inside the stage, as of its last answer
+        self._counts = [(0, 0, 0.0)] * n  # per child: revolutions, estimate errors, stage CPU s
         self.exception: BaseException | None = None
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._read, name="itire-estimation-out", daemon=True)
+
+    @property
+    def proc(self):
+        """The first child that has exited, else the first child (its ``pid``, ``exitcode``)."""
+        return next((p for p in self.procs if p.exitcode is not None), self.procs[0])
+
+    @property
+    def pids(self) -> list[int]:
+        return [p.pid for p in self.procs if p.pid is not None]
+
+    @property
+    def revolutions(self) -> int:
+        return sum(c[0] for c in self._counts)
+
+    @property
+    def estimate_errors(self) -> int:
+        return sum(c[1] for c in self._counts)
+
+    @property
+    def stage_cpu_s(self) -> float:
+        """The children's CPU inside the stage, as of their last answers, s."""
+        return sum(c[2] for c in self._counts)
 
     def channels(self, wheel: str) -> tuple[str, ...]:
         return self._channels[wheel]
 
     def start(self) -> None:
         import atexit
+        import time
 
-        self.proc.start()
-        # multiprocessing's own exit handler joins daemonic children after a SIGTERM, which this
-        # child ignores: a main thread that ends without close() would wait for ever. Registered
-        # later, this runs first and kills the child.
+        for p in self.procs:
+            p.start()
+        # multiprocessing's own exit handler joins daemonic children after a SIGTERM, which these
+        # children ignore: a main thread that ends without close() would wait for ever. Registered
+        # later, this runs first and kills the children.
         atexit.register(self.close)
-        self._down_r.close()
-        self._up_w.close()
-        if not self._up_r.poll(self.start_timeout_s):
-            self.proc.kill()
-            raise RuntimeError(f"estimator process did not start within {self.start_timeout_s:.0f} s")
-        msg = self._up_r.recv()
-        if msg[0] != "ready":
-            raise RuntimeError(f"estimator process: unexpected {msg[0]!r}")
+        for c in self._child_ends:
+            c.close()
+        deadline = time.monotonic() + self.start_timeout_s
+        for up in self._up:
+            if not up.poll(max(0.0, deadline - time.monotonic())):
+                for p in self.procs:
+                    p.kill()
+                raise RuntimeError(f"estimator process did not start within {self.start_timeout_s:.0f} s")
+            msg = up.recv()
+            if msg[0] != "ready":
+                raise RuntimeError(f"estimator process: unexpected {msg[0]!r}")
         self._thread.start()
 
+    def _child_of(self, kind: str, obj) -> int | None:
+        """The child a command goes to (None: every child)."""
+        if kind == "block":
+            return self._route.get(obj.wheel, 0)
+        if kind == "flush_pending":
+            return self._route.get(obj, 0)
+        if kind == "event":
+            return self._route.get(obj.wheel, 0)
+        return None
+
     def send(self, kind: str, obj=None) -> None:
-        with self._lock:
-            self._down_w.send(_encode_command(kind, obj))
+        self.send_many([(kind, obj)])
 
     def send_many(self, commands: list[tuple[str, object]]) -> None:
-        """Several commands in order, as one message."""
-        if len(commands) == 1:
-            self.send(*commands[0])
-            return
-        msg = ("many", [_encode_command(k, o) for k, o in commands])
+        """Several commands in order, as one message a child."""
+        per: list[list[tuple[str, object]]] = [[] for _ in self._down]
+        for kind, obj in commands:
+            j = self._child_of(kind, obj)
+            for k in range(len(per)) if j is None else (j,):
+                per[k].append(_encode_command(kind, obj))
         with self._lock:
-            self._down_w.send(msg)
+            for conn, cmds in zip(self._down, per, strict=True):
+                if len(cmds) == 1:
+                    conn.send(cmds[0])
+                elif cmds:
+                    conn.send(("many", cmds))
 
     def _read(self) -> None:
+        from multiprocessing.connection import wait
+
         try:
-            while True:
-                try:
-                    _, outs, self.revolutions, self.estimate_errors, self.stage_cpu_s = self._up_r.recv()
-                except EOFError:
-                    raise RuntimeError(f"estimator process died (exit code {self.proc.exitcode})") from None
-                for out in outs:
-                    self.handle(*out)
-                    if out[0] == "done":
-                        return
-                if outs:
-                    self.handle("batch_end", None)
+            live = dict(enumerate(self._up))
+            while live:
+                for conn in wait(list(live.values())):
+                    j = next(k for k, c in live.items() if c is conn)
+                    try:
+                        _, outs, revs, errs, cpu = conn.recv()
+                    except EOFError:
+                        code = self.procs[j].exitcode
+                        raise RuntimeError(f"estimator process died (exit code {code})") from None
+                    self._counts[j] = (revs, errs, cpu)
+                    for out in outs:
+                        if out[0] == "done":
+                            del live[j]  # this child has flushed
+                            if not live:
+                                self.handle(*out)
+                            continue
+                        self.handle(*out)
+                    if outs:
+                        self.handle("batch_end", None)
         except BaseException as exc:
             self.exception = exc
             raise
 
     def alive(self) -> bool:
-        return self._thread.is_alive() and self.proc.is_alive()
+        return self._thread.is_alive() and all(p.is_alive() for p in self.procs)
 
     def join(self, timeout: float) -> bool:
         self._thread.join(timeout)
-        self.proc.join(max(0.1, timeout / 10))
+        for p in self.procs:
+            p.join(max(0.1, timeout / 10))
         return not self._thread.is_alive()
 
     def close(self, timeout: float = 2.0) -> None:
-        """Close the pipes and end the child: it exits on EOF; after ``timeout`` it is killed (bounded)."""
+        """Close the pipes and end the children: they exit on EOF; after ``timeout`` they are killed
+        (bounded)."""
         import atexit
+        import time
 
         atexit.unregister(self.close)
-        for c in (self._down_w, self._up_r):
+        for c in (*self._down, *self._up):
             try:
                 c.close()
             except OSError:
                 pass
-        if self.proc.pid is None:  # never started
-            return
-        self.proc.join(timeout)
-        if self.proc.is_alive():
-            self.proc.kill()
-            self.proc.join(5)
+        deadline = time.monotonic() + timeout
+        for p in self.procs:
+            if p.pid is None:  # never started
+                continue
+            p.join(max(0.0, deadline - time.monotonic()))
+            if p.is_alive():
+                p.kill()
+                p.join(5)
