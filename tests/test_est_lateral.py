@@ -110,7 +110,7 @@ def test_fy_and_mz_two_sigma_coverage_is_calibrated():
     """Seeded, over the benchmark's axes (bench/bench_lateral.py): |slip angle| 0.5-8 deg either
     sign, load 300-1500 N, Fx within +-10 % of Fz, 20-120 km/h, 1 and 2 kHz, 1 and 5 ue: the
     applied Fy and Mz lie within 2 sd of the fused estimate for 90-98 % of revolutions each
-    (Fy 97.2 %, Mz 97.2 % of 141; without the next-term truncation estimate Fy is at 77 %)."""
+    (Fy 97.2 %, Mz 96.5 % of 141; without the next-term truncation estimate Fy is at 77 %)."""
     rng = np.random.default_rng(13)
     hit_fy = hit_mz = total = 0
     for k in range(30):
@@ -154,9 +154,10 @@ def coverage_over(cases):
 def test_coverage_on_the_benchmark_table_is_calibrated():
     """The cases of ``bench/bench_lateral.py``'s table (one axis at a time from 800 N, 2 deg,
     60 km/h, 1 kHz, 1 ue; its seeds): 2-sigma coverage of Fy and Mz within 90-98 % together
-    (93.4 %, 93.4 % of 106). Fails with the noise part from RSS / dof (Fy 98.1 %), without the
-    truncation estimate (Fy 86.8 %), without the patch centre's sd (Mz 86.8 %) or without
-    Mz's floor (Mz 80.2 %)."""
+    (Fy 93.4 %, Mz 95.3 % of 106). Fails with the noise part from RSS / dof (Fy 98.1 %), without
+    the truncation estimate (Fy 86.8 %) or without the patch centre's sd (Mz 86.8 %, measured
+    with the old floor); with the in-plane fit's centre sd instead of the pair's pooled centres
+    Mz is 94.3 % (the per-regime test below is the one that needs the pool)."""
     base = dict(fz=800.0, alpha=2.0, speed=60.0, rate=1000.0, noise=1.0)
     grid = [dict(base, alpha=a) for a in (0.5, 1.0, 2.0, 4.0, 8.0)]
     grid += [dict(base, fz=300.0), dict(base, fz=1500.0), dict(base, speed=20.0), dict(base, speed=120.0)]
@@ -165,6 +166,33 @@ def test_coverage_on_the_benchmark_table_is_calibrated():
     assert total >= 100
     assert 0.90 <= hit_fy / total <= 0.98, f"Fy {hit_fy}/{total}"
     assert 0.90 <= hit_mz / total <= 0.98, f"Mz {hit_mz}/{total}"
+
+
+def test_mz_sd_follows_the_error_in_every_regime_of_the_table():
+    """Per case of the benchmark table (``bench/bench_lateral.py --regimes``, its seeds, 24-25
+    revolutions each): the robust scale (median |z| / 0.6745) of Mz's normalised error
+    z = error / sd lies within 0.6-1.6, and the 2-sigma coverage is at least 80 %. Now 0.78-1.37
+    and 83-100 %. It fails with the old Mz sd (an empirical floor of 1e-4 rad, the in-plane fit's
+    own centre sd): at 1 deg the scale is 0.53 (and 1500 N had 55 % coverage in the bench)."""
+    base = dict(fz=800.0, alpha=2.0, speed=60.0, rate=1000.0, noise=1.0)
+    grid = [dict(base, alpha=a) for a in (0.5, 1.0, 2.0, 4.0, 8.0)]
+    grid += [dict(base, fz=300.0), dict(base, fz=1500.0), dict(base, speed=20.0), dict(base, speed=120.0)]
+    grid += [dict(base, rate=2000.0), dict(base, noise=5.0), dict(base, speed=120.0, noise=5.0)]
+    for i, c in enumerate(grid):
+        rec, truth = corner(
+            c["alpha"], fz=c["fz"], fx=0.1 * c["fz"], speed_kmh=c["speed"], rate_hz=c["rate"],
+            noise_ue=c["noise"], revolutions=26, seed=100 + i,
+        )  # fmt: skip
+        es = [e for e in rows(run_record(rec, TIRE), "fused") if math.isfinite(e.mz_nm)]
+        assert len(es) >= 20, c
+        err = np.array([e.mz_nm - truth.mz_nm for e in es])
+        sd = np.array([e.mz_sd_nm for e in es])
+        # the robust scale of z (1 if calibrated: one wrong-centre revolution at 8 deg, z = -6.7,
+        # would decide an rms); the tails are the coverage's business
+        ratio = float(np.median(np.abs(err / sd)) / 0.6745)
+        cover = float(np.mean(np.abs(err) <= 2 * sd))
+        print(f"{c}: scale(err/sd) {ratio:.2f}, 2-sigma coverage {100 * cover:.0f} % of {len(es)}")
+        assert 0.6 <= ratio <= 1.6 and cover >= 0.80, (c, ratio, cover)
 
 
 @pytest.mark.parametrize(
