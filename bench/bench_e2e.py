@@ -62,12 +62,15 @@ TICK = os.sysconf("SC_CLK_TCK")
 PAGE = os.sysconf("SC_PAGE_SIZE")
 
 
-def drive(minutes: float, wheel: int, sample_rate_hz: float = 1000.0) -> dict:
-    """A varied drive lasting about ``minutes`` (segments of 20 revolutions)."""
+def drive(
+    minutes: float, wheel: int, sample_rate_hz: float = 1000.0, speed_kmh: tuple[float, float] = (10.0, 30.0)
+) -> dict:
+    """A varied drive lasting about ``minutes`` (segments of 20 revolutions at speeds drawn from
+    ``speed_kmh``)."""
     rng = np.random.default_rng(100 + wheel)
     segs, t = [], 0.0
     while t < minutes * 60.0:
-        v = float(rng.uniform(10.0, 30.0))
+        v = float(rng.uniform(*speed_kmh))
         fz = float(rng.uniform(400.0, 900.0))
         slip = float(rng.choice([0.0, 0.02, -0.03]))
         segs.append({"revolutions": 20, "fz_n": round(fz), "speed_kmh": round(v, 1), "slip_ratio": slip})
@@ -80,11 +83,18 @@ def drive(minutes: float, wheel: int, sample_rate_hz: float = 1000.0) -> dict:
     }
 
 
-def merged_frames(minutes: float, wheels: int, sample_rate_hz: float = 1000.0, fd: bool = False) -> FrameSet:
+def merged_frames(
+    minutes: float,
+    wheels: int,
+    sample_rate_hz: float = 1000.0,
+    fd: bool = False,
+    speed_kmh: tuple[float, float] = (10.0, 30.0),
+) -> FrameSet:
     """Every node's frames of :func:`drive` (classical, or FD: 3 instants per frame), in time order."""
     sets = []
     for w in range(wheels):
-        res = simulate(scenario_from_dict(drive(minutes, w, sample_rate_hz), f"bench w{w + 1}"), seed=w)
+        sc = scenario_from_dict(drive(minutes, w, sample_rate_hz, speed_kmh), f"bench w{w + 1}")
+        res = simulate(sc, seed=w)
         fr = node_frames(res, node=w, fd=fd)
         keep = fr.t <= minutes * 60.0
         sets.append(FrameSet(fr.t[keep], fr.ids[keep], fr.data[keep], fr.dlc[keep]))

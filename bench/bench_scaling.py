@@ -14,8 +14,9 @@
 2. **FRTM-fit time against samples per revolution**: the fit of ``FrtmFitter.estimate`` on
    simulated revolutions (damped Table 2 tire, 2 ue noise, angle reference) at 1 and 2 kHz
    and 10-120 km/h; ms per fit and us per sample.
-3. **estimator.workers 0 vs 1** (in a thread of the main process vs a child process), 4 wheels,
-   1 kHz, classical: CPU of each process, revolutions estimated vs the drive's.
+3. **estimator.workers 0, 1, 2, 4** (in a thread of the main process, one child process, the
+   wheels shared out over 2 or 4), 4 wheels, 1 kHz, classical, at 10-30 and at 90-130 km/h: CPU
+   of each process, revolutions estimated, the fused rows' latency (p50/p99) and frames lost.
 
 The machine is shared: absolute CPU figures are noisy; compare rows of one run.
 """
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sqlite3
 import sys
 import tempfile
 import time
@@ -43,9 +45,18 @@ from itire.service import LoggerService, ServiceOptions  # noqa: E402
 DAQ_THREADS = ("itire-daq-rx", "itire-daq-worker")
 
 
-def run_logger(wheels: int, fs: float, fd: bool, seconds: float, warm: float, workers: int = 1) -> dict:
-    """One real-time run of the logger; CPU over the window after the warm-up."""
-    frames = merged_frames((seconds + 2.0) / 60.0, wheels, fs, fd)
+def run_logger(
+    wheels: int,
+    fs: float,
+    fd: bool,
+    seconds: float,
+    warm: float,
+    workers: int = 1,
+    speed_kmh: tuple[float, float] = (10.0, 30.0),
+) -> dict:
+    """One real-time run of the logger; CPU over the window after the warm-up, and the latency of
+    the fused rows of that window (last sample -> the commit of the row returned)."""
+    frames = merged_frames((seconds + 2.0) / 60.0, wheels, fs, fd, speed_kmh)
     tmp = tempfile.mkdtemp(prefix="itire-scaling-")
     ch = f"itire-scaling-{wheels}-{fs:.0f}-{int(fd)}-{workers}-{time.monotonic_ns()}"
     bus = {"interface": "virtual", "channel": ch}
@@ -65,14 +76,17 @@ def run_logger(wheels: int, fs: float, fd: bool, seconds: float, warm: float, wo
     svc = LoggerService(cfg, bus_factory=lambda: can.Bus(**kwargs),
                         options=ServiceOptions(status_path=Path(tmp) / "status.json"))  # fmt: skip
     svc.start()
+    commit_done: dict[int, float] = {}  # batch seq -> host time after its COMMIT returned
+    svc.writer.on_commit = lambda seq, _n: commit_done.__setitem__(seq, time.time())
     pub = Publisher(can.Bus(**kwargs), frames)
-    child = svc.backend.proc.pid if getattr(svc.backend, "process", False) else None
+    children = svc.backend.pids if getattr(svc.backend, "process", False) else []
     marks: dict[str, tuple] = {}
 
     def mark(name: str, now: float) -> None:
         th = threads_cpu_s()
         daq = sum(th.get(n, 0.0) for n in DAQ_THREADS)
-        marks[name] = (now, process_cpu_s(), thread_cpu_s(pub.tid), pid_cpu_s(child), daq, svc.results)
+        marks[name] = (now, process_cpu_s(), thread_cpu_s(pub.tid), sum(pid_cpu_s(c) for c in children), daq,
+                       svc.results, time.time())  # fmt: skip
 
     t_start = time.perf_counter()
 
@@ -99,7 +113,14 @@ def run_logger(wheels: int, fs: float, fd: bool, seconds: float, warm: float, wo
     daq = (w1[4] - w0[4]) / span
     main = proc - pubc
     n_frames = len(frames) / (float(frames.t[-1] - frames.t[0]) or 1.0)
+    con = sqlite3.connect(Path(tmp) / "bench.db")
+    rows = con.execute("SELECT t_end_s, batch FROM revolutions WHERE session_id = ? AND channel = 'fused'",
+                       (svc.session_id,)).fetchall()  # fmt: skip
+    con.close()
+    lat = [commit_done[b] - t for t, b in rows if b in commit_done and w0[6] <= t <= w1[6]]
+    p50, p99 = (1000 * np.percentile(lat, [50, 99])) if lat else (math.nan, math.nan)
     return dict(
+        p50=p50, p99=p99,
         code=code, span=span, main=100 * main, est=100 * est, daq=100 * daq, logger=100 * (main + est),
         frames_s=n_frames, lost=c.get("queue_dropped", 0) + sum(v for k, v in c.items() if k.endswith(".missing_samples")),  # noqa: E501
         revs_s=(w1[5] - w0[5]) / span,
@@ -152,14 +173,18 @@ def fit_table() -> None:
 
 
 def workers_table(seconds: float, warm: float) -> None:
-    print("3. estimator.workers, 4 wheels, 1 kHz, classical (% of one core)")
-    print("| estimator.workers | main process | estimator process | logger | DAQ | revolutions/s |")
-    print("|---|---|---|---|---|---|")
-    for workers in (0, 1):
-        r = run_logger(4, 1000.0, False, seconds, warm, workers)
-        where = "thread" if workers == 0 else "child process"
-        print(f"| {workers} ({where}) | {r['main']:.1f} % | {r['est']:.1f} % | "
-              f"{r['logger']:.1f} % | {r['daq']:.1f} % | {r['revs_s']:.1f} |", flush=True)  # fmt: skip
+    print("3. estimator.workers, 4 wheels, 1 kHz, classical (% of one core; fused rows' latency, last sample "
+          "-> committed), at the e2e drive's 10-30 km/h and at 90-130 km/h (5-6x the revolutions)")  # noqa: E501
+    print("| drive | estimator.workers | main process | estimator processes | logger | DAQ | revolutions/s "
+          "| latency p50 / p99 | lost |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|")
+    for speed in ((10.0, 30.0), (90.0, 130.0)):
+        for workers in (0, 1, 2, 4):
+            r = run_logger(4, 1000.0, False, seconds, warm, workers, speed)
+            where = "thread" if workers == 0 else "child process" + ("es" if workers > 1 else "")
+            print(f"| {speed[0]:.0f}-{speed[1]:.0f} km/h | {workers} ({where}) | {r['main']:.1f} % | "
+                  f"{r['est']:.1f} % | {r['logger']:.1f} % | {r['daq']:.1f} % | {r['revs_s']:.1f} | "
+                  f"{r['p50']:.0f} / {r['p99']:.0f} ms | {r['lost']} |", flush=True)  # fmt: skip
 
 
 def main() -> None:

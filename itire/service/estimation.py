@@ -616,6 +616,7 @@ class ProcessBackend:
         self._counts = [(0, 0, 0.0)] * n  # per child: revolutions, estimate errors, stage CPU s
         self.exception: BaseException | None = None
         self._lock = threading.Lock()
+        self._closed = False
         self._thread = threading.Thread(target=self._read, name="itire-estimation-out", daemon=True)
 
     @property
@@ -688,10 +689,15 @@ class ProcessBackend:
                 per[k].append(_encode_command(kind, obj))
         with self._lock:
             for conn, cmds in zip(self._down, per, strict=True):
-                if len(cmds) == 1:
-                    conn.send(cmds[0])
-                elif cmds:
-                    conn.send(("many", cmds))
+                try:
+                    if len(cmds) == 1:
+                        conn.send(cmds[0])
+                    elif cmds:
+                        conn.send(("many", cmds))
+                except (OSError, TypeError, ValueError):
+                    if self._closed:  # closed by a stop that gave up waiting: the commands are moot
+                        return
+                    raise
 
     def _read(self) -> None:
         from multiprocessing.connection import wait
@@ -736,6 +742,7 @@ class ProcessBackend:
         import time
 
         atexit.unregister(self.close)
+        self._closed = True
         for c in (*self._down, *self._up):
             try:
                 c.close()
