@@ -208,10 +208,11 @@ def main() -> int:
 
     tmp = tempfile.mkdtemp(prefix="itire-bench-")
     db = args.db or Path(tmp) / "bench.db"
+    cfg_wheels = [{"name": f"w{i + 1}", "node": i} for i in range(args.wheels)]
     cfg = config_from_dict(
         {
             "bus": {"interface": "virtual", "channel": "itire-bench"},
-            "wheels": [{"name": f"w{i + 1}", "node": i} for i in range(args.wheels)],
+            "wheels": cfg_wheels,
             "storage": {"database": str(db)},
             "daq": {"batch_interval_s": args.batch_interval, "reorder_window": args.reorder_window},
             "estimator": {"workers": args.workers, **({"lateral": False} if args.no_lateral else {})},
@@ -223,24 +224,36 @@ def main() -> int:
                         options=ServiceOptions(status_path=Path(tmp) / "status.json"))  # fmt: skip
     # latency decomposition: when each block was queued for the estimator (DAQ worker thread) and
     # when each revolution's group came back from it (output thread); instance attributes set
-    # before start(), which hands these bound methods to the reader and the backend
-    queued: dict[str, list[tuple[float, float]]] = {}  # wheel -> [(last sample time, host time)]
-    returned: dict[tuple[str, int], float] = {}  # (wheel, revolution) -> host time of its result
+    # before start(), which hands these bound methods to the reader and the backend. The records
+    # are arrays allocated and written (so resident) before the clock starts: the RSS growth
+    # measured is the logger's, not this bookkeeping's
+    span_s = float(frames.t[-1] - frames.t[0]) + 60.0
+    names = [w["name"] for w in cfg_wheels]
+    cap_b = int(span_s / min(args.batch_interval, 0.025) * 3) + 1000
+    blk = {w: (np.full((cap_b, 2), np.nan), [0]) for w in names}  # (last sample time, host time)
+    back_at = {w: np.full(int(span_s * 40) + 1000, np.nan) for w in names}  # by revolution index
+    commit_at = np.full(int(span_s * 400) + 1000, np.nan)  # host time after the COMMIT, by batch seq
     on_block, handle = svc._on_block, svc._handle
 
     def timed_block(block) -> None:
-        queued.setdefault(block.wheel, []).append((float(block.time_s[-1]), time.time()))
+        a, n = blk[block.wheel]
+        if n[0] < len(a):
+            a[n[0]] = (block.time_s[-1], time.time())
+            n[0] += 1
         on_block(block)
 
     def timed_handle(kind: str, obj) -> None:
-        if kind == "result":
-            returned[(obj.wheel, obj.revolution)] = time.time()
+        if kind == "result" and 0 <= obj.revolution < len(back_at[obj.wheel]):
+            back_at[obj.wheel][obj.revolution] = time.time()
         handle(kind, obj)
+
+    def on_commit(seq: int, _n: int) -> None:
+        if 0 <= seq < len(commit_at):
+            commit_at[seq] = time.time()
 
     svc._on_block, svc._handle = timed_block, timed_handle
     svc.start()
-    commit_done: dict[int, float] = {}  # batch seq -> host time after its COMMIT returned
-    svc.writer.on_commit = lambda seq, _n: commit_done.__setitem__(seq, time.time())
+    svc.writer.on_commit = on_commit
     lstop, lcount, lthread = threading.Event(), [0], None
     if not args.no_can_logger:
         lbus = can.Bus(**kwargs)
@@ -270,7 +283,9 @@ def main() -> int:
             mark("pub_last", now)
         return pub.done.is_set()
 
-    children = svc.backend.pids if getattr(svc.backend, "process", False) else []
+    children: list[int] = []
+    if getattr(svc.backend, "process", False):
+        children = getattr(svc.backend, "pids", None) or [svc.backend.proc.pid]
     t_start = time.perf_counter()
     cpu0 = process_cpu_s()
     pub.start()
@@ -294,22 +309,25 @@ def main() -> int:
     q = "SELECT t_end_s, batch FROM revolutions WHERE session_id = ? AND channel {}"
     sid = svc.session_id
 
+    def committed(b) -> float:
+        return float(commit_at[b]) if b is not None and 0 <= b < len(commit_at) else math.nan
+
     def latencies(cond: str) -> list[tuple[float, float]]:
         rows = con.execute(q.format(cond), (sid,))
-        return [(t, commit_done[b] - t) for t, b in rows if b in commit_done]
+        return [(t, committed(b) - t) for t, b in rows if math.isfinite(committed(b))]
 
     # fused rows: last sample -> its block queued -> the group back from the estimator -> committed
-    blocks_at = {w: np.array(v) for w, v in queued.items()}
     parts: list[tuple[float, float, float, float]] = []  # (t_end, daq, estimation, storage)
     rows = con.execute("SELECT wheel, revolution, t_end_s, batch FROM revolutions WHERE session_id = ? "
                        "AND channel = 'fused'", (sid,))  # fmt: skip
     for wheel, rev, te, b in rows:
-        bt, back = blocks_at.get(wheel), returned.get((wheel, rev))
-        if bt is None or back is None or b not in commit_done:
+        bt = blk[wheel][0][: blk[wheel][1][0]] if wheel in blk else None
+        back = back_at[wheel][rev] if wheel in back_at and 0 <= rev < len(back_at[wheel]) else math.nan
+        if bt is None or not (math.isfinite(back) and math.isfinite(committed(b))):
             continue
         k = int(np.searchsorted(bt[:, 0], te - 1e-9))  # the first block holding the last sample
         if k < len(bt):
-            parts.append((te, bt[k, 1] - te, back - bt[k, 1], commit_done[b] - back))
+            parts.append((te, bt[k, 1] - te, back - bt[k, 1], committed(b) - back))
     lat_f = latencies("= 'fused'")
     lat_s = latencies("LIKE 'r%'")
     n_fused = con.execute("SELECT COUNT(*) FROM revolutions WHERE channel='fused'").fetchone()[0]
