@@ -72,7 +72,8 @@ def timed(name: str, fn):
 
 
 def patch(owner, attr: str, name: str) -> None:
-    setattr(owner, attr, timed(name, getattr(owner, attr)))
+    if hasattr(owner, attr):  # (an older tree may lack a part: its row stays 0)
+        setattr(owner, attr, timed(name, getattr(owner, attr)))
 
 
 def instrument() -> list[tuple[str, int]]:
