@@ -150,6 +150,7 @@ class Publisher(threading.Thread):
         super().__init__(name="bench-nodes", daemon=True)
         self.bus, self.frames, self.chunk_s = bus, frames, chunk_s
         self.sent = 0
+        self.late_max_s = 0.0  # the most a frame went out after its due time (the nodes fell behind)
         self.tid: int | None = None
         self.started = threading.Event()
         self.done = threading.Event()
@@ -170,7 +171,9 @@ class Publisher(threading.Thread):
                 due = t0 + (fr.t[a] - fr.t[0])
                 while (ahead := due - time.perf_counter()) > 0:
                     time.sleep(ahead)
-                self.sent += publish(self.bus, part, paced=True).frames
+                st = publish(self.bus, part, paced=True)
+                self.sent += st.frames
+                self.late_max_s = max(self.late_max_s, st.late_max_s)
         except BaseException as exc:
             self.error = exc
         finally:
@@ -400,6 +403,12 @@ def main() -> int:
                                           "storage (wake-up, transaction)"))
             )  # fmt: skip
             print(f"  fused latency by part, after warm-up: {q}")
+        if pub.late_max_s > 0.05:  # sample times follow the nodes' 1 kHz counters, not the late sends
+            print(
+                f"  NOTE: the simulated nodes fell behind real time (a frame up to {pub.late_max_s:.2f} s "
+                "late; the machine is overloaded): the latencies above include that lag (the sample times "
+                "follow the nodes' counters, re-anchored slowly), mostly in the DAQ part"
+            )
     else:
         print(f"  CPU (% of one core), whole run: process {total:.1f} % (run shorter than the warm-up)")
     print(

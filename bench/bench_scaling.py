@@ -173,8 +173,10 @@ def fit_table() -> None:
 
 
 def workers_table(seconds: float, warm: float) -> None:
-    print("3. estimator.workers, 4 wheels, 1 kHz, classical (% of one core; fused rows' latency, last sample "
-          "-> committed), at the e2e drive's 10-30 km/h and at 90-130 km/h (5-6x the revolutions)")  # noqa: E501
+    print(
+        "3. estimator.workers, 4 wheels, 1 kHz, classical (% of one core; fused rows' latency, last sample "
+        "-> committed), at the e2e drive's 10-30 km/h and at 90-130 km/h (5-6x the revolutions)"
+    )  # noqa: E501
     print("| drive | estimator.workers | main process | estimator processes | logger | DAQ | revolutions/s "
           "| latency p50 / p99 | lost |")  # fmt: skip
     print("|---|---|---|---|---|---|---|---|---|")
