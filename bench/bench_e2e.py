@@ -282,8 +282,14 @@ def main() -> int:
         now = time.perf_counter()
         if "warm" not in marks and now - t_start >= warm:
             mark("warm", now)
-        if not pub.done.is_set():
+        # the publisher's thread CPU is read from /proc while it runs: a mark taken as it ended
+        # (its /proc entry gone, read as 0) would count its CPU as the logger's
+        if not pub.done.is_set() and thread_cpu_s(pub.tid) > 0.0:
             mark("pub_last", now)
+            if marks["pub_last"][2] == 0.0 and "pub_prev" in marks:
+                marks["pub_last"], threads_at["pub_last"] = marks["pub_prev"], threads_at["pub_prev"]
+            else:
+                marks["pub_prev"], threads_at["pub_prev"] = marks["pub_last"], threads_at["pub_last"]
         return pub.done.is_set()
 
     children: list[int] = []
