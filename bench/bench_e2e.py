@@ -62,12 +62,15 @@ TICK = os.sysconf("SC_CLK_TCK")
 PAGE = os.sysconf("SC_PAGE_SIZE")
 
 
-def drive(minutes: float, wheel: int, sample_rate_hz: float = 1000.0) -> dict:
-    """A varied drive lasting about ``minutes`` (segments of 20 revolutions)."""
+def drive(
+    minutes: float, wheel: int, sample_rate_hz: float = 1000.0, speed_kmh: tuple[float, float] = (10.0, 30.0)
+) -> dict:
+    """A varied drive lasting about ``minutes`` (segments of 20 revolutions at speeds drawn from
+    ``speed_kmh``)."""
     rng = np.random.default_rng(100 + wheel)
     segs, t = [], 0.0
     while t < minutes * 60.0:
-        v = float(rng.uniform(10.0, 30.0))
+        v = float(rng.uniform(*speed_kmh))
         fz = float(rng.uniform(400.0, 900.0))
         slip = float(rng.choice([0.0, 0.02, -0.03]))
         segs.append({"revolutions": 20, "fz_n": round(fz), "speed_kmh": round(v, 1), "slip_ratio": slip})
@@ -80,11 +83,18 @@ def drive(minutes: float, wheel: int, sample_rate_hz: float = 1000.0) -> dict:
     }
 
 
-def merged_frames(minutes: float, wheels: int, sample_rate_hz: float = 1000.0, fd: bool = False) -> FrameSet:
+def merged_frames(
+    minutes: float,
+    wheels: int,
+    sample_rate_hz: float = 1000.0,
+    fd: bool = False,
+    speed_kmh: tuple[float, float] = (10.0, 30.0),
+) -> FrameSet:
     """Every node's frames of :func:`drive` (classical, or FD: 3 instants per frame), in time order."""
     sets = []
     for w in range(wheels):
-        res = simulate(scenario_from_dict(drive(minutes, w, sample_rate_hz), f"bench w{w + 1}"), seed=w)
+        sc = scenario_from_dict(drive(minutes, w, sample_rate_hz, speed_kmh), f"bench w{w + 1}")
+        res = simulate(sc, seed=w)
         fr = node_frames(res, node=w, fd=fd)
         keep = fr.t <= minutes * 60.0
         sets.append(FrameSet(fr.t[keep], fr.ids[keep], fr.data[keep], fr.dlc[keep]))
@@ -140,6 +150,7 @@ class Publisher(threading.Thread):
         super().__init__(name="bench-nodes", daemon=True)
         self.bus, self.frames, self.chunk_s = bus, frames, chunk_s
         self.sent = 0
+        self.late_max_s = 0.0  # the most a frame went out after its due time (the nodes fell behind)
         self.tid: int | None = None
         self.started = threading.Event()
         self.done = threading.Event()
@@ -160,7 +171,9 @@ class Publisher(threading.Thread):
                 due = t0 + (fr.t[a] - fr.t[0])
                 while (ahead := due - time.perf_counter()) > 0:
                     time.sleep(ahead)
-                self.sent += publish(self.bus, part, paced=True).frames
+                st = publish(self.bus, part, paced=True)
+                self.sent += st.frames
+                self.late_max_s = max(self.late_max_s, st.late_max_s)
         except BaseException as exc:
             self.error = exc
         finally:
@@ -183,6 +196,9 @@ def main() -> int:
     ap.add_argument("--reorder-window", type=int, default=32, help="daq.reorder_window, samples (default 32)")
     ap.add_argument("--no-can-logger", action="store_true", help="without python-can's can.logger beside it")
     ap.add_argument("--no-lateral", action="store_true", help="estimator.lateral: false (no Fy/Mz pass)")
+    ap.add_argument(
+        "--workers", type=int, default=1, choices=(0, 1, 2, 3, 4), help="estimator.workers (default 1)"
+    )
     args = ap.parse_args()
 
     print(f"bench_e2e: generating {args.minutes:g} min of {args.wheels} sensor nodes ...", flush=True)
@@ -195,13 +211,14 @@ def main() -> int:
 
     tmp = tempfile.mkdtemp(prefix="itire-bench-")
     db = args.db or Path(tmp) / "bench.db"
+    cfg_wheels = [{"name": f"w{i + 1}", "node": i} for i in range(args.wheels)]
     cfg = config_from_dict(
         {
             "bus": {"interface": "virtual", "channel": "itire-bench"},
-            "wheels": [{"name": f"w{i + 1}", "node": i} for i in range(args.wheels)],
+            "wheels": cfg_wheels,
             "storage": {"database": str(db)},
             "daq": {"batch_interval_s": args.batch_interval, "reorder_window": args.reorder_window},
-            **({"estimator": {"lateral": False}} if args.no_lateral else {}),
+            "estimator": {"workers": args.workers, **({"lateral": False} if args.no_lateral else {})},
         },
         source="bench_e2e",
     )
@@ -210,24 +227,36 @@ def main() -> int:
                         options=ServiceOptions(status_path=Path(tmp) / "status.json"))  # fmt: skip
     # latency decomposition: when each block was queued for the estimator (DAQ worker thread) and
     # when each revolution's group came back from it (output thread); instance attributes set
-    # before start(), which hands these bound methods to the reader and the backend
-    queued: dict[str, list[tuple[float, float]]] = {}  # wheel -> [(last sample time, host time)]
-    returned: dict[tuple[str, int], float] = {}  # (wheel, revolution) -> host time of its result
+    # before start(), which hands these bound methods to the reader and the backend. The records
+    # are arrays allocated and written (so resident) before the clock starts: the RSS growth
+    # measured is the logger's, not this bookkeeping's
+    span_s = float(frames.t[-1] - frames.t[0]) + 60.0
+    names = [w["name"] for w in cfg_wheels]
+    cap_b = int(span_s / min(args.batch_interval, 0.025) * 3) + 1000
+    blk = {w: (np.full((cap_b, 2), np.nan), [0]) for w in names}  # (last sample time, host time)
+    back_at = {w: np.full(int(span_s * 40) + 1000, np.nan) for w in names}  # by revolution index
+    commit_at = np.full(int(span_s * 400) + 1000, np.nan)  # host time after the COMMIT, by batch seq
     on_block, handle = svc._on_block, svc._handle
 
     def timed_block(block) -> None:
-        queued.setdefault(block.wheel, []).append((float(block.time_s[-1]), time.time()))
+        a, n = blk[block.wheel]
+        if n[0] < len(a):
+            a[n[0]] = (block.time_s[-1], time.time())
+            n[0] += 1
         on_block(block)
 
     def timed_handle(kind: str, obj) -> None:
-        if kind == "result":
-            returned[(obj.wheel, obj.revolution)] = time.time()
+        if kind == "result" and 0 <= obj.revolution < len(back_at[obj.wheel]):
+            back_at[obj.wheel][obj.revolution] = time.time()
         handle(kind, obj)
+
+    def on_commit(seq: int, _n: int) -> None:
+        if 0 <= seq < len(commit_at):
+            commit_at[seq] = time.time()
 
     svc._on_block, svc._handle = timed_block, timed_handle
     svc.start()
-    commit_done: dict[int, float] = {}  # batch seq -> host time after its COMMIT returned
-    svc.writer.on_commit = lambda seq, _n: commit_done.__setitem__(seq, time.time())
+    svc.writer.on_commit = on_commit
     lstop, lcount, lthread = threading.Event(), [0], None
     if not args.no_can_logger:
         lbus = can.Bus(**kwargs)
@@ -242,8 +271,9 @@ def main() -> int:
     child_rss = [0.0]
 
     def mark(name: str, now: float) -> None:
-        rss_child = rss_mb(child) if child else 0.0
-        marks[name] = (now, process_cpu_s(), thread_cpu_s(pub.tid), rss_mb() + rss_child, pid_cpu_s(child),
+        rss_child = sum(rss_mb(c) for c in children)
+        marks[name] = (now, process_cpu_s(), thread_cpu_s(pub.tid), rss_mb() + rss_child,
+                       sum(pid_cpu_s(c) for c in children),
                        time.time(), getattr(svc.backend, "stage_cpu_s", 0.0))  # fmt: skip
         threads_at[name] = threads_cpu_s()
         child_rss[0] = rss_child
@@ -252,11 +282,19 @@ def main() -> int:
         now = time.perf_counter()
         if "warm" not in marks and now - t_start >= warm:
             mark("warm", now)
-        if not pub.done.is_set():
+        # the publisher's thread CPU is read from /proc while it runs: a mark taken as it ended
+        # (its /proc entry gone, read as 0) would count its CPU as the logger's
+        if not pub.done.is_set() and thread_cpu_s(pub.tid) > 0.0:
             mark("pub_last", now)
+            if marks["pub_last"][2] == 0.0 and "pub_prev" in marks:
+                marks["pub_last"], threads_at["pub_last"] = marks["pub_prev"], threads_at["pub_prev"]
+            else:
+                marks["pub_prev"], threads_at["pub_prev"] = marks["pub_last"], threads_at["pub_last"]
         return pub.done.is_set()
 
-    child = svc.backend.proc.pid if getattr(svc.backend, "process", False) else None
+    children: list[int] = []
+    if getattr(svc.backend, "process", False):
+        children = getattr(svc.backend, "pids", None) or [svc.backend.proc.pid]
     t_start = time.perf_counter()
     cpu0 = process_cpu_s()
     pub.start()
@@ -280,22 +318,25 @@ def main() -> int:
     q = "SELECT t_end_s, batch FROM revolutions WHERE session_id = ? AND channel {}"
     sid = svc.session_id
 
+    def committed(b) -> float:
+        return float(commit_at[b]) if b is not None and 0 <= b < len(commit_at) else math.nan
+
     def latencies(cond: str) -> list[tuple[float, float]]:
         rows = con.execute(q.format(cond), (sid,))
-        return [(t, commit_done[b] - t) for t, b in rows if b in commit_done]
+        return [(t, committed(b) - t) for t, b in rows if math.isfinite(committed(b))]
 
     # fused rows: last sample -> its block queued -> the group back from the estimator -> committed
-    blocks_at = {w: np.array(v) for w, v in queued.items()}
     parts: list[tuple[float, float, float, float]] = []  # (t_end, daq, estimation, storage)
     rows = con.execute("SELECT wheel, revolution, t_end_s, batch FROM revolutions WHERE session_id = ? "
                        "AND channel = 'fused'", (sid,))  # fmt: skip
     for wheel, rev, te, b in rows:
-        bt, back = blocks_at.get(wheel), returned.get((wheel, rev))
-        if bt is None or back is None or b not in commit_done:
+        bt = blk[wheel][0][: blk[wheel][1][0]] if wheel in blk else None
+        back = back_at[wheel][rev] if wheel in back_at and 0 <= rev < len(back_at[wheel]) else math.nan
+        if bt is None or not (math.isfinite(back) and math.isfinite(committed(b))):
             continue
         k = int(np.searchsorted(bt[:, 0], te - 1e-9))  # the first block holding the last sample
         if k < len(bt):
-            parts.append((te, bt[k, 1] - te, back - bt[k, 1], commit_done[b] - back))
+            parts.append((te, bt[k, 1] - te, back - bt[k, 1], committed(b) - back))
     lat_f = latencies("= 'fused'")
     lat_s = latencies("LIKE 'r%'")
     n_fused = con.execute("SELECT COUNT(*) FROM revolutions WHERE channel='fused'").fetchone()[0]
@@ -368,6 +409,12 @@ def main() -> int:
                                           "storage (wake-up, transaction)"))
             )  # fmt: skip
             print(f"  fused latency by part, after warm-up: {q}")
+        if pub.late_max_s > 0.05:  # sample times follow the nodes' 1 kHz counters, not the late sends
+            print(
+                f"  NOTE: the simulated nodes fell behind real time (a frame up to {pub.late_max_s:.2f} s "
+                "late; the machine is overloaded): the latencies above include that lag (the sample times "
+                "follow the nodes' counters, re-anchored slowly), mostly in the DAQ part"
+            )
     else:
         print(f"  CPU (% of one core), whole run: process {total:.1f} % (run shorter than the warm-up)")
     print(
