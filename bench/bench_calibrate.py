@@ -89,6 +89,22 @@ def write_lateral_run(
     return d / f"{name}.csv", d / f"{name}.loads.csv"
 
 
+def run_calibration(argv_cal: list[str], tmp: str, out: Path, true, names: tuple[str, ...]):
+    """Print the command, run ``itire calibrate`` in-process, print its time (stderr) and each
+    named parameter against the true tire; return (exit code, calibrated tire)."""
+    print("$ itire " + " ".join(shlex.quote(a).replace(tmp, "$DIR") for a in argv_cal))
+    sys.stdout.flush()
+    t0 = time.perf_counter()
+    rc = main(argv_cal)
+    dt = time.perf_counter() - t0
+    cal = load_tire(out)
+    print(f"calibration took {dt:.0f} s (2 shared cores, noisy)", file=sys.stderr)
+    for n in names:
+        print(f"{n}: true {getattr(true, n):.6g}, calibrated {getattr(cal, n):.6g} "
+              f"({(getattr(cal, n) / getattr(true, n) - 1) * 100:+.2f} % off)")  # fmt: skip
+    return rc, cal
+
+
 def lateral(revs: int) -> int:
     """The lateral campaign through ``itire calibrate`` (module docstring)."""
     import yaml
@@ -110,16 +126,7 @@ def lateral(revs: int) -> int:
             "true tire vs Table 2: ky +15 %, EIy -10 %, kby +20 %, "
             "rosette offsets +10 % (+-33 mm, configured +-30)"
         )
-        print("$ itire " + " ".join(shlex.quote(a).replace(tmp, "$DIR") for a in argv_cal))
-        sys.stdout.flush()
-        t0 = time.perf_counter()
-        rc = main(argv_cal)
-        dt = time.perf_counter() - t0
-        cal = load_tire(d / "calibrated.yaml")
-        print(f"calibration took {dt:.0f} s (2 shared cores, noisy)", file=sys.stderr)
-        for n in ("ky", "EIy", "kby"):
-            print(f"{n}: true {getattr(LAT_TRUE, n):.6g}, calibrated {getattr(cal, n):.6g} "
-                  f"({(getattr(cal, n) / getattr(LAT_TRUE, n) - 1) * 100:+.2f} % off)")  # fmt: skip
+        rc, cal = run_calibration(argv_cal, tmp, d / "calibrated.yaml", LAT_TRUE, ("ky", "EIy", "kby"))
         ros = yaml.safe_load((d / "rosettes.yaml").read_text())["rosettes"]
         offs = ", ".join(f"{r['name']} {r['lateral_offset_mm']:+.2f} mm" for r in ros)
         print(f"rosette offsets: true r1 +33.00 mm, r2 -33.00 mm; calibrated {offs}")
@@ -147,16 +154,7 @@ def main_(argv: list[str] | None = None) -> int:
             run, cell = write_run(d, f"held{i}", p, v, loads, revs, seed=100 + i)
             argv_cal += ["--validate", str(run), "--validate-loads", str(cell)]
         print("true tire vs Table 2: kw +20 %, kv -15 %, y +10 %, pressure reading 0.1 bar low")
-        print("$ itire " + " ".join(shlex.quote(a).replace(tmp, "$DIR") for a in argv_cal))
-        sys.stdout.flush()
-        t0 = time.perf_counter()
-        rc = main(argv_cal)
-        dt = time.perf_counter() - t0
-        cal = load_tire(d / "calibrated.yaml")
-        print(f"calibration took {dt:.0f} s (2 shared cores, noisy)", file=sys.stderr)
-        for n in ("y", "kw", "kv"):
-            print(f"{n}: true {getattr(TRUE, n):.6g}, calibrated {getattr(cal, n):.6g} "
-                  f"({(getattr(cal, n) / getattr(TRUE, n) - 1) * 100:+.2f} % off)")  # fmt: skip
+        rc, cal = run_calibration(argv_cal, tmp, d / "calibrated.yaml", TRUE, ("y", "kw", "kv"))
         print(f"p0 (reading 1.0 bar + offset): true {(1.0 + OFFSET_BAR):.3f} bar, calibrated "
               f"{cal.p0 / 1e5:.4f} bar")  # fmt: skip
         return rc if math.isfinite(cal.kw) else 1
