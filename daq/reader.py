@@ -86,16 +86,11 @@ def chunk_columns(chunks: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     if len(parts) == 1:
         return parts[0]
     width = max(p[2].shape[1] for p in parts)
-    data = [p[2] if p[2].shape[1] == width else _widen(p[2], width) for p in parts]
+    data = [
+        p[2] if p[2].shape[1] == width else np.pad(p[2], ((0, 0), (0, width - p[2].shape[1]))) for p in parts
+    ]
     ts, ids, lengths, err = (np.concatenate([p[j] for p in parts]) for j in (0, 1, 3, 4))
     return ts, ids, np.concatenate(data), lengths, err
-
-
-def _widen(data: np.ndarray, width: int) -> np.ndarray:
-    """(n, w) payloads zero padded to (n, width) (classical beside FD frames)."""
-    out = np.zeros((data.shape[0], width), np.uint8)
-    out[:, : data.shape[1]] = data
-    return out
 
 
 #: python-can writer class per recording format

@@ -22,6 +22,7 @@ otherwise, and the fused sd is NaN. Pressure and temperature are the inliers' me
 from __future__ import annotations
 
 import math
+import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
@@ -128,11 +129,7 @@ def fuse_revolution(
     w = [x / total for x in w]
 
     def avg(attr: str, weights: list[float] = w) -> float:
-        pairs = [(wi, getattr(ests[i], attr)) for wi, i in zip(weights, sel, strict=True)]
-        pairs = [(wi, float(x)) for wi, x in pairs if math.isfinite(x)]
-        if not pairs:
-            return float("nan")
-        return _sum([wi * x for wi, x in pairs]) / _sum([wi for wi, _ in pairs])
+        return _weighted_mean(weights, [getattr(ests[i], attr) for i in sel])
 
     fz_n, fz_sd = _inverse_variance([ests[i].fz_n for i in sel], [ests[i].fz_sd_n for i in sel])
     fx_n, fx_sd = _inverse_variance([ests[i].fx_n for i in sel], [ests[i].fx_sd_n for i in sel])
@@ -198,15 +195,18 @@ def _sum(xs: Sequence[float]) -> float:
 
 
 def _median(xs: Sequence[float]) -> float:
-    """``float(np.median(xs))`` of a short list (NaN if any is NaN, as numpy's)."""
-    if any(x != x for x in xs):
+    """``float(np.median(xs))`` of a short list (NaN if it is empty or any is NaN, as numpy's)."""
+    if not xs or any(x != x for x in xs):
         return float("nan")
-    s = sorted(xs)
-    n = len(s)
-    if n == 0:
+    return float(statistics.median(xs))
+
+
+def _weighted_mean(weights: Sequence[float], values: Sequence[float]) -> float:
+    """Weighted mean over the finite ``values`` (NaN if none is)."""
+    pairs = [(wi, float(x)) for wi, x in zip(weights, values, strict=True) if math.isfinite(x)]
+    if not pairs:
         return float("nan")
-    h = n // 2
-    return float(s[h]) if n % 2 else (s[h - 1] + s[h]) / 2.0
+    return _sum([wi * x for wi, x in pairs]) / _sum([wi for wi, _ in pairs])
 
 
 def _reference_speed(ests: Sequence[Estimate], sel: list[int], w: list[float], layout: SensorLayout) -> float:
@@ -215,11 +215,7 @@ def _reference_speed(ests: Sequence[Estimate], sel: list[int], w: list[float], l
     under acceleration."""
     ref = [j for j, i in enumerate(sel) if abs(_mount(ests[i].channel, layout)) < 1e-9]
     use = ref or list(range(len(sel)))
-    pairs = [(w[j], float(ests[sel[j]].speed_mps)) for j in use]
-    pairs = [(a, b) for a, b in pairs if math.isfinite(b)]
-    if not pairs:
-        return float("nan")
-    return _sum([a * b for a, b in pairs]) / _sum([a for a, _ in pairs])
+    return _weighted_mean([w[j] for j in use], [ests[sel[j]].speed_mps for j in use])
 
 
 def _mount(channel: str, layout: SensorLayout) -> float:
