@@ -224,6 +224,53 @@ def test_a_dropped_block_marks_the_next_one_as_after_a_gap(tmp_path):
     assert after.counter0 == 6 and after.gap_before  # the segmenter will not join across the hole
 
 
+@pytest.fixture
+def restore_signal_handlers():
+    import signal
+
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGTERM, signal.SIGINT)}
+    yield
+    for sig, h in saved.items():
+        signal.signal(sig, h)
+
+
+def test_the_signal_handler_takes_no_lock_the_main_thread_may_hold(tmp_path, restore_signal_handlers):
+    """The handler runs in the main thread between bytecodes, possibly inside ``Event.wait`` while
+    the thread holds the stop event's internal lock. Here another thread holds that lock and the
+    handler is called in a third one: a handler that calls ``Event.set`` (or logs) blocks on it."""
+    import signal
+
+    svc = LoggerService(_config(tmp_path, "unit-sig"), bus_factory=lambda: None)
+    svc.install_signal_handlers()
+    handler = signal.getsignal(signal.SIGTERM)
+    lock = svc.stop_event._cond  # what Event.wait holds around its waiting
+    with lock:
+        t = threading.Thread(target=handler, args=(signal.SIGTERM, None), daemon=True)
+        t.start()
+        t.join(2.0)
+        returned = not t.is_alive()
+    t.join(5.0)
+    assert returned, "the signal handler blocked on the stop event's lock"
+    assert svc.signals == [signal.SIGTERM] and not svc.stop_event.is_set()
+    assert svc._signalled() and svc.stop_event.is_set()  # the main loop logs it and stops
+
+
+def test_a_real_sigterm_stops_the_main_loop_within_a_tick(tmp_path, restore_signal_handlers, caplog):
+    import logging
+    import signal
+
+    svc = LoggerService(_config(tmp_path, "unit-sig2"), bus_factory=lambda: None,
+                        options=ServiceOptions(status_path=tmp_path / "s.json", tick_s=0.05))  # fmt: skip
+    svc.install_signal_handlers()
+    svc.stop = lambda: 0  # nothing was started: only the loop's reaction is under test
+    threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGTERM)).start()
+    t0 = time.monotonic()
+    with caplog.at_level(logging.INFO, logger="itire.service"):
+        assert svc.run(until=lambda: time.monotonic() - t0 > 20.0) == 0
+    assert time.monotonic() - t0 < 10.0 and svc.stop_event.is_set()
+    assert any("event=signal signal=SIGTERM" in r.getMessage() for r in caplog.records)
+
+
 def test_service_rejects_more_than_four_wheels(tmp_path):
     with pytest.raises(ConfigError, match="1 to 4 wheels"):
         LoggerService(_config(tmp_path, "x", wheels=5), bus_factory=lambda: None)

@@ -286,6 +286,8 @@ class LoggerService:
         self.backend: InlineBackend | ProcessBackend | None = None
         self.alerts = None
         self.stop_event = threading.Event()
+        self.signals: list[int] = []  # appended by the signal handler (no lock: see install_signal_handlers)
+        self._signals_seen = 0
         self.failed = threading.Event()
         self.failure: str | None = None
         self.exit_code: int | None = None
@@ -624,11 +626,11 @@ class LoggerService:
         next_status = self.monotonic() + opts.status_interval_s
         if wd is not None:
             log_event(logging.INFO, "watchdog", interval_s=wd)
-        while not stop.is_set():
+        while not stop.is_set() and not self._signalled():
             now = self.monotonic()
             if hang_at is not None and self._t_ready is not None and now - self._t_ready >= hang_at:
                 log_event(logging.WARNING, "fault_injected", fault="hang", note="no more watchdog pings")
-                while not stop.wait(0.5):
+                while not stop.wait(0.5) and not self._signalled():
                     pass
                 break
             if step is not None and self._t_ready is not None and now - self._t_ready >= step[0]:
@@ -754,14 +756,32 @@ class LoggerService:
         return ok
 
     def install_signal_handlers(self) -> None:
-        """SIGTERM and SIGINT set the stop event (main thread only)."""
+        """SIGTERM and SIGINT stop the service (call from the main thread).
+
+        The handler only appends the signal number to :attr:`signals` (``list.append`` takes no
+        lock); the main loop, which never waits longer than ``tick_s``, logs it and sets the stop
+        event. A Python signal handler runs in the main thread between two bytecodes, which may be
+        inside ``Event.wait`` while that thread holds the event's internal (non-reentrant) lock:
+        ``Event.set`` or logging from the handler then deadlocks the main loop for good. That
+        happened once in the UML chain check (SIGTERM from ``BindsTo=`` while the threads were busy
+        with the vanished bus): the unit sat in ``stop-sigterm`` until systemd killed it and the
+        session stayed open.
+        """
 
         def handler(signum, _frame) -> None:
-            log_event(logging.INFO, "signal", signal=signal.Signals(signum).name)
-            self.stop_event.set()
+            self.signals.append(signum)
 
         signal.signal(signal.SIGTERM, handler)
         signal.signal(signal.SIGINT, handler)
+
+    def _signalled(self) -> bool:
+        """True once a signal was recorded by the handler (logged here, outside the handler)."""
+        while self._signals_seen < len(self.signals):
+            signum = self.signals[self._signals_seen]
+            self._signals_seen += 1
+            log_event(logging.INFO, "signal", signal=signal.Signals(signum).name)
+            self.stop_event.set()
+        return self._signals_seen > 0
 
     # ------------------------------------------------------------------ status
     def status(self) -> dict[str, Any]:
