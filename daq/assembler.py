@@ -177,6 +177,11 @@ class EventLog(deque):
         self._windows.clear()
 
 
+#: the ufuncs' reductions called directly (``ndarray.sum``/``any``/``min``/``max`` go through a
+#: Python wrapper each: a microsecond per call on the arrays of tens of elements of a batch)
+_sum, _any, _min, _max = np.add.reduce, np.logical_or.reduce, np.minimum.reduce, np.maximum.reduce
+
+
 def _low_quantile(x: np.ndarray, q: float = 0.1) -> float:
     """The ``q`` quantile (lower order statistic) of ``x``: robust to late timestamps, cheap."""
     k = int(q * (x.shape[0] - 1))
@@ -192,11 +197,11 @@ def _unwrap(raw: np.ndarray, ref: int) -> np.ndarray:
 def _ranges(starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     """``concatenate([arange(s, s + n) for s, n in zip(starts, lengths)])`` in three numpy calls
     (int64; empty ranges allowed)."""
-    total = int(lengths.sum())
+    total = int(_sum(lengths))
     if total == 0:
         return np.zeros(0, np.int64)
-    offsets = np.cumsum(lengths) - lengths
-    return np.repeat(np.asarray(starts, np.int64) - offsets, lengths) + np.arange(total, dtype=np.int64)
+    offsets = lengths.cumsum() - lengths
+    return (np.asarray(starts, np.int64) - offsets).repeat(lengths) + np.arange(total, dtype=np.int64)
 
 
 def _contiguous(cands: list[tuple], lo: int, hi: int, n: int) -> bool:
@@ -1093,7 +1098,7 @@ class FrameProcessor:
     ) -> list[SampleBlock]:
         """As :meth:`process` for frames already in arrays (no error frames)."""
         d = self.contract.decode_batch(ids, data, lengths)
-        n_unknown, n_bad = int(d.unknown.sum()), int(d.malformed.sum())
+        n_unknown, n_bad = int(_sum(d.unknown)), int(_sum(d.malformed))
         if n_unknown and self.pressure.frame_ids:
             u = d.unknown
             self.pressure.feed(ts[u], ids[u], data[u], lengths[u])
@@ -1110,12 +1115,12 @@ class FrameProcessor:
         # strain rows and angle rows, each grouped by node in arrival order (a stable sort each; each
         # node a slice); a node's Frames (both merged in arrival order) only where it is needed
         n_rows = ts.shape[0]
-        so = np.argsort(d.s_node * n_rows + d.s_index, kind="stable")
+        so = (d.s_node * n_rows + d.s_index).argsort(kind="stable")
         s_row = d.s_index[so]
         strain = (s_row, d.s_rosette[so], d.s_counter[so], d.s_counts[so], ts[s_row])
         s_cnt = np.bincount(d.s_node, minlength=self.contract.max_nodes)
         if d.a_node.shape[0]:
-            ao = np.argsort(d.a_node * n_rows + d.a_index, kind="stable")
+            ao = (d.a_node * n_rows + d.a_index).argsort(kind="stable")
             a_row = d.a_index[ao]
             angles = (a_row, d.a_counter[ao], d.a_angle_rad[ao], d.a_index_count[ao], d.a_omega[ao],
                       ts[a_row])  # fmt: skip
@@ -1123,9 +1128,9 @@ class FrameProcessor:
         else:
             angles = (d.a_index, d.a_counter, d.a_angle_rad, d.a_index_count, d.a_omega, d.a_index * 0.0)
             a_cnt = np.zeros_like(s_cnt)
-        s_end, a_end = np.cumsum(s_cnt).tolist(), np.cumsum(a_cnt).tolist()
+        s_end, a_end = s_cnt.cumsum().tolist(), a_cnt.cumsum().tolist()
         bounds = {}
-        for k in np.flatnonzero(s_cnt + a_cnt).tolist():
+        for k in (s_cnt + a_cnt).nonzero()[0].tolist():
             sc, ac = int(s_cnt[k]), int(a_cnt[k])
             bounds[k] = (s_end[k] - sc, s_end[k], a_end[k] - ac, a_end[k])
         # status frames (10/s per node): their bookkeeping in plain Python, one tolist() per column
@@ -1160,7 +1165,7 @@ class FrameProcessor:
                 s_sl, a_sl = slice(b[0], b[1]), slice(b[2], b[3])
                 fr = Frames.build(*(x[s_sl] for x in strain), *(x[a_sl] for x in angles))
             st = status.get(node)
-            t_last = plan.t_max if plan is not None else float(fr.ts.max()) if fr is not None else -math.inf
+            t_last = plan.t_max if plan is not None else float(_max(fr.ts)) if fr is not None else -math.inf
             if st is not None:
                 t_last = max(t_last, max(r[2] for r in st))
             if node in self.silent:
@@ -1224,14 +1229,14 @@ class FrameProcessor:
         if not _contiguous(cands, 4, 5, a_row.shape[0]):
             take = _ranges(a_lo0, na)
             a_row, a_ctr, a_ang, a_ic, a_om, a_t = (x[take] for x in angles)
-        s_lo = np.cumsum(ns) - ns  # each wheel's first strain row (and angle row) here
-        a_lo = np.cumsum(na) - na
-        s_sid = np.repeat(np.arange(nc), ns)
-        a_sid = np.repeat(np.arange(nc), na)
+        s_lo = ns.cumsum() - ns  # each wheel's first strain row (and angle row) here
+        a_lo = na.cumsum() - na
+        s_sid = np.arange(nc).repeat(ns)
+        a_sid = np.arange(nc).repeat(na)
         # strain frames: every rosette of consecutive samples continuing the stream (_feed_clean)
         d_s = (s_ctr.astype(np.int64) - (high & 0xFFFF)[s_sid] + 32768) % 65536 - 32768  # u - high
         bad = (ns == 0) | (ns > WheelAssembler.CHUNK)
-        if (~bad).sum() < self.batch_min_wheels:
+        if nc - int(_sum(bad)) < self.batch_min_wheels:
             return {}
         rel = d_s * 3 + s_k
         brk = (rel[1:] - rel[:-1] != 1) & (s_sid[1:] == s_sid[:-1])
@@ -1240,7 +1245,7 @@ class FrameProcessor:
         bad[has] |= rel[s_lo[has]] != lk7[has] + 1
         s_u = high[s_sid] + d_s
         # arrival time: a jump that might be a stall (_first_off_track) takes the per-wheel path
-        t_max = np.full(nc, -np.inf)
+        t_max = np.zeros(nc) - np.inf
         t_max[has] = np.maximum.reduceat(s_t, s_lo[has])
         has_a = na > 0
         if a_row.shape[0]:
@@ -1254,18 +1259,18 @@ class FrameProcessor:
         if ua.shape[0]:
             back = (ua[1:] < ua[:-1]) & (a_sid[1:] == a_sid[:-1])
             bad[a_sid[1:][back]] = True
-            pos = np.searchsorted(s_sid * n_rows + s_row, a_sid * n_rows + a_row, side="right")
+            pos = (s_sid * n_rows + s_row).searchsorted(a_sid * n_rows + a_row, side="right")
             lo_s, hi_s = s_lo[a_sid], (s_lo + ns)[a_sid]
             before = np.where(pos > lo_s, s_u[np.maximum(pos - 1, 0)], high[a_sid])
             w_a = win[a_sid]
             after = np.where(pos < hi_s, s_u[np.minimum(pos, s_u.shape[0] - 1)], ua)
             off = (ua > before + w_a) | (ua < before - w_a) | (after < ua - w_a)
             bad[a_sid[off]] = True
-            for i in np.flatnonzero(has_a & (n_old > 0)).tolist():
+            for i in (has_a & (n_old > 0)).nonzero()[0].tolist():
                 if int(asms[i].a_u[-1]) > int(ua[a_lo[i]]):
                     bad[i] = True
         bad |= n_old + na > 100_000
-        if bad.any():
+        if _any(bad):
             good = [c for c, b in zip(cands, bad.tolist(), strict=True) if not b]
             return self._batch(strain, angles, good, n_rows) if len(good) >= self.batch_min_wheels else {}
 
@@ -1274,18 +1279,18 @@ class FrameProcessor:
         m = np.maximum((start + ns - 1) // 3 - win - first // 3 + 1, 0)
         npend = start - first
         e_p = np.minimum(3 * m, npend)
-        p_off = np.cumsum(npend) - npend
-        nm = int(m.sum())
+        p_off = npend.cumsum() - npend
+        nm = int(_sum(m))
         if nm:
-            take = _ranges(np.stack([p_off, int(npend.sum()) + s_lo], 1).reshape(-1),
-                           np.stack([e_p, 3 * m - e_p], 1).reshape(-1))  # fmt: skip
+            take = _ranges(np.array((p_off, int(_sum(npend)) + s_lo)).T.reshape(-1),
+                           np.array((e_p, 3 * m - e_p)).T.reshape(-1))  # fmt: skip
             pool_c = np.concatenate([a.p_c for a in asms] + [s_c])
             pool_t = np.concatenate([a.p_t for a in asms] + [s_t])
             counts9 = pool_c[take].reshape(nm, 9)
             t_host = pool_t[take].reshape(nm, 3).min(axis=1)
             # times (_times): each wheel's anchor from the low quantile of its samples' residuals
-            ssid = np.repeat(np.arange(nc), m)
-            e_lo = np.cumsum(m) - m
+            ssid = np.arange(nc).repeat(m)
+            e_lo = m.cumsum() - m
             cu = _ranges(first // 3, m)
             per = period[ssid]
             anchored = [a.t_anchor is not None for a in asms]
@@ -1294,7 +1299,7 @@ class FrameProcessor:
                             np.int64)  # fmt: skip
             x = t_host - (cu - uref[ssid]) * per
             xs = x[np.lexsort((x, ssid))]
-            emits = np.flatnonzero(m)
+            emits = m.nonzero()[0]
             qv = dict(zip(emits.tolist(), xs[e_lo[emits] + (0.1 * (m[emits] - 1)).astype(np.int64)].tolist(),
                           strict=True))  # fmt: skip
             t_anc = np.zeros(nc)
@@ -1319,11 +1324,11 @@ class FrameProcessor:
                     strain[sl] = asms[i]._conv.table[counts9[sl].view(np.uint16)]
             r_lo = max(asms[i]._rails[0] for i in emits.tolist())
             r_hi = min(asms[i]._rails[1] for i in emits.tolist())
-            no_rail = r_lo < int(counts9.min()) and int(counts9.max()) < r_hi
+            no_rail = r_lo < int(_min(counts9, None)) and int(_max(counts9, None)) < r_hi
             sat = np.zeros(counts9.shape, bool) if no_rail else None
         # angle points after the batch, every wheel's in one array (old points, then new)
         npts = n_old + na
-        ptot = int(npts.sum())
+        ptot = int(_sum(npts))
         angle = None
         if ptot:
             iref = np.array([a.a_index if a.a_index is not None else int(a_ic[a_lo[i]])
@@ -1334,21 +1339,21 @@ class FrameProcessor:
             om_new = a_om
             a_nan = np.array([a.a_nan for a in asms])
             a_nan |= np.bincount(a_sid[np.isnan(om_new)], minlength=nc) > 0
-            order = _ranges(np.stack([np.cumsum(n_old) - n_old, int(n_old.sum()) + a_lo], 1).reshape(-1),
-                            np.stack([n_old, na], 1).reshape(-1))  # fmt: skip
+            order = _ranges(np.array((n_old.cumsum() - n_old, int(_sum(n_old)) + a_lo)).T.reshape(-1),
+                            np.array((n_old, na)).T.reshape(-1))  # fmt: skip
             u_all = np.concatenate([a.a_u for a in asms] + [ua])[order]
             th_all = np.concatenate([a.a_th for a in asms] + [th_new])[order]
             om_all = np.concatenate([a.a_om for a in asms] + [om_new])[order]
-            p_lo = np.cumsum(npts) - npts
-            if nm and (npts[emits] > 0).any():  # _angles: from the last point at or before each sample
-                pt_sid = np.repeat(np.arange(nc), npts)
-                gi = np.searchsorted((u_all - high[pt_sid]) + pt_sid * _NODE_KEY,
-                                     (cu - high[ssid]) + ssid * _NODE_KEY, side="right") - 1  # fmt: skip
+            p_lo = npts.cumsum() - npts
+            if nm and _any(npts[emits] > 0):  # _angles: from the last point at or before each sample
+                pt_sid = np.arange(nc).repeat(npts)
+                gi = ((u_all - high[pt_sid]) + pt_sid * _NODE_KEY).searchsorted(
+                    (cu - high[ssid]) + ssid * _NODE_KEY, side="right") - 1  # fmt: skip
                 local = gi - p_lo[ssid]
                 last_local = local[e_lo[emits] + m[emits] - 1]
                 gi = np.minimum(p_lo[ssid] + np.maximum(local, 0), ptot - 1)
                 om = om_all
-                if a_nan.any():  # FD frames: slope from the previous point (the next for a wheel's first)
+                if _any(a_nan):  # FD frames: slope from the previous point (the next for a wheel's first)
                     per_pt = period[pt_sid]
                     with np.errstate(divide="ignore", invalid="ignore"):
                         slope = np.diff(th_all) / (np.diff(u_all) * per_pt[1:])

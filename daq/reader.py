@@ -40,6 +40,7 @@ module never builds a bus itself unless handed a factory.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import logging
 import operator
@@ -335,18 +336,14 @@ class Reader:
                 else:
                     recv = bus.recv
                     msg = recv(min(timeout, 0.01) if draining else timeout)
-                    chunk = None if msg is None else [msg]
-                    if chunk is not None:
-                        append = chunk.append
-                        while True:  # what the bus already holds, without blocking
-                            msg = recv(0.0)
-                            if msg is None:
-                                break
-                            append(msg)
-                            if len(chunk) >= chunk_max:
-                                full = True
-                                break
-                    n = 0 if chunk is None else len(chunk)
+                    if msg is None:
+                        chunk, n = None, 0
+                    else:  # then what the bus already holds, without blocking: no Python per frame here
+                        chunk = [msg]
+                        more = iter(functools.partial(recv, 0.0), None)  # recv(0) until it gives None
+                        chunk.extend(itertools.islice(more, chunk_max - 1))
+                        n = len(chunk)
+                        full = n >= chunk_max
             except (can.CanError, OSError, ValueError) as exc:  # ValueError: recv on a closed socket
                 if draining:
                     break
@@ -408,6 +405,9 @@ class Reader:
         return delay
 
     def _work_loop(self) -> None:
+        """One wake-up per batch: sleep until ``batch_interval_s`` after the last batch, take every
+        chunk waiting (up to ``batch_size`` frames), process them; when none is waiting, block for
+        the next one (at most 20 ms: the silence check runs meanwhile)."""
         get = self.frames.get
         get_nowait = self.frames.get_nowait
         batch_size = self.settings.batch_size
@@ -415,34 +415,48 @@ class Reader:
         silence = self.settings.silence_timeout_s
         next_check = 0.0
         interval = self.settings.batch_interval_s
-        last_batch = time.monotonic()
+        sleep = time.sleep  # the pause (<= batch_interval_s): no Condition machinery per batch
+        monotonic = time.monotonic
+        last_batch = monotonic()
+        carry = None  # a chunk the idle wait took: the next batch's first
         while True:
             stopping = self._stop.is_set() and not self._rx.is_alive()
-            chunks = []
-            n = 0
-            try:
-                chunks.append(get(timeout=0.02) if not stopping else get_nowait())
-                n = len(chunks[0])
+            if not stopping:
                 # let a batch gather for batch_interval_s (per-batch numpy work dominates small batches)
-                wait = last_batch + interval - time.monotonic()
-                if wait > 0 and not stopping and n < batch_size:
-                    self._stop.wait(wait)
+                wait = last_batch + interval - monotonic()
+                if wait > 0:
+                    if wait <= 0.1:
+                        sleep(wait)
+                    else:  # a long interval: stop is noticed meanwhile
+                        self._stop.wait(wait)
+            chunks = [] if carry is None else [carry]
+            n = 0 if carry is None else len(carry)
+            carry = None
+            got = 0
+            try:
                 while n < batch_size:
                     c = get_nowait()
                     chunks.append(c)
+                    got += len(c)
                     n += len(c)
             except queue.Empty:
                 pass
-            self._got_frames += n
+            if not chunks and not stopping:  # idle: wait for the next chunk
+                try:
+                    carry = get(timeout=0.02)
+                    got += len(carry)
+                except queue.Empty:
+                    pass
+            self._got_frames += got
             self._drain_rx_events()
             if chunks:
-                last_batch = time.monotonic()
+                last_batch = monotonic()
                 cols = chunk_columns(chunks)
                 if self._recording is not None:
                     self._record(chunks)
-                mono = time.monotonic()
+                mono = monotonic()
                 self._deliver(proc.process_columns(*cols, now=proc.host_now(self.clock(), mono), mono=mono))
-            now = proc.host_now(self.clock(), time.monotonic())
+            now = proc.host_now(self.clock(), monotonic())
             if now >= next_check:
                 self._deliver(proc.check_silence(now, silence))
                 next_check = now + min(0.1, silence / 4)
