@@ -40,6 +40,7 @@ Nothing a frame contains raises: unknown IDs, wrong DLCs, error frames are only 
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import Counter, deque
 from collections.abc import Sequence
@@ -1097,49 +1098,19 @@ class FrameProcessor:
         self, ts: np.ndarray, ids: np.ndarray, data: np.ndarray, lengths: np.ndarray, now: float | None = None
     ) -> list[SampleBlock]:
         """As :meth:`process` for frames already in arrays (no error frames)."""
-        d = self.contract.decode_batch(ids, data, lengths)
-        n_unknown, n_bad = int(_sum(d.unknown)), int(_sum(d.malformed))
-        if n_unknown and self.pressure.frame_ids:
-            u = d.unknown
-            self.pressure.feed(ts[u], ids[u], data[u], lengths[u])
-            n_unknown -= int(np.isin(ids[u], self.pressure.frame_ids).sum())
-        if n_unknown:
-            self.stats["unknown_ids"] += n_unknown
-        if n_bad:
-            self.stats["malformed"] += n_bad
-            bad_ids = sorted({int(i) for i in ids[d.malformed][:16]})
-            self._event(
-                ts[d.malformed][0], "malformed", None, n_bad, "ids " + ",".join(f"0x{i:X}" for i in bad_ids)
-            )
-        out: list[SampleBlock] = []
-        # strain rows and angle rows, each grouped by node in arrival order (a stable sort each; each
-        # node a slice); a node's Frames (both merged in arrival order) only where it is needed
-        n_rows = ts.shape[0]
-        so = (d.s_node * n_rows + d.s_index).argsort(kind="stable")
-        s_row = d.s_index[so]
-        strain = (s_row, d.s_rosette[so], d.s_counter[so], d.s_counts[so], ts[s_row])
-        s_cnt = np.bincount(d.s_node, minlength=self.contract.max_nodes)
-        if d.a_node.shape[0]:
-            ao = (d.a_node * n_rows + d.a_index).argsort(kind="stable")
-            a_row = d.a_index[ao]
-            angles = (a_row, d.a_counter[ao], d.a_angle_rad[ao], d.a_index_count[ao], d.a_omega[ao],
-                      ts[a_row])  # fmt: skip
-            a_cnt = np.bincount(d.a_node, minlength=self.contract.max_nodes)
+        g = self.contract.group_classical(ids, data, lengths)
+        if g is None:  # CAN FD frames: the general decode
+            strain, angles, s_cnt, a_cnt, status = self._rows_decoded(ts, ids, data, lengths)
         else:
-            angles = (d.a_index, d.a_counter, d.a_angle_rad, d.a_index_count, d.a_omega, d.a_index * 0.0)
-            a_cnt = np.zeros_like(s_cnt)
-        s_end, a_end = s_cnt.cumsum().tolist(), a_cnt.cumsum().tolist()
-        bounds = {}
-        for k in (s_cnt + a_cnt).nonzero()[0].tolist():
-            sc, ac = int(s_cnt[k]), int(a_cnt[k])
-            bounds[k] = (s_end[k] - sc, s_end[k], a_end[k] - ac, a_end[k])
-        # status frames (10/s per node): their bookkeeping in plain Python, one tolist() per column
-        status: dict[int, list] = {}
-        if d.st_node.size:
-            cols = (d.st_state, d.st_sat_flags, ts[d.st_index], d.st_heartbeat, d.st_excitation_v,
-                    d.st_temperature_c)  # fmt: skip
-            for node, *row in zip(d.st_node.tolist(), *(c.tolist() for c in cols), strict=True):
-                status.setdefault(node, []).append(row)
+            strain, angles, s_cnt, a_cnt, status = self._rows_grouped(ts, ids, data, lengths, g)
+        out: list[SampleBlock] = []
+        n_rows = ts.shape[0]
+        s_end, a_end = list(itertools.accumulate(s_cnt)), list(itertools.accumulate(a_cnt))
+        bounds = {
+            k: (s_end[k] - sc, s_end[k], a_end[k] - ac, a_end[k])
+            for k, (sc, ac) in enumerate(zip(s_cnt, a_cnt, strict=True))
+            if sc or ac
+        }
         st_nodes = status.keys()
         plans: dict[int, _NodePlan] = {}
         if self.batch_path:
@@ -1188,6 +1159,93 @@ class FrameProcessor:
             else:
                 out += self._stamp(name, blocks, t_last)
         return out
+
+    def _malformed(self, ts: np.ndarray, ids: np.ndarray, rows: np.ndarray) -> None:
+        """Count the malformed frames ``rows`` (arrival order) and raise their event."""
+        n_bad = rows.shape[0]
+        self.stats["malformed"] += n_bad
+        bad_ids = sorted({int(i) for i in ids[rows[:16]]})
+        self._event(ts[rows[0]], "malformed", None, n_bad, "ids " + ",".join(f"0x{i:X}" for i in bad_ids))
+
+    def _unknown(self, ts, ids, data, lengths, rows: np.ndarray) -> None:
+        """Frames of IDs not in the contract (arrival order): the pressure sensors', else counted."""
+        n_unknown = rows.shape[0]
+        if self.pressure.frame_ids:
+            self.pressure.feed(ts[rows], ids[rows], data[rows], lengths[rows])
+            n_unknown -= int(_sum(np.isin(ids[rows], self.pressure.frame_ids)))
+        if n_unknown:
+            self.stats["unknown_ids"] += n_unknown
+
+    def _rows_grouped(self, ts, ids, data, lengths, g) -> tuple:
+        """A classical batch grouped by :meth:`Contract.group_classical` -> the rows of
+        :meth:`process_arrays`: strain rows ``(row, rosette, counter, counts, ts)`` and angle rows
+        ``(row, counter, angle_rad, index_count, omega, ts)``, each grouped by node in arrival
+        order, the frames per node of each (lists), status rows ``{node: [row, ...]}``. Every array
+        a slice of one sorted copy: no per-kind mask or gather."""
+        c = self.contract
+        mx = c.max_nodes
+        cnt = g.count.tolist()
+        ends = list(itertools.accumulate(cnt))
+        # the end of the strain, angle and status groups, of the unknown IDs and the malformed frames
+        ns, a1, st1 = ends[mx - 1], ends[2 * mx - 1], ends[3 * mx - 1]
+        u0, u1, m1 = ends[4 * mx - 1], ends[4 * mx], ends[4 * mx + 1]
+        order, words = g.order, g.words
+        if u1 > u0:
+            self._unknown(ts, ids, data, lengths, order[u0:u1])
+        if m1 > u1:
+            self._malformed(ts, ids, order[u1:m1])
+        ts_o = ts[order]
+        s_row = order[:ns]
+        s_ctr, s_counts = c.strain_rows(words[:ns])
+        strain = (s_row, c.rosettes_of(ids[s_row]), s_ctr, s_counts, ts_o[:ns])
+        arec = words[ns:a1].view(c.angle_dtype)
+        angles = (order[ns:a1], arec["COUNTER"], arec["ANGLE"].astype(np.float64) * c.angle_scale,
+                  arec["INDEX_COUNT"], arec["OMEGA"].astype(np.float64) * c.omega_scale,
+                  ts_o[ns:a1])  # fmt: skip
+        status: dict[int, list] = {}
+        if st1 > a1:
+            strec = words[a1:st1].view(c.status_dtype)
+            cols = (strec["NODE_STATE"], strec["SAT_FLAGS"], ts_o[a1:st1], strec["HEARTBEAT"],
+                    strec["EXCITATION"].astype(np.float64) * c.excitation_scale,
+                    strec["TEMPERATURE"].astype(np.float64))  # fmt: skip
+            rows = zip(*(x.tolist() for x in cols), strict=True)
+            for node in range(mx):
+                k = cnt[2 * mx + node]
+                if k:
+                    status[node] = [list(next(rows)) for _ in range(k)]
+        return strain, angles, cnt[:mx], cnt[mx : 2 * mx], status
+
+    def _rows_decoded(self, ts, ids, data, lengths) -> tuple:
+        """:meth:`_rows_grouped`'s rows from :meth:`Contract.decode_batch` (any batch, CAN FD frames too)."""
+        d = self.contract.decode_batch(ids, data, lengths)
+        if _any(d.unknown):
+            self._unknown(ts, ids, data, lengths, d.unknown.nonzero()[0])
+        if _any(d.malformed):
+            self._malformed(ts, ids, d.malformed.nonzero()[0])
+        # strain rows and angle rows, each grouped by node in arrival order (a stable sort each; each
+        # node a slice); a node's Frames (both merged in arrival order) only where it is needed
+        n_rows = ts.shape[0]
+        so = (d.s_node * n_rows + d.s_index).argsort(kind="stable")
+        s_row = d.s_index[so]
+        strain = (s_row, d.s_rosette[so], d.s_counter[so], d.s_counts[so], ts[s_row])
+        s_cnt = np.bincount(d.s_node, minlength=self.contract.max_nodes)
+        if d.a_node.shape[0]:
+            ao = (d.a_node * n_rows + d.a_index).argsort(kind="stable")
+            a_row = d.a_index[ao]
+            angles = (a_row, d.a_counter[ao], d.a_angle_rad[ao], d.a_index_count[ao], d.a_omega[ao],
+                      ts[a_row])  # fmt: skip
+            a_cnt = np.bincount(d.a_node, minlength=self.contract.max_nodes)
+        else:
+            angles = (d.a_index, d.a_counter, d.a_angle_rad, d.a_index_count, d.a_omega, d.a_index * 0.0)
+            a_cnt = np.zeros_like(s_cnt)
+        # status frames (10/s per node): their bookkeeping in plain Python, one tolist() per column
+        status: dict[int, list] = {}
+        if d.st_node.size:
+            cols = (d.st_state, d.st_sat_flags, ts[d.st_index], d.st_heartbeat, d.st_excitation_v,
+                    d.st_temperature_c)  # fmt: skip
+            for node, *row in zip(d.st_node.tolist(), *(c.tolist() for c in cols), strict=True):
+                status.setdefault(node, []).append(row)
+        return strain, angles, s_cnt.tolist(), a_cnt.tolist(), status
 
     #: decode every clean wheel of a batch with one set of numpy calls (:meth:`_batch`); False: each
     #: wheel on its own (:meth:`WheelAssembler.feed_frames`; the tests compare both)

@@ -37,6 +37,9 @@ KIND_UNKNOWN = -1
 KIND_ANGLE = 3
 KIND_STATUS = 4
 KIND_FD = 8
+# frame groups of :meth:`Contract.group_classical` (code = group * max_nodes + node)
+GROUP_STRAIN, GROUP_ANGLE, GROUP_STATUS, GROUP_FD = 0, 1, 2, 3
+GROUPS = 4
 
 
 def _dtype_of(message) -> np.dtype:
@@ -157,9 +160,33 @@ class Contract:
                 )
             self.kind_table[off] = kind
             self.length_table[off] = m.length
+        self._group_tables()
         self.angle_scale = self.angle_msg.get_signal_by_name("ANGLE").scale
         self.omega_scale = self.angle_msg.get_signal_by_name("OMEGA").scale
         self.excitation_scale = self.status_msg.get_signal_by_name("EXCITATION").scale
+
+    def _group_tables(self) -> None:
+        """Per-ID tables of :meth:`group_classical`, fixed per contract: the group code, the
+        rosette (0..2, strain IDs) and the payload length of every ID in the nodes' range."""
+        mx = self.max_nodes
+        hi = self.base_id + self.node_stride * mx
+        self.group_unknown, self.group_malformed = GROUPS * mx, GROUPS * mx + 1
+        self.group_codes = GROUPS * mx + 2
+        dtype = np.uint8 if self.group_codes <= 256 else np.uint16
+        self._code_by_id = np.full(hi + 1, self.group_unknown, dtype)
+        self._rosette_by_id = np.zeros(hi + 1, np.int64)
+        self._length_by_id = np.full(hi + 1, -1, np.int64)
+        group_of = {0: GROUP_STRAIN, 1: GROUP_STRAIN, 2: GROUP_STRAIN, KIND_ANGLE: GROUP_ANGLE,
+                    KIND_STATUS: GROUP_STATUS, KIND_FD: GROUP_FD}  # fmt: skip
+        for off, kind in enumerate(self.kind_table.tolist()):
+            if kind == KIND_UNKNOWN:
+                continue
+            ids = self.base_id + off + self.node_stride * np.arange(mx)
+            self._code_by_id[ids] = group_of[kind] * mx + np.arange(mx)
+            self._rosette_by_id[ids] = kind if kind <= 2 else 0
+            self._length_by_id[ids] = self.length_table[off]
+        #: every classical layout is one 8-byte word (the DBC's): :meth:`group_classical` applies
+        self._words8 = all(d.itemsize == 8 for d in (self.strain_dtype, self.angle_dtype, self.status_dtype))
 
     # ------------------------------------------------------------------ ids
     def node_ids(self, node: int) -> dict[str, int]:
@@ -288,6 +315,40 @@ class Contract:
         return ids, rec.view(np.uint8).reshape(-1, self.status_dtype.itemsize)
 
     # ------------------------------------------------------------------ decode
+    def group_classical(self, ids: np.ndarray, data: np.ndarray, lengths: np.ndarray) -> Grouped | None:
+        """Group a batch of classical frames (``data`` (M, 8)) by kind and node: one table lookup per
+        frame for its group code and expected length (tables fixed per contract), one stable sort of
+        the codes (a radix sort: they are small integers), one gather of the payloads as 8-byte
+        words. None for a wider batch (CAN FD frames: :meth:`decode_batch`).
+
+        Unknown IDs and malformed frames are only grouped (codes ``group_unknown``,
+        ``group_malformed``), never raised; an FD frame in a classical batch is malformed (its
+        64-byte payload cannot be there), as in :meth:`decode_batch`.
+        """
+        if data.ndim != 2 or data.shape[1] != 8 or not self._words8:
+            return None
+        code = self._code_by_id.take(ids, mode="clip")  # IDs above the nodes' range: the last entry
+        bad = lengths != self._length_by_id.take(ids, mode="clip")
+        bad &= code != self.group_unknown
+        if np.logical_or.reduce(bad):
+            code = np.where(bad, code.dtype.type(self.group_malformed), code)
+        order = code.argsort(kind="stable")
+        count = np.bincount(code, minlength=self.group_codes)
+        words = np.ascontiguousarray(data).view("<u8").reshape(-1)[order]
+        return Grouped(order, count, words)
+
+    def rosettes_of(self, ids: np.ndarray) -> np.ndarray:
+        """(n,) int64 rosette 0..2 of strain frame IDs (table lookup; 0 for other IDs)."""
+        return self._rosette_by_id.take(ids, mode="clip")
+
+    def strain_rows(self, words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Classical strain payloads as 8-byte words (n,) -> ``(counter (n,) uint16, counts (n, 3)
+        int16)`` (views when the DBC's layout allows)."""
+        srec = words.view(self.strain_dtype)
+        if self._grids_in_row:
+            return srec["COUNTER"], words.view(np.int16).reshape(-1, 4)[:, 1:4]
+        return srec["COUNTER"], np.stack([srec[g] for g in GRID_SIGNALS], axis=1)
+
     def decode_batch(self, ids: np.ndarray, data: np.ndarray, dlc: np.ndarray) -> Decoded:
         """Decode a batch of frames of any nodes.
 
@@ -389,6 +450,21 @@ class Contract:
             unknown=~known,
             malformed=malformed,
         )
+
+
+@dataclass(frozen=True, slots=True)
+class Grouped:
+    """One batch of classical frames grouped by kind and node (:meth:`Contract.group_classical`).
+
+    ``order`` (M,) the input rows sorted by group code (stable: arrival order within a code);
+    ``count`` (codes,) frames per code: ``group * max_nodes + node`` for the groups strain (the
+    three rosettes together), angle, status, FD, then unknown IDs and malformed frames (known ID,
+    wrong length); ``words`` (M,) the payloads in that order, one little-endian 8-byte word each.
+    """
+
+    order: np.ndarray
+    count: np.ndarray
+    words: np.ndarray
 
 
 def angle_to_raw(angle_rad: np.ndarray) -> np.ndarray:
