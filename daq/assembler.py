@@ -181,6 +181,7 @@ class EventLog(deque):
 #: the ufuncs' reductions called directly (``ndarray.sum``/``any``/``min``/``max`` go through a
 #: Python wrapper each: a microsecond per call on the arrays of tens of elements of a batch)
 _sum, _any, _min, _max = np.add.reduce, np.logical_or.reduce, np.minimum.reduce, np.maximum.reduce
+_all = np.logical_and.reduce
 
 
 def _low_quantile(x: np.ndarray, q: float = 0.1) -> float:
@@ -1080,7 +1081,7 @@ class FrameProcessor:
             return []
         if mono is not None:
             ts = self.wallclock.correct(ts, mono)
-        if err.any():
+        if _any(err):
             n_err = int(err.sum())
             self.stats["error_frames"] += n_err
             busoff = err & ((ids & CAN_ERR_BUSOFF) != 0)
@@ -1291,20 +1292,21 @@ class FrameProcessor:
         a_lo = na.cumsum() - na
         s_sid = np.arange(nc).repeat(ns)
         a_sid = np.arange(nc).repeat(na)
-        # strain frames: every rosette of consecutive samples continuing the stream (_feed_clean)
-        d_s = (s_ctr.astype(np.int64) - (high & 0xFFFF)[s_sid] + 32768) % 65536 - 32768  # u - high
+        # every wheel has strain frames, not too many (else the others without it)
         bad = (ns == 0) | (ns > WheelAssembler.CHUNK)
-        if nc - int(_sum(bad)) < self.batch_min_wheels:
-            return {}
+        if _any(bad):
+            good = [c for c, b in zip(cands, bad.tolist(), strict=True) if not b]
+            return self._batch(strain, angles, good, n_rows) if len(good) >= self.batch_min_wheels else {}
+        # strain frames: every rosette of consecutive samples continuing the stream (_feed_clean):
+        # key index u * 3 + rosette relative to high * 3 is lk7 + 1, lk7 + 2, ... along each wheel's rows
+        d_s = (s_ctr - ((high & 0xFFFF) - 32768)[s_sid]) % 65536 - 32768  # u - high
         rel = d_s * 3 + s_k
-        brk = (rel[1:] - rel[:-1] != 1) & (s_sid[1:] == s_sid[:-1])
-        bad[s_sid[1:][brk]] = True
-        has = ns > 0
-        bad[has] |= rel[s_lo[has]] != lk7[has] + 1
+        off_s = rel != np.arange(rel.shape[0]) + (lk7 + 1 - s_lo)[s_sid]
+        if _any(off_s):
+            bad[s_sid[off_s]] = True
         s_u = high[s_sid] + d_s
         # arrival time: a jump that might be a stall (_first_off_track) takes the per-wheel path
-        t_max = np.zeros(nc) - np.inf
-        t_max[has] = np.maximum.reduceat(s_t, s_lo[has])
+        t_max = np.maximum.reduceat(s_t, s_lo)
         has_a = na > 0
         if a_row.shape[0]:
             t_max[has_a] = np.maximum(t_max[has_a], np.maximum.reduceat(a_t, a_lo[has_a]))
@@ -1314,9 +1316,16 @@ class FrameProcessor:
         # highest counter when each angle point is within it of the strain row before it (or of
         # ``high``) and the strain row after it is not more than the window below it
         ua = high[a_sid] + (a_ctr.astype(np.int64) - (high & 0xFFFF)[a_sid] + 32768) % 65536 - 32768
+        # (cheaper first: every angle point within [last strain row - window, high + window] of its
+        # wheel lies within the window of any strain row before it and of ``high``, and no strain
+        # row after it is more than the window below it; the exact test only when that fails)
         if ua.shape[0]:
             back = (ua[1:] < ua[:-1]) & (a_sid[1:] == a_sid[:-1])
             bad[a_sid[1:][back]] = True
+            u_last = s_u[np.maximum(s_lo + ns - 1, 0)]
+            a_hi = (high + win)[a_sid]
+            a_lo_u = (u_last - win)[a_sid]
+        if ua.shape[0] and _any((ua > a_hi) | (ua < a_lo_u)):
             pos = (s_sid * n_rows + s_row).searchsorted(a_sid * n_rows + a_row, side="right")
             lo_s, hi_s = s_lo[a_sid], (s_lo + ns)[a_sid]
             before = np.where(pos > lo_s, s_u[np.maximum(pos - 1, 0)], high[a_sid])
@@ -1324,6 +1333,7 @@ class FrameProcessor:
             after = np.where(pos < hi_s, s_u[np.minimum(pos, s_u.shape[0] - 1)], ua)
             off = (ua > before + w_a) | (ua < before - w_a) | (after < ua - w_a)
             bad[a_sid[off]] = True
+        if ua.shape[0]:
             for i in (has_a & (n_old > 0)).nonzero()[0].tolist():
                 if int(asms[i].a_u[-1]) > int(ua[a_lo[i]]):
                     bad[i] = True
@@ -1345,12 +1355,13 @@ class FrameProcessor:
             pool_c = np.concatenate([a.p_c for a in asms] + [s_c])
             pool_t = np.concatenate([a.p_t for a in asms] + [s_t])
             counts9 = pool_c[take].reshape(nm, 9)
-            t_host = pool_t[take].reshape(nm, 3).min(axis=1)
+            t_host = _min(pool_t[take].reshape(nm, 3), 1)
             # times (_times): each wheel's anchor from the low quantile of its samples' residuals
             ssid = np.arange(nc).repeat(m)
             e_lo = m.cumsum() - m
-            cu = _ranges(first // 3, m)
-            per = period[ssid]
+            cu = np.arange(nm) + (first // 3 - e_lo)[ssid]  # consecutive from each wheel's first
+            p0 = float(period[0])
+            per = p0 if _all(period == p0) else period[ssid]  # one sample rate: a scalar
             anchored = [a.t_anchor is not None for a in asms]
             u0 = (first // 3).tolist()  # each wheel's first final sample
             uref = np.array([a.u_anchor if an else u for a, an, u in zip(asms, anchored, u0, strict=True)],
@@ -1396,17 +1407,20 @@ class FrameProcessor:
             th_new = TWO_PI * ui + a_ang
             om_new = a_om
             a_nan = np.array([a.a_nan for a in asms])
-            a_nan |= np.bincount(a_sid[np.isnan(om_new)], minlength=nc) > 0
-            order = _ranges(np.array((n_old.cumsum() - n_old, int(_sum(n_old)) + a_lo)).T.reshape(-1),
-                            np.array((n_old, na)).T.reshape(-1))  # fmt: skip
-            u_all = np.concatenate([a.a_u for a in asms] + [ua])[order]
-            th_all = np.concatenate([a.a_th for a in asms] + [th_new])[order]
-            om_all = np.concatenate([a.a_om for a in asms] + [om_new])[order]
+            nan_new = np.isnan(om_new)
+            if _any(nan_new):  # FD frames carry no OMEGA
+                a_nan |= np.bincount(a_sid[nan_new], minlength=nc) > 0
+            # each wheel's old points, then its new ones (slices: a wheel has a few of each)
+            a_b = list(zip(a_lo.tolist(), (a_lo + na).tolist(), strict=True))
+            pairs = list(zip(asms, a_b, strict=True))
+            u_all = np.concatenate([x for a, (i, j) in pairs for x in (a.a_u, ua[i:j])])
+            th_all = np.concatenate([x for a, (i, j) in pairs for x in (a.a_th, th_new[i:j])])
+            om_all = np.concatenate([x for a, (i, j) in pairs for x in (a.a_om, om_new[i:j])])
             p_lo = npts.cumsum() - npts
             if nm and _any(npts[emits] > 0):  # _angles: from the last point at or before each sample
                 pt_sid = np.arange(nc).repeat(npts)
-                gi = ((u_all - high[pt_sid]) + pt_sid * _NODE_KEY).searchsorted(
-                    (cu - high[ssid]) + ssid * _NODE_KEY, side="right") - 1  # fmt: skip
+                key = np.arange(nc) * _NODE_KEY - high  # each wheel's counters apart, in one sorted array
+                gi = (u_all + key[pt_sid]).searchsorted(cu + key[ssid], side="right") - 1
                 local = gi - p_lo[ssid]
                 last_local = local[e_lo[emits] + m[emits] - 1]
                 gi = np.minimum(p_lo[ssid] + np.maximum(local, 0), ptot - 1)
@@ -1429,8 +1443,9 @@ class FrameProcessor:
         # every wheel's share (Python per wheel: slices and scalars)
         plans: dict[int, _NodePlan] = {}
         s_hi = s_lo + ns
+        m_, npend_, s_lo_, s_hi_, npts_, na_ = (x.tolist() for x in (m, npend, s_lo, s_hi, npts, na))
         for i, (node, a) in enumerate(zip((c[0] for c in cands), asms, strict=True)):
-            mi, npi, j0, j1 = int(m[i]), int(npend[i]), int(s_lo[i]), int(s_hi[i])
+            mi, npi, j0, j1 = m_[i], npend_[i], s_lo_[i], s_hi_[i]
             if 3 * mi >= npi:
                 j = j0 + 3 * mi - npi
                 pending = (s_u[j:j1], s_k[j:j1], s_c[j:j1], s_t[j:j1])
@@ -1439,15 +1454,15 @@ class FrameProcessor:
                 olds, news = (a.p_u, a.p_k, a.p_c, a.p_t), (s_u, s_k, s_c, s_t)
                 pending = tuple(np.concatenate([p[j:], q[j0:j1]]) for p, q in zip(olds, news, strict=True))
             angles = emit = None
-            if npts[i] and (na[i] or mi):
+            if npts_[i] and (na_[i] or mi):
                 k0 = int(p_lo[i]) + (drop[i] if mi and angle is not None else 0)
-                k1 = int(p_lo[i] + npts[i])
-                a_index = int(ui[a_lo[i] + na[i] - 1]) if na[i] else a.a_index
+                k1 = int(p_lo[i]) + npts_[i]
+                a_index = int(ui[a_lo[i] + na_[i] - 1]) if na_[i] else a.a_index
                 angles = (u_all[k0:k1], th_all[k0:k1], om_all[k0:k1], a_index, bool(a_nan[i]))
             if mi:
                 e0 = int(e_lo[i])
                 sl = slice(e0, e0 + mi)
-                ang = angle[sl] if angle is not None and npts[i] else None
+                ang = angle[sl] if angle is not None and npts_[i] else None
                 emit = (cu[sl], times[sl], counts9[sl], strain[sl], None if sat is None else sat[sl], ang,
                         float(t_anc[i]), int(u_anc[i]))  # fmt: skip
             plan = _NodePlan(int(ns[i]), int(start[i]), float(t_max[i]), pending, angles, emit)
