@@ -123,8 +123,15 @@ def logger_loop(bus: can.BusABC, path: str, stop: threading.Event, count: list[i
         logger.stop()
 
 
+def recv_loop(bus: can.BusABC, stop: threading.Event, count: list[int]) -> None:
+    """can.logger's loop without its writer: python-can's ``bus.recv(1)`` per frame, nothing else."""
+    while not stop.is_set():
+        if bus.recv(1) is not None:
+            count[0] += 1
+
+
 def phase(nodes: int, rate: float, seconds: float, with_logger: bool, tmp: str, tag: str,
-          batch_interval_s: float | None = None) -> dict:  # fmt: skip
+          batch_interval_s: float | None = None, with_recv: bool = False) -> dict:  # fmt: skip
     ch = f"bench-ingest-{tag}"
     cfg = make_config(nodes, queue_size=2_000_000, batch_interval_s=batch_interval_s)
     rx = can.Bus(interface="virtual", channel=ch)
@@ -142,6 +149,12 @@ def phase(nodes: int, rate: float, seconds: float, with_logger: bool, tmp: str, 
         lthread = threading.Thread(target=logger_loop, args=(lbus, f"{tmp}/can_logger.log", stop, lcount),
                                    name="can.logger", daemon=True)  # fmt: skip
         lthread.start()
+    rcount = [0]
+    rthread = None
+    if with_recv:
+        rbus = can.Bus(interface="virtual", channel=ch)
+        rthread = threading.Thread(target=recv_loop, args=(rbus, stop, rcount), name="recv-only", daemon=True)
+        rthread.start()
     reader.start()
     sender = Sender(ch, nodes, rate, seconds)
     cpu0 = time.process_time()
@@ -156,12 +169,16 @@ def phase(nodes: int, rate: float, seconds: float, with_logger: bool, tmp: str, 
     rx_cpu = thread_cpu(reader._rx)
     wk_cpu = thread_cpu(reader._worker)
     lg_cpu = thread_cpu(lthread) if lthread is not None else 0.0
+    rc_cpu = thread_cpu(rthread) if rthread is not None else 0.0
     reader.stop()
     reader.check()
     stop.set()
     if lthread is not None:
         lthread.join(5)
         lbus.shutdown()
+    if rthread is not None:
+        rthread.join(5)
+        rbus.shutdown()
     cpu = time.process_time() - cpu0
     c = reader.counters()
     rx.shutdown()
@@ -170,10 +187,49 @@ def phase(nodes: int, rate: float, seconds: float, with_logger: bool, tmp: str, 
     lost = sum(expected - v for v in samples.values())
     return dict(sent=sender.sent, elapsed=sender.elapsed, late_max=sender.late_max, counters=c,
                 lost=lost, samples=samples, expected=expected, rx_cpu=rx_cpu, wk_cpu=wk_cpu, lg_cpu=lg_cpu,
-                lcount=lcount[0], proc_cpu=cpu, snd_cpu=sender.cpu)  # fmt: skip
+                lcount=lcount[0], proc_cpu=cpu, snd_cpu=sender.cpu, rc_cpu=rc_cpu,
+                rcount=rcount[0])  # fmt: skip
 
 
-def worker_only(nodes: int, fs: float, seconds: float, batch_s: float, repeat: int = 5) -> None:
+def count_work(make_proc, batches: list) -> tuple[float, float, float, list]:
+    """Python lines, Python calls and C calls per batch of the worker's path over ``batches``
+    (after the first 10, which start the streams; a fresh ``make_proc()`` for each count), and the
+    most frequent C calls per batch."""
+    from collections import Counter
+
+    from itire.daq.reader import chunk_columns
+
+    lines, py, cc = Counter(), Counter(), Counter()
+
+    def tracer(frame, event, arg):
+        if event == "line":
+            lines[frame.f_code.co_name] += 1
+        return tracer
+
+    def profiler(frame, event, arg):
+        if event == "c_call":
+            cc[getattr(arg, "__qualname__", None) or getattr(arg, "__name__", "?")] += 1
+        elif event == "call":
+            py[frame.f_code.co_name] += 1
+
+    rest = batches[10:]
+    for hook, on in ((sys.settrace, tracer), (sys.setprofile, profiler)):
+        proc = make_proc()
+        for ch in batches[:10]:
+            proc.process_columns(*chunk_columns(ch))
+        hook(on)
+        try:
+            for ch in rest:
+                proc.process_columns(*chunk_columns(ch))
+        finally:
+            hook(None)
+    n = len(rest)
+    top = [(k, v / n) for k, v in cc.most_common(8)]
+    return sum(lines.values()) / n, sum(py.values()) / n, sum(cc.values()) / n, top
+
+
+def worker_only(nodes: int, fs: float, seconds: float, batch_s: float, repeat: int = 5,
+                count: bool = False) -> None:  # fmt: skip
     """The worker's path alone (``chunk_columns`` + ``FrameProcessor.process_columns``, no threads)
     over ``seconds`` of ``nodes`` nodes at ``fs`` cut into ``batch_s`` batches, classical frames
     (3 strain frames per sample, an angle frame every 10) against CAN FD frames (one per three
@@ -223,6 +279,13 @@ def worker_only(nodes: int, fs: float, seconds: float, batch_s: float, repeat: i
             best = min(best, time.process_time() - t0)
         per = len(msgs) / len(batches)
         kind = "CAN FD   " if fd else "classical"
+        if count:
+            n_lines, n_py, n_c, top = count_work(
+                lambda: FrameProcessor(cfg.wheels, cfg.contract(), cfg.daq.reorder_window), batches
+            )
+            most = ", ".join(f"{k} {v:.0f}" for k, v in top)
+            print(f"  {kind}: per batch {n_lines:.0f} Python lines, {n_py:.0f} Python calls, {n_c:.0f} C "
+                  f"calls (most: {most})")  # fmt: skip
         print(f"  {kind}: {len(msgs) / seconds:7,.0f} frames/s, {per:4.0f} frames/batch: "
               f"worker {1e6 * best / len(batches):4.0f} us/batch, {1e6 * best / len(msgs):5.2f} us/frame, "
               f"{100 * best / seconds:.2f} % of a core per second of driving")  # fmt: skip
@@ -246,12 +309,20 @@ def main() -> None:
                     help="only the worker's path, no threads: classical vs CAN FD frames of --nodes "
                          "nodes at 1 kHz, CPU per batch and per second of driving (--side-seconds "
                          "of driving)")  # fmt: skip
+    ap.add_argument("--with-recv", action="store_true",
+                    help="side by side also python-can's recv(1) loop alone (can.logger without its "
+                         "writer: what python-can's recv costs per frame; one more receiver for the "
+                         "sender to copy every frame to)")  # fmt: skip
+    ap.add_argument("--count", action="store_true",
+                    help="with --worker-only: count the worker's Python lines, Python calls and C calls "
+                         "per batch (sys.settrace / sys.setprofile; numpy's operators on arrays are "
+                         "not calls and are not counted)")  # fmt: skip
     args = ap.parse_args()
     if args.switch_interval is not None:
         sys.setswitchinterval(args.switch_interval)
     if args.worker_only:
         for bi in args.batch_interval or [0.025]:
-            worker_only(args.nodes, 1000.0, args.side_seconds, bi)
+            worker_only(args.nodes, 1000.0, args.side_seconds, bi, count=args.count)
         return
     faults = ("gaps", "missing", "dropped", "duplicates", "late", "malformed", "unknown")
     us = 1e6
@@ -281,9 +352,8 @@ def main() -> None:
 
 def side(args, tmp: str, batch_interval_s: float | None) -> None:
     us = 1e6
-    r = phase(
-        args.nodes, args.side_rate, args.side_seconds, True, tmp, f"p2-{batch_interval_s}", batch_interval_s
-    )
+    r = phase(args.nodes, args.side_rate, args.side_seconds, True, tmp, f"p2-{batch_interval_s}",
+              batch_interval_s, args.with_recv)  # fmt: skip
     c = r["counters"]
     n = c["frames_received"]
     rx_us, wk_us = us * r["rx_cpu"] / n, us * r["wk_cpu"] / n
@@ -295,6 +365,11 @@ def side(args, tmp: str, batch_interval_s: float | None) -> None:
           f"(rx {rx_us:.1f} + worker {wk_us:.1f}), {n:,} frames, lost samples {r['lost']}")  # fmt: skip
     print(f"  python-can can.logger loop (recv -> candump .log):      {lg_us:.1f} us/frame, "
           f"{r['lcount']:,} frames")  # fmt: skip
+    if r["rcount"]:
+        rc_us = us * r["rc_cpu"] / r["rcount"]
+        print(f"  python-can recv(1) loop alone (can.logger without writing):  {rc_us:.1f} us/frame, "
+              f"{r['rcount']:,} frames: can.logger's writer {lg_us - rc_us:.1f} us/frame, itire's "
+              f"worker {wk_us:.1f}")  # fmt: skip
     print(f"  itire reader / can.logger = {(rx_us + wk_us) / lg_us:.2f}x (goal <= 1.0x; {args.nodes} nodes, "
           f"GIL switch interval {sys.getswitchinterval() * 1e3:g} ms)")  # fmt: skip
 
