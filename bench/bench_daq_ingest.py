@@ -229,7 +229,7 @@ def count_work(make_proc, batches: list) -> tuple[float, float, float, list]:
 
 
 def worker_only(nodes: int, fs: float, seconds: float, batch_s: float, repeat: int = 5,
-                count: bool = False) -> None:  # fmt: skip
+                count: bool = False, pause_s: float = 0.0) -> None:  # fmt: skip
     """The worker's path alone (``chunk_columns`` + ``FrameProcessor.process_columns``, no threads)
     over ``seconds`` of ``nodes`` nodes at ``fs`` cut into ``batch_s`` batches, classical frames
     (3 strain frames per sample, an angle frame every 10) against CAN FD frames (one per three
@@ -242,7 +242,8 @@ def worker_only(nodes: int, fs: float, seconds: float, batch_s: float, repeat: i
     n = int(fs * seconds)
     j = np.arange(n)
     t = j / fs
-    print(f"worker only: {nodes} nodes at {fs:g} Hz, {seconds:g} s, {1e3 * batch_s:g} ms batches, "
+    pause = f", a {1e3 * pause_s:g} ms sleep before each batch" if pause_s else ", back to back"
+    print(f"worker only: {nodes} nodes at {fs:g} Hz, {seconds:g} s, {1e3 * batch_s:g} ms batches{pause}, "
           f"best of {repeat}")  # fmt: skip
     for fd in (False, True):
         out = []
@@ -273,6 +274,15 @@ def worker_only(nodes: int, fs: float, seconds: float, batch_s: float, repeat: i
         best = float("inf")
         for _ in range(repeat):
             proc = FrameProcessor(cfg.wheels, cfg.contract(), cfg.daq.reorder_window)
+            if pause_s:  # the worker's CPU per batch when it sleeps between batches, as it does live
+                cpu = 0.0
+                for ch in batches:
+                    time.sleep(pause_s)
+                    t0 = time.thread_time()
+                    proc.process_columns(*chunk_columns(ch))
+                    cpu += time.thread_time() - t0
+                best = min(best, cpu)
+                continue
             t0 = time.process_time()
             for ch in batches:
                 proc.process_columns(*chunk_columns(ch))
@@ -313,6 +323,10 @@ def main() -> None:
                     help="side by side also python-can's recv(1) loop alone (can.logger without its "
                          "writer: what python-can's recv costs per frame; one more receiver for the "
                          "sender to copy every frame to)")  # fmt: skip
+    ap.add_argument("--pause", type=float, action="append",
+                    help="with --worker-only: sleep this long (s) before each batch and take the worker's "
+                         "thread CPU per batch, as live, where it sleeps until the next batch is due "
+                         "(repeatable; default: back to back)")  # fmt: skip
     ap.add_argument("--count", action="store_true",
                     help="with --worker-only: count the worker's Python lines, Python calls and C calls "
                          "per batch (sys.settrace / sys.setprofile; numpy's operators on arrays are "
@@ -322,7 +336,8 @@ def main() -> None:
         sys.setswitchinterval(args.switch_interval)
     if args.worker_only:
         for bi in args.batch_interval or [0.025]:
-            worker_only(args.nodes, 1000.0, args.side_seconds, bi, count=args.count)
+            for pause in args.pause or [0.0]:
+                worker_only(args.nodes, 1000.0, args.side_seconds, bi, count=args.count, pause_s=pause)
         return
     faults = ("gaps", "missing", "dropped", "duplicates", "late", "malformed", "unknown")
     us = 1e6
