@@ -407,9 +407,12 @@ class Reader:
     def _work_loop(self) -> None:
         """One wake-up per batch: sleep until ``batch_interval_s`` after the last batch, take every
         chunk waiting (up to ``batch_size`` frames), process them; when none is waiting, block for
-        the next one (at most 20 ms: the silence check runs meanwhile)."""
+        the next one (at most 20 ms: the silence check runs meanwhile). Every chunk taken is
+        processed before the silence check that follows (a node is never judged silent on frames
+        already taken from the queue)."""
         get = self.frames.get
         get_nowait = self.frames.get_nowait
+        empty = self.frames.empty
         batch_size = self.settings.batch_size
         proc = self.processor
         silence = self.settings.silence_timeout_s
@@ -418,7 +421,6 @@ class Reader:
         sleep = time.sleep  # the pause (<= batch_interval_s): no Condition machinery per batch
         monotonic = time.monotonic
         last_batch = monotonic()
-        carry = None  # a chunk the idle wait took: the next batch's first
         while True:
             stopping = self._stop.is_set() and not self._rx.is_alive()
             if not stopping:
@@ -429,25 +431,20 @@ class Reader:
                         sleep(wait)
                     else:  # a long interval: stop is noticed meanwhile
                         self._stop.wait(wait)
-            chunks = [] if carry is None else [carry]
-            n = 0 if carry is None else len(carry)
-            carry = None
-            got = 0
+            chunks = []
+            n = 0
             try:
+                if not stopping and empty():  # idle: wait for the next chunk (<= 20 ms), then take it now
+                    c = get(timeout=0.02)
+                    chunks.append(c)
+                    n += len(c)
                 while n < batch_size:
                     c = get_nowait()
                     chunks.append(c)
-                    got += len(c)
                     n += len(c)
             except queue.Empty:
                 pass
-            if not chunks and not stopping:  # idle: wait for the next chunk
-                try:
-                    carry = get(timeout=0.02)
-                    got += len(carry)
-                except queue.Empty:
-                    pass
-            self._got_frames += got
+            self._got_frames += n
             self._drain_rx_events()
             if chunks:
                 last_batch = monotonic()
