@@ -1,6 +1,6 @@
 """End-to-end benchmark of the logger: 4 wheels x 3 rosettes x 3 grids at 1 kHz on a python-can virtual bus.
 
-    python bench/bench_e2e.py [--minutes 10] [--wheels 4] [--db PATH]
+    python bench/bench_e2e.py [--minutes 10] [--wheels 4] [--db PATH] [--bus virtual|udp_multicast]
 
 Four simulated sensor nodes (one per wheel, ~3,110 frames/s each: three rosette frames per
 sample, angle frames at 100 Hz, status at 10 Hz; 12,440 frames/s in all) publish a varied
@@ -30,14 +30,27 @@ Printed figures:
 
 The frames are generated before the clock starts (about 10 s per simulated minute for four
 wheels) and published chunk by chunk.
+
+``--bus udp_multicast`` makes the measurement clean: the simulated nodes publish from **another
+process** on python-can's ``udp_multicast`` bus, and ``can.logger`` runs in a third process, so
+the logger's process has its GIL and its CPU to itself (with ``--bus virtual``, the default, the
+publisher is a thread of the logger's process, ~25 % of a core under its GIL, and a late
+publisher shows up in the latency). The logger reads that bus through ``bus.recv`` exactly as
+it would ``can0`` (a socket, one ``recvmsg`` per frame, kernel timestamps), so its DAQ costs
+what a socket-based interface costs per frame, and so does ``can.logger``'s. The traffic stays
+on this host: the benchmark re-executes itself in a private network namespace (``unshare -n``,
+root) holding only ``lo``, with the multicast route on ``lo`` and a hop limit of 0
+(``--no-netns`` when already inside one).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import multiprocessing as mp
 import os
 import resource
+import shutil
 import sqlite3
 import sys
 import tempfile
@@ -60,6 +73,9 @@ from itire.simulator.scenario import scenario_from_dict  # noqa: E402
 
 TICK = os.sysconf("SC_CLK_TCK")
 PAGE = os.sysconf("SC_PAGE_SIZE")
+#: python-can's default IPv4 multicast group, a port of our own; hop limit 0: never off this host
+UDP_BUS = {"interface": "udp_multicast", "channel": "239.74.163.2", "port": 43113, "hop_limit": 0}
+NETNS_ENV = "ITIRE_BENCH_NETNS"
 
 
 def drive(
@@ -179,6 +195,137 @@ class Publisher(threading.Thread):
         finally:
             self.done.set()
 
+    def finished(self) -> bool:
+        return self.done.is_set()
+
+    def cpu_s(self) -> float:
+        return thread_cpu_s(self.tid)
+
+    def close(self) -> None:
+        self.bus.shutdown()
+
+
+class RemoteNodes:
+    """The :func:`nodes_process` seen from the logger's process (the :class:`Publisher` interface)."""
+
+    name = "bench-nodes"
+
+    def __init__(self, proc, conn) -> None:
+        self.proc, self.conn = proc, conn
+        self.sent, self.late_max_s, self.error = 0, 0.0, None
+        self.started, self._done = threading.Event(), False
+
+    def start(self) -> None:
+        self.conn.send("go")
+        self.started.set()
+
+    def finished(self) -> bool:
+        """Polled by the main loop every tick: no thread of ours waits in the logger's process."""
+        if not self._done and (self.conn.poll() or not self.proc.is_alive()):
+            try:
+                self.sent, self.late_max_s, err = self.conn.recv()
+                self.error = None if err is None else RuntimeError(f"simulated nodes: {err}")
+            except EOFError:
+                self.error = RuntimeError(f"the simulated nodes' process died (exit {self.proc.exitcode})")
+            self._done = True
+        return self._done
+
+    def cpu_s(self) -> float:
+        return pid_cpu_s(self.proc.pid)
+
+    def close(self) -> None:
+        self.proc.join(10)
+
+
+def udp_socket(bus):
+    """The socket of a python-can ``udp_multicast`` bus (python-can 4.6 keeps it as
+    ``bus._multicast._socket``; :func:`itire.daq.reader.enlarge_receive_buffer` looks for a public
+    ``socket`` attribute there and so leaves this bus's buffer at the kernel's default)."""
+    mc = getattr(bus, "_multicast", None)
+    return getattr(mc, "socket", None) or getattr(mc, "_socket", None)
+
+
+def udp_bus(rcvbuf: int = 0, receive: bool = True):
+    """A ``udp_multicast`` bus: with a ``rcvbuf``-byte kernel receive buffer (``SO_RCVBUFFORCE``,
+    root), or, ``receive=False``, one that receives nothing (the nodes' own bus: it left the
+    group, so the kernel does not queue, and count as dropped, every frame for a socket no one
+    reads)."""
+    import socket
+
+    bus = can.Bus(**UDP_BUS)
+    sock = udp_socket(bus)
+    if rcvbuf > 0:
+        for opt in (getattr(socket, "SO_RCVBUFFORCE", 33), socket.SO_RCVBUF):
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, opt, rcvbuf)
+                break
+            except OSError:
+                continue
+    if not receive:
+        group = socket.inet_aton(UDP_BUS["channel"]) + socket.inet_aton("0.0.0.0")
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_DROP_MEMBERSHIP, group)
+        sock.setsockopt(socket.IPPROTO_IP, getattr(socket, "IP_MULTICAST_ALL", 49), 0)
+    return bus
+
+
+def nodes_process(frames_path: str, conn) -> None:
+    """The simulated sensor nodes in a process of their own (``--bus udp_multicast``): load the
+    frames, open the bus, say ready, wait for go, publish paced; send back what was sent."""
+    with np.load(frames_path) as z:
+        frames = FrameSet(z["t"], z["ids"], z["data"], z["dlc"])
+    bus = udp_bus(receive=False)
+    try:
+        conn.send("ready")
+        conn.recv()  # go
+        pub = Publisher(bus, frames)
+        pub.run()
+        conn.send((pub.sent, pub.late_max_s, None if pub.error is None else repr(pub.error)))
+    finally:
+        bus.shutdown()
+
+
+def can_logger_process(path: str, rcvbuf: int, stop, conn) -> None:
+    """python-can's ``can.logger`` loop in a process of its own on the udp_multicast bus, with the
+    same kernel receive buffer the logger's bus gets (``daq.socket_rcvbuf_bytes``)."""
+    bus = udp_bus(rcvbuf)
+    count = [0]
+    conn.send("ready")
+    try:
+        can_logger_loop(bus, path, stop, count)
+    finally:
+        conn.send(count[0])
+        bus.shutdown()
+
+
+def udp_drops() -> dict[str, int]:
+    """This network namespace's UDP counters (``/proc/net/snmp``): datagrams the kernel dropped
+    because a socket's receive buffer was full, and all receive errors."""
+    try:
+        text = Path("/proc/net/snmp").read_text().splitlines()
+        lines = [ln.split() for ln in text if ln.startswith("Udp:")]
+        row = dict(zip(lines[0][1:], map(int, lines[1][1:]), strict=True))
+    except (OSError, IndexError, ValueError):
+        return {}
+    return {"RcvbufErrors": row.get("RcvbufErrors", 0), "InErrors": row.get("InErrors", 0)}
+
+
+def reexec_in_netns() -> int:
+    """Run this benchmark again inside a private network namespace holding only ``lo`` with the
+    multicast route (the udp_multicast traffic cannot leave it); its exit code."""
+    import subprocess
+
+    if shutil.which("unshare") is None or shutil.which("ip") is None:
+        print("bench_e2e: --bus udp_multicast needs unshare(1), ip(8) and root", file=sys.stderr)
+        return 2
+    setup = "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo"
+    cmd = ["unshare", "--net", "--", "sh", "-c", f'{setup} && exec "$0" "$@"', sys.executable, *sys.argv]
+    env = {**os.environ, NETNS_ENV: "1"}
+    try:
+        return subprocess.call(cmd, env=env)
+    except OSError as exc:
+        print(f"bench_e2e: cannot start a network namespace: {exc}", file=sys.stderr)
+        return 2
+
 
 def percentiles(x: list[float]) -> str:
     if not x:
@@ -199,7 +346,15 @@ def main() -> int:
     ap.add_argument(
         "--workers", type=int, default=1, choices=(0, 1, 2, 3, 4), help="estimator.workers (default 1)"
     )
+    ap.add_argument("--bus", choices=("virtual", "udp_multicast"), default="virtual",
+                    help="virtual: the nodes and can.logger are threads of this process (default); "
+                    "udp_multicast: each in a process of its own (a clean measurement)")  # fmt: skip
+    ap.add_argument("--no-netns", action="store_true",
+                    help="with --bus udp_multicast: do not re-execute in a private netns")  # fmt: skip
     args = ap.parse_args()
+    udp = args.bus == "udp_multicast"
+    if udp and not args.no_netns and os.environ.get(NETNS_ENV) != "1":
+        return reexec_in_netns()
 
     print(f"bench_e2e: generating {args.minutes:g} min of {args.wheels} sensor nodes ...", flush=True)
     tg = time.perf_counter()
@@ -214,7 +369,7 @@ def main() -> int:
     cfg_wheels = [{"name": f"w{i + 1}", "node": i} for i in range(args.wheels)]
     cfg = config_from_dict(
         {
-            "bus": {"interface": "virtual", "channel": "itire-bench"},
+            "bus": dict(UDP_BUS) if udp else {"interface": "virtual", "channel": "itire-bench"},
             "wheels": cfg_wheels,
             "storage": {"database": str(db)},
             "daq": {"batch_interval_s": args.batch_interval, "reorder_window": args.reorder_window},
@@ -223,7 +378,9 @@ def main() -> int:
         source="bench_e2e",
     )
     kwargs = cfg.bus.bus_kwargs()
-    svc = LoggerService(cfg, bus_factory=lambda: can.Bus(**kwargs),
+    rcvbuf = cfg.daq.socket_rcvbuf_bytes
+    factory = (lambda: udp_bus(rcvbuf)) if udp else (lambda: can.Bus(**kwargs))
+    svc = LoggerService(cfg, bus_factory=factory,
                         options=ServiceOptions(status_path=Path(tmp) / "status.json"))  # fmt: skip
     # latency decomposition: when each block was queued for the estimator (DAQ worker thread) and
     # when each revolution's group came back from it (output thread); instance attributes set
@@ -257,14 +414,34 @@ def main() -> int:
     svc._on_block, svc._handle = timed_block, timed_handle
     svc.start()
     svc.writer.on_commit = on_commit
-    lstop, lcount, lthread = threading.Event(), [0], None
-    if not args.no_can_logger:
+    lstop, lcount, lthread, lproc = threading.Event(), [0], None, None
+    ctx = mp.get_context("spawn")
+    if not args.no_can_logger and udp:
+        lstop = ctx.Event()
+        lconn, lchild = ctx.Pipe()
+        largs = (f"{tmp}/can_logger.log", cfg.daq.socket_rcvbuf_bytes, lstop, lchild)
+        lproc = ctx.Process(target=can_logger_process, args=largs, name="can.logger", daemon=True)
+        lproc.start()
+        lconn.recv()  # its bus is open
+    elif not args.no_can_logger:
         lbus = can.Bus(**kwargs)
         largs = (lbus, f"{tmp}/can_logger.log", lstop, lcount)
         lthread = threading.Thread(target=can_logger_loop, args=largs, name="can.logger", daemon=True)
         lthread.start()
-    pub = Publisher(can.Bus(**kwargs), frames)
+    if udp:
+        fpath = f"{tmp}/frames.npz"
+        np.savez(fpath, t=frames.t, ids=frames.ids, data=frames.data, dlc=frames.dlc)
+        pconn, pchild = ctx.Pipe()
+        pproc = ctx.Process(target=nodes_process, args=(fpath, pchild), name="bench-nodes", daemon=True)
+        pproc.start()
+        if not pconn.poll(120) or pconn.recv() != "ready":  # frames loaded, bus open
+            raise RuntimeError("the simulated nodes' process did not start")
+        pub = RemoteNodes(pproc, pconn)
+    else:
+        pub = Publisher(can.Bus(**kwargs), frames)
     duration = float(frames.t[-1] - frames.t[0])
+    if udp:  # the nodes' process holds its own copy
+        del frames
     warm = max(20.0, 0.2 * duration)
     marks: dict[str, tuple[float, float, float, float]] = {}
     threads_at: dict[str, dict[str, float]] = {}
@@ -272,9 +449,10 @@ def main() -> int:
 
     def mark(name: str, now: float) -> None:
         rss_child = sum(rss_mb(c) for c in children)
-        marks[name] = (now, process_cpu_s(), thread_cpu_s(pub.tid), rss_mb() + rss_child,
+        marks[name] = (now, process_cpu_s(), pub.cpu_s(), rss_mb() + rss_child,
                        sum(pid_cpu_s(c) for c in children),
-                       time.time(), getattr(svc.backend, "stage_cpu_s", 0.0))  # fmt: skip
+                       time.time(), getattr(svc.backend, "stage_cpu_s", 0.0),
+                       pid_cpu_s(lproc.pid) if lproc is not None else 0.0)  # fmt: skip
         threads_at[name] = threads_cpu_s()
         child_rss[0] = rss_child
 
@@ -284,17 +462,18 @@ def main() -> int:
             mark("warm", now)
         # the publisher's thread CPU is read from /proc while it runs: a mark taken as it ended
         # (its /proc entry gone, read as 0) would count its CPU as the logger's
-        if not pub.done.is_set() and thread_cpu_s(pub.tid) > 0.0:
+        if not pub.finished() and pub.cpu_s() > 0.0:
             mark("pub_last", now)
             if marks["pub_last"][2] == 0.0 and "pub_prev" in marks:
                 marks["pub_last"], threads_at["pub_last"] = marks["pub_prev"], threads_at["pub_prev"]
             else:
                 marks["pub_prev"], threads_at["pub_prev"] = marks["pub_last"], threads_at["pub_last"]
-        return pub.done.is_set()
+        return pub.finished()
 
     children: list[int] = []
     if getattr(svc.backend, "process", False):
         children = getattr(svc.backend, "pids", None) or [svc.backend.proc.pid]
+    drops0 = udp_drops() if udp else {}
     t_start = time.perf_counter()
     cpu0 = process_cpu_s()
     pub.start()
@@ -303,12 +482,16 @@ def main() -> int:
     t_end = time.perf_counter()
     # CPU and RSS at the publisher's last tick (before the stop flush), read while everything ran
     last = marks["pub_last"]
-    t_last, cpu1, pcpu1, rss1, ccpu1, epoch_last, stage1 = last
-    pub.bus.shutdown()
+    t_last, cpu1, pcpu1, rss1, ccpu1, epoch_last, stage1, lcpu1 = last
+    pub.close()
     if lthread is not None:
         lstop.set()
         lthread.join(5)
         lbus.shutdown()
+    if lproc is not None:
+        lstop.set()
+        lcount[0] = lconn.recv() if lconn.poll(10) else 0
+        lproc.join(10)
     if pub.error:
         raise pub.error
     counters = svc.reader.counters()
@@ -354,6 +537,11 @@ def main() -> int:
     print(f"  frames sent {pub.sent}, received {received} ({received / wall:.0f}/s); "
           f"lost {lost} (+ queue drops {counters['queue_dropped']}, blocks dropped {svc.blocks_dropped}); "
           f"missing samples {missing}")  # fmt: skip
+    if udp:
+        d1 = udp_drops()
+        print(f"  kernel UDP drops in the run (the logger's and can.logger's sockets, {rcvbuf >> 20} MB "
+              "receive buffers each): "
+              + ", ".join(f"{k} {d1[k] - drops0.get(k, 0)}" for k in d1))  # fmt: skip
     print(f"  revolutions estimated {svc.results} (fused rows {n_fused}), rows committed {ws.committed_revolutions}, "  # noqa: E501
           f"writer dropped {ws.dropped}, estimate errors {svc.backend.estimate_errors}")  # fmt: skip
     total = 100.0 * (cpu1 - cpu0) / (t_last - t_start)
@@ -363,12 +551,17 @@ def main() -> int:
         pub_w = 100.0 * (pcpu1 - mw[2]) / span
         child_w = 100.0 * (ccpu1 - mw[4]) / span
         t0s, t1s = threads_at["warm"], threads_at["pub_last"]
-        cl_w = 100.0 * (t1s.get("can.logger", 0.0) - t0s.get("can.logger", 0.0)) / span
-        main_w = proc_w - pub_w - cl_w
+        if udp:  # the nodes and can.logger ran in processes of their own
+            cl_w = 100.0 * (lcpu1 - mw[7]) / span
+            main_w = proc_w
+        else:
+            cl_w = 100.0 * (t1s.get("can.logger", 0.0) - t0s.get("can.logger", 0.0)) / span
+            main_w = proc_w - pub_w - cl_w
         logger = main_w + child_w
+        where = "(a process of its own)" if udp else "(a thread of the logger's process)"
         print(f"  CPU (% of one core) after warm-up: logger {logger:.1f} % (main process {main_w:.1f} % + "  # noqa: E501
-              f"estimator process {child_w:.1f} %); simulated nodes' publisher {pub_w:.1f} %")  # fmt: skip  # noqa: E501
-        if lthread is not None:
+              f"estimator process {child_w:.1f} %); simulated nodes' publisher {pub_w:.1f} % {where}")  # fmt: skip  # noqa: E501
+        if lthread is not None or lproc is not None:
             print(f"  python-can can.logger on the same stream: {cl_w:.1f} % of a core ({lcount[0]} frames); "
                   f"logger / can.logger = {logger / cl_w:.2f}x (goal <= 1.5x)")  # fmt: skip
         per = sorted(
@@ -387,13 +580,13 @@ def main() -> int:
               f"process {child_w:.1f} %: in the stage {stage_w:.1f} %, pipes/wake-ups/interpreter "
               f"{child_w - stage_w:.1f} %; forwarding + output threads {fwd:.1f} %); storage writer "
               f"{store:.1f} %; service main thread and the rest {rest:.1f} %")  # fmt: skip
-        if lthread is not None and cl_w > 0:
+        if (lthread is not None or lproc is not None) and cl_w > 0:
             print(f"  as multiples of can.logger: DAQ {daq / cl_w:.2f}x + estimation {est_w / cl_w:.2f}x "
                   f"+ storage {store / cl_w:.2f}x + rest {rest / cl_w:.2f}x = {logger / cl_w:.2f}x; "
                   f"estimator process {per_rev:.1f} ms of CPU per wheel revolution")  # fmt: skip
         print(f"  RSS (main + estimator process): {mw[3]:.1f} MB after warm-up ({warm:.0f} s) -> {rss1:.1f} MB at the "  # noqa: E501
               f"end of the drive: growth {rss1 - mw[3]:+.1f} MB (the main process holds the simulated "
-              f"nodes' {frames_mb:.0f} MB of frames; estimator process {child_rss[0]:.0f} MB)")  # fmt: skip  # noqa: E501
+              f"nodes' {0 if udp else frames_mb:.0f} MB of frames; estimator process {child_rss[0]:.0f} MB)")  # fmt: skip  # noqa: E501
         w0, w1 = mw[5], epoch_last
         steady_f = [x for t, x in lat_f if w0 <= t <= w1]
         steady_s = [x for t, x in lat_s if w0 <= t <= w1]
