@@ -1,6 +1,7 @@
 """Where the logger's non-DAQ CPU goes, per wheel revolution: the estimation stage replayed in one thread.
 
     python bench/bench_stage.py [--minutes 1] [--wheels 4] [--out rows.csv] [--compare rows.csv]
+                                [--batched [--no-defer]] [--paced]
 
 The drive of ``bench/bench_e2e.py`` (the same seeded scenarios, 4 wheels x 3 rosettes x 3 grids
 at 1 kHz) is cut into the blocks the DAQ hands on (one per wheel every ``--block-ms``, 25 ms by
@@ -21,6 +22,13 @@ ms of CPU per wheel revolution (a wheel revolution = 3 sensor rows + fused + smo
 machine is shared: the absolute figures move with its load, the shares less. ``--paced``
 replays in real time, sleeping between blocks as the live estimator process does: the same work
 then costs more CPU (caches and branch predictors gone cold, other processes in between).
+
+``--batched`` hands the blocks on as the live service does: the wheels' blocks of one DAQ batch
+(the same block interval) in one command list (``_dispatch_many``: the pair windows deferred to
+the end of the batch; ``--no-defer``: command by command, as before), and prints how long each
+fused row waited in the stage, from the batch's start to the output list carrying it, on the
+thread's CPU clock (the estimation stage's share of the live latency without the pipes, the
+machine's run queue and the DAQ): the p50/p99 over the drive.
 
 ``--out FILE`` writes every stored row (``Estimate.as_row``, full precision) to a CSV;
 ``--compare FILE`` compares this run's rows with such a file (the same rows, values within a
@@ -142,6 +150,10 @@ def main() -> int:
     ap.add_argument("--block-ms", type=float, default=25.0)
     ap.add_argument("--no-lateral", action="store_true")
     ap.add_argument("--paced", action="store_true", help="replay in real time (sleeping between blocks)")
+    ap.add_argument("--batched", action="store_true", help="the wheels' blocks of one interval as one batch")
+    ap.add_argument(
+        "--no-defer", action="store_true", help="with --batched: command by command (no deferral)"
+    )
     ap.add_argument("--out", type=Path, help="write every stored row to this CSV")
     ap.add_argument("--compare", type=Path, help="compare the rows with this CSV (exit 1 when they differ)")
     args = ap.parse_args()
@@ -177,17 +189,9 @@ def main() -> int:
     stored: list[Estimate] = []
     commits = 0
     t_wall0, t_data0 = time.perf_counter(), float(blocks[0].time_s[-1])
-    for blk in blocks:
-        if args.paced:  # as live: each block when its last sample is due, the caches gone cold meanwhile
-            while (ahead := t_wall0 + float(blk.time_s[-1]) - t_data0 - time.perf_counter()) > 0:
-                time.sleep(ahead)
-        # command down the pipe
-        t0 = time.thread_time()
-        cmd = decode(*pickle.loads(pickle.dumps(encode("block", blk), protocol=pickle.HIGHEST_PROTOCOL)))
-        ACC["IPC: block down (pickle + unpickle)"] += time.thread_time() - t0
-        t0 = time.thread_time()
-        outs = est_mod._dispatch(stage, *cmd)
-        ACC["estimation stage (child process)"] += time.thread_time() - t0
+
+    def handle(outs) -> int:
+        """The outputs of one command: up the pipe, the output thread, one writer transaction."""
         t0 = time.thread_time()
         if outs:  # the child sends nothing up for a command without outputs
             outs = pickle.loads(pickle.dumps(("batch", outs, 0, 0), protocol=pickle.HIGHEST_PROTOCOL))[1]
@@ -203,12 +207,46 @@ def main() -> int:
                 batch.extend(FlagUpdate(e.wheel, e.channel, e.revolution, e.flags) for e in obj.flag_updates)
                 alerts.process_revolution(obj.alert_group())
         ACC["output thread (alerts, rows)"] += time.thread_time() - t0
-        if batch:
+        if not batch:
+            return 0
+        t0 = time.thread_time()
+        writer._write(batch)
+        ACC["writer transaction"] += time.thread_time() - t0
+        stored.extend(b for b in batch if isinstance(b, Estimate))
+        return 1
+
+    waited: list[float] = []  # --batched: CPU s from the batch's start to each fused row's output list
+    if args.batched:  # one batch: every wheel's block of the same interval (the same first sample)
+        batches: dict[int, list[SampleBlock]] = defaultdict(list)
+        for blk in blocks:
+            batches[blk.counter0].append(blk)
+        todo = [batches[k] for k in sorted(batches)]
+    else:
+        todo = [[blk] for blk in blocks]
+    for batch in todo:
+        if args.paced:  # as live: each block when its last sample is due, the caches gone cold meanwhile
+            due = max(float(b.time_s[-1]) for b in batch)
+            while (ahead := t_wall0 + due - t_data0 - time.perf_counter()) > 0:
+                time.sleep(ahead)
+        # commands down the pipe
+        t0 = time.thread_time()
+        cmds = [decode(*pickle.loads(pickle.dumps(encode("block", blk), protocol=pickle.HIGHEST_PROTOCOL)))
+                for blk in batch]  # fmt: skip
+        ACC["IPC: block down (pickle + unpickle)"] += time.thread_time() - t0
+        if args.batched and not args.no_defer:
+            lists = est_mod._dispatch_many(stage, cmds)
+        else:
+            lists = (est_mod._dispatch(stage, *cmd) for cmd in cmds)
+        spent = 0.0  # CPU in the stage since the batch's start (not the output side's, done meanwhile live)
+        while True:
             t0 = time.thread_time()
-            writer._write(batch)
-            ACC["writer transaction"] += time.thread_time() - t0
-            commits += 1
-            stored.extend(b for b in batch if isinstance(b, Estimate))
+            outs = next(lists, None)
+            spent += time.thread_time() - t0
+            ACC["estimation stage (child process)"] += time.thread_time() - t0
+            if outs is None:
+                break
+            waited += [spent for kind, obj in outs if kind == "result" and obj.fused is not None]
+            commits += handle(outs)
     t0 = time.thread_time()
     outs = est_mod._dispatch(stage, "flush", None)
     ACC["estimation stage (child process)"] += time.thread_time() - t0
@@ -245,6 +283,12 @@ def main() -> int:
     print(f"    {'total':<52s} {total:7.3f}")
     rate = fused / (args.minutes * 60.0)
     print(f"  at the drive's {rate:.1f} wheel revolutions/s: {total * rate / 10:.1f} % of a core")
+    if waited:
+        w = np.asarray(waited) * 1e3
+        how = "command by command" if args.no_defer else "pair windows deferred to the batch's end"
+        print(f"  batched ({how}): a fused row's wait in the stage from its batch's start (CPU ms): "
+              f"p50 {np.percentile(w, 50):.2f}, p90 {np.percentile(w, 90):.2f}, "
+              f"p99 {np.percentile(w, 99):.2f}, max {w.max():.2f} (n={w.size})")  # fmt: skip
 
     rows = [e.as_row() for e in stored]
     rows.sort(key=lambda r: (r["wheel"], r["revolution"], r["channel"]))
