@@ -76,6 +76,7 @@ PAGE = os.sysconf("SC_PAGE_SIZE")
 #: python-can's default IPv4 multicast group, a port of our own; hop limit 0: never off this host
 UDP_BUS = {"interface": "udp_multicast", "channel": "239.74.163.2", "port": 43113, "hop_limit": 0}
 NETNS_ENV = "ITIRE_BENCH_NETNS"
+MARK_EVERY_S = 1.0  # CPU/RSS marks while the drive runs
 
 
 def drive(
@@ -392,6 +393,8 @@ def main() -> int:
     cap_b = int(span_s / min(args.batch_interval, 0.025) * 3) + 1000
     blk = {w: (np.full((cap_b, 2), np.nan), [0]) for w in names}  # (last sample time, host time)
     back_at = {w: np.full(int(span_s * 40) + 1000, np.nan) for w in names}  # by revolution index
+    # and when its child process received the command list holding the block and sent the answer
+    child_at = {w: np.full((int(span_s * 40) + 1000, 2), np.nan) for w in names}
     commit_at = np.full(int(span_s * 400) + 1000, np.nan)  # host time after the COMMIT, by batch seq
     on_block, handle = svc._on_block, svc._handle
 
@@ -405,6 +408,7 @@ def main() -> int:
     def timed_handle(kind: str, obj) -> None:
         if kind == "result" and 0 <= obj.revolution < len(back_at[obj.wheel]):
             back_at[obj.wheel][obj.revolution] = time.time()
+            child_at[obj.wheel][obj.revolution] = getattr(svc.backend, "child_times", (math.nan, math.nan))
         handle(kind, obj)
 
     def on_commit(seq: int, _n: int) -> None:
@@ -462,7 +466,10 @@ def main() -> int:
             mark("warm", now)
         # the publisher's thread CPU is read from /proc while it runs: a mark taken as it ended
         # (its /proc entry gone, read as 0) would count its CPU as the logger's
-        if not pub.finished() and pub.cpu_s() > 0.0:
+        # (a mark reads /proc for every thread: ~1 s apart, not every tick of the service's main
+        # loop, whose thread it runs on: the bookkeeping is not charged to the logger)
+        last_mark = marks["pub_last"][0] if "pub_last" in marks else -math.inf
+        if now - last_mark >= MARK_EVERY_S and not pub.finished() and pub.cpu_s() > 0.0:
             mark("pub_last", now)
             if marks["pub_last"][2] == 0.0 and "pub_prev" in marks:
                 marks["pub_last"], threads_at["pub_last"] = marks["pub_prev"], threads_at["pub_prev"]
@@ -509,7 +516,7 @@ def main() -> int:
         return [(t, committed(b) - t) for t, b in rows if math.isfinite(committed(b))]
 
     # fused rows: last sample -> its block queued -> the group back from the estimator -> committed
-    parts: list[tuple[float, float, float, float]] = []  # (t_end, daq, estimation, storage)
+    parts: list[tuple[float, ...]] = []  # (t_end, daq, estimation, storage, pipe down, child, pipe up)
     rows = con.execute("SELECT wheel, revolution, t_end_s, batch FROM revolutions WHERE session_id = ? "
                        "AND channel = 'fused'", (sid,))  # fmt: skip
     for wheel, rev, te, b in rows:
@@ -519,7 +526,9 @@ def main() -> int:
             continue
         k = int(np.searchsorted(bt[:, 0], te - 1e-9))  # the first block holding the last sample
         if k < len(bt):
-            parts.append((te, bt[k, 1] - te, back - bt[k, 1], committed(b) - back))
+            c_got, c_sent = child_at[wheel][rev]
+            parts.append((te, bt[k, 1] - te, back - bt[k, 1], committed(b) - back,
+                          c_got - bt[k, 1], c_sent - c_got, back - c_sent))  # fmt: skip
     lat_f = latencies("= 'fused'")
     lat_s = latencies("LIKE 'r%'")
     n_fused = con.execute("SELECT COUNT(*) FROM revolutions WHERE channel='fused'").fetchone()[0]
@@ -602,6 +611,14 @@ def main() -> int:
                                           "storage (wake-up, transaction)"))
             )  # fmt: skip
             print(f"  fused latency by part, after warm-up: {q}")
+            if np.isfinite(pct[:, 3:]).all():
+                q = ", ".join(
+                    f"{name} p50 {pct[0, 3 + i]:.1f} / p99 {pct[1, 3 + i]:.1f} ms"
+                    for i, name in enumerate(("down (queue, forwarding thread, pipe)",
+                                              "in the estimator process (fits, the batch's other work)",
+                                              "up (pipe, output thread)"))
+                )  # fmt: skip
+                print(f"  the estimation part: {q}")
         if pub.late_max_s > 0.05:  # sample times follow the nodes' 1 kHz counters, not the late sends
             print(
                 f"  NOTE: the simulated nodes fell behind real time (a frame up to {pub.late_max_s:.2f} s "

@@ -630,6 +630,7 @@ def _child_main(
             msg = rx.recv()
         except EOFError:  # the parent is gone
             return
+        t_got = time.time()  # (host clock: where a revolution's latency goes, for bench_e2e)
         cmds = [_decode_command(*c) for c in (msg[1] if msg[0] == "many" else (msg,))]
         flush = cmds[-1][0] == "flush"
         outputs = _dispatch_many(stage, cmds)
@@ -641,7 +642,8 @@ def _child_main(
                 break
             # a command's outputs go up at once (latency); one without any (most blocks) sends nothing
             if outs:  # the flush's always holds "done"
-                tx.send(("batch", outs, stage.revolutions, stage.estimate_errors, stage_cpu))
+                counts = (stage.revolutions, stage.estimate_errors, stage_cpu)
+                tx.send(("batch", outs, *counts, t_got, time.time()))
         if flush:
             return
 
@@ -703,6 +705,8 @@ class ProcessBackend:
             self._child_ends += [down_r, up_w]
         self.start_timeout_s = start_timeout_s
         self._counts = [(0, 0, 0.0)] * n  # per child: revolutions, estimate errors, stage CPU s
+        #: host times (s) of the answer being handed on: its child received the command list, sent it
+        self.child_times: tuple[float, float] = (math.nan, math.nan)
         self.exception: BaseException | None = None
         self._lock = threading.Lock()
         self._closed = False
@@ -797,11 +801,12 @@ class ProcessBackend:
                 for conn in wait(list(live.values())):
                     j = next(k for k, c in live.items() if c is conn)
                     try:
-                        _, outs, revs, errs, cpu = conn.recv()
+                        _, outs, revs, errs, cpu, *times = conn.recv()
                     except EOFError:
                         code = self.procs[j].exitcode
                         raise RuntimeError(f"estimator process died (exit code {code})") from None
                     self._counts[j] = (revs, errs, cpu)
+                    self.child_times = tuple(times)
                     for out in outs:
                         if out[0] == "done":
                             del live[j]  # this child has flushed
