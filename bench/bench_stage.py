@@ -24,8 +24,8 @@ replays in real time, sleeping between blocks as the live estimator process does
 then costs more CPU (caches and branch predictors gone cold, other processes in between).
 
 ``--batched`` hands the blocks on as the live service does: the wheels' blocks of one DAQ batch
-(the same block interval) in one command list (``_dispatch_many``: the pair windows deferred to
-the end of the batch; ``--no-defer``: command by command, as before), and prints how long each
+(the same block interval) in one command list (``_dispatch_many``: the windows that complete no
+revolution deferred to the batch's end; ``--no-defer``: command by command), and prints how long each
 fused row waited in the stage, from the batch's start to the output list carrying it, on the
 thread's CPU clock (the estimation stage's share of the live latency without the pipes, the
 machine's run queue and the DAQ): the p50/p99 over the drive.
@@ -285,7 +285,7 @@ def main() -> int:
     print(f"  at the drive's {rate:.1f} wheel revolutions/s: {total * rate / 10:.1f} % of a core")
     if waited:
         w = np.asarray(waited) * 1e3
-        how = "command by command" if args.no_defer else "pair windows deferred to the batch's end"
+        how = "command by command" if args.no_defer else "what completes nothing deferred to the batch's end"
         print(f"  batched ({how}): a fused row's wait in the stage from its batch's start (CPU ms): "
               f"p50 {np.percentile(w, 50):.2f}, p90 {np.percentile(w, 90):.2f}, "
               f"p99 {np.percentile(w, 99):.2f}, max {w.max():.2f} (n={w.size})")  # fmt: skip

@@ -307,7 +307,7 @@ class EstimationStage:
         return [r for r in revs if len(have[r.index]) < need]
 
     def run_deferred(self, wheel: str | None = None) -> list[RevolutionResult]:
-        """Estimate the pair windows :meth:`process_block` deferred (``wheel``'s, or every wheel's, in
+        """Estimate the windows :meth:`process_block` deferred (``wheel``'s, or every wheel's, in
         the order they were deferred); the groups they complete."""
         out: list[RevolutionResult] = []
         for name in [wheel] if wheel is not None else list(self.deferred):
@@ -390,7 +390,7 @@ class EstimationStage:
     ) -> list[tuple[Revolution, Estimate]]:
         """Estimates of ``revs`` in order; a pair's window waits for its partner (same index).
 
-        ``early`` (the windows :meth:`process_block` estimates before it defers the pair windows):
+        ``early`` (the windows :meth:`process_block` estimates before it defers the others):
         a lone window whose partner is lost waits for the deferred call, which passes ``seen``
         (the early windows and the wheel's newest index before them) so that it decides and fits
         exactly as one call over all the block's windows would."""
