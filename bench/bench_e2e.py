@@ -213,7 +213,7 @@ class RemoteNodes:
 
     def __init__(self, proc, conn) -> None:
         self.proc, self.conn = proc, conn
-        self.sent, self.late_max_s, self.error = 0, 0.0, None
+        self.sent, self.late_max_s, self.error, self.nice = 0, 0.0, None, 0
         self.started, self._done = threading.Event(), False
 
     def start(self) -> None:
@@ -224,7 +224,7 @@ class RemoteNodes:
         """Polled by the main loop every tick: no thread of ours waits in the logger's process."""
         if not self._done and (self.conn.poll() or not self.proc.is_alive()):
             try:
-                self.sent, self.late_max_s, err = self.conn.recv()
+                self.sent, self.late_max_s, err, self.nice = self.conn.recv()
                 self.error = None if err is None else RuntimeError(f"simulated nodes: {err}")
             except EOFError:
                 self.error = RuntimeError(f"the simulated nodes' process died (exit {self.proc.exitcode})")
@@ -269,9 +269,16 @@ def udp_bus(rcvbuf: int = 0, receive: bool = True):
     return bus
 
 
-def nodes_process(frames_path: str, conn) -> None:
+def nodes_process(frames_path: str, conn, nice: int = 0) -> None:
     """The simulated sensor nodes in a process of their own (``--bus udp_multicast``): load the
-    frames, open the bus, say ready, wait for go, publish paced; send back what was sent."""
+    frames, open the bus, say ready, wait for go, publish paced; send back what was sent, how
+    late it ran and the niceness it ran at. ``nice`` < 0 (root): the nodes stand for hardware,
+    which is never late; on a machine whose run queue is longer than its cores they would be."""
+    if nice:
+        try:
+            os.nice(nice)
+        except OSError:
+            pass
     with np.load(frames_path) as z:
         frames = FrameSet(z["t"], z["ids"], z["data"], z["dlc"])
     bus = udp_bus(receive=False)
@@ -280,7 +287,7 @@ def nodes_process(frames_path: str, conn) -> None:
         conn.recv()  # go
         pub = Publisher(bus, frames)
         pub.run()
-        conn.send((pub.sent, pub.late_max_s, None if pub.error is None else repr(pub.error)))
+        conn.send((pub.sent, pub.late_max_s, None if pub.error is None else repr(pub.error), os.nice(0)))
     finally:
         bus.shutdown()
 
@@ -350,6 +357,8 @@ def main() -> int:
     ap.add_argument("--bus", choices=("virtual", "udp_multicast"), default="virtual",
                     help="virtual: the nodes and can.logger are threads of this process (default); "
                     "udp_multicast: each in a process of its own (a clean measurement)")  # fmt: skip
+    ap.add_argument("--nodes-nice", type=int, default=-10,
+                    help="udp_multicast: the nodes' niceness increment (root; default -10)")  # fmt: skip
     ap.add_argument("--no-netns", action="store_true",
                     help="with --bus udp_multicast: do not re-execute in a private netns")  # fmt: skip
     args = ap.parse_args()
@@ -436,7 +445,8 @@ def main() -> int:
         fpath = f"{tmp}/frames.npz"
         np.savez(fpath, t=frames.t, ids=frames.ids, data=frames.data, dlc=frames.dlc)
         pconn, pchild = ctx.Pipe()
-        pproc = ctx.Process(target=nodes_process, args=(fpath, pchild), name="bench-nodes", daemon=True)
+        nargs = (fpath, pchild, args.nodes_nice)
+        pproc = ctx.Process(target=nodes_process, args=nargs, name="bench-nodes", daemon=True)
         pproc.start()
         if not pconn.poll(120) or pconn.recv() != "ready":  # frames loaded, bus open
             raise RuntimeError("the simulated nodes' process did not start")
@@ -567,7 +577,7 @@ def main() -> int:
             cl_w = 100.0 * (t1s.get("can.logger", 0.0) - t0s.get("can.logger", 0.0)) / span
             main_w = proc_w - pub_w - cl_w
         logger = main_w + child_w
-        where = "(a process of its own)" if udp else "(a thread of the logger's process)"
+        where = f"(a process of its own, nice {pub.nice})" if udp else "(a thread of the logger's process)"
         print(f"  CPU (% of one core) after warm-up: logger {logger:.1f} % (main process {main_w:.1f} % + "  # noqa: E501
               f"estimator process {child_w:.1f} %); simulated nodes' publisher {pub_w:.1f} % {where}")  # fmt: skip  # noqa: E501
         if lthread is not None or lproc is not None:
