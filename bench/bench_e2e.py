@@ -66,6 +66,7 @@ import can  # noqa: E402
 from bench_daq_ingest import logger_loop as can_logger_loop  # noqa: E402  (python-can's can.logger loop)
 
 from itire.config import config_from_dict  # noqa: E402
+from itire.daq.reader import bus_socket, enlarge_receive_buffer  # noqa: E402
 from itire.service import LoggerService, ServiceOptions  # noqa: E402
 from itire.simulator.generate import simulate  # noqa: E402
 from itire.simulator.node import FrameSet, node_frames, publish  # noqa: E402
@@ -238,14 +239,6 @@ class RemoteNodes:
         self.proc.join(10)
 
 
-def udp_socket(bus):
-    """The socket of a python-can ``udp_multicast`` bus (python-can 4.6 keeps it as
-    ``bus._multicast._socket``; :func:`itire.daq.reader.enlarge_receive_buffer` looks for a public
-    ``socket`` attribute there and so leaves this bus's buffer at the kernel's default)."""
-    mc = getattr(bus, "_multicast", None)
-    return getattr(mc, "socket", None) or getattr(mc, "_socket", None)
-
-
 def udp_bus(rcvbuf: int = 0, receive: bool = True):
     """A ``udp_multicast`` bus: with a ``rcvbuf``-byte kernel receive buffer (``SO_RCVBUFFORCE``,
     root), or, ``receive=False``, one that receives nothing (the nodes' own bus: it left the
@@ -254,14 +247,8 @@ def udp_bus(rcvbuf: int = 0, receive: bool = True):
     import socket
 
     bus = can.Bus(**UDP_BUS)
-    sock = udp_socket(bus)
-    if rcvbuf > 0:
-        for opt in (getattr(socket, "SO_RCVBUFFORCE", 33), socket.SO_RCVBUF):
-            try:
-                sock.setsockopt(socket.SOL_SOCKET, opt, rcvbuf)
-                break
-            except OSError:
-                continue
+    sock = bus_socket(bus)
+    enlarge_receive_buffer(bus, rcvbuf)
     if not receive:
         group = socket.inet_aton(UDP_BUS["channel"]) + socket.inet_aton("0.0.0.0")
         sock.setsockopt(socket.IPPROTO_IP, socket.IP_DROP_MEMBERSHIP, group)

@@ -109,6 +109,19 @@ def open_recording(path, fmt: str, max_bytes: int = 0):
     return can.Logger(path)
 
 
+def bus_socket(bus):
+    """The kernel socket under a python-can bus, or None: ``bus.socket`` (socketcan), else the
+    ``udp_multicast`` bus's, one level down (python-can 4.6 names it ``_multicast._socket``)."""
+    import socket
+
+    for holder, name in ((bus, "socket"), (getattr(bus, "_multicast", None), "socket"),
+                         (getattr(bus, "_multicast", None), "_socket")):  # fmt: skip
+        sock = getattr(holder, name, None)
+        if isinstance(sock, socket.socket):
+            return sock
+    return None
+
+
 def enlarge_receive_buffer(bus, size: int) -> int | None:
     """Ask for a ``size``-byte kernel receive buffer on a socket-based bus (socketcan, udp_multicast).
 
@@ -119,10 +132,8 @@ def enlarge_receive_buffer(bus, size: int) -> int | None:
     """
     import socket
 
-    sock = getattr(bus, "socket", None)
-    if sock is None:  # udp_multicast keeps its socket one level down
-        sock = getattr(getattr(bus, "_multicast", None), "socket", None)
-    if size <= 0 or not isinstance(sock, socket.socket):
+    sock = bus_socket(bus)
+    if size <= 0 or sock is None:
         return None
     for opt in (getattr(socket, "SO_RCVBUFFORCE", 33), socket.SO_RCVBUF):
         try:

@@ -6,7 +6,12 @@ and flushes (deterministic, no sleeps); waits for asynchronous conditions use Ev
 
 from __future__ import annotations
 
+import importlib.util
 import itertools
+import os
+import shutil
+import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -579,3 +584,31 @@ def test_garbage_status_frames_are_rate_limited_per_cause_and_no_count_is_lost()
         assert len(a) > 50, kind  # the garbage really raised one per frame or so
         assert len(b) <= 2 * (5 + 1) + 1, kind  # two seconds: 5 + one merged event each
         assert sum(e.count for e in b) == sum(e.count for e in a), kind
+
+
+_UDP_SCRIPT = """
+import can
+from can.interfaces.udp_multicast import UdpMulticastBus
+from itire.daq.reader import enlarge_receive_buffer
+bus = can.Bus(interface="udp_multicast", channel=UdpMulticastBus.DEFAULT_GROUP_IPv4)
+try:
+    print(enlarge_receive_buffer(bus, 4 << 20))
+finally:
+    bus.shutdown()
+"""
+
+
+@pytest.mark.skipif(
+    os.geteuid() != 0 or shutil.which("unshare") is None or importlib.util.find_spec("msgpack") is None,
+    reason="needs root and unshare(1) for a private network namespace, and msgpack (the test extra)",
+)
+def test_the_receive_buffer_of_a_udp_multicast_bus_is_enlarged():
+    """python-can 4.6 keeps a udp_multicast bus's socket as ``_multicast._socket``: a lookup of a
+    public ``socket`` there found nothing and left the kernel's default (~208 KB). Run in a
+    private network namespace holding only ``lo`` with the multicast route."""
+    setup = "ip link set lo up && ip link set lo multicast on && ip route add 224.0.0.0/4 dev lo"
+    out = subprocess.run(
+        ["unshare", "--net", "--", "sh", "-c", f'{setup} && exec "$0" -c "$1"', sys.executable, _UDP_SCRIPT],
+        capture_output=True, text=True, timeout=60, check=True,
+    )  # fmt: skip
+    assert int(out.stdout.strip()) >= 4 << 20  # the kernel reports twice what SO_RCVBUFFORCE asked
