@@ -400,9 +400,10 @@ def _basis(model: FitModel, spd, phi_r: float, theta: np.ndarray, derivatives: b
     return out.T, dphi.T.astype(np.float64), dth.T.astype(np.float64)
 
 
-def _catmull_rom(grid: np.ndarray, x: float) -> tuple[int, np.ndarray]:
+def _catmull_rom(grid: np.ndarray, x: float, dtype=np.float64) -> tuple[int, np.ndarray]:
     """First index and (3, 4) weights of the Catmull-Rom cubic at ``x`` (clamped): row 0 the
-    weights, rows 1 and 2 their first and second derivatives with respect to ``x``."""
+    weights, rows 1 and 2 their first and second derivatives with respect to ``x``; in ``dtype``
+    (the search asks for the tables' precision: the same values, rounded once)."""
     g0 = float(grid[0])
     h = float(grid[1]) - g0
     u = (x - g0) / h
@@ -419,7 +420,8 @@ def _catmull_rom(grid: np.ndarray, x: float) -> tuple[int, np.ndarray]:
             [(-1.5 * t2 + 2.0 * t - 0.5) / h, (4.5 * t2 - 5.0 * t) / h, (-4.5 * t2 + 4.0 * t + 0.5) / h,
              (1.5 * t2 - t) / h],
             [(2.0 - 3.0 * t) / h2, (9.0 * t - 5.0) / h2, (4.0 - 9.0 * t) / h2, (3.0 * t - 1.0) / h2],
-        ]
+        ],
+        dtype,
     )  # fmt: skip
 
 
@@ -571,24 +573,15 @@ def _factor_solve(fac: tuple, b: np.ndarray) -> np.ndarray:
     return x * sb
 
 
-def _solve2(H: np.ndarray, ridge: float, g: np.ndarray) -> np.ndarray:
-    """``(H + ridge I)^-1 g`` for a 2 x 2 ``H`` in closed form (inf when singular)."""
-    a, b, c, d = H[0, 0] + ridge, H[0, 1], H[1, 0], H[1, 1] + ridge
-    det = a * d - b * c
+def _solve2(H: tuple, ridge: float, g0: float, g1: float, lam: float = 0.0) -> tuple[float, float]:
+    """``(H + lam diag(H) + ridge I)^-1 g`` for a symmetric 2 x 2 ``H = (h00, h01, h11)`` in closed
+    form, in Python floats ((inf, inf) when not positive definite)."""
+    h00, h01, h11 = H
+    a, d = h00 + lam * h00 + ridge, h11 + lam * h11 + ridge
+    det = a * d - h01 * h01
     if not det > 0.0:
-        return np.full(2, math.inf)
-    return np.array([d * g[0] - b * g[1], a * g[1] - c * g[0]]) / det
-
-
-def _solve2_damped(M: np.ndarray, lam: float, ridge: float, g: np.ndarray) -> np.ndarray:
-    """:func:`_solve2` of ``M + lam diag(M)`` (the same arithmetic, without the 2 x 2 arrays)."""
-    m00, m01, m10, m11 = float(M[0, 0]), float(M[0, 1]), float(M[1, 0]), float(M[1, 1])
-    a, d = m00 + lam * m00 + ridge, m11 + lam * m11 + ridge
-    det = a * d - m01 * m10
-    if not det > 0.0:
-        return np.full(2, math.inf)
-    g0, g1 = float(g[0]), float(g[1])
-    return np.array([d * g0 - m01 * g1, a * g1 - m10 * g0]) / det
+        return math.inf, math.inf
+    return (d * g0 - h01 * g1) / det, (a * g1 - h01 * g0) / det
 
 
 def _wrap(a: float) -> float:
@@ -720,7 +713,7 @@ def fit_revolution(
         raise EstimationError(f"{n} samples: FRTM-fit needs > {n_par + 1} (it fits {n_par} parameters)")
     lo, hi = float(model.phi_r_grid[1]), float(model.phi_r_grid[-3])
     # a Gauss-Newton step below the tables' resolution (a quarter phi_r cell, half an angle cell)
-    resolution = np.array([0.25 * float(model.phi_r_grid[1] - model.phi_r_grid[0]), 0.5 * TWO_PI / model.m])
+    resolution = (0.25 * float(model.phi_r_grid[1] - model.phi_r_grid[0]), 0.5 * TWO_PI / model.m)
     lower, upper, a_w = model.speed(omega_rad_s)
     blender = None
     if upper is not None and n > GATHER_BLEND_SAMPLES:
@@ -743,22 +736,27 @@ def fit_revolution(
     prior_w = 0.0 if centre_prior is None else centre_prior.weight  # ue^2 / rad^2
     prior_c = 0.0 if centre_prior is None else float(centre_prior.centre_rad)
 
-    def evaluate(p: np.ndarray) -> list:
-        """The projected fit at ``p``: [cost, r, coef, A^T (B + 1, n), A^T A, factor, gathered rows,
-        theta_c]; the cost is the RSS plus the centre prior's penalty."""
+    m_per_rad = m / TWO_PI
+    neg_slope = rows_dtype.type(-m_per_rad)  # d/dtheta_c = -d/dtheta, per rad, in the tables' precision
+    res_phi, res_theta = resolution
+
+    def evaluate(p) -> list:
+        """The projected fit at ``p = (phi_r, theta_c)``: [cost, r, coef, A^T (B + 1, n), A^T A,
+        factor, gathered rows, theta_c, the gradient's products (None until :func:`gradient`)]; the
+        cost is the RSS plus the centre prior's penalty."""
         nonlocal n_eval
         n_eval += 1
-        phi_r = float(p[0])
+        phi_r, theta_c = float(p[0]), float(p[1])
         if blender is not None:
             blender.ensure(_cell(grid, phi_r), cur[0])
         cnb = cur[0]
-        g, w = _catmull_rom(grid, phi_r)
-        x = xs - (float(p[1]) * (m / TWO_PI)) % m  # (-m, m) ...
+        g, w32 = _catmull_rom(grid, phi_r, rows_dtype)
+        x = xs - (theta_c * m_per_rad) % m  # (-m, m) ...
         x[x < 0.0] += m  # ... [0, m]: m itself only by rounding, which the two wrap rows cover
         i0 = x.astype(np.intp)
         f = (x - i0).astype(rows_dtype)
         rows = _gather_rows(lower, upper, a_w, g, i0, cnb).reshape(4, -1)
-        a2 = (w[0].astype(rows.dtype) @ rows).reshape(cnb, 2, n)
+        a2 = (w32[0] @ rows).reshape(cnb, 2, n)
         da = a2[:, 1] - a2[:, 0]
         At = np.empty((cnb + 1, n))
         t = da * f  # in the tables' precision (no mixed-type loops) ...
@@ -769,85 +767,94 @@ def fit_revolution(
         r = y - coef @ At
         cost = float(r @ r)
         if prior_w:
-            cost += prior_w * _wrap(float(p[1]) - prior_c) ** 2
-        return [cost, r, coef, At, AtA, fac, (w, rows, da, f, cnb), float(p[1])]
+            cost += prior_w * _wrap(theta_c - prior_c) ** 2
+        return [cost, r, coef, At, AtA, fac, (w32, rows, da, f, cnb), theta_c, None]
 
     def derivatives(pt: list) -> np.ndarray:
-        """(4, B, n): d(basis)/d(phi_r), d(basis)/d(theta), d2(basis)/d(phi_r)^2 and
-        d2(basis)/d(phi_r)d(theta) at an evaluated point, from its gathered rows (per rad, rad^2)."""
-        w, rows, da, f, cnb = pt[6]
-        d2 = (w[1:].astype(rows.dtype) @ rows).reshape(2, cnb, 2, n)  # (order, B, cell side, n)
+        """(4, B, n): d(basis)/d(phi_r), d(basis)/d(theta_c), d2(basis)/d(phi_r)^2 and
+        d2(basis)/d(phi_r)d(theta_c) at an evaluated point, from its gathered rows (per rad,
+        rad^2; ``d/dtheta_c = -d/dtheta``: the basis is sampled at ``theta - theta_c``)."""
+        w32, rows, da, f, cnb = pt[6]
+        d2 = (w32[1:] @ rows).reshape(2, cnb, 2, n)  # (order, B, cell side, n)
         dd = d2[:, :, 1] - d2[:, :, 0]
         D = np.empty((4, cnb, n), rows.dtype)  # in the tables' precision, float64 at the end
         np.multiply(dd, f, out=D[0::2])
         D[0::2] += d2[:, :, 0]
-        np.multiply(da, rows.dtype.type(m / TWO_PI), out=D[1])
-        np.multiply(dd[0], rows.dtype.type(m / TWO_PI), out=D[3])
+        np.multiply(da, neg_slope, out=D[1])
+        np.multiply(dd[0], neg_slope, out=D[3])
         return D.astype(np.float64)
 
-    def clip(p: np.ndarray) -> np.ndarray:
-        phi_r = min(max(p[0], lo), hi)
+    def clip(p) -> tuple[float, float]:
+        phi_r = min(max(float(p[0]), lo), hi)
         if theta_c_bound is None:
-            return np.array([phi_r, _wrap(float(p[1]))])
-        return np.array([phi_r, min(max(p[1], -theta_c_bound), theta_c_bound)])
+            return phi_r, _wrap(float(p[1]))
+        return phi_r, min(max(float(p[1]), -theta_c_bound), theta_c_bound)
 
     if start is None or centres is not None:
-        p = _cold_start(lambda q: evaluate(q)[0], theta, y, lo, hi, theta_c_bound, centres)
+        p = clip(_cold_start(lambda q: evaluate(q)[0], theta, y, lo, hi, theta_c_bound, centres))
     else:
-        p = clip(np.asarray(start, float))
+        p = clip(start)
 
-    def gradient(pt: list, D: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``g = J^T r``, ``H = J^T J`` and the exact Hessian of ``cost / 2`` on ``(phi_r,
-        theta_c)``, from blocks of length-n products only (``J`` is never formed).
+    def gradient(pt: list, D: np.ndarray) -> tuple[tuple, tuple, tuple]:
+        """``g = J^T r``, ``H = J^T J`` and the exact Hessian ``Hn`` of ``cost / 2`` on ``(phi_r,
+        theta_c)`` (``g`` as two floats, ``H`` and ``Hn`` as ``(h00, h01, h11)``), from blocks of
+        length-n products only (``J`` is never formed); also kept in ``pt[8]`` with the products
+        the uncertainty needs.
 
-        Golub-Pereyra: ``J = -(A dc + V)`` with ``V_k = dA_k c`` and ``dc_k = (A^T A)^-1 (dA_k^T r
-        - A^T V_k)`` the coefficients' derivatives; ``A^T r = 0``, so ``g = -V^T r``. Exact:
-        ``-J_q.V_p - r^T d2A_pq c - (dA_p^T r).dc_q``, ``d2A/dtheta_c^2 = 0`` (linear in angle);
-        dA/dtheta_c = -dB/dtheta. The second-order term matters: in phi_r the noise times the
-        model's curvature was ~30 times J^T J on a 1 ue revolution at 10 km/h (Gauss-Newton
-        overshot)."""
-        _, r, coef, At, AtA, fac, _, _ = pt
+        Golub-Pereyra: ``J = -(A dc + V)`` with ``V_k = dA_k c`` and ``dc_k = (A^T A)^-1 (R_k -
+        A^T V_k)`` the coefficients' derivatives, ``R_k = dA_k^T r``; ``A^T r = 0``, so ``g = -V^T r``.
+        Since ``A^T A dc = R - A^T V``: ``J^T J = dc^T R + (A^T V)^T dc + V^T V``. Exact:
+        ``(A^T V)^T dc + V^T V - r^T d2A_pq c - R^T dc``, ``d2A/dtheta_c^2 = 0`` (linear in angle).
+        The second-order term matters: in phi_r the noise times the model's curvature was ~30
+        times J^T J on a 1 ue revolution at 10 km/h (Gauss-Newton overshot). The 2 x 2 algebra
+        is in Python floats (numpy's call costs more than the arithmetic)."""
+        r, coef, At, fac = pt[1], pt[2], pt[3], pt[5]
         cb = coef[:-1]
         cnb = len(cb)
-        rD = D @ r  # (4, B): dB^T r for the four derivatives
+        rD = (D.reshape(4 * cnb, n) @ r).reshape(4, cnb)  # dA^T r for the four derivatives
         V = cb @ D[:2]  # (2, n)
-        V[1] *= -1.0
         AtV = At @ V.T  # (B + 1, 2)
         rhs = np.zeros((cnb + 1, 4))
         rhs[:, :2] = AtV
-        rhs[:cnb, 2] = rD[0]  # dA_k^T r (the DC column's derivative is 0)
-        rhs[:cnb, 3] = -rD[1]
+        rhs[:cnb, 2:] = rD[:2].T  # R (the DC column's derivative is 0)
         G = _factor_solve(fac, rhs)
         dc = G[:, 2:] - G[:, :2]  # d(coef)/dp
-        VtV = V @ V.T
-        dcAtV = dc.T @ AtV
-        H = dc.T @ AtA @ dc + dcAtV + dcAtV.T + VtV  # (A dc + V)^T (A dc + V)
-        S = np.array([[float(rD[2] @ cb), -float(rD[3] @ cb)], [0.0, 0.0]])  # r^T d2A_pq c
-        S[1, 0] = S[0, 1]  # d2A/dphi_r dtheta_c = -d2B/dphi_r dtheta
-        Hn = dcAtV.T + VtV - S - rhs[:, 2:].T @ dc  # -J^T V = (A dc + V)^T V
-        g = -(V @ r)
-        Hn = 0.5 * (Hn + Hn.T)
+        (x00, x01), (x10, x11), (y00, y01), (y10, y11) = (rhs.T @ dc).tolist()  # (A^T V)^T dc, R^T dc
+        (v00, v01), (_, v11) = (V @ V.T).tolist()
+        vr0, vr1, s00, s01 = (rD @ cb).tolist()  # V^T r and r^T d2A c (d2A/dphi_r dtheta_c: s01)
+        h00 = y00 + x00 + v00
+        h01 = 0.5 * (y10 + y01 + x01 + x10) + v01
+        h11 = y11 + x11 + v11
+        n00 = x00 + v00 - s00 - y00
+        n01 = 0.5 * (x01 + x10 - y01 - y10) + v01 - s01
+        n11 = x11 + v11 - y11
+        g0, g1 = -vr0, -vr1
         if prior_w:  # + prior_w (theta_c - centre)^2 / 2: its gradient and curvature
-            g[1] += prior_w * _wrap(pt[7] - prior_c)
-            H[1, 1] += prior_w
-            Hn[1, 1] += prior_w
-        return g, H, Hn
+            g1 += prior_w * _wrap(pt[7] - prior_c)
+            h11 += prior_w
+            n11 += prior_w
+        pt[8] = (G, AtV, v00, v01, v11)
+        return (g0, g1), (h00, h01, h11), (n00, n01, n11)
 
-    def lm(p: np.ndarray, max_iter: int, pt: list | None = None, stop: float = STOP_FRACTION):
+    def lm(p: tuple, max_iter: int, pt: list | None = None, stop: float = STOP_FRACTION):
         pt = evaluate(p) if pt is None else pt
         D = derivatives(pt)
         lam = 1e-3
         converged = False
         for _ in range(max_iter):
             cost = pt[0]
-            g, H, Hn = gradient(pt, D)
+            (g0, g1), H, Hn = gradient(pt, D)
             s2 = cost / dof0
-            gn = _solve2(H, 1e-12 * (H[0, 0] + H[1, 1] + 1e-30), g)
-            pred = float(g @ gn)  # the Gauss-Newton decrease of the cost still to be had
-            newton = Hn[0, 0] > 0 and Hn[0, 0] * Hn[1, 1] > Hn[0, 1] ** 2
+            gn0, gn1 = _solve2(H, 1e-12 * (H[0] + H[2] + 1e-30), g0, g1)
+            pred = g0 * gn0 + g1 * gn1  # the Gauss-Newton decrease of the cost still to be had
+            newton = Hn[0] > 0 and Hn[0] * Hn[2] > Hn[1] ** 2
             # the decrease of the cost still to be had: Newton's where the Hessian is positive
             # definite (the cost's own curvature), else Gauss-Newton's
-            left = float(g @ _solve2(Hn, 0.0, g)) if newton else pred
+            if newton:
+                u0, u1 = _solve2(Hn, 0.0, g0, g1)
+                left = g0 * u0 + g1 * u1
+            else:
+                left = pred
             if left <= stop * s2:
                 converged = True
                 break
@@ -859,33 +866,33 @@ def fit_revolution(
             while True:
                 tries += 1
                 if delta is None:
-                    delta = -_solve2_damped(M, lam, 1e-12 * (M[0, 0] + M[1, 1]), g)
-                    if not (math.isfinite(delta[0]) and math.isfinite(delta[1])):
-                        delta = None
+                    d0, d1 = _solve2(M, 1e-12 * (M[0] + M[2]), g0, g1, lam)
+                    if not (math.isfinite(d0) and math.isfinite(d1)):
                         lam *= 10.0
                         if lam > 1e8:
                             break
                         continue
-                q = clip(p + delta)
+                    delta = (-d0, -d1)
+                q = clip((p[0] + delta[0], p[1] + delta[1]))
                 new = evaluate(q)
                 if new[0] <= cost:
-                    step = np.abs(q - p)
                     rel = (cost - new[0]) / max(cost, 1e-30)
+                    small_step = abs(q[0] - p[0]) < xtol and abs(q[1] - p[1]) < xtol
                     p, pt = q, new
                     D = derivatives(pt)
                     lam = max(lam / 4.0, 1e-9)
                     improved = True
-                    if rel < rtol or np.all(step < xtol):
+                    if rel < rtol or small_step:
                         converged = True
                     break
                 # backtrack along the step to the minimum of the parabola through the cost,
                 # its slope 2 g.d and the cost found, and damp the next steps by as much
-                d = q - p
-                slope = 2.0 * float(g @ d)
+                e0, e1 = q[0] - p[0], q[1] - p[1]
+                slope = 2.0 * (g0 * e0 + g1 * e1)
                 curv = new[0] - cost - slope
                 t = -slope / (2.0 * curv) if slope < 0 and curv > 0 else 0.25
                 t = min(max(t, 0.1), 0.5)
-                delta = t * d
+                delta = (t * e0, t * e1)
                 lam = lam / t
                 if lam > 1e8:
                     break
@@ -894,7 +901,7 @@ def fit_revolution(
                     # the parameters' standard error (g H^-1 g = step^T H step <= s^2) or below
                     # the tables' resolution (where the interpolated cost has its kinks); else
                     # keep shrinking (lambda to 1e8) before calling the search stalled
-                    small = bool(np.all(np.abs(gn) < resolution))
+                    small = abs(gn0) < res_phi and abs(gn1) < res_theta
                     at_minimum = small or pred <= STALL_FRACTION * s2
                     if at_minimum:
                         break
@@ -903,7 +910,7 @@ def fit_revolution(
                 break
             if converged:
                 break
-        return p, pt[0], pt[1], pt[2], pt[3], pt[4], D, converged
+        return p, pt, D, converged
 
     pt0 = None
     if start_fz_n is not None and start is not None and centres is None and start_fz_n > 0:
@@ -912,50 +919,58 @@ def fit_revolution(
         pt0 = evaluate(p)
         ratio = float(pt0[2][0]) / start_fz_n
         if ratio > 0 and abs(ratio - 1.0) > 0.05:
-            q = clip(np.array([p[0] * math.sqrt(ratio), p[1]]))
+            q = clip((p[0] * math.sqrt(ratio), p[1]))
             pt1 = evaluate(q)
             if pt1[0] < pt0[0]:
                 p, pt0 = q, pt1
     # a two-stage search stops its stages a little earlier (their stops: the constants' comments)
-    p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter, pt0, SEARCH_STOP if snb < nb else STOP_FRACTION)
-    contact_phi_r, contact_theta_c = float(p[0]), float(p[1])
+    p, pt, D, converged = lm(p, max_iter, pt0, SEARCH_STOP if snb < nb else STOP_FRACTION)
+    contact_phi_r, contact_theta_c = p
     if snb < nb:  # the patch found with few terms (identifiable); all terms polish from there
         cur[0] = nb
-        p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter, None, POLISH_STOP)
-    phi_r, theta_c = float(p[0]), float(p[1])
+        p, pt, D, converged = lm(p, max_iter, None, POLISH_STOP)
+    phi_r, theta_c = p
+    r, coef, fac = pt[1], pt[2], pt[5]
     cost = float(r @ r)  # the data's RSS (without the centre prior's penalty)
     if not (lo < phi_r < hi) or (theta_c_bound is not None and abs(theta_c) >= theta_c_bound):
         converged = False
     tau = coef[1 : 1 + nl]
-    fxc = model.fx_coefficients(phi_r)[:nl]
+    g, w = _catmull_rom(grid, phi_r)  # model.fx_coefficients and its derivative
+    fxc = (w[0] @ model.fx_per_coef[g : g + 4])[:nl]
     fx = float(fxc @ tau)
-    # the full Jacobian over (Fz, tau_j, offset, phi_r, theta_c) is [A, V], V = [dA/dphi_r c,
-    # dA/dtheta_c c]: J^T J from the blocks (A^T A is at hand), three solves for the rows needed
-    cb = coef[:-1]
-    V = (cb @ D[:2]).T
-    V[:, 1] *= -1.0
-    JtJ = np.empty((n_par, n_par))
-    JtJ[: nb + 1, : nb + 1] = AtA
-    AtV = A @ V
-    JtJ[: nb + 1, nb + 1 :] = AtV
-    JtJ[nb + 1 :, : nb + 1] = AtV.T
-    JtJ[nb + 1 :, nb + 1 :] = V.T @ V
     dof = n - n_par
     s2 = cost / dof
+    # the covariance s^2 (J^T J)^-1 of the full Jacobian [A, V] over (Fz, tau_j, offset, phi_r,
+    # theta_c), by blocks: with G_V = (A^T A)^-1 A^T V (the gradient's solve) the nonlinear block
+    # is the inverse of the Schur complement S = V^T V - (A^T V)^T G_V, and a linear combination
+    # e (linear part e_c, nonlinear e_p) has e^T (J^T J)^-1 e = e_c^T (A^T A)^-1 e_c + u^T S^-1 u,
+    # u = G_V^T e_c - e_p
+    if pt[8] is None:
+        gradient(pt, D)
+    G, AtV, v00, v01, v11 = pt[8]
+    GV = G[:, :2]
+    (k00, k01), (_, k11) = (AtV.T @ GV).tolist()
+    s00, s01, s11 = v00 - k00, v01 - k01, v11 - k11
     if centre_prior is not None:  # the prior's information on theta_c: 1 / sd^2, in units of s^2
-        JtJ[nb + 2, nb + 2] += s2 / centre_prior.sd_rad**2
-    sc = 1.0 / np.sqrt(JtJ.diagonal() + 1e-300)
-    E = np.zeros((n_par, 4))
-    E[0, 0] = 1.0  # Fz
-    E[1 : 1 + nl, 1] = fxc  # Fx = fxc(phi_r) . tau
-    E[nb + 1, 1] = float(model.fx_coefficients_derivative(phi_r)[:nl] @ tau)
-    E[nb + 1, 2] = 1.0  # phi_r
-    E[nb + 2, 3] = 1.0  # theta_c
-    try:
-        X = _factor_solve(_factor(JtJ * sc * sc[:, None], sc), E)
-        var = (E * X).sum(axis=0) * s2
-        fz_sd, fx_sd, phi_sd, tc_sd = (math.sqrt(max(float(v), 0.0)) for v in var)
-    except np.linalg.LinAlgError:
+        s11 += s2 / centre_prior.sd_rad**2
+    Ec = np.zeros((nb + 1, 2))
+    Ec[0, 0] = 1.0  # Fz
+    Ec[1 : 1 + nl, 1] = fxc  # Fx = fxc(phi_r) . tau
+    Z = _factor_solve(fac, Ec)
+    (zfz, _), (_, zfx) = (Ec.T @ Z).tolist()
+    (ufz0, ufz1), (ufx0, ufx1) = (Ec.T @ GV).tolist()
+    ufx0 -= float((w[1] @ model.fx_per_coef[g : g + 4])[:nl] @ tau)  # - e_p: dFx/dphi_r
+    det = s00 * s11 - s01 * s01
+    if s00 > 0.0 and det > 0.0:
+        i00, i01, i11 = s11 / det, -s01 / det, s00 / det  # S^-1
+        var = (
+            zfz + i00 * ufz0 * ufz0 + 2.0 * i01 * ufz0 * ufz1 + i11 * ufz1 * ufz1,
+            zfx + i00 * ufx0 * ufx0 + 2.0 * i01 * ufx0 * ufx1 + i11 * ufx1 * ufx1,
+            i00,
+            i11,
+        )
+        fz_sd, fx_sd, phi_sd, tc_sd = (math.sqrt(max(v * s2, 0.0)) for v in var)
+    else:
         fz_sd = fx_sd = phi_sd = tc_sd = math.inf
     noise, noise_dof = residual_noise(theta, r, theta_c, phi_r)
     return FitResult(
