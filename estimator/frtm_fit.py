@@ -101,6 +101,7 @@ from functools import lru_cache
 from statistics import median  # of <= NOISE_POOL floats: ~20 times cheaper than np.median's call
 
 import numpy as np
+from scipy.linalg.lapack import dposv as _posv
 from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotrs as _potrs
 from scipy.special import fdtri
@@ -413,16 +414,17 @@ def _catmull_rom(grid: np.ndarray, x: float, dtype=np.float64) -> tuple[int, np.
     t2 = t * t
     t3 = t2 * t
     h2 = h * h
+    # one flat list: numpy builds it faster than nested ones
     return i - 1, np.array(
         [
-            [-0.5 * t3 + t2 - 0.5 * t, 1.5 * t3 - 2.5 * t2 + 1.0, -1.5 * t3 + 2.0 * t2 + 0.5 * t,
-             0.5 * t3 - 0.5 * t2],
-            [(-1.5 * t2 + 2.0 * t - 0.5) / h, (4.5 * t2 - 5.0 * t) / h, (-4.5 * t2 + 4.0 * t + 0.5) / h,
-             (1.5 * t2 - t) / h],
-            [(2.0 - 3.0 * t) / h2, (9.0 * t - 5.0) / h2, (4.0 - 9.0 * t) / h2, (3.0 * t - 1.0) / h2],
+            -0.5 * t3 + t2 - 0.5 * t, 1.5 * t3 - 2.5 * t2 + 1.0, -1.5 * t3 + 2.0 * t2 + 0.5 * t,
+            0.5 * t3 - 0.5 * t2,
+            (-1.5 * t2 + 2.0 * t - 0.5) / h, (4.5 * t2 - 5.0 * t) / h, (-4.5 * t2 + 4.0 * t + 0.5) / h,
+            (1.5 * t2 - t) / h,
+            (2.0 - 3.0 * t) / h2, (9.0 * t - 5.0) / h2, (4.0 - 9.0 * t) / h2, (3.0 * t - 1.0) / h2,
         ],
         dtype,
-    )  # fmt: skip
+    ).reshape(3, 4)  # fmt: skip
 
 
 class _Blender:
@@ -543,16 +545,29 @@ class FitResult:
         return self.rss / max(self.dof, 1) / self.noise_ue**2 if self.noise_ue > 0 else math.nan
 
 
-def _solve(At: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple]:
+def _solve(At: np.ndarray, y: np.ndarray, scale: list | None = None) -> tuple[np.ndarray, np.ndarray, tuple]:
     """Linear least squares ``A c = y`` by column-scaled normal equations, from ``A^T``
     ((k, n), k small: the columns as contiguous rows).
 
     Returns the solution, ``A.T @ A`` and its scaled Cholesky factor (for
-    :func:`_factor_solve`; LAPACK's potrf/potrs directly: the search makes one such solve per
-    evaluation, where ``np.linalg.solve``'s call overhead was a fifth of the fit)."""
+    :func:`_factor_solve`; LAPACK's posv/potrs directly: the search makes one such solve per
+    evaluation, where ``np.linalg.solve``'s call overhead was a fifth of the fit). ``scale``: a
+    list the column scaling ``s = diag(A^T A)^-1/2`` (and ``s s^T``) is kept in after its first
+    use, for the next solves of the same columns (a search: any nearby scaling conditions as well,
+    and the solution does not depend on it)."""
     M = At @ At.T
-    s = 1.0 / np.sqrt(M.diagonal() + 1e-300)
-    fac = _factor(M * s * s[:, None], s)
+    if scale:
+        s, ss = scale
+    else:
+        s = 1.0 / np.sqrt(M.diagonal() + 1e-300)
+        ss = np.outer(s, s)
+        if scale is not None:
+            scale[:] = (s, ss)
+    Ms = M * ss
+    c, x, info = _posv(Ms, (At @ y) * s, lower=1)
+    if info == 0:
+        return x * s, M, (c, s)
+    fac = _factor(Ms, s)
     return _factor_solve(fac, At @ y), M, fac
 
 
@@ -739,6 +754,7 @@ def fit_revolution(
     m_per_rad = m / TWO_PI
     neg_slope = rows_dtype.type(-m_per_rad)  # d/dtheta_c = -d/dtheta, per rad, in the tables' precision
     res_phi, res_theta = resolution
+    scales = {k: [] for k in (snb, nb)}  # the column scaling of each stage's solves (_solve)
 
     def evaluate(p) -> list:
         """The projected fit at ``p = (phi_r, theta_c)``: [cost, r, coef, A^T (B + 1, n), A^T A,
@@ -763,7 +779,7 @@ def fit_revolution(
         t += a2[:, 0]
         At[:cnb] = t  # ... float64 from here
         At[cnb] = 1.0  # the DC offset
-        coef, AtA, fac = _solve(At, y)
+        coef, AtA, fac = _solve(At, y, scales[cnb])
         r = y - coef @ At
         cost = float(r @ r)
         if prior_w:
