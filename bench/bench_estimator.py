@@ -5,7 +5,8 @@
 Prints SBFE microseconds per revolution (target <= 100 us), then FRTM-fit milliseconds per
 revolution timed side by side with SBFE on the same revolutions (issue 12: <= 1 ms and <= 20x
 SBFE at 1 kHz, 10 km/h, 5 ue + 100 ue; also 2 kHz and 120 km/h; ``--timing`` stops there,
-``--scaling`` prints only the fit time against samples per revolution; ``--against FILE`` times
+``--scaling`` prints only the fit time against samples per revolution; ``--profile`` where a warm
+revolution's time goes (cProfile, own time per function); ``--against FILE`` times
 another copy of ``frtm_fit.py`` against this one, e.g. ``git show main:estimator/frtm_fit.py >
 /tmp/main_fit.py``), then the max-over-levels mean-trend
 errors (the paper's metric) for numerical tests 1 and 2: sbfe and sbfe-paper on the
@@ -80,6 +81,15 @@ def _side_by_side(revs, tire, model, rounds: int = 9) -> dict[str, float]:
     }
 
 
+def _damped_case(v_kmh: float, fs: float) -> Scenario:
+    """The damped tire at ``v_kmh`` and ``fs`` Hz, 5 ue + 100 ue: 400 N / +0.01 and 1000 N / -0.015,
+    eight revolutions each."""
+    seg = tuple(
+        Segment(8, fz, v_kmh * KMH, s, mu_s=0.8, mu_d=0.6) for fz, s in ((400.0, 0.01), (1000.0, -0.015))
+    )
+    return Scenario("t", seg, sample_rate_hz=fs, tire=DAMPED, measurement=NOISY)
+
+
 def timing() -> None:
     sc = load_scenario("paper-test-1", strain_model="paper")
     sim = simulate(sc, seed=0)
@@ -124,14 +134,8 @@ def timing() -> None:
         ("paper-test-1, 1 kHz, 10 km/h, ideal", load_scenario("paper-test-1"), None),
         ("paper-test-1, 1 kHz, 10 km/h, 5+100 ue", load_scenario("paper-test-1", measurement=NOISY), None),
     ]
-    for v, fs in ((10, 2000.0), (120, 1000.0), (120, 2000.0)):
-        seg = tuple(
-            Segment(8, fz, v * KMH, s, mu_s=0.8, mu_d=0.6) for fz, s in ((400.0, 0.01), (1000.0, -0.015))
-        )
-        cases.append(
-            (f"damped, {fs / 1000:.0f} kHz, {v} km/h, 5+100 ue", Scenario("t", seg, sample_rate_hz=fs,
-             tire=DAMPED, measurement=NOISY), None)
-        )  # fmt: skip
+    for v, fs in ((10, 1000.0), (10, 2000.0), (120, 1000.0), (120, 2000.0)):
+        cases.append((f"damped, {fs / 1000:.0f} kHz, {v} km/h, 5+100 ue", _damped_case(v, fs), None))
     for label, scb, _ in cases:
         simb = simulate(scb, seed=0)
         revs = segment_record(simb.record, ["r1.circ"])["r1.circ"]
@@ -162,10 +166,7 @@ def scaling() -> None:
         (1000.0, 80),
         (1000.0, 120),
     ):
-        seg = tuple(
-            Segment(8, fz, v * KMH, s, mu_s=0.8, mu_d=0.6) for fz, s in ((400.0, 0.01), (1000.0, -0.015))
-        )
-        scb = Scenario("t", seg, sample_rate_hz=fs, tire=DAMPED, measurement=NOISY)
+        scb = _damped_case(v, fs)
         revs = segment_record(simulate(scb, seed=0).record, ["r1.circ"])["r1.circ"]
         model = fit_model(scb.tire, "bending")
         model.speed(2 * math.pi / revs[1].dt_turn_s)
@@ -175,6 +176,57 @@ def scaling() -> None:
             f"{r['ratio']:>6.1f} {r['evals']:>6.1f} | {r['fit_ms'] * 1e3 / r['n']:>9.2f} "
             f"{r['fit_ms'] * 1e3 / r['evals']:>8.1f}"
         )
+
+
+def profile(passes: int = 20) -> None:
+    """Where a warm revolution's time goes: cProfile over ``passes`` passes of warm
+    ``FrtmFitter.estimate`` calls (the service's path) per case, own time per function and
+    revolution for the fit's functions and the numpy/LAPACK calls cProfile sees (methods and
+    wrappers; operators such as ``@`` are charged to the function that uses them). cProfile adds
+    ~0.5-1 us to every call it sees, so the profiled total is above the plain one printed beside
+    it: read the shares."""
+    import cProfile
+    import pstats
+
+    cases = [
+        ("paper-test-1, 1 kHz, 10 km/h, 5+100 ue", load_scenario("paper-test-1", measurement=NOISY)),
+        ("damped, 1 kHz, 10 km/h, 5+100 ue", _damped_case(10, 1000.0)),
+        ("damped, 1 kHz, 120 km/h, 5+100 ue", _damped_case(120, 1000.0)),
+    ]
+    for label, scb in cases:
+        revs = segment_record(simulate(scb, seed=0).record, ["r1.circ"])["r1.circ"]
+        model = fit_model(scb.tire, "bending")
+        model.speed(2 * math.pi / revs[1].dt_turn_s)
+        fitter = FrtmFitter(scb.tire, model=model)
+        for r in revs:
+            fitter.estimate(r)
+        evals = 0
+        t0 = time.process_time()
+        for _ in range(passes):
+            for r in revs:
+                fitter.estimate(r)
+                evals += fitter.last_fit.n_eval
+        nrev = passes * len(revs)
+        plain = (time.process_time() - t0) / nrev * 1e6
+        pr = cProfile.Profile()
+        pr.enable()
+        for _ in range(passes):
+            for r in revs:
+                fitter.estimate(r)
+        pr.disable()
+        rows = {}
+        for (path, _, name), (_, ncalls, tt, ct, _) in pstats.Stats(pr).stats.items():
+            key = name if "frtm_fit" in path or path == "~" else f"{name} ({path.rsplit('/', 1)[-1]})"
+            c, t, cum = rows.get(key, (0, 0.0, 0.0))
+            rows[key] = (c + ncalls, t + tt, cum + ct)
+        total = sum(t for _, t, _ in rows.values())
+        print()
+        print(f"{label}: {len(revs[1].strain_ue)} samples/rev, {evals / nrev:.2f} evaluations/rev, "
+              f"{plain:.0f} us/rev plain, {total / nrev * 1e6:.0f} us/rev under cProfile")  # fmt: skip
+        print(f"  {'function (own time)':58s} {'calls/rev':>9} {'us/rev':>7} {'share':>6} {'cum us/rev':>10}")
+        for key, (c, t, cum) in sorted(rows.items(), key=lambda kv: -kv[1][1])[:16]:
+            c, t, cum = c / nrev, t / nrev * 1e6, cum / nrev * 1e6
+            print(f"  {key[:58]:58s} {c:9.2f} {t:7.1f} {t / (total / nrev * 1e6):6.1%} {cum:10.1f}")
 
 
 def accuracy() -> None:
@@ -229,10 +281,7 @@ def against(path: str, rounds: int = 15) -> None:
     head = f"{'case':24s} {'n/rev':>5} | {'other ms':>8} {'evals':>5} {'x SBFE':>6} | "
     print(head + f"{'this ms':>7} {'evals':>5} {'x SBFE':>6} | this/other")
     for v, fs in ((120, 1000.0), (120, 2000.0), (10, 1000.0)):
-        seg = tuple(
-            Segment(8, fz, v * KMH, s, mu_s=0.8, mu_d=0.6) for fz, s in ((400.0, 0.01), (1000.0, -0.015))
-        )
-        scb = Scenario("t", seg, sample_rate_hz=fs, tire=DAMPED, measurement=NOISY)
+        scb = _damped_case(v, fs)
         revs = segment_record(simulate(scb, seed=0).record, ["r1.circ"])["r1.circ"]
         fa, fb = other.FrtmFitter(DAMPED), FrtmFitter(DAMPED)
         for f in (fa, fb):
@@ -269,6 +318,9 @@ if __name__ == "__main__":
 
     if "--against" in sys.argv[1:]:
         against(sys.argv[sys.argv.index("--against") + 1])
+        raise SystemExit(0)
+    if "--profile" in sys.argv[1:]:
+        profile()
         raise SystemExit(0)
     if "--scaling" in sys.argv[1:]:
         scaling()

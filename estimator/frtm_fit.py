@@ -768,7 +768,7 @@ def fit_revolution(
         cnb = cur[0]
         g, w32 = _catmull_rom(grid, phi_r, rows_dtype)
         x = xs - (theta_c * m_per_rad) % m  # (-m, m) ...
-        x[x < 0.0] += m  # ... [0, m]: m itself only by rounding, which the two wrap rows cover
+        np.add(x, m, out=x, where=x < 0.0)  # ... [0, m]: m itself only by rounding (the two wrap rows)
         i0 = x.astype(np.intp)
         f = (x - i0).astype(rows_dtype)
         rows = _gather_rows(lower, upper, a_w, g, i0, cnb).reshape(4, -1)
