@@ -235,7 +235,7 @@ def decompose_row(speed_kmh: float, fs: float, noise: float, seeds: int) -> dict
     }
 
 
-def decompose(rates, noise: float, seeds: int) -> None:
+def decompose(rates, noise: float, seeds: int, speeds=(10, 30, 60, 90, 120)) -> None:
     """Per row (``noise`` ue): rms error, its bias part (noise-free fits of the same revolutions) and spread,
     the bound at the truth and at the fits' own points, the ratio with its 95 % interval."""
     rng = np.random.default_rng(0)
@@ -253,7 +253,7 @@ def decompose(rates, noise: float, seeds: int) -> None:
             + (f" | {'phi_r rms %':>11}" if k == 0 else "")
         )
         for fs in rates:
-            for v in (10, 30, 60, 90, 120):
+            for v in speeds:
                 key = (fs, v)
                 if key not in ROWS:
                     ROWS[key] = decompose_row(v, fs, noise, seeds)
@@ -559,6 +559,7 @@ if __name__ == "__main__":
     ap.add_argument("--prior", action="store_true", help="the patch-centre prior off and on, 100-130 km/h")
     ap.add_argument("--rates", default="1,2", help="kHz of --decompose (default 1,2)")
     ap.add_argument("--noise", type=float, default=1.0, help="noise of --decompose, ue rms (default 1)")
+    ap.add_argument("--speeds", default="10,30,60,90,120", help="km/h of --decompose (default all five)")
     ap.add_argument(
         "--ml", action="store_true", help="60-120 km/h, 1 kHz: the fitter against the exact ML estimate"
     )
@@ -568,7 +569,8 @@ if __name__ == "__main__":
         ml_table((60, 90, 120), 1000.0, args.noise, args.seeds)
         raise SystemExit(0)
     if args.decompose:
-        decompose(tuple(1000.0 * float(x) for x in args.rates.split(",")), args.noise, args.seeds)
+        rates = tuple(1000.0 * float(x) for x in args.rates.split(","))
+        decompose(rates, args.noise, args.seeds, tuple(int(x) for x in args.speeds.split(",")))
         raise SystemExit(0)
     if args.flags:
         flag_rates()

@@ -84,7 +84,8 @@ Uncertainty and misfit
 There is no fixed sample minimum: a revolution with more samples than parameters is fitted,
 and its uncertainty says what the samples support. The contact length (the chord
 ``2 R sin(phi_r)``, m) comes from a fit in which ``phi_r`` is identifiable: with many
-samples across the patch the full one (5 tau terms, ~1 % rms at 5 ue); with fewer than
+samples across the patch the full one (5 tau terms, ~1 % rms at 5 ue; a quiet channel's
+forces are then polished with 6, :meth:`FrtmFitter.stages_for`); with fewer than
 :data:`FEW_PATCH_SAMPLES`, where ``phi_r`` trades off against the tau terms (5 % rms at
 90 km/h with 3 terms), the nonlinear search first uses a uniform tau (:data:`CONTACT_TERMS`,
 ``search_terms``): the contact length comes from there, and the 3-term search continues
@@ -135,6 +136,8 @@ SEARCH_TERMS = 6  # at most this many tau terms in the (phi_r, theta_c) search (
 MID_TERMS = 5  # tau terms from FEW_PATCH_SAMPLES across the patch ...
 MANY_PATCH_SAMPLES = 12.0  # ... and from this many: FrtmFitter.many_terms (default MANY_TERMS)
 MANY_TERMS = 5  # (6 lowers Fz's bias there at no cost but moves the contact length: terms_for)
+QUIET_MANY_TERMS = 6  # a quiet channel's forces from MANY_PATCH_SAMPLES: this many, polished from ...
+# ... a many_terms search (the contact length from there: FrtmFitter.stages_for)
 QUIET_NOISE_UE = 2.0  # a channel this quiet (pooled noise, ue) gets more terms below MANY_PATCH_SAMPLES:
 QUIET_MID_TERMS = 6  # ... this many from MANY_PATCH_SAMPLES_QUIET samples across the patch ...
 MANY_PATCH_SAMPLES_QUIET = 5.5
@@ -1065,13 +1068,7 @@ class FrtmFitter:
         # two-stage search: the polished patch of the last revolution can sit far off in the
         # uniform-tau cost, 80x the noise on a 120 km/h revolution: the search then stalled)
         start = None if warm is None else warm[4:6]
-        terms = self.terms_for(rev, 0.15 if warm is None else warm[0])
-        if terms <= CONTACT_SEARCH_MAX_TERMS:
-            search = CONTACT_TERMS  # few samples (3-4 terms): the patch from a 1-term search
-        elif terms > SEARCH_TERMS:
-            search = SEARCH_TERMS  # many: the patch from SEARCH_TERMS terms, the forces from all
-        else:
-            search = None
+        terms, search = self.stages_for(rev, 0.15 if warm is None else warm[0])
         prior = self.centre_prior(rev)
         res = fit_revolution(
             self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, search_terms=search,
@@ -1116,18 +1113,19 @@ class FrtmFitter:
         return CentrePrior(_wrap(centre), CENTRE_PRIOR_SD_RAD, noise)
 
     def terms_for(self, rev: Revolution, phi_r: float) -> int:
-        """Legendre terms of tau for the revolution (at most the model's), by the samples across
-        the patch (``2 phi_r / dtheta``) and the channel's pooled noise:
+        """Legendre terms of tau for the revolution's forces (at most the model's), by the samples
+        across the patch (``2 phi_r / dtheta``) and the channel's pooled noise:
 
-        ============================  ============  ======================================
-        samples across the patch      terms         (1 kHz, 1 ue: the benchmark's speeds)
-        ============================  ============  ======================================
-        >= 12                         ``many_terms`` (5)   10 km/h
-        5.5 - 12, noise <= 2 ue       6             30, 60 (1000 N) km/h
-        4.5 - 12                      5             60 km/h; 30 km/h at 5 ue
-        3.2 - 4.5, noise <= 2 ue      4             90 km/h (700, 1000 N)
-        below                         3             120 km/h; 90 km/h at 5 ue
-        ============================  ============  ======================================
+        ============================  ==================  ================================
+        samples across the patch      terms               (1 kHz, 1 ue: the benchmark's speeds)
+        ============================  ==================  ================================
+        >= 12, noise <= 2 ue          6 (search with 5)   10 km/h; 10-30 km/h at 2 kHz
+        >= 12                         ``many_terms`` (5)  10 km/h at 5 ue
+        5.5 - 12, noise <= 2 ue       6                   30, 60 (1000 N) km/h
+        4.5 - 12                      5                   60 km/h; 30 km/h at 5 ue
+        3.2 - 4.5, noise <= 2 ue      4                   90 km/h (700, 1000 N)
+        below                         3                   120 km/h; 90 km/h at 5 ue
+        ============================  ==================  ================================
 
         The choice is the bias-variance trade that ``bench/bench_estimator_speed.py
         --decompose`` measures (``docs/estimator-bound.md``). The Legendre tau does not
@@ -1138,26 +1136,49 @@ class FrtmFitter:
         (Fx bound 1.57 -> 1.82 N): worth it at 1-2 ue, not at 5 ue (bound 2.2 -> 2.65 N).
         90 km/h, 700 N / +0.02: 3 terms 2.15 N and 0.63, 4 terms 0.07 and 0.72. With >= 12
         samples the 6th term costs no variance (10 km/h: Fz bound 0.090 N with 5 and with 6)
-        and takes the bias from 0.11 to 0.04 N rms, but it moves the contact length of the
-        noise-free paper test 1 by -1.6 to -2.1 % (``phi_r`` trades off against the odd 6th
-        term; 5 terms: within 0.6 %), past that test's 2 %: ``FrtmFitter(tire, many_terms=6)``
-        opts in (same cost: up to :data:`SEARCH_TERMS` terms are searched directly). A model
-        with more than :data:`SEARCH_TERMS` terms (``n_legendre=7, many_terms=7``) searches the
-        patch with :data:`SEARCH_TERMS` and fits the forces with all, searching again (twice
-        the evaluations)."""
+        and takes the bias from 0.11 to 0.04 N rms, but where it is searched ``phi_r`` trades
+        off against the odd 6th term (noise-free paper test 1: the contact length -1.6 to
+        -2.1 % off, 5 terms: within 0.6 %). So a quiet channel there searches the patch with
+        ``many_terms`` first (the contact length comes from that search, :meth:`stages_for`)
+        and polishes the forces with 6 terms from there (about twice the evaluations; a
+        noisier channel, where the 6th term would not pay, is fitted in one search as before).
+        ``FrtmFitter(tire, many_terms=6)`` searches 6 terms directly (the contact length then
+        from 6). A model with more than :data:`SEARCH_TERMS` terms (``n_legendre=7,
+        many_terms=7``) searches the patch with :data:`SEARCH_TERMS` and fits the forces with
+        all, searching again (twice the evaluations)."""
         nmax = self.model.n_legendre
         across = 2.0 * phi_r * len(rev.strain_ue) / TWO_PI
-        if across >= MANY_PATCH_SAMPLES:
-            return min(self.many_terms, nmax)
         quiet = False
         if across >= FEW_PATCH_SAMPLES_QUIET:
             noise = self.pooled_noise(rev.channel)[0]
             quiet = math.isfinite(noise) and noise <= QUIET_NOISE_UE
+        if across >= MANY_PATCH_SAMPLES:
+            return min(max(self.many_terms, QUIET_MANY_TERMS) if quiet else self.many_terms, nmax)
         if quiet and across >= MANY_PATCH_SAMPLES_QUIET:
             return min(QUIET_MID_TERMS, nmax)
         if across >= FEW_PATCH_SAMPLES:
             return min(MID_TERMS, nmax)
         return min(QUIET_FEW_TERMS if quiet else FEW_TERMS, nmax)
+
+    def stages_for(self, rev: Revolution, phi_r: float) -> tuple[int, int | None]:
+        """``(terms, search_terms)`` of the revolution's fit (:func:`fit_revolution`): the forces'
+        terms (:meth:`terms_for`) and the terms of a first search stage that gives the patch and
+        the contact length (None: one search with all terms).
+
+        * at most :data:`CONTACT_SEARCH_MAX_TERMS` terms (few samples across the patch): the
+          patch from a :data:`CONTACT_TERMS`-term search;
+        * more terms than ``many_terms`` with >= :data:`MANY_PATCH_SAMPLES` samples across
+          (a quiet channel): the patch and the contact length from a ``many_terms`` search;
+        * more than :data:`SEARCH_TERMS`: the patch from :data:`SEARCH_TERMS` terms."""
+        terms = self.terms_for(rev, phi_r)
+        if terms <= CONTACT_SEARCH_MAX_TERMS:
+            return terms, CONTACT_TERMS
+        across = 2.0 * phi_r * len(rev.strain_ue) / TWO_PI
+        if across >= MANY_PATCH_SAMPLES and terms > self.many_terms:
+            return terms, min(self.many_terms, SEARCH_TERMS)
+        if terms > SEARCH_TERMS:
+            return terms, SEARCH_TERMS
+        return terms, None
 
     def model_sd(self, rev: Revolution, res: FitResult) -> tuple[float, float]:
         """The fit's own resolution (N, 1 sigma) for Fz and Fx, added in quadrature to the
