@@ -91,7 +91,8 @@ def row(speed_kmh: float, fs: float, noise: float, seed: int = 0) -> dict[str, f
         ests.append(e)
         f = fitter.last_fit
         s = math.sqrt(f.rss / f.dof) if f is not None and f.rss > 0 else math.nan
-        crb.append((f.fz_sd_n * noise / s, f.fx_sd_n * noise / s) if f is not None else (math.nan, math.nan))
+        nan2 = (math.nan, math.nan)
+        crb.append((f.fz_reported_sd_n * noise / s, f.fx_sd_n * noise / s) if f is not None else nan2)
     lv = level_errors(ests, sim.truth, "r1.circ")
     err = []
     for e in ests:
@@ -212,12 +213,16 @@ def decompose_row(speed_kmh: float, fs: float, noise: float, seeds: int) -> dict
         for r, ir, f in zip(revs, irevs, fits, strict=True):
             sig.append(float(np.std(r.strain_ue - ir.strain_ue)))
             s = math.sqrt(f.rss / f.dof)
-            own.append((f.fz_sd_n * noise / s, f.fx_sd_n * noise / s))
+            own.append((f.fz_reported_sd_n * noise / s, f.fx_sd_n * noise / s))
     sigma = float(np.sqrt(np.mean(np.square(sig))))
     for ir in irevs:
         t = truth[int(np.searchsorted([x.t_start_s for x in truth], ir.t_peak_s, side="right")) - 1]
-        nl = fitter.terms_for(ir, t.patch_half_angle_rad)
-        at_truth.append(bound_at(fitter.model, ir, ir.strain_ue, t.patch_half_angle_rad, 0.0, nl, noise))
+        phi_t = t.patch_half_angle_rad
+        nl, nz = fitter.terms_for(ir, phi_t), fitter.fz_terms_for(ir, phi_t)
+        b = bound_at(fitter.model, ir, ir.strain_ue, phi_t, 0.0, nl, noise)
+        if nz != nl:  # Fz from a fit with more terms (FrtmFitter.fz_terms_for): its bound
+            b[0] = bound_at(fitter.model, ir, ir.strain_ue, phi_t, 0.0, nz, noise)[0]
+        at_truth.append(b)
     err, spread = np.concatenate(err), np.concatenate(spread)
     own, at_truth = np.array(own), np.array(at_truth)
     return {
@@ -382,7 +387,8 @@ def level_stats(speed_kmh: float, fs: float, noise: float, revolutions: int, see
             flagged += e.flags != 0
             t = sim.truth[i]
             s = math.sqrt(f.rss / f.dof) if f is not None and f.rss > 0 else math.nan
-            crb = (f.fz_sd_n * noise / s, f.fx_sd_n * noise / s) if f is not None else (math.nan, math.nan)
+            nan2 = (math.nan, math.nan)
+            crb = (f.fz_reported_sd_n * noise / s, f.fx_sd_n * noise / s) if f is not None else nan2
             per.setdefault(int(lv[i]), []).append((e.fz_n - t.fz_n, e.fx_n - t.fx_n, t.fz_n, t.fx_n, *crb))
     levels = []
     for k in sorted(per):

@@ -7,8 +7,9 @@ The model (``docs/estimator.md`` has the derivation and the figures)
     * linear unknowns: the normal load ``Fz`` (parabolic pressure of Eq. 9, including its
       ``1/cos(phi)`` factor, normalised so that ``R sum(q_z dphi) = Fz``), the tangential
       stress ``tau(phi) = sum_j c_j P_j(phi / phi_r)`` (Legendre; the model holds
-      :data:`N_LEGENDRE` = 6 terms, a revolution gets 3-6 by its samples across the patch and
-      its channel's noise, :meth:`FrtmFitter.terms_for`; it enters Eq. 9 as
+      :data:`N_LEGENDRE` = 7 terms, a revolution gets 3-6 by its samples across the patch and
+      its channel's noise, :meth:`FrtmFitter.terms_for`, and a quiet channel's Fz 7 from 5.5-9
+      samples, :meth:`FrtmFitter.fz_terms_for`; it enters Eq. 9 as
       ``q_w += tau sin(phi)``, ``q_v = tau cos(phi)``) and a DC strain offset;
     * nonlinear unknowns: the patch half-angle ``phi_r`` and the patch-centre angle
       ``theta_c`` (the sample angles are ``theta - theta_c`` from the patch centre).
@@ -36,8 +37,8 @@ Tire and pressure
     the tire's ``p0`` is first rounded to :data:`P0_QUANTUM_PA` (0.005 bar), so a live
     pressure maps to a small set of models; the rounding costs at most ~0.2 % of Fz and
     ~0.03 % of Fx (half a quantum, 250 Pa, on the Table 2 tire at 1 bar: 500 Pa measured
-    -0.42 % Fz, -0.06 % Fx; ``docs/estimator.md``). A model node holds ~13.6 MB (float32
-    tables, :data:`TABLE_DTYPE`, 6 terms: 7 unit loads; 11.6 MB with 5); :data:`MAX_NODES` per
+    -0.42 % Fz, -0.06 % Fx; ``docs/estimator.md``). A model node holds ~15.5 MB (float32
+    tables, :data:`TABLE_DTYPE`, 7 terms: 8 unit loads; 13.6 MB with 6); :data:`MAX_NODES` per
     model and six models are kept (``bench/bench_estimator_memory.py``).
 
 Search
@@ -97,7 +98,7 @@ from __future__ import annotations
 import math
 import threading
 from collections import OrderedDict, deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from statistics import median  # of <= NOISE_POOL floats: ~20 times cheaper than np.median's call
 
@@ -112,7 +113,7 @@ from itire.records import FLAG_NOT_CONVERGED, FLAG_POOR_FIT, FLAG_SATURATED, FLA
 from itire.tire import TireParams
 
 TWO_PI = 2.0 * math.pi
-N_LEGENDRE = 6  # tangential-stress terms of the default model (FrtmFitter.terms_for picks 3-6)
+N_LEGENDRE = 7  # tangential-stress terms of the default model (FrtmFitter.terms_for picks 3-6, Fz up to 7)
 P0_QUANTUM_PA = 500.0  # fit models are built for p0 rounded to 0.005 bar
 SPEED_TOL = 1e-5  # Omega-interpolation error bound, fraction of the peak unit strain
 MAX_NODES = 4  # speed nodes kept per model (least recently used dropped)
@@ -142,6 +143,9 @@ QUIET_NOISE_UE = 2.0  # a channel this quiet (pooled noise, ue) gets more terms 
 QUIET_MID_TERMS = 6  # ... this many from MANY_PATCH_SAMPLES_QUIET samples across the patch ...
 MANY_PATCH_SAMPLES_QUIET = 5.5
 QUIET_FEW_TERMS = 4  # ... and this many from FEW_PATCH_SAMPLES_QUIET to FEW_PATCH_SAMPLES
+FZ_TERMS = 7  # a quiet channel's Fz from FZ_PATCH_SAMPLES to FZ_PATCH_SAMPLES_MAX across the patch:
+FZ_PATCH_SAMPLES = 5.5  # ... a second fit with this many terms from the first one's patch
+FZ_PATCH_SAMPLES_MAX = 9.0  # (FrtmFitter.fz_terms_for; Fx and the rest from the first fit)
 FEW_PATCH_SAMPLES_QUIET = 3.2
 CONTACT_SEARCH_MAX_TERMS = 4  # a fit with at most this many terms searches with CONTACT_TERMS first
 CONTACT_TERMS = 1  # few samples across the patch: the search for phi_r, theta_c uses 1 tau term
@@ -514,6 +518,9 @@ class FitResult:
         search with ``search_terms`` (identifiable) when given, else ``phi_r``.
     contact_theta_c : ``theta_c`` at the end of that search (else ``theta_c``): with
         ``contact_phi_r`` the warm start of the next revolution's first search stage.
+    fz_polished_n, fz_polished_sd_n : Fz (N) and its 1-sigma from a second fit with more tau
+        terms started at this fit's patch (:meth:`FrtmFitter.fz_terms_for`), NaN without one;
+        everything else (the tau coefficients, the residual, Fx) is this fit's.
     """
 
     fz_n: float
@@ -537,6 +544,18 @@ class FitResult:
     rss: float = math.nan
     contact_phi_r: float = math.nan
     contact_theta_c: float = math.nan
+    fz_polished_n: float = math.nan
+    fz_polished_sd_n: float = math.nan
+
+    @property
+    def fz_reported_n(self) -> float:
+        """The Fz an estimate reports, N: ``fz_polished_n`` when there is one, else ``fz_n``."""
+        return self.fz_n if math.isnan(self.fz_polished_n) else self.fz_polished_n
+
+    @property
+    def fz_reported_sd_n(self) -> float:
+        """The 1-sigma of :attr:`fz_reported_n`, N."""
+        return self.fz_sd_n if math.isnan(self.fz_polished_n) else self.fz_polished_sd_n
 
     @property
     def misfit(self) -> float:
@@ -1083,6 +1102,9 @@ class FrtmFitter:
                 cold.converged and not res.converged and cold.residual_ue <= 1.001 * res.residual_ue
             ):
                 res = cold
+        fz_terms = self.fz_terms_for(rev, 0.15 if warm is None else warm[0])
+        if fz_terms > terms:
+            res = self._polish_fz(rev, res, omega, fz_terms, prior)
         self._warm[rev.channel] = (
             res.phi_r, res.theta_c, res.residual_ue, res.fz_n, res.contact_phi_r, res.contact_theta_c,
         )  # fmt: skip
@@ -1180,6 +1202,46 @@ class FrtmFitter:
             return terms, SEARCH_TERMS
         return terms, None
 
+    def fz_terms_for(self, rev: Revolution, phi_r: float) -> int:
+        """Legendre terms of the fit that gives the revolution's Fz: :data:`FZ_TERMS` (7) on a
+        quiet channel (<= :data:`QUIET_NOISE_UE`) with :data:`FZ_PATCH_SAMPLES` to
+        :data:`FZ_PATCH_SAMPLES_MAX` samples across the patch (at most the model's terms), else
+        :meth:`terms_for`'s.
+
+        There the 6-term fit (:meth:`terms_for`) leaves the largest truncation bias in Fz
+        beside its bound, and a 7th term takes most of it away at a small cost in Fz's bound
+        but a large one in Fx's: noise-free fits of random brush-model conditions (Fz 300-1200
+        N, slip +-0.03, mu_d 0.5-0.75, 30-120 km/h at 1 and 2 kHz) with 5.5-7 samples across
+        the patch: Fz bias 0.47 -> 0.12 N rms, its bound at 1 ue 0.47 -> 0.50 N; Fx's bound
+        1.6 -> 2.5 N. So Fz comes from a second fit with 7 terms started at the first fit's
+        patch (:meth:`_polish_fz`, ~4 more evaluations) and Fx, the contact length and the
+        residual from the first. From 7-9 samples the 7th term was neutral on those conditions
+        (0.31 -> 0.30 N), from 9-12 slightly better (0.22 -> 0.19 N) but worse on the
+        benchmark's 30 km/h, 1 kHz levels (0.13 -> 0.18 N): the range stops at 9
+        (``docs/estimator-bound.md``)."""
+        terms = self.terms_for(rev, phi_r)
+        across = 2.0 * phi_r * len(rev.strain_ue) / TWO_PI
+        if not FZ_PATCH_SAMPLES <= across < FZ_PATCH_SAMPLES_MAX:
+            return terms
+        noise = self.pooled_noise(rev.channel)[0]
+        if math.isfinite(noise) and noise <= QUIET_NOISE_UE:
+            return max(terms, min(FZ_TERMS, self.model.n_legendre))
+        return terms
+
+    def _polish_fz(
+        self, rev: Revolution, res: FitResult, omega: float, n_terms: int, prior: CentrePrior | None
+    ) -> FitResult:
+        """``res`` with ``fz_polished_n``, ``fz_polished_sd_n`` from a fit of ``n_terms`` tau terms
+        started at its patch (unchanged but for the evaluations when that fit does not converge)."""
+        pol = fit_revolution(
+            self.model, rev.theta_rad, rev.strain_ue, (res.phi_r, res.theta_c), omega, n_terms=n_terms,
+            centre_prior=prior,
+        )  # fmt: skip
+        n_eval = res.n_eval + pol.n_eval
+        if not (pol.converged and math.isfinite(pol.fz_n) and math.isfinite(pol.fz_sd_n)):
+            return replace(res, n_eval=n_eval)
+        return replace(res, fz_polished_n=pol.fz_n, fz_polished_sd_n=pol.fz_sd_n, n_eval=n_eval)
+
     def model_sd(self, rev: Revolution, res: FitResult) -> tuple[float, float]:
         """The fit's own resolution (N, 1 sigma) for Fz and Fx, added in quadrature to the
         statistical uncertainty: what noise-free simulated revolutions of a brush-model patch
@@ -1237,7 +1299,7 @@ class FrtmFitter:
             channel=rev.channel,
             t_start_s=rev.t_start_s,
             t_end_s=rev.t_end_s,
-            fz_n=res.fz_n,
+            fz_n=res.fz_reported_n,
             fx_n=res.fx_n,
             speed_mps=speed,
             method="frtm-fit",
@@ -1247,7 +1309,7 @@ class FrtmFitter:
             flags=flags,
             wheel=rev.wheel,
             t_peak_s=rev.t_peak_s + res.theta_c * rev.dt_turn_s / TWO_PI,
-            fz_sd_n=math.hypot(res.fz_sd_n, mz),
+            fz_sd_n=math.hypot(res.fz_reported_sd_n, mz),
             fx_sd_n=math.hypot(res.fx_sd_n, mx),
             noise_ue=noise,
             misfit=misfit,

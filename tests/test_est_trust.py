@@ -167,7 +167,9 @@ def test_cold_start_finds_the_patch_anywhere(offset_deg):
     fitter = FrtmFitter(TABLE2_DAMPED)
     fx_true = sim.truth[0].fx_n
     for r in revs[1:]:
-        cold = fit_revolution(fitter.model, r.theta_rad, r.strain_ue, None, 2 * math.pi / r.dt_turn_s)
+        # 6 tau terms, the most a search uses (FrtmFitter polishes Fz with a 7th from a fit's patch)
+        omega = 2 * math.pi / r.dt_turn_s
+        cold = fit_revolution(fitter.model, r.theta_rad, r.strain_ue, None, omega, n_terms=6)
         assert cold.converged
         assert cold.fz_n == pytest.approx(700.0, rel=0.005)
         assert abs(cold.fx_n - fx_true) < 0.02 * 700.0
