@@ -91,7 +91,8 @@ def row(speed_kmh: float, fs: float, noise: float, seed: int = 0) -> dict[str, f
         ests.append(e)
         f = fitter.last_fit
         s = math.sqrt(f.rss / f.dof) if f is not None and f.rss > 0 else math.nan
-        crb.append((f.fz_sd_n * noise / s, f.fx_sd_n * noise / s) if f is not None else (math.nan, math.nan))
+        nan2 = (math.nan, math.nan)
+        crb.append((f.fz_reported_sd_n * noise / s, f.fx_sd_n * noise / s) if f is not None else nan2)
     lv = level_errors(ests, sim.truth, "r1.circ")
     err = []
     for e in ests:
@@ -212,12 +213,16 @@ def decompose_row(speed_kmh: float, fs: float, noise: float, seeds: int) -> dict
         for r, ir, f in zip(revs, irevs, fits, strict=True):
             sig.append(float(np.std(r.strain_ue - ir.strain_ue)))
             s = math.sqrt(f.rss / f.dof)
-            own.append((f.fz_sd_n * noise / s, f.fx_sd_n * noise / s))
+            own.append((f.fz_reported_sd_n * noise / s, f.fx_sd_n * noise / s))
     sigma = float(np.sqrt(np.mean(np.square(sig))))
     for ir in irevs:
         t = truth[int(np.searchsorted([x.t_start_s for x in truth], ir.t_peak_s, side="right")) - 1]
-        nl = fitter.terms_for(ir, t.patch_half_angle_rad)
-        at_truth.append(bound_at(fitter.model, ir, ir.strain_ue, t.patch_half_angle_rad, 0.0, nl, noise))
+        phi_t = t.patch_half_angle_rad
+        nl, nz = fitter.terms_for(ir, phi_t), fitter.fz_terms_for(ir, phi_t)
+        b = bound_at(fitter.model, ir, ir.strain_ue, phi_t, 0.0, nl, noise)
+        if nz != nl:  # Fz from a fit with more terms (FrtmFitter.fz_terms_for): its bound
+            b[0] = bound_at(fitter.model, ir, ir.strain_ue, phi_t, 0.0, nz, noise)[0]
+        at_truth.append(b)
     err, spread = np.concatenate(err), np.concatenate(spread)
     own, at_truth = np.array(own), np.array(at_truth)
     return {
@@ -235,7 +240,7 @@ def decompose_row(speed_kmh: float, fs: float, noise: float, seeds: int) -> dict
     }
 
 
-def decompose(rates, noise: float, seeds: int) -> None:
+def decompose(rates, noise: float, seeds: int, speeds=(10, 30, 60, 90, 120)) -> None:
     """Per row (``noise`` ue): rms error, its bias part (noise-free fits of the same revolutions) and spread,
     the bound at the truth and at the fits' own points, the ratio with its 95 % interval."""
     rng = np.random.default_rng(0)
@@ -253,7 +258,7 @@ def decompose(rates, noise: float, seeds: int) -> None:
             + (f" | {'phi_r rms %':>11}" if k == 0 else "")
         )
         for fs in rates:
-            for v in (10, 30, 60, 90, 120):
+            for v in speeds:
                 key = (fs, v)
                 if key not in ROWS:
                     ROWS[key] = decompose_row(v, fs, noise, seeds)
@@ -382,7 +387,8 @@ def level_stats(speed_kmh: float, fs: float, noise: float, revolutions: int, see
             flagged += e.flags != 0
             t = sim.truth[i]
             s = math.sqrt(f.rss / f.dof) if f is not None and f.rss > 0 else math.nan
-            crb = (f.fz_sd_n * noise / s, f.fx_sd_n * noise / s) if f is not None else (math.nan, math.nan)
+            nan2 = (math.nan, math.nan)
+            crb = (f.fz_reported_sd_n * noise / s, f.fx_sd_n * noise / s) if f is not None else nan2
             per.setdefault(int(lv[i]), []).append((e.fz_n - t.fz_n, e.fx_n - t.fx_n, t.fz_n, t.fx_n, *crb))
     levels = []
     for k in sorted(per):
@@ -559,6 +565,7 @@ if __name__ == "__main__":
     ap.add_argument("--prior", action="store_true", help="the patch-centre prior off and on, 100-130 km/h")
     ap.add_argument("--rates", default="1,2", help="kHz of --decompose (default 1,2)")
     ap.add_argument("--noise", type=float, default=1.0, help="noise of --decompose, ue rms (default 1)")
+    ap.add_argument("--speeds", default="10,30,60,90,120", help="km/h of --decompose (default all five)")
     ap.add_argument(
         "--ml", action="store_true", help="60-120 km/h, 1 kHz: the fitter against the exact ML estimate"
     )
@@ -568,7 +575,8 @@ if __name__ == "__main__":
         ml_table((60, 90, 120), 1000.0, args.noise, args.seeds)
         raise SystemExit(0)
     if args.decompose:
-        decompose(tuple(1000.0 * float(x) for x in args.rates.split(",")), args.noise, args.seeds)
+        rates = tuple(1000.0 * float(x) for x in args.rates.split(","))
+        decompose(rates, args.noise, args.seeds, tuple(int(x) for x in args.speeds.split(",")))
         raise SystemExit(0)
     if args.flags:
         flag_rates()

@@ -7,8 +7,9 @@ The model (``docs/estimator.md`` has the derivation and the figures)
     * linear unknowns: the normal load ``Fz`` (parabolic pressure of Eq. 9, including its
       ``1/cos(phi)`` factor, normalised so that ``R sum(q_z dphi) = Fz``), the tangential
       stress ``tau(phi) = sum_j c_j P_j(phi / phi_r)`` (Legendre; the model holds
-      :data:`N_LEGENDRE` = 6 terms, a revolution gets 3-6 by its samples across the patch and
-      its channel's noise, :meth:`FrtmFitter.terms_for`; it enters Eq. 9 as
+      :data:`N_LEGENDRE` = 7 terms, a revolution gets 3-6 by its samples across the patch and
+      its channel's noise, :meth:`FrtmFitter.terms_for`, and a quiet channel's Fz 7 from 5.5-9
+      samples, :meth:`FrtmFitter.fz_terms_for`; it enters Eq. 9 as
       ``q_w += tau sin(phi)``, ``q_v = tau cos(phi)``) and a DC strain offset;
     * nonlinear unknowns: the patch half-angle ``phi_r`` and the patch-centre angle
       ``theta_c`` (the sample angles are ``theta - theta_c`` from the patch centre).
@@ -36,8 +37,8 @@ Tire and pressure
     the tire's ``p0`` is first rounded to :data:`P0_QUANTUM_PA` (0.005 bar), so a live
     pressure maps to a small set of models; the rounding costs at most ~0.2 % of Fz and
     ~0.03 % of Fx (half a quantum, 250 Pa, on the Table 2 tire at 1 bar: 500 Pa measured
-    -0.42 % Fz, -0.06 % Fx; ``docs/estimator.md``). A model node holds ~13.6 MB (float32
-    tables, :data:`TABLE_DTYPE`, 6 terms: 7 unit loads; 11.6 MB with 5); :data:`MAX_NODES` per
+    -0.42 % Fz, -0.06 % Fx; ``docs/estimator.md``). A model node holds ~15.5 MB (float32
+    tables, :data:`TABLE_DTYPE`, 7 terms: 8 unit loads; 13.6 MB with 6); :data:`MAX_NODES` per
     model and six models are kept (``bench/bench_estimator_memory.py``).
 
 Search
@@ -84,7 +85,8 @@ Uncertainty and misfit
 There is no fixed sample minimum: a revolution with more samples than parameters is fitted,
 and its uncertainty says what the samples support. The contact length (the chord
 ``2 R sin(phi_r)``, m) comes from a fit in which ``phi_r`` is identifiable: with many
-samples across the patch the full one (5 tau terms, ~1 % rms at 5 ue); with fewer than
+samples across the patch the full one (5 tau terms, ~1 % rms at 5 ue; a quiet channel's
+forces are then polished with 6, :meth:`FrtmFitter.stages_for`); with fewer than
 :data:`FEW_PATCH_SAMPLES`, where ``phi_r`` trades off against the tau terms (5 % rms at
 90 km/h with 3 terms), the nonlinear search first uses a uniform tau (:data:`CONTACT_TERMS`,
 ``search_terms``): the contact length comes from there, and the 3-term search continues
@@ -96,7 +98,7 @@ from __future__ import annotations
 import math
 import threading
 from collections import OrderedDict, deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from statistics import median  # of <= NOISE_POOL floats: ~20 times cheaper than np.median's call
 
@@ -112,7 +114,7 @@ from itire.records import FLAG_NOT_CONVERGED, FLAG_POOR_FIT, FLAG_SATURATED, FLA
 from itire.tire import TireParams
 
 TWO_PI = 2.0 * math.pi
-N_LEGENDRE = 6  # tangential-stress terms of the default model (FrtmFitter.terms_for picks 3-6)
+N_LEGENDRE = 7  # tangential-stress terms of the default model (FrtmFitter.terms_for picks 3-6, Fz up to 7)
 P0_QUANTUM_PA = 500.0  # fit models are built for p0 rounded to 0.005 bar
 SPEED_TOL = 1e-5  # Omega-interpolation error bound, fraction of the peak unit strain
 MAX_NODES = 4  # speed nodes kept per model (least recently used dropped)
@@ -136,10 +138,15 @@ SEARCH_TERMS = 6  # at most this many tau terms in the (phi_r, theta_c) search (
 MID_TERMS = 5  # tau terms from FEW_PATCH_SAMPLES across the patch ...
 MANY_PATCH_SAMPLES = 12.0  # ... and from this many: FrtmFitter.many_terms (default MANY_TERMS)
 MANY_TERMS = 5  # (6 lowers Fz's bias there at no cost but moves the contact length: terms_for)
+QUIET_MANY_TERMS = 6  # a quiet channel's forces from MANY_PATCH_SAMPLES: this many, polished from ...
+# ... a many_terms search (the contact length from there: FrtmFitter.stages_for)
 QUIET_NOISE_UE = 2.0  # a channel this quiet (pooled noise, ue) gets more terms below MANY_PATCH_SAMPLES:
 QUIET_MID_TERMS = 6  # ... this many from MANY_PATCH_SAMPLES_QUIET samples across the patch ...
 MANY_PATCH_SAMPLES_QUIET = 5.5
 QUIET_FEW_TERMS = 4  # ... and this many from FEW_PATCH_SAMPLES_QUIET to FEW_PATCH_SAMPLES
+FZ_TERMS = 7  # a quiet channel's Fz from FZ_PATCH_SAMPLES to FZ_PATCH_SAMPLES_MAX across the patch:
+FZ_PATCH_SAMPLES = 5.5  # ... a second fit with this many terms from the first one's patch
+FZ_PATCH_SAMPLES_MAX = 9.0  # (FrtmFitter.fz_terms_for; Fx and the rest from the first fit)
 FEW_PATCH_SAMPLES_QUIET = 3.2
 CONTACT_SEARCH_MAX_TERMS = 4  # a fit with at most this many terms searches with CONTACT_TERMS first
 CONTACT_TERMS = 1  # few samples across the patch: the search for phi_r, theta_c uses 1 tau term
@@ -515,6 +522,9 @@ class FitResult:
         search with ``search_terms`` (identifiable) when given, else ``phi_r``.
     contact_theta_c : ``theta_c`` at the end of that search (else ``theta_c``): with
         ``contact_phi_r`` the warm start of the next revolution's first search stage.
+    fz_polished_n, fz_polished_sd_n : Fz (N) and its 1-sigma from a second fit with more tau
+        terms started at this fit's patch (:meth:`FrtmFitter.fz_terms_for`), NaN without one;
+        everything else (the tau coefficients, the residual, Fx) is this fit's.
     """
 
     fz_n: float
@@ -538,6 +548,18 @@ class FitResult:
     rss: float = math.nan
     contact_phi_r: float = math.nan
     contact_theta_c: float = math.nan
+    fz_polished_n: float = math.nan
+    fz_polished_sd_n: float = math.nan
+
+    @property
+    def fz_reported_n(self) -> float:
+        """The Fz an estimate reports, N: ``fz_polished_n`` when there is one, else ``fz_n``."""
+        return self.fz_n if math.isnan(self.fz_polished_n) else self.fz_polished_n
+
+    @property
+    def fz_reported_sd_n(self) -> float:
+        """The 1-sigma of :attr:`fz_reported_n`, N."""
+        return self.fz_sd_n if math.isnan(self.fz_polished_n) else self.fz_polished_sd_n
 
     @property
     def misfit(self) -> float:
@@ -1096,13 +1118,7 @@ class FrtmFitter:
         # two-stage search: the polished patch of the last revolution can sit far off in the
         # uniform-tau cost, 80x the noise on a 120 km/h revolution: the search then stalled)
         start = None if warm is None else warm[4:6]
-        terms = self.terms_for(rev, 0.15 if warm is None else warm[0])
-        if terms <= CONTACT_SEARCH_MAX_TERMS:
-            search = CONTACT_TERMS  # few samples (3-4 terms): the patch from a 1-term search
-        elif terms > SEARCH_TERMS:
-            search = SEARCH_TERMS  # many: the patch from SEARCH_TERMS terms, the forces from all
-        else:
-            search = None
+        terms, search = self.stages_for(rev, 0.15 if warm is None else warm[0])
         prior = self.centre_prior(rev)
         res = fit_revolution(
             self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, search_terms=search,
@@ -1117,6 +1133,9 @@ class FrtmFitter:
                 cold.converged and not res.converged and cold.residual_ue <= 1.001 * res.residual_ue
             ):
                 res = cold
+        fz_terms = self.fz_terms_for(rev, 0.15 if warm is None else warm[0])
+        if fz_terms > terms:
+            res = self._polish_fz(rev, res, omega, fz_terms, prior)
         self._warm[rev.channel] = (
             res.phi_r, res.theta_c, res.residual_ue, res.fz_n, res.contact_phi_r, res.contact_theta_c,
         )  # fmt: skip
@@ -1147,18 +1166,19 @@ class FrtmFitter:
         return CentrePrior(_wrap(centre), CENTRE_PRIOR_SD_RAD, noise)
 
     def terms_for(self, rev: Revolution, phi_r: float) -> int:
-        """Legendre terms of tau for the revolution (at most the model's), by the samples across
-        the patch (``2 phi_r / dtheta``) and the channel's pooled noise:
+        """Legendre terms of tau for the revolution's forces (at most the model's), by the samples
+        across the patch (``2 phi_r / dtheta``) and the channel's pooled noise:
 
-        ============================  ============  ======================================
-        samples across the patch      terms         (1 kHz, 1 ue: the benchmark's speeds)
-        ============================  ============  ======================================
-        >= 12                         ``many_terms`` (5)   10 km/h
-        5.5 - 12, noise <= 2 ue       6             30, 60 (1000 N) km/h
-        4.5 - 12                      5             60 km/h; 30 km/h at 5 ue
-        3.2 - 4.5, noise <= 2 ue      4             90 km/h (700, 1000 N)
-        below                         3             120 km/h; 90 km/h at 5 ue
-        ============================  ============  ======================================
+        ============================  ==================  ================================
+        samples across the patch      terms               (1 kHz, 1 ue: the benchmark's speeds)
+        ============================  ==================  ================================
+        >= 12, noise <= 2 ue          6 (search with 5)   10 km/h; 10-30 km/h at 2 kHz
+        >= 12                         ``many_terms`` (5)  10 km/h at 5 ue
+        5.5 - 12, noise <= 2 ue       6                   30, 60 (1000 N) km/h
+        4.5 - 12                      5                   60 km/h; 30 km/h at 5 ue
+        3.2 - 4.5, noise <= 2 ue      4                   90 km/h (700, 1000 N)
+        below                         3                   120 km/h; 90 km/h at 5 ue
+        ============================  ==================  ================================
 
         The choice is the bias-variance trade that ``bench/bench_estimator_speed.py
         --decompose`` measures (``docs/estimator-bound.md``). The Legendre tau does not
@@ -1169,26 +1189,89 @@ class FrtmFitter:
         (Fx bound 1.57 -> 1.82 N): worth it at 1-2 ue, not at 5 ue (bound 2.2 -> 2.65 N).
         90 km/h, 700 N / +0.02: 3 terms 2.15 N and 0.63, 4 terms 0.07 and 0.72. With >= 12
         samples the 6th term costs no variance (10 km/h: Fz bound 0.090 N with 5 and with 6)
-        and takes the bias from 0.11 to 0.04 N rms, but it moves the contact length of the
-        noise-free paper test 1 by -1.6 to -2.1 % (``phi_r`` trades off against the odd 6th
-        term; 5 terms: within 0.6 %), past that test's 2 %: ``FrtmFitter(tire, many_terms=6)``
-        opts in (same cost: up to :data:`SEARCH_TERMS` terms are searched directly). A model
-        with more than :data:`SEARCH_TERMS` terms (``n_legendre=7, many_terms=7``) searches the
-        patch with :data:`SEARCH_TERMS` and fits the forces with all, searching again (twice
-        the evaluations)."""
+        and takes the bias from 0.11 to 0.04 N rms, but where it is searched ``phi_r`` trades
+        off against the odd 6th term (noise-free paper test 1: the contact length -1.6 to
+        -2.1 % off, 5 terms: within 0.6 %). So a quiet channel there searches the patch with
+        ``many_terms`` first (the contact length comes from that search, :meth:`stages_for`)
+        and polishes the forces with 6 terms from there (about twice the evaluations; a
+        noisier channel, where the 6th term would not pay, is fitted in one search as before).
+        ``FrtmFitter(tire, many_terms=6)`` searches 6 terms directly (the contact length then
+        from 6). A model with more than :data:`SEARCH_TERMS` terms (``n_legendre=7,
+        many_terms=7``) searches the patch with :data:`SEARCH_TERMS` and fits the forces with
+        all, searching again (twice the evaluations)."""
         nmax = self.model.n_legendre
         across = 2.0 * phi_r * len(rev.strain_ue) / TWO_PI
-        if across >= MANY_PATCH_SAMPLES:
-            return min(self.many_terms, nmax)
         quiet = False
         if across >= FEW_PATCH_SAMPLES_QUIET:
             noise = self.pooled_noise(rev.channel)[0]
             quiet = math.isfinite(noise) and noise <= QUIET_NOISE_UE
+        if across >= MANY_PATCH_SAMPLES:
+            return min(max(self.many_terms, QUIET_MANY_TERMS) if quiet else self.many_terms, nmax)
         if quiet and across >= MANY_PATCH_SAMPLES_QUIET:
             return min(QUIET_MID_TERMS, nmax)
         if across >= FEW_PATCH_SAMPLES:
             return min(MID_TERMS, nmax)
         return min(QUIET_FEW_TERMS if quiet else FEW_TERMS, nmax)
+
+    def stages_for(self, rev: Revolution, phi_r: float) -> tuple[int, int | None]:
+        """``(terms, search_terms)`` of the revolution's fit (:func:`fit_revolution`): the forces'
+        terms (:meth:`terms_for`) and the terms of a first search stage that gives the patch and
+        the contact length (None: one search with all terms).
+
+        * at most :data:`CONTACT_SEARCH_MAX_TERMS` terms (few samples across the patch): the
+          patch from a :data:`CONTACT_TERMS`-term search;
+        * more terms than ``many_terms`` with >= :data:`MANY_PATCH_SAMPLES` samples across
+          (a quiet channel): the patch and the contact length from a ``many_terms`` search;
+        * more than :data:`SEARCH_TERMS`: the patch from :data:`SEARCH_TERMS` terms."""
+        terms = self.terms_for(rev, phi_r)
+        if terms <= CONTACT_SEARCH_MAX_TERMS:
+            return terms, CONTACT_TERMS
+        across = 2.0 * phi_r * len(rev.strain_ue) / TWO_PI
+        if across >= MANY_PATCH_SAMPLES and terms > self.many_terms:
+            return terms, min(self.many_terms, SEARCH_TERMS)
+        if terms > SEARCH_TERMS:
+            return terms, SEARCH_TERMS
+        return terms, None
+
+    def fz_terms_for(self, rev: Revolution, phi_r: float) -> int:
+        """Legendre terms of the fit that gives the revolution's Fz: :data:`FZ_TERMS` (7) on a
+        quiet channel (<= :data:`QUIET_NOISE_UE`) with :data:`FZ_PATCH_SAMPLES` to
+        :data:`FZ_PATCH_SAMPLES_MAX` samples across the patch (at most the model's terms), else
+        :meth:`terms_for`'s.
+
+        There the 6-term fit (:meth:`terms_for`) leaves the largest truncation bias in Fz
+        beside its bound, and a 7th term takes most of it away at a small cost in Fz's bound
+        but a large one in Fx's: noise-free fits of random brush-model conditions (Fz 300-1200
+        N, slip +-0.03, mu_d 0.5-0.75, 30-120 km/h at 1 and 2 kHz) with 5.5-7 samples across
+        the patch: Fz bias 0.47 -> 0.12 N rms, its bound at 1 ue 0.47 -> 0.50 N; Fx's bound
+        1.6 -> 2.5 N. So Fz comes from a second fit with 7 terms started at the first fit's
+        patch (:meth:`_polish_fz`, ~4 more evaluations) and Fx, the contact length and the
+        residual from the first. From 7-9 samples the 7th term was neutral on those conditions
+        (0.31 -> 0.30 N), from 9-12 slightly better (0.22 -> 0.19 N) but worse on the
+        benchmark's 30 km/h, 1 kHz levels (0.13 -> 0.18 N): the range stops at 9
+        (``docs/estimator-bound.md``)."""
+        terms = self.terms_for(rev, phi_r)
+        across = 2.0 * phi_r * len(rev.strain_ue) / TWO_PI
+        if not FZ_PATCH_SAMPLES <= across < FZ_PATCH_SAMPLES_MAX:
+            return terms
+        noise = self.pooled_noise(rev.channel)[0]
+        if math.isfinite(noise) and noise <= QUIET_NOISE_UE:
+            return max(terms, min(FZ_TERMS, self.model.n_legendre))
+        return terms
+
+    def _polish_fz(
+        self, rev: Revolution, res: FitResult, omega: float, n_terms: int, prior: CentrePrior | None
+    ) -> FitResult:
+        """``res`` with ``fz_polished_n``, ``fz_polished_sd_n`` from a fit of ``n_terms`` tau terms
+        started at its patch (unchanged but for the evaluations when that fit does not converge)."""
+        pol = fit_revolution(
+            self.model, rev.theta_rad, rev.strain_ue, (res.phi_r, res.theta_c), omega, n_terms=n_terms,
+            centre_prior=prior,
+        )  # fmt: skip
+        n_eval = res.n_eval + pol.n_eval
+        if not (pol.converged and math.isfinite(pol.fz_n) and math.isfinite(pol.fz_sd_n)):
+            return replace(res, n_eval=n_eval)
+        return replace(res, fz_polished_n=pol.fz_n, fz_polished_sd_n=pol.fz_sd_n, n_eval=n_eval)
 
     def model_sd(self, rev: Revolution, res: FitResult) -> tuple[float, float]:
         """The fit's own resolution (N, 1 sigma) for Fz and Fx, added in quadrature to the
@@ -1247,7 +1330,7 @@ class FrtmFitter:
             channel=rev.channel,
             t_start_s=rev.t_start_s,
             t_end_s=rev.t_end_s,
-            fz_n=res.fz_n,
+            fz_n=res.fz_reported_n,
             fx_n=res.fx_n,
             speed_mps=speed,
             method="frtm-fit",
@@ -1257,7 +1340,7 @@ class FrtmFitter:
             flags=flags,
             wheel=rev.wheel,
             t_peak_s=rev.t_peak_s + res.theta_c * rev.dt_turn_s / TWO_PI,
-            fz_sd_n=math.hypot(res.fz_sd_n, mz),
+            fz_sd_n=math.hypot(res.fz_reported_sd_n, mz),
             fx_sd_n=math.hypot(res.fx_sd_n, mx),
             noise_ue=noise,
             misfit=misfit,
