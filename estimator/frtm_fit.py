@@ -697,6 +697,7 @@ def fit_revolution(
     search_terms: int | None = None,
     start_fz_n: float | None = None,
     centre_prior: CentrePrior | None = None,
+    polish_offset: tuple[float, float] | None = None,
 ) -> FitResult:
     """Variable-projection fit of one revolution.
 
@@ -725,6 +726,9 @@ def fit_revolution(
     start_fz_n : Fz (N) of the revolution the warm start comes from: when the Fz fitted at
         ``start`` differs from it by more than 5 %, ``phi_r`` is first rescaled by the square
         root of the ratio (the patch law) if that lowers the cost.
+    polish_offset : ``(dphi_r, dtheta_c)``, rad: a two-stage search (``search_terms``) starts its
+        polish at the first stage's end plus this (:meth:`FrtmFitter.fit` passes where the last
+        revolution's polish ended from its first stage); None: at the first stage's end.
     centre_prior : a Gaussian prior on ``theta_c`` (:class:`CentrePrior`): the search minimises
         ``RSS + noise^2 ((theta_c - centre) / sd)^2`` (the maximum a posteriori estimate for
         white noise of that level) and the uncertainties include the prior's information;
@@ -966,6 +970,8 @@ def fit_revolution(
     contact_phi_r, contact_theta_c = p
     if snb < nb:  # the patch found with few terms (identifiable); all terms polish from there
         cur[0] = nb
+        if polish_offset is not None:  # where the last revolution's polish went from its first stage
+            p = clip((p[0] + polish_offset[0], p[1] + polish_offset[1]))
         p, pt, D, converged = lm(p, max_iter, None, POLISH_STOP)
     phi_r, theta_c = p
     r, coef, fac = pt[1], pt[2], pt[5]
@@ -1123,6 +1129,7 @@ class FrtmFitter:
         res = fit_revolution(
             self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, search_terms=search,
             start_fz_n=None if warm is None else warm[3], centre_prior=prior,
+            polish_offset=self._polish_offset(warm, search),
         )  # fmt: skip
         if warm is not None and (not res.converged or res.residual_ue > 3.0 * warm[2] + 1.0):
             cold = fit_revolution(
@@ -1141,6 +1148,22 @@ class FrtmFitter:
         )  # fmt: skip
         self.last_fit = res
         return res
+
+    @staticmethod
+    def _polish_offset(warm: tuple | None, search: int | None) -> tuple[float, float] | None:
+        """Where the last revolution's polish ended from its first stage's end, ``(dphi_r,
+        dtheta_c)`` (0 after a one-stage fit): the start of this revolution's polish, for a first
+        stage of more than :data:`CONTACT_TERMS` terms (a quiet channel's ``many_terms`` stage
+        polished with 6 terms: the 6-term patch lies ~0.003 rad below the 5-term one at 700 N,
+        10 km/h, 30-47 s^2 away in the polish's cost: the polish took 5-6 evaluations from the
+        first stage's end, 1-3 from there; 1 ue, 1 kHz 10 km/h: 6.6 -> 5.1 evaluations a
+        revolution, 2 kHz 10 and 30 km/h: 6.6, 7.0 -> 4.9, 5.6, Fz and Fx rms unchanged to
+        3 digits; ``docs/fit-performance.md``). None for a uniform-tau (:data:`CONTACT_TERMS`)
+        first stage: with 3-4 terms from ~2-4 samples across the patch the polish then found
+        other minima (90 km/h, 5 ue: Fx rms 10.1 -> 19.9 N)."""
+        if warm is None or search is None or search <= CONTACT_TERMS:
+            return None
+        return warm[0] - warm[4], warm[1] - warm[5]
 
     def centre_prior(self, rev: Revolution) -> CentrePrior | None:
         """The patch-centre prior of an angle-referenced revolution (None without an angle
