@@ -81,13 +81,16 @@ def _side_by_side(revs, tire, model, rounds: int = 9) -> dict[str, float]:
     }
 
 
-def _damped_case(v_kmh: float, fs: float) -> Scenario:
-    """The damped tire at ``v_kmh`` and ``fs`` Hz, 5 ue + 100 ue: 400 N / +0.01 and 1000 N / -0.015,
-    eight revolutions each."""
+def _damped_case(v_kmh: float, fs: float, noise_ue: float = 5.0) -> Scenario:
+    """The damped tire at ``v_kmh`` and ``fs`` Hz, ``noise_ue`` rms + 100 ue: 400 N / +0.01 and
+    1000 N / -0.015, eight revolutions each."""
     seg = tuple(
         Segment(8, fz, v_kmh * KMH, s, mu_s=0.8, mu_d=0.6) for fz, s in ((400.0, 0.01), (1000.0, -0.015))
     )
-    return Scenario("t", seg, sample_rate_hz=fs, tire=DAMPED, measurement=NOISY)
+    meas = (
+        NOISY if noise_ue == 5.0 else MeasurementParams(ideal=False, noise_ue_rms=noise_ue, offset_ue=100.0)
+    )
+    return Scenario("t", seg, sample_rate_hz=fs, tire=DAMPED, measurement=meas)
 
 
 def timing() -> None:
@@ -136,6 +139,8 @@ def timing() -> None:
     ]
     for v, fs in ((10, 1000.0), (10, 2000.0), (120, 1000.0), (120, 2000.0)):
         cases.append((f"damped, {fs / 1000:.0f} kHz, {v} km/h, 5+100 ue", _damped_case(v, fs), None))
+    # a quiet channel (<= 2 ue): 5-term search, 6-term polish at 10 km/h (FrtmFitter.stages_for)
+    cases.append(("damped, 1 kHz, 10 km/h, 1+100 ue", _damped_case(10, 1000.0, 1.0), None))
     for label, scb, _ in cases:
         simb = simulate(scb, seed=0)
         revs = segment_record(simb.record, ["r1.circ"])["r1.circ"]
