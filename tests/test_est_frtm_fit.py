@@ -179,3 +179,72 @@ def test_warm_search_is_short_and_ends_at_the_minimum(monkeypatch):
         assert abs(q.fz_n - f.fz_n) <= 0.15 * f.fz_sd_n  # ... and no different within the noise
         assert abs(q.fx_n - f.fx_n) <= 0.15 * f.fx_sd_n
         assert f.n_eval > q.n_eval
+
+
+def _fz_bound_1ue(model, rev, phi_r: float, n_terms: int) -> float:
+    """Cramer-Rao bound of Fz (N) at 1 ue white noise for the model of ``n_terms`` tau terms at the
+    true patch (``phi_r``, centre at 0: angle reference), every fitted parameter free (Fz, tau,
+    offset, phi_r, theta_c); the linear unknowns projected from the noise-free strain."""
+    omega = 2 * math.pi / rev.dt_turn_s
+    nb = 1 + n_terms
+    B, dphi, dth = model.basis(phi_r, rev.theta_rad, derivatives=True, omega=omega)
+    A = np.column_stack([B[:, :nb], np.ones(len(rev.theta_rad))])
+    cb = np.linalg.lstsq(A, rev.strain_ue, rcond=None)[0][:nb]
+    J = np.column_stack([A, dphi[:, :nb] @ cb, -(dth[:, :nb] @ cb)])
+    return float(np.sqrt(np.linalg.inv(J.T @ J)[0, 0]))
+
+
+@pytest.mark.parametrize(
+    ("speed_kmh", "rate_hz", "terms", "limit"),
+    [(10, 1000.0, (6, 6), 0.6), (30, 2000.0, (6, 6), 0.6), (90, 2000.0, (6, 7), 1.15)],
+)
+def test_quiet_channel_fz_bias_below_its_bound(speed_kmh, rate_hz, terms, limit):
+    """The tau basis's truncation bias in Fz, from noise-free revolutions of a brush-model patch
+    with a sliding zone (1000 N / -0.015 and 700 N / +0.02, damped tire, angle reference), the
+    two levels where it is largest, against the Cramer-Rao bound at 1 ue on a quiet channel
+    (rms over the revolutions). Many samples across the patch (10 km/h 1 kHz, 30 km/h 2 kHz,
+    >= 12): 6 terms polished from the 5-term search, measured 0.54 and 0.48 x the bound (5 terms
+    alone, as before: 1.38 and 2.02 x); 5.5-9 samples (90 km/h 2 kHz): Fz from a 7-term fit,
+    1.05 x (6 terms alone: 1.66 x). The terms the fitter chose are checked (``terms``: forces,
+    Fz)."""
+    from itire.estimator.metrics import match_truth
+    from itire.simulator.scenario import KMH, Scenario, Segment
+    from itire.tire import TireParams
+
+    tire = TireParams(cw=100.0, cv=100.0)
+    segs = tuple(
+        Segment(revolutions=8, fz_n=fz, speed_mps=speed_kmh * KMH, slip_ratio=s, mu_s=0.8, mu_d=0.6)
+        for fz, s in ((1000.0, -0.015), (700.0, 0.02))
+    )
+    sc = Scenario("bias", segs, sample_rate_hz=rate_hz, tire=tire, measurement=MeasurementParams(ideal=True))
+    sim = simulate(sc, seed=0)
+    revs = segment_record(sim.record, ["r1.circ"])["r1.circ"]
+    fitter = FrtmFitter(tire)
+    err, bound, used = [], [], set()
+    for r in revs:
+        e = fitter.estimate(r)
+        t = sim.truth[match_truth(e, sim.truth)]
+        if r.index % 8 < 2:  # each level's first two: the warm start and the noise pool settle
+            continue
+        f = fitter.last_fit
+        nz = fitter.fz_terms_for(r, t.patch_half_angle_rad)
+        used.add((len(f.tau_coef), nz if math.isfinite(f.fz_polished_n) else len(f.tau_coef)))
+        err.append(e.fz_n - t.fz_n)
+        bound.append(_fz_bound_1ue(fitter.model, r, t.patch_half_angle_rad, nz))
+    rms, crb = float(np.sqrt(np.mean(np.square(err)))), float(np.sqrt(np.mean(np.square(bound))))
+    assert len(err) == 12 and all(math.isfinite(x) for x in err)
+    assert used == {terms}
+    assert rms <= limit * crb
+
+
+def test_noisy_channel_keeps_the_single_search():
+    """A channel above QUIET_NOISE_UE (5 ue) is fitted in one search as before: 5 tau terms with
+    many samples across the patch, no second stage, no separate Fz fit (the logger's time)."""
+    sc, sim = run("paper-test-1", "bending", True)
+    revs = segment_record(sim.record, ["r1.circ"])["r1.circ"]
+    fitter = FrtmFitter(sc.tire)
+    for r in revs[:12]:
+        fitter.estimate(r)
+        f = fitter.last_fit
+        assert fitter.stages_for(r, f.phi_r) == (5, None)
+        assert len(f.tau_coef) == 5 and math.isnan(f.fz_polished_n)
