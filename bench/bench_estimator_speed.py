@@ -10,6 +10,7 @@
     python bench/bench_estimator_speed.py --decompose   # 1 ue: bias + spread, CRB at the truth, CI (~3 min)
     python bench/bench_estimator_speed.py --decompose --noise 5 --rates 1   # the same at 5 ue, 1 kHz
     python bench/bench_estimator_speed.py --ml --seeds 1   # 60-120 km/h: the fitter against exact ML (~30 s)
+    python bench/bench_estimator_speed.py --sweep 160    # noise-free random conditions: Fz bias, before/now
 
 A damped Table 2 tire (cw = cv = 100 N s/m^2) with the matching tire file, four load levels
 of 12 revolutions each (400 N / +0.01 slip, 700 N / +0.02, 1000 N / -0.015, 600 N free
@@ -348,6 +349,82 @@ def ml_table(speeds, fs: float, noise: float, seeds: int) -> None:
 
 ROWS: dict = {}
 
+SWEEP_BINS = ((0.0, 3.2), (3.2, 4.5), (4.5, 5.5), (5.5, 7.0), (7.0, 9.0), (9.0, 12.0), (12.0, 20.0))
+SWEEP_BINS += ((20.0, math.inf),)
+SWEEP_VARIANTS = {  # frtm_fit constants per variant (the others as the module has them)
+    "before": {"QUIET_MANY_TERMS": 5, "FZ_TERMS": 6},  # the previous stop's terms
+    "now": {},
+    "Fz7 to 12": {"FZ_PATCH_SAMPLES_MAX": 12.0},  # the 7-term Fz up to 12 samples across
+    "Fz7 all": {"FZ_PATCH_SAMPLES_MAX": math.inf},  # ... and beyond
+}
+
+
+def sweep_condition(v, fs, fz, slip, mu_d, variants, revolutions: int = 8) -> tuple[float, dict]:
+    """One random condition, noise-free (no noise, no ADC), a quiet channel (pooled noise 1 ue):
+    per variant the rms over revolutions 4-6 (after the warm start and the centre prior settle) of
+    the Fz error, Fz's bound at 1 ue at the truth for the terms its Fz comes from, the Fx error and
+    its bound; and the samples across the true patch."""
+    import itire.estimator.frtm_fit as ff
+
+    seg = Segment(revolutions=revolutions, fz_n=fz, speed_mps=v * KMH, slip_ratio=slip, mu_s=0.8, mu_d=mu_d)
+    sc = Scenario("sweep", (seg,), sample_rate_hz=fs, tire=TIRE, measurement=MeasurementParams(ideal=True))
+    sim = simulate(sc, seed=0)
+    revs = segment_record(sim.record, ["r1.circ"])["r1.circ"]
+    out = {}
+    for name in variants:
+        saved = {k: getattr(ff, k) for k in SWEEP_VARIANTS[name]}
+        try:
+            for k, val in SWEEP_VARIANTS[name].items():
+                setattr(ff, k, val)
+            fitter = _AtNoise(TERMS[0], 1.0)
+            acc = []
+            for i, r in enumerate(revs[:-1]):
+                e = fitter.estimate(r)
+                if i < 4:
+                    continue
+                t = sim.truth[match_truth(e, sim.truth)]
+                phi = t.patch_half_angle_rad
+                nl, nz = fitter.terms_for(r, phi), fitter.fz_terms_for(r, phi)
+                b = bound_at(fitter.model, r, r.strain_ue, phi, 0.0, nl, 1.0)
+                bz = b[0] if nz == nl else bound_at(fitter.model, r, r.strain_ue, phi, 0.0, nz, 1.0)[0]
+                acc.append((e.fz_n - t.fz_n, bz, e.fx_n - t.fx_n, b[1]))
+        finally:
+            for k, val in saved.items():
+                setattr(ff, k, val)
+        out[name] = np.sqrt(np.mean(np.square(acc), axis=0))
+    return 2 * phi * len(revs[1].strain_ue) / (2 * math.pi), out
+
+
+def sweep(n: int, variants, seed: int = 1) -> None:
+    """Noise-free random brush-model conditions (seeded): Fz 300-1200 N, slip +-0.03, mu_d
+    0.5-0.75 (mu_s 0.8), 30/60/90/120 km/h at 1 and 2 kHz; the Fz and Fx bias (rms over the
+    conditions of each condition's rms) beside the bound at 1 ue, by samples across the patch."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for _ in range(n):
+        c = (
+            float(rng.choice([30, 60, 90, 120])), float(rng.choice([1000.0, 2000.0])),
+            float(rng.uniform(300, 1200)), float(rng.uniform(-0.03, 0.03)), float(rng.uniform(0.5, 0.75)),
+        )  # fmt: skip
+        rows.append(sweep_condition(*c, variants))
+    print(
+        f"noise-free random conditions ({n}, seed {seed}): Fz 300-1200 N, slip +-0.03, mu_d 0.5-0.75, "
+        "30-120 km/h x 1/2 kHz, quiet channel; bias = rms error (N), CRB at 1 ue for the terms used"
+    )
+    head = f"{'across':>11} {'n':>3} |"
+    for name in variants:
+        head += f" {name + ': Fz bias':>18} {'CRB':>6} {'Fx bias':>7} {'CRB':>6} |"
+    print(head)
+    for lo, hi in SWEEP_BINS:
+        sel = [o for a, o in rows if lo <= a < hi]
+        if not sel:
+            continue
+        line = f"{lo:>5.1f}-{hi:<5.1f} {len(sel):>3} |"
+        for name in variants:
+            x = np.sqrt(np.mean(np.square([o[name] for o in sel]), axis=0))
+            line += f" {x[0]:>18.3f} {x[1]:>6.3f} {x[2]:>7.3f} {x[3]:>6.3f} |"
+        print(line)
+
 
 def phase_start(speed_kmh: float, fs: float, seed: int) -> float:
     """r1's start angle for a seed: -pi plus a seed-dependent fraction of one sample's angle.
@@ -569,8 +646,13 @@ if __name__ == "__main__":
     ap.add_argument(
         "--ml", action="store_true", help="60-120 km/h, 1 kHz: the fitter against the exact ML estimate"
     )
+    ap.add_argument("--sweep", type=int, default=0, help="N noise-free random conditions: Fz bias by variant")
+    ap.add_argument("--variants", default="before,now", help="--sweep variants: " + ", ".join(SWEEP_VARIANTS))
     args = ap.parse_args()
     TERMS[0] = args.terms
+    if args.sweep:
+        sweep(args.sweep, args.variants.split(","))
+        raise SystemExit(0)
     if args.ml:
         ml_table((60, 90, 120), 1000.0, args.noise, args.seeds)
         raise SystemExit(0)

@@ -222,3 +222,25 @@ def test_load_change_within_a_revolution():
     assert 500.0 < e.fz_n < 900.0
     others = [x for x in ests if x is not e]
     assert flag_rate(others) <= 0.1
+
+
+@pytest.mark.parametrize(
+    ("kw", "bound"), [({"shape": "flat"}, 0.005), ({"shape": "peaked"}, 0.005), ({"kappa": 0.5}, 0.01)]
+)
+def test_pressure_laws_where_fz_has_seven_terms(kw, bound):
+    """45 km/h, 1 kHz: 6.6 samples across the 0.18 rad patch, where a quiet channel's Fz comes
+    from a 7-term fit (FrtmFitter.fz_terms_for), and the patch breaks the parabola it assumes.
+    Measured (2 ue, 16 revolutions): flat +0.06 %, peaked +0.02 % (the 6-term Fz: +0.01,
+    -0.00 %), bound 0.5 %; the shifted centroid -0.51 % (6 terms: -0.29 %: the 7th term follows
+    the skew less well), bound 1 %. Fx comes from the 6-term fit either way."""
+    loads = patch_loads(TIRE, 700.0, 0.18, **kw)
+    fitter = FrtmFitter(TIRE)
+    ests, polished = [], 0
+    for r in revolutions(TIRE, 45, loads):
+        ests.append(fitter.estimate(r))
+        polished += math.isfinite(fitter.last_fit.fz_polished_n)
+    assert polished >= len(ests) - 2  # the first revolutions: no pooled noise yet
+    fz_err = np.mean([e.fz_n for e in ests]) / 700.0 - 1.0
+    fx_err = (np.mean([e.fx_n for e in ests]) - loads[3]) / 700.0
+    print(kw, fz_err, fx_err)
+    assert abs(fz_err) < bound and abs(fx_err) < 0.03
