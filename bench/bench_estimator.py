@@ -270,6 +270,9 @@ def accuracy() -> None:
                 )
 
 
+_AGAINST = ((120, 1000.0), (120, 2000.0), (10, 1000.0))  # (km/h, Hz) of --against's damped cases
+
+
 def against(path: str, rounds: int = 15) -> None:
     """Another ``frtm_fit.py`` (``path``, e.g. main's) against this one, loaded side by side in
     one process, passes interleaved over the same revolutions (with SBFE's), CPU time: per case
@@ -282,13 +285,16 @@ def against(path: str, rounds: int = 15) -> None:
     other = importlib.util.module_from_spec(spec)
     sys.modules["other_frtm_fit"] = other  # dataclasses look their module up
     spec.loader.exec_module(other)
-    print(f"this frtm_fit against {path}: CPU time, best of {rounds} interleaved passes, 5+100 ue")
-    head = f"{'case':24s} {'n/rev':>5} | {'other ms':>8} {'evals':>5} {'x SBFE':>6} | "
+    print(f"this frtm_fit against {path}: CPU time, best of {rounds} interleaved passes, + 100 ue offset")
+    head = f"{'case':36s} {'n/rev':>5} | {'other ms':>8} {'evals':>5} {'x SBFE':>6} | "
     print(head + f"{'this ms':>7} {'evals':>5} {'x SBFE':>6} | this/other")
-    for v, fs in ((120, 1000.0), (120, 2000.0), (10, 1000.0)):
-        scb = _damped_case(v, fs)
+    cases = [(f"damped, {fs / 1000:.0f} kHz, {v} km/h, 5 ue", _damped_case(v, fs)) for v, fs in _AGAINST]
+    cases.append(("paper-test-1, 1 kHz, 10 km/h, 5 ue", load_scenario("paper-test-1", measurement=NOISY)))
+    cases.append(("damped, 1 kHz, 10 km/h, 1 ue", _damped_case(10, 1000.0, 1.0)))  # a quiet channel
+    for label, scb in cases:
+        tire = scb.tire
         revs = segment_record(simulate(scb, seed=0).record, ["r1.circ"])["r1.circ"]
-        fa, fb = other.FrtmFitter(DAMPED), FrtmFitter(DAMPED)
+        fa, fb = other.FrtmFitter(tire), FrtmFitter(tire)
         for f in (fa, fb):
             f.model.speed(2 * math.pi / revs[1].dt_turn_s)
             for r in revs:
@@ -306,12 +312,12 @@ def against(path: str, rounds: int = 15) -> None:
                 ev[1] += fb.last_fit.n_eval
             t2 = time.process_time()
             for r in revs:
-                estimate_revolution(r, DAMPED, literal=True)
+                estimate_revolution(r, tire, literal=True)
             t[k] = (t1 - t0, t2 - t1, time.process_time() - t2)
         t /= len(revs)
         ev /= rounds * len(revs)
         print(
-            f"{f'damped, {fs / 1000:.0f} kHz, {v} km/h':24s} {len(revs[1].strain_ue):>5} | "
+            f"{label:36s} {len(revs[1].strain_ue):>5} | "
             f"{t[:, 0].min() * 1e3:>8.3f} {ev[0]:>5.1f} {np.median(t[:, 0] / t[:, 2]):>6.1f} | "
             f"{t[:, 1].min() * 1e3:>7.3f} {ev[1]:>5.1f} {np.median(t[:, 1] / t[:, 2]):>6.1f} | "
             f"{np.median(t[:, 1] / t[:, 0]):>10.3f}"
