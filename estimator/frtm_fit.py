@@ -57,7 +57,9 @@ Search
 Warm starts and the patch-centre prior
     A two-stage search (few samples across the patch) starts its first stage where the
     previous revolution's first stage ended (``FitResult.contact_phi_r``, ``contact_theta_c``),
-    not at its polished patch, which can lie far up the uniform-tau cost. With an angle
+    not at its polished patch, which can lie far up the uniform-tau cost; a quiet channel's
+    polish (a 5-term search, 6 terms) starts at its first stage's end plus where the last
+    revolution's polish went from its own (:meth:`FrtmFitter._polish_offset`). With an angle
     reference, :meth:`FrtmFitter.centre_prior` adds a Gaussian prior on ``theta_c``
     (:class:`CentrePrior`, :data:`CENTRE_PRIOR_SD_RAD` = 0.5 deg) centred on the median patch
     centre of the channel's recent good revolutions: the search minimises
@@ -67,7 +69,8 @@ Warm starts and the patch-centre prior
 
 Uncertainty and misfit
     The full Jacobian ``J`` of the model with respect to all fitted parameters (Fz, tau
-    coefficients, offset, phi_r, theta_c) gives ``Cov = s^2 (J^T J)^-1`` with ``s^2`` the
+    coefficients, offset, phi_r, theta_c) gives ``Cov = s^2 (J^T J)^-1`` (by blocks, from the
+    search's own solve: the nonlinear block's Schur complement) with ``s^2`` the
     residual variance ``RSS / (n - p)``; ``FitResult.fz_sd_n`` and ``fx_sd_n`` are its Fz row
     and the propagated Fx. The estimate's ``fz_sd_n``, ``fx_sd_n`` add the fit's own
     resolution in quadrature (:meth:`FrtmFitter.model_sd`). The noise level ``noise_ue`` is
