@@ -153,6 +153,7 @@ FZ_PATCH_SAMPLES_MAX = 9.0  # (FrtmFitter.fz_terms_for; Fx and the rest from the
 FEW_PATCH_SAMPLES_QUIET = 3.2
 CONTACT_SEARCH_MAX_TERMS = 4  # a fit with at most this many terms searches with CONTACT_TERMS first
 CONTACT_TERMS = 1  # few samples across the patch: the search for phi_r, theta_c uses 1 tau term
+POLISH_OFFSET_MAX_RAD = 0.01  # a larger polish offset is not used (FrtmFitter._polish_offset; ~0.003 seen)
 NOISE_POOL = 32  # revolutions pooled per channel for the misfit test's noise level
 CENTRE_PRIOR_SD_RAD = math.radians(0.5)  # width of the patch-centre prior (FrtmFitter.centre_prior)
 CENTRE_PRIOR_MIN = 5  # angle-referenced revolutions of a channel before its centre prior is used
@@ -1166,7 +1167,10 @@ class FrtmFitter:
         other minima (90 km/h, 5 ue: Fx rms 10.1 -> 19.9 N)."""
         if warm is None or search is None or search <= CONTACT_TERMS:
             return None
-        return warm[0] - warm[4], warm[1] - warm[5]
+        offset = (warm[0] - warm[4], warm[1] - warm[5])
+        if abs(offset[0]) > POLISH_OFFSET_MAX_RAD or abs(offset[1]) > POLISH_OFFSET_MAX_RAD:
+            return None  # not this stage's offset (the last fit's first stage was another one)
+        return offset
 
     def centre_prior(self, rev: Revolution) -> CentrePrior | None:
         """The patch-centre prior of an angle-referenced revolution (None without an angle
