@@ -1159,7 +1159,7 @@ class FrtmFitter:
         dtheta_c)`` (0 after a one-stage fit): the start of this revolution's polish, for a first
         stage of more than :data:`CONTACT_TERMS` terms (a quiet channel's ``many_terms`` stage
         polished with 6 terms: the 6-term patch lies ~0.003 rad below the 5-term one at 700 N,
-        10 km/h, 30-47 s^2 away in the polish's cost: the polish took 5-6 evaluations from the
+        10 km/h, 19-47 s^2 away in the polish's cost: the polish took 4-8 evaluations from the
         first stage's end, 1-3 from there; 1 ue, 1 kHz 10 km/h: 6.6 -> 5.1 evaluations a
         revolution, 2 kHz 10 and 30 km/h: 6.6, 7.0 -> 4.9, 5.6, Fz and Fx rms unchanged to
         3 digits; ``docs/fit-performance.md``). None for a uniform-tau (:data:`CONTACT_TERMS`)
