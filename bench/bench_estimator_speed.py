@@ -287,7 +287,9 @@ def ml_row(speed_kmh: float, fs: float, noise: float, seeds: int, grid: int = 41
     """The fitter against the exact maximum-likelihood estimate of the same model: per revolution a
     dense ``grid x grid`` search over ``(phi_r, theta_c)`` (phi_r +-25 % of the fitter's, theta_c
     +-0.04 rad), the linear unknowns projected out, polished by fit_revolution from the grid's
-    best point; the fitter's tau terms (``terms_for``) for both."""
+    best point; the fitter's tau terms (``terms_for``) for both, and the fitter's first fit
+    (``FitResult.fz_n``: where a quiet channel's reported Fz comes from a 7-term fit,
+    ``fz_terms_for``, the comparison stays with the model ML maximises)."""
     sc = scenario(speed_kmh, fs, noise)
     fitter_err, ml_err, lower_cost, gap = [], [], 0, []
     for seed in range(seeds):
