@@ -7,8 +7,9 @@ The model (``docs/estimator.md`` has the derivation and the figures)
     * linear unknowns: the normal load ``Fz`` (parabolic pressure of Eq. 9, including its
       ``1/cos(phi)`` factor, normalised so that ``R sum(q_z dphi) = Fz``), the tangential
       stress ``tau(phi) = sum_j c_j P_j(phi / phi_r)`` (Legendre; the model holds
-      :data:`N_LEGENDRE` = 6 terms, a revolution gets 3-6 by its samples across the patch and
-      its channel's noise, :meth:`FrtmFitter.terms_for`; it enters Eq. 9 as
+      :data:`N_LEGENDRE` = 7 terms, a revolution gets 3-6 by its samples across the patch and
+      its channel's noise, :meth:`FrtmFitter.terms_for`, and a quiet channel's Fz 7 from 5.5-9
+      samples, :meth:`FrtmFitter.fz_terms_for`; it enters Eq. 9 as
       ``q_w += tau sin(phi)``, ``q_v = tau cos(phi)``) and a DC strain offset;
     * nonlinear unknowns: the patch half-angle ``phi_r`` and the patch-centre angle
       ``theta_c`` (the sample angles are ``theta - theta_c`` from the patch centre).
@@ -36,8 +37,8 @@ Tire and pressure
     the tire's ``p0`` is first rounded to :data:`P0_QUANTUM_PA` (0.005 bar), so a live
     pressure maps to a small set of models; the rounding costs at most ~0.2 % of Fz and
     ~0.03 % of Fx (half a quantum, 250 Pa, on the Table 2 tire at 1 bar: 500 Pa measured
-    -0.42 % Fz, -0.06 % Fx; ``docs/estimator.md``). A model node holds ~13.6 MB (float32
-    tables, :data:`TABLE_DTYPE`, 6 terms: 7 unit loads; 11.6 MB with 5); :data:`MAX_NODES` per
+    -0.42 % Fz, -0.06 % Fx; ``docs/estimator.md``). A model node holds ~15.5 MB (float32
+    tables, :data:`TABLE_DTYPE`, 7 terms: 8 unit loads; 13.6 MB with 6); :data:`MAX_NODES` per
     model and six models are kept (``bench/bench_estimator_memory.py``).
 
 Search
@@ -56,7 +57,9 @@ Search
 Warm starts and the patch-centre prior
     A two-stage search (few samples across the patch) starts its first stage where the
     previous revolution's first stage ended (``FitResult.contact_phi_r``, ``contact_theta_c``),
-    not at its polished patch, which can lie far up the uniform-tau cost. With an angle
+    not at its polished patch, which can lie far up the uniform-tau cost; a quiet channel's
+    polish (a 5-term search, 6 terms) starts at its first stage's end plus where the last
+    revolution's polish went from its own (:meth:`FrtmFitter._polish_offset`). With an angle
     reference, :meth:`FrtmFitter.centre_prior` adds a Gaussian prior on ``theta_c``
     (:class:`CentrePrior`, :data:`CENTRE_PRIOR_SD_RAD` = 0.5 deg) centred on the median patch
     centre of the channel's recent good revolutions: the search minimises
@@ -66,7 +69,8 @@ Warm starts and the patch-centre prior
 
 Uncertainty and misfit
     The full Jacobian ``J`` of the model with respect to all fitted parameters (Fz, tau
-    coefficients, offset, phi_r, theta_c) gives ``Cov = s^2 (J^T J)^-1`` with ``s^2`` the
+    coefficients, offset, phi_r, theta_c) gives ``Cov = s^2 (J^T J)^-1`` (by blocks, from the
+    search's own solve: the nonlinear block's Schur complement) with ``s^2`` the
     residual variance ``RSS / (n - p)``; ``FitResult.fz_sd_n`` and ``fx_sd_n`` are its Fz row
     and the propagated Fx. The estimate's ``fz_sd_n``, ``fx_sd_n`` add the fit's own
     resolution in quadrature (:meth:`FrtmFitter.model_sd`). The noise level ``noise_ue`` is
@@ -84,7 +88,8 @@ Uncertainty and misfit
 There is no fixed sample minimum: a revolution with more samples than parameters is fitted,
 and its uncertainty says what the samples support. The contact length (the chord
 ``2 R sin(phi_r)``, m) comes from a fit in which ``phi_r`` is identifiable: with many
-samples across the patch the full one (5 tau terms, ~1 % rms at 5 ue); with fewer than
+samples across the patch the full one (5 tau terms, ~1 % rms at 5 ue; a quiet channel's
+forces are then polished with 6, :meth:`FrtmFitter.stages_for`); with fewer than
 :data:`FEW_PATCH_SAMPLES`, where ``phi_r`` trades off against the tau terms (5 % rms at
 90 km/h with 3 terms), the nonlinear search first uses a uniform tau (:data:`CONTACT_TERMS`,
 ``search_terms``): the contact length comes from there, and the 3-term search continues
@@ -96,11 +101,12 @@ from __future__ import annotations
 import math
 import threading
 from collections import OrderedDict, deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from statistics import median  # of <= NOISE_POOL floats: ~20 times cheaper than np.median's call
 
 import numpy as np
+from scipy.linalg.lapack import dposv as _posv
 from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.linalg.lapack import dpotrs as _potrs
 from scipy.special import fdtri
@@ -111,7 +117,7 @@ from itire.records import FLAG_NOT_CONVERGED, FLAG_POOR_FIT, FLAG_SATURATED, FLA
 from itire.tire import TireParams
 
 TWO_PI = 2.0 * math.pi
-N_LEGENDRE = 6  # tangential-stress terms of the default model (FrtmFitter.terms_for picks 3-6)
+N_LEGENDRE = 7  # tangential-stress terms of the default model (FrtmFitter.terms_for picks 3-6, Fz up to 7)
 P0_QUANTUM_PA = 500.0  # fit models are built for p0 rounded to 0.005 bar
 SPEED_TOL = 1e-5  # Omega-interpolation error bound, fraction of the peak unit strain
 MAX_NODES = 4  # speed nodes kept per model (least recently used dropped)
@@ -135,13 +141,19 @@ SEARCH_TERMS = 6  # at most this many tau terms in the (phi_r, theta_c) search (
 MID_TERMS = 5  # tau terms from FEW_PATCH_SAMPLES across the patch ...
 MANY_PATCH_SAMPLES = 12.0  # ... and from this many: FrtmFitter.many_terms (default MANY_TERMS)
 MANY_TERMS = 5  # (6 lowers Fz's bias there at no cost but moves the contact length: terms_for)
+QUIET_MANY_TERMS = 6  # a quiet channel's forces from MANY_PATCH_SAMPLES: this many, polished from ...
+# ... a many_terms search (the contact length from there: FrtmFitter.stages_for)
 QUIET_NOISE_UE = 2.0  # a channel this quiet (pooled noise, ue) gets more terms below MANY_PATCH_SAMPLES:
 QUIET_MID_TERMS = 6  # ... this many from MANY_PATCH_SAMPLES_QUIET samples across the patch ...
 MANY_PATCH_SAMPLES_QUIET = 5.5
 QUIET_FEW_TERMS = 4  # ... and this many from FEW_PATCH_SAMPLES_QUIET to FEW_PATCH_SAMPLES
+FZ_TERMS = 7  # a quiet channel's Fz from FZ_PATCH_SAMPLES to FZ_PATCH_SAMPLES_MAX across the patch:
+FZ_PATCH_SAMPLES = 5.5  # ... a second fit with this many terms from the first one's patch
+FZ_PATCH_SAMPLES_MAX = 9.0  # (FrtmFitter.fz_terms_for; Fx and the rest from the first fit)
 FEW_PATCH_SAMPLES_QUIET = 3.2
 CONTACT_SEARCH_MAX_TERMS = 4  # a fit with at most this many terms searches with CONTACT_TERMS first
 CONTACT_TERMS = 1  # few samples across the patch: the search for phi_r, theta_c uses 1 tau term
+POLISH_OFFSET_MAX_RAD = 0.01  # a larger polish offset is not used (FrtmFitter._polish_offset; ~0.003 seen)
 NOISE_POOL = 32  # revolutions pooled per channel for the misfit test's noise level
 CENTRE_PRIOR_SD_RAD = math.radians(0.5)  # width of the patch-centre prior (FrtmFitter.centre_prior)
 CENTRE_PRIOR_MIN = 5  # angle-referenced revolutions of a channel before its centre prior is used
@@ -400,9 +412,10 @@ def _basis(model: FitModel, spd, phi_r: float, theta: np.ndarray, derivatives: b
     return out.T, dphi.T.astype(np.float64), dth.T.astype(np.float64)
 
 
-def _catmull_rom(grid: np.ndarray, x: float) -> tuple[int, np.ndarray]:
+def _catmull_rom(grid: np.ndarray, x: float, dtype=np.float64) -> tuple[int, np.ndarray]:
     """First index and (3, 4) weights of the Catmull-Rom cubic at ``x`` (clamped): row 0 the
-    weights, rows 1 and 2 their first and second derivatives with respect to ``x``."""
+    weights, rows 1 and 2 their first and second derivatives with respect to ``x``; in ``dtype``
+    (the search asks for the tables' precision: the same values, rounded once)."""
     g0 = float(grid[0])
     h = float(grid[1]) - g0
     u = (x - g0) / h
@@ -412,15 +425,17 @@ def _catmull_rom(grid: np.ndarray, x: float) -> tuple[int, np.ndarray]:
     t2 = t * t
     t3 = t2 * t
     h2 = h * h
+    # one flat list: numpy builds it faster than nested ones
     return i - 1, np.array(
         [
-            [-0.5 * t3 + t2 - 0.5 * t, 1.5 * t3 - 2.5 * t2 + 1.0, -1.5 * t3 + 2.0 * t2 + 0.5 * t,
-             0.5 * t3 - 0.5 * t2],
-            [(-1.5 * t2 + 2.0 * t - 0.5) / h, (4.5 * t2 - 5.0 * t) / h, (-4.5 * t2 + 4.0 * t + 0.5) / h,
-             (1.5 * t2 - t) / h],
-            [(2.0 - 3.0 * t) / h2, (9.0 * t - 5.0) / h2, (4.0 - 9.0 * t) / h2, (3.0 * t - 1.0) / h2],
-        ]
-    )  # fmt: skip
+            -0.5 * t3 + t2 - 0.5 * t, 1.5 * t3 - 2.5 * t2 + 1.0, -1.5 * t3 + 2.0 * t2 + 0.5 * t,
+            0.5 * t3 - 0.5 * t2,
+            (-1.5 * t2 + 2.0 * t - 0.5) / h, (4.5 * t2 - 5.0 * t) / h, (-4.5 * t2 + 4.0 * t + 0.5) / h,
+            (1.5 * t2 - t) / h,
+            (2.0 - 3.0 * t) / h2, (9.0 * t - 5.0) / h2, (4.0 - 9.0 * t) / h2, (3.0 * t - 1.0) / h2,
+        ],
+        dtype,
+    ).reshape(3, 4)  # fmt: skip
 
 
 class _Blender:
@@ -511,6 +526,9 @@ class FitResult:
         search with ``search_terms`` (identifiable) when given, else ``phi_r``.
     contact_theta_c : ``theta_c`` at the end of that search (else ``theta_c``): with
         ``contact_phi_r`` the warm start of the next revolution's first search stage.
+    fz_polished_n, fz_polished_sd_n : Fz (N) and its 1-sigma from a second fit with more tau
+        terms started at this fit's patch (:meth:`FrtmFitter.fz_terms_for`), NaN without one;
+        everything else (the tau coefficients, the residual, Fx) is this fit's.
     """
 
     fz_n: float
@@ -534,6 +552,18 @@ class FitResult:
     rss: float = math.nan
     contact_phi_r: float = math.nan
     contact_theta_c: float = math.nan
+    fz_polished_n: float = math.nan
+    fz_polished_sd_n: float = math.nan
+
+    @property
+    def fz_reported_n(self) -> float:
+        """The Fz an estimate reports, N: ``fz_polished_n`` when there is one, else ``fz_n``."""
+        return self.fz_n if math.isnan(self.fz_polished_n) else self.fz_polished_n
+
+    @property
+    def fz_reported_sd_n(self) -> float:
+        """The 1-sigma of :attr:`fz_reported_n`, N."""
+        return self.fz_sd_n if math.isnan(self.fz_polished_n) else self.fz_polished_sd_n
 
     @property
     def misfit(self) -> float:
@@ -541,16 +571,29 @@ class FitResult:
         return self.rss / max(self.dof, 1) / self.noise_ue**2 if self.noise_ue > 0 else math.nan
 
 
-def _solve(At: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple]:
+def _solve(At: np.ndarray, y: np.ndarray, scale: list | None = None) -> tuple[np.ndarray, np.ndarray, tuple]:
     """Linear least squares ``A c = y`` by column-scaled normal equations, from ``A^T``
     ((k, n), k small: the columns as contiguous rows).
 
     Returns the solution, ``A.T @ A`` and its scaled Cholesky factor (for
-    :func:`_factor_solve`; LAPACK's potrf/potrs directly: the search makes one such solve per
-    evaluation, where ``np.linalg.solve``'s call overhead was a fifth of the fit)."""
+    :func:`_factor_solve`; LAPACK's posv/potrs directly: the search makes one such solve per
+    evaluation, where ``np.linalg.solve``'s call overhead was a fifth of the fit). ``scale``: a
+    list the column scaling ``s = diag(A^T A)^-1/2`` (and ``s s^T``) is kept in after its first
+    use, for the next solves of the same columns (a search: any nearby scaling conditions as well,
+    and the solution does not depend on it)."""
     M = At @ At.T
-    s = 1.0 / np.sqrt(M.diagonal() + 1e-300)
-    fac = _factor(M * s * s[:, None], s)
+    if scale:
+        s, ss = scale
+    else:
+        s = 1.0 / np.sqrt(M.diagonal() + 1e-300)
+        ss = np.outer(s, s)
+        if scale is not None:
+            scale[:] = (s, ss)
+    Ms = M * ss
+    c, x, info = _posv(Ms, (At @ y) * s, lower=1)
+    if info == 0:
+        return x * s, M, (c, s)
+    fac = _factor(Ms, s)
     return _factor_solve(fac, At @ y), M, fac
 
 
@@ -571,24 +614,15 @@ def _factor_solve(fac: tuple, b: np.ndarray) -> np.ndarray:
     return x * sb
 
 
-def _solve2(H: np.ndarray, ridge: float, g: np.ndarray) -> np.ndarray:
-    """``(H + ridge I)^-1 g`` for a 2 x 2 ``H`` in closed form (inf when singular)."""
-    a, b, c, d = H[0, 0] + ridge, H[0, 1], H[1, 0], H[1, 1] + ridge
-    det = a * d - b * c
+def _solve2(H: tuple, ridge: float, g0: float, g1: float, lam: float = 0.0) -> tuple[float, float]:
+    """``(H + lam diag(H) + ridge I)^-1 g`` for a symmetric 2 x 2 ``H = (h00, h01, h11)`` in closed
+    form, in Python floats ((inf, inf) when not positive definite)."""
+    h00, h01, h11 = H
+    a, d = h00 + lam * h00 + ridge, h11 + lam * h11 + ridge
+    det = a * d - h01 * h01
     if not det > 0.0:
-        return np.full(2, math.inf)
-    return np.array([d * g[0] - b * g[1], a * g[1] - c * g[0]]) / det
-
-
-def _solve2_damped(M: np.ndarray, lam: float, ridge: float, g: np.ndarray) -> np.ndarray:
-    """:func:`_solve2` of ``M + lam diag(M)`` (the same arithmetic, without the 2 x 2 arrays)."""
-    m00, m01, m10, m11 = float(M[0, 0]), float(M[0, 1]), float(M[1, 0]), float(M[1, 1])
-    a, d = m00 + lam * m00 + ridge, m11 + lam * m11 + ridge
-    det = a * d - m01 * m10
-    if not det > 0.0:
-        return np.full(2, math.inf)
-    g0, g1 = float(g[0]), float(g[1])
-    return np.array([d * g0 - m01 * g1, a * g1 - m10 * g0]) / det
+        return math.inf, math.inf
+    return (d * g0 - h01 * g1) / det, (a * g1 - h01 * g0) / det
 
 
 def _wrap(a: float) -> float:
@@ -667,6 +701,7 @@ def fit_revolution(
     search_terms: int | None = None,
     start_fz_n: float | None = None,
     centre_prior: CentrePrior | None = None,
+    polish_offset: tuple[float, float] | None = None,
 ) -> FitResult:
     """Variable-projection fit of one revolution.
 
@@ -695,6 +730,9 @@ def fit_revolution(
     start_fz_n : Fz (N) of the revolution the warm start comes from: when the Fz fitted at
         ``start`` differs from it by more than 5 %, ``phi_r`` is first rescaled by the square
         root of the ratio (the patch law) if that lowers the cost.
+    polish_offset : ``(dphi_r, dtheta_c)``, rad: a two-stage search (``search_terms``) starts its
+        polish at the first stage's end plus this (:meth:`FrtmFitter.fit` passes where the last
+        revolution's polish ended from its first stage); None: at the first stage's end.
     centre_prior : a Gaussian prior on ``theta_c`` (:class:`CentrePrior`): the search minimises
         ``RSS + noise^2 ((theta_c - centre) / sd)^2`` (the maximum a posteriori estimate for
         white noise of that level) and the uncertainties include the prior's information;
@@ -720,7 +758,7 @@ def fit_revolution(
         raise EstimationError(f"{n} samples: FRTM-fit needs > {n_par + 1} (it fits {n_par} parameters)")
     lo, hi = float(model.phi_r_grid[1]), float(model.phi_r_grid[-3])
     # a Gauss-Newton step below the tables' resolution (a quarter phi_r cell, half an angle cell)
-    resolution = np.array([0.25 * float(model.phi_r_grid[1] - model.phi_r_grid[0]), 0.5 * TWO_PI / model.m])
+    resolution = (0.25 * float(model.phi_r_grid[1] - model.phi_r_grid[0]), 0.5 * TWO_PI / model.m)
     lower, upper, a_w = model.speed(omega_rad_s)
     blender = None
     if upper is not None and n > GATHER_BLEND_SAMPLES:
@@ -743,111 +781,126 @@ def fit_revolution(
     prior_w = 0.0 if centre_prior is None else centre_prior.weight  # ue^2 / rad^2
     prior_c = 0.0 if centre_prior is None else float(centre_prior.centre_rad)
 
-    def evaluate(p: np.ndarray) -> list:
-        """The projected fit at ``p``: [cost, r, coef, A^T (B + 1, n), A^T A, factor, gathered rows,
-        theta_c]; the cost is the RSS plus the centre prior's penalty."""
+    m_per_rad = m / TWO_PI
+    neg_slope = rows_dtype.type(-m_per_rad)  # d/dtheta_c = -d/dtheta, per rad, in the tables' precision
+    res_phi, res_theta = resolution
+    scales = {k: [] for k in (snb, nb)}  # the column scaling of each stage's solves (_solve)
+
+    def evaluate(p) -> list:
+        """The projected fit at ``p = (phi_r, theta_c)``: [cost, r, coef, A^T (B + 1, n), A^T A,
+        factor, gathered rows, theta_c, the gradient's products (None until :func:`gradient`)]; the
+        cost is the RSS plus the centre prior's penalty."""
         nonlocal n_eval
         n_eval += 1
-        phi_r = float(p[0])
+        phi_r, theta_c = float(p[0]), float(p[1])
         if blender is not None:
             blender.ensure(_cell(grid, phi_r), cur[0])
         cnb = cur[0]
-        g, w = _catmull_rom(grid, phi_r)
-        x = xs - (float(p[1]) * (m / TWO_PI)) % m  # (-m, m) ...
-        x[x < 0.0] += m  # ... [0, m]: m itself only by rounding, which the two wrap rows cover
+        g, w32 = _catmull_rom(grid, phi_r, rows_dtype)
+        x = xs - (theta_c * m_per_rad) % m  # (-m, m) ...
+        np.add(x, m, out=x, where=x < 0.0)  # ... [0, m]: m itself only by rounding (the two wrap rows)
         i0 = x.astype(np.intp)
         f = (x - i0).astype(rows_dtype)
         rows = _gather_rows(lower, upper, a_w, g, i0, cnb).reshape(4, -1)
-        a2 = (w[0].astype(rows.dtype) @ rows).reshape(cnb, 2, n)
+        a2 = (w32[0] @ rows).reshape(cnb, 2, n)
         da = a2[:, 1] - a2[:, 0]
         At = np.empty((cnb + 1, n))
         t = da * f  # in the tables' precision (no mixed-type loops) ...
         t += a2[:, 0]
         At[:cnb] = t  # ... float64 from here
         At[cnb] = 1.0  # the DC offset
-        coef, AtA, fac = _solve(At, y)
+        coef, AtA, fac = _solve(At, y, scales[cnb])
         r = y - coef @ At
         cost = float(r @ r)
         if prior_w:
-            cost += prior_w * _wrap(float(p[1]) - prior_c) ** 2
-        return [cost, r, coef, At, AtA, fac, (w, rows, da, f, cnb), float(p[1])]
+            cost += prior_w * _wrap(theta_c - prior_c) ** 2
+        return [cost, r, coef, At, AtA, fac, (w32, rows, da, f, cnb), theta_c, None]
 
     def derivatives(pt: list) -> np.ndarray:
-        """(4, B, n): d(basis)/d(phi_r), d(basis)/d(theta), d2(basis)/d(phi_r)^2 and
-        d2(basis)/d(phi_r)d(theta) at an evaluated point, from its gathered rows (per rad, rad^2)."""
-        w, rows, da, f, cnb = pt[6]
-        d2 = (w[1:].astype(rows.dtype) @ rows).reshape(2, cnb, 2, n)  # (order, B, cell side, n)
+        """(4, B, n): d(basis)/d(phi_r), d(basis)/d(theta_c), d2(basis)/d(phi_r)^2 and
+        d2(basis)/d(phi_r)d(theta_c) at an evaluated point, from its gathered rows (per rad,
+        rad^2; ``d/dtheta_c = -d/dtheta``: the basis is sampled at ``theta - theta_c``)."""
+        w32, rows, da, f, cnb = pt[6]
+        d2 = (w32[1:] @ rows).reshape(2, cnb, 2, n)  # (order, B, cell side, n)
         dd = d2[:, :, 1] - d2[:, :, 0]
         D = np.empty((4, cnb, n), rows.dtype)  # in the tables' precision, float64 at the end
         np.multiply(dd, f, out=D[0::2])
         D[0::2] += d2[:, :, 0]
-        np.multiply(da, rows.dtype.type(m / TWO_PI), out=D[1])
-        np.multiply(dd[0], rows.dtype.type(m / TWO_PI), out=D[3])
+        np.multiply(da, neg_slope, out=D[1])
+        np.multiply(dd[0], neg_slope, out=D[3])
         return D.astype(np.float64)
 
-    def clip(p: np.ndarray) -> np.ndarray:
-        phi_r = min(max(p[0], lo), hi)
+    def clip(p) -> tuple[float, float]:
+        phi_r = min(max(float(p[0]), lo), hi)
         if theta_c_bound is None:
-            return np.array([phi_r, _wrap(float(p[1]))])
-        return np.array([phi_r, min(max(p[1], -theta_c_bound), theta_c_bound)])
+            return phi_r, _wrap(float(p[1]))
+        return phi_r, min(max(float(p[1]), -theta_c_bound), theta_c_bound)
 
     if start is None or centres is not None:
-        p = _cold_start(lambda q: evaluate(q)[0], theta, y, lo, hi, theta_c_bound, centres)
+        p = clip(_cold_start(lambda q: evaluate(q)[0], theta, y, lo, hi, theta_c_bound, centres))
     else:
-        p = clip(np.asarray(start, float))
+        p = clip(start)
 
-    def gradient(pt: list, D: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``g = J^T r``, ``H = J^T J`` and the exact Hessian of ``cost / 2`` on ``(phi_r,
-        theta_c)``, from blocks of length-n products only (``J`` is never formed).
+    def gradient(pt: list, D: np.ndarray) -> tuple[tuple, tuple, tuple]:
+        """``g = J^T r``, ``H = J^T J`` and the exact Hessian ``Hn`` of ``cost / 2`` on ``(phi_r,
+        theta_c)`` (``g`` as two floats, ``H`` and ``Hn`` as ``(h00, h01, h11)``), from blocks of
+        length-n products only (``J`` is never formed); also kept in ``pt[8]`` with the products
+        the uncertainty needs.
 
-        Golub-Pereyra: ``J = -(A dc + V)`` with ``V_k = dA_k c`` and ``dc_k = (A^T A)^-1 (dA_k^T r
-        - A^T V_k)`` the coefficients' derivatives; ``A^T r = 0``, so ``g = -V^T r``. Exact:
-        ``-J_q.V_p - r^T d2A_pq c - (dA_p^T r).dc_q``, ``d2A/dtheta_c^2 = 0`` (linear in angle);
-        dA/dtheta_c = -dB/dtheta. The second-order term matters: in phi_r the noise times the
-        model's curvature was ~30 times J^T J on a 1 ue revolution at 10 km/h (Gauss-Newton
-        overshot)."""
-        _, r, coef, At, AtA, fac, _, _ = pt
+        Golub-Pereyra: ``J = -(A dc + V)`` with ``V_k = dA_k c`` and ``dc_k = (A^T A)^-1 (R_k -
+        A^T V_k)`` the coefficients' derivatives, ``R_k = dA_k^T r``; ``A^T r = 0``, so ``g = -V^T r``.
+        Since ``A^T A dc = R - A^T V``: ``J^T J = dc^T R + (A^T V)^T dc + V^T V``. Exact:
+        ``(A^T V)^T dc + V^T V - r^T d2A_pq c - R^T dc``, ``d2A/dtheta_c^2 = 0`` (linear in angle).
+        The second-order term matters: in phi_r the noise times the model's curvature was ~30
+        times J^T J on a 1 ue revolution at 10 km/h (Gauss-Newton overshot). The 2 x 2 algebra
+        is in Python floats (numpy's call costs more than the arithmetic)."""
+        r, coef, At, fac = pt[1], pt[2], pt[3], pt[5]
         cb = coef[:-1]
         cnb = len(cb)
-        rD = D @ r  # (4, B): dB^T r for the four derivatives
+        rD = (D.reshape(4 * cnb, n) @ r).reshape(4, cnb)  # dA^T r for the four derivatives
         V = cb @ D[:2]  # (2, n)
-        V[1] *= -1.0
         AtV = At @ V.T  # (B + 1, 2)
         rhs = np.zeros((cnb + 1, 4))
         rhs[:, :2] = AtV
-        rhs[:cnb, 2] = rD[0]  # dA_k^T r (the DC column's derivative is 0)
-        rhs[:cnb, 3] = -rD[1]
+        rhs[:cnb, 2:] = rD[:2].T  # R (the DC column's derivative is 0)
         G = _factor_solve(fac, rhs)
         dc = G[:, 2:] - G[:, :2]  # d(coef)/dp
-        VtV = V @ V.T
-        dcAtV = dc.T @ AtV
-        H = dc.T @ AtA @ dc + dcAtV + dcAtV.T + VtV  # (A dc + V)^T (A dc + V)
-        S = np.array([[float(rD[2] @ cb), -float(rD[3] @ cb)], [0.0, 0.0]])  # r^T d2A_pq c
-        S[1, 0] = S[0, 1]  # d2A/dphi_r dtheta_c = -d2B/dphi_r dtheta
-        Hn = dcAtV.T + VtV - S - rhs[:, 2:].T @ dc  # -J^T V = (A dc + V)^T V
-        g = -(V @ r)
-        Hn = 0.5 * (Hn + Hn.T)
+        (x00, x01), (x10, x11), (y00, y01), (y10, y11) = (rhs.T @ dc).tolist()  # (A^T V)^T dc, R^T dc
+        (v00, v01), (_, v11) = (V @ V.T).tolist()
+        vr0, vr1, s00, s01 = (rD @ cb).tolist()  # V^T r and r^T d2A c (d2A/dphi_r dtheta_c: s01)
+        h00 = y00 + x00 + v00
+        h01 = 0.5 * (y10 + y01 + x01 + x10) + v01
+        h11 = y11 + x11 + v11
+        n00 = x00 + v00 - s00 - y00
+        n01 = 0.5 * (x01 + x10 - y01 - y10) + v01 - s01
+        n11 = x11 + v11 - y11
+        g0, g1 = -vr0, -vr1
         if prior_w:  # + prior_w (theta_c - centre)^2 / 2: its gradient and curvature
-            g[1] += prior_w * _wrap(pt[7] - prior_c)
-            H[1, 1] += prior_w
-            Hn[1, 1] += prior_w
-        return g, H, Hn
+            g1 += prior_w * _wrap(pt[7] - prior_c)
+            h11 += prior_w
+            n11 += prior_w
+        pt[8] = (G, AtV, v00, v01, v11)
+        return (g0, g1), (h00, h01, h11), (n00, n01, n11)
 
-    def lm(p: np.ndarray, max_iter: int, pt: list | None = None, stop: float = STOP_FRACTION):
+    def lm(p: tuple, max_iter: int, pt: list | None = None, stop: float = STOP_FRACTION):
         pt = evaluate(p) if pt is None else pt
         D = derivatives(pt)
         lam = 1e-3
         converged = False
         for _ in range(max_iter):
             cost = pt[0]
-            g, H, Hn = gradient(pt, D)
+            (g0, g1), H, Hn = gradient(pt, D)
             s2 = cost / dof0
-            gn = _solve2(H, 1e-12 * (H[0, 0] + H[1, 1] + 1e-30), g)
-            pred = float(g @ gn)  # the Gauss-Newton decrease of the cost still to be had
-            newton = Hn[0, 0] > 0 and Hn[0, 0] * Hn[1, 1] > Hn[0, 1] ** 2
+            gn0, gn1 = _solve2(H, 1e-12 * (H[0] + H[2] + 1e-30), g0, g1)
+            pred = g0 * gn0 + g1 * gn1  # the Gauss-Newton decrease of the cost still to be had
+            newton = Hn[0] > 0 and Hn[0] * Hn[2] > Hn[1] ** 2
             # the decrease of the cost still to be had: Newton's where the Hessian is positive
             # definite (the cost's own curvature), else Gauss-Newton's
-            left = float(g @ _solve2(Hn, 0.0, g)) if newton else pred
+            if newton:
+                u0, u1 = _solve2(Hn, 0.0, g0, g1)
+                left = g0 * u0 + g1 * u1
+            else:
+                left = pred
             if left <= stop * s2:
                 converged = True
                 break
@@ -859,33 +912,33 @@ def fit_revolution(
             while True:
                 tries += 1
                 if delta is None:
-                    delta = -_solve2_damped(M, lam, 1e-12 * (M[0, 0] + M[1, 1]), g)
-                    if not (math.isfinite(delta[0]) and math.isfinite(delta[1])):
-                        delta = None
+                    d0, d1 = _solve2(M, 1e-12 * (M[0] + M[2]), g0, g1, lam)
+                    if not (math.isfinite(d0) and math.isfinite(d1)):
                         lam *= 10.0
                         if lam > 1e8:
                             break
                         continue
-                q = clip(p + delta)
+                    delta = (-d0, -d1)
+                q = clip((p[0] + delta[0], p[1] + delta[1]))
                 new = evaluate(q)
                 if new[0] <= cost:
-                    step = np.abs(q - p)
                     rel = (cost - new[0]) / max(cost, 1e-30)
+                    small_step = abs(q[0] - p[0]) < xtol and abs(q[1] - p[1]) < xtol
                     p, pt = q, new
                     D = derivatives(pt)
                     lam = max(lam / 4.0, 1e-9)
                     improved = True
-                    if rel < rtol or np.all(step < xtol):
+                    if rel < rtol or small_step:
                         converged = True
                     break
                 # backtrack along the step to the minimum of the parabola through the cost,
                 # its slope 2 g.d and the cost found, and damp the next steps by as much
-                d = q - p
-                slope = 2.0 * float(g @ d)
+                e0, e1 = q[0] - p[0], q[1] - p[1]
+                slope = 2.0 * (g0 * e0 + g1 * e1)
                 curv = new[0] - cost - slope
                 t = -slope / (2.0 * curv) if slope < 0 and curv > 0 else 0.25
                 t = min(max(t, 0.1), 0.5)
-                delta = t * d
+                delta = (t * e0, t * e1)
                 lam = lam / t
                 if lam > 1e8:
                     break
@@ -894,7 +947,7 @@ def fit_revolution(
                     # the parameters' standard error (g H^-1 g = step^T H step <= s^2) or below
                     # the tables' resolution (where the interpolated cost has its kinks); else
                     # keep shrinking (lambda to 1e8) before calling the search stalled
-                    small = bool(np.all(np.abs(gn) < resolution))
+                    small = abs(gn0) < res_phi and abs(gn1) < res_theta
                     at_minimum = small or pred <= STALL_FRACTION * s2
                     if at_minimum:
                         break
@@ -903,7 +956,7 @@ def fit_revolution(
                 break
             if converged:
                 break
-        return p, pt[0], pt[1], pt[2], pt[3], pt[4], D, converged
+        return p, pt, D, converged
 
     pt0 = None
     if start_fz_n is not None and start is not None and centres is None and start_fz_n > 0:
@@ -912,50 +965,60 @@ def fit_revolution(
         pt0 = evaluate(p)
         ratio = float(pt0[2][0]) / start_fz_n
         if ratio > 0 and abs(ratio - 1.0) > 0.05:
-            q = clip(np.array([p[0] * math.sqrt(ratio), p[1]]))
+            q = clip((p[0] * math.sqrt(ratio), p[1]))
             pt1 = evaluate(q)
             if pt1[0] < pt0[0]:
                 p, pt0 = q, pt1
     # a two-stage search stops its stages a little earlier (their stops: the constants' comments)
-    p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter, pt0, SEARCH_STOP if snb < nb else STOP_FRACTION)
-    contact_phi_r, contact_theta_c = float(p[0]), float(p[1])
+    p, pt, D, converged = lm(p, max_iter, pt0, SEARCH_STOP if snb < nb else STOP_FRACTION)
+    contact_phi_r, contact_theta_c = p
     if snb < nb:  # the patch found with few terms (identifiable); all terms polish from there
         cur[0] = nb
-        p, cost, r, coef, A, AtA, D, converged = lm(p, max_iter, None, POLISH_STOP)
-    phi_r, theta_c = float(p[0]), float(p[1])
+        if polish_offset is not None:  # where the last revolution's polish went from its first stage
+            p = clip((p[0] + polish_offset[0], p[1] + polish_offset[1]))
+        p, pt, D, converged = lm(p, max_iter, None, POLISH_STOP)
+    phi_r, theta_c = p
+    r, coef, fac = pt[1], pt[2], pt[5]
     cost = float(r @ r)  # the data's RSS (without the centre prior's penalty)
     if not (lo < phi_r < hi) or (theta_c_bound is not None and abs(theta_c) >= theta_c_bound):
         converged = False
     tau = coef[1 : 1 + nl]
-    fxc = model.fx_coefficients(phi_r)[:nl]
+    g, w = _catmull_rom(grid, phi_r)  # model.fx_coefficients and its derivative
+    fxc = (w[0] @ model.fx_per_coef[g : g + 4])[:nl]
     fx = float(fxc @ tau)
-    # the full Jacobian over (Fz, tau_j, offset, phi_r, theta_c) is [A, V], V = [dA/dphi_r c,
-    # dA/dtheta_c c]: J^T J from the blocks (A^T A is at hand), three solves for the rows needed
-    cb = coef[:-1]
-    V = (cb @ D[:2]).T
-    V[:, 1] *= -1.0
-    JtJ = np.empty((n_par, n_par))
-    JtJ[: nb + 1, : nb + 1] = AtA
-    AtV = A @ V
-    JtJ[: nb + 1, nb + 1 :] = AtV
-    JtJ[nb + 1 :, : nb + 1] = AtV.T
-    JtJ[nb + 1 :, nb + 1 :] = V.T @ V
     dof = n - n_par
     s2 = cost / dof
+    # the covariance s^2 (J^T J)^-1 of the full Jacobian [A, V] over (Fz, tau_j, offset, phi_r,
+    # theta_c), by blocks: with G_V = (A^T A)^-1 A^T V (the gradient's solve) the nonlinear block
+    # is the inverse of the Schur complement S = V^T V - (A^T V)^T G_V, and a linear combination
+    # e (linear part e_c, nonlinear e_p) has e^T (J^T J)^-1 e = e_c^T (A^T A)^-1 e_c + u^T S^-1 u,
+    # u = G_V^T e_c - e_p
+    if pt[8] is None:
+        gradient(pt, D)
+    G, AtV, v00, v01, v11 = pt[8]
+    GV = G[:, :2]
+    (k00, k01), (_, k11) = (AtV.T @ GV).tolist()
+    s00, s01, s11 = v00 - k00, v01 - k01, v11 - k11
     if centre_prior is not None:  # the prior's information on theta_c: 1 / sd^2, in units of s^2
-        JtJ[nb + 2, nb + 2] += s2 / centre_prior.sd_rad**2
-    sc = 1.0 / np.sqrt(JtJ.diagonal() + 1e-300)
-    E = np.zeros((n_par, 4))
-    E[0, 0] = 1.0  # Fz
-    E[1 : 1 + nl, 1] = fxc  # Fx = fxc(phi_r) . tau
-    E[nb + 1, 1] = float(model.fx_coefficients_derivative(phi_r)[:nl] @ tau)
-    E[nb + 1, 2] = 1.0  # phi_r
-    E[nb + 2, 3] = 1.0  # theta_c
-    try:
-        X = _factor_solve(_factor(JtJ * sc * sc[:, None], sc), E)
-        var = (E * X).sum(axis=0) * s2
-        fz_sd, fx_sd, phi_sd, tc_sd = (math.sqrt(max(float(v), 0.0)) for v in var)
-    except np.linalg.LinAlgError:
+        s11 += s2 / centre_prior.sd_rad**2
+    Ec = np.zeros((nb + 1, 2))
+    Ec[0, 0] = 1.0  # Fz
+    Ec[1 : 1 + nl, 1] = fxc  # Fx = fxc(phi_r) . tau
+    Z = _factor_solve(fac, Ec)
+    (zfz, _), (_, zfx) = (Ec.T @ Z).tolist()
+    (ufz0, ufz1), (ufx0, ufx1) = (Ec.T @ GV).tolist()
+    ufx0 -= float((w[1] @ model.fx_per_coef[g : g + 4])[:nl] @ tau)  # - e_p: dFx/dphi_r
+    det = s00 * s11 - s01 * s01
+    if s00 > 0.0 and det > 0.0:
+        i00, i01, i11 = s11 / det, -s01 / det, s00 / det  # S^-1
+        var = (
+            zfz + i00 * ufz0 * ufz0 + 2.0 * i01 * ufz0 * ufz1 + i11 * ufz1 * ufz1,
+            zfx + i00 * ufx0 * ufx0 + 2.0 * i01 * ufx0 * ufx1 + i11 * ufx1 * ufx1,
+            i00,
+            i11,
+        )
+        fz_sd, fx_sd, phi_sd, tc_sd = (math.sqrt(max(v * s2, 0.0)) for v in var)
+    else:
         fz_sd = fx_sd = phi_sd = tc_sd = math.inf
     noise, noise_dof = residual_noise(theta, r, theta_c, phi_r)
     return FitResult(
@@ -1065,17 +1128,12 @@ class FrtmFitter:
         # two-stage search: the polished patch of the last revolution can sit far off in the
         # uniform-tau cost, 80x the noise on a 120 km/h revolution: the search then stalled)
         start = None if warm is None else warm[4:6]
-        terms = self.terms_for(rev, 0.15 if warm is None else warm[0])
-        if terms <= CONTACT_SEARCH_MAX_TERMS:
-            search = CONTACT_TERMS  # few samples (3-4 terms): the patch from a 1-term search
-        elif terms > SEARCH_TERMS:
-            search = SEARCH_TERMS  # many: the patch from SEARCH_TERMS terms, the forces from all
-        else:
-            search = None
+        terms, search = self.stages_for(rev, 0.15 if warm is None else warm[0])
         prior = self.centre_prior(rev)
         res = fit_revolution(
             self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, search_terms=search,
             start_fz_n=None if warm is None else warm[3], centre_prior=prior,
+            polish_offset=self._polish_offset(warm, search),
         )  # fmt: skip
         if warm is not None and (not res.converged or res.residual_ue > 3.0 * warm[2] + 1.0):
             cold = fit_revolution(
@@ -1086,11 +1144,33 @@ class FrtmFitter:
                 cold.converged and not res.converged and cold.residual_ue <= 1.001 * res.residual_ue
             ):
                 res = cold
+        fz_terms = self.fz_terms_for(rev, 0.15 if warm is None else warm[0])
+        if fz_terms > terms:
+            res = self._polish_fz(rev, res, omega, fz_terms, prior)
         self._warm[rev.channel] = (
             res.phi_r, res.theta_c, res.residual_ue, res.fz_n, res.contact_phi_r, res.contact_theta_c,
         )  # fmt: skip
         self.last_fit = res
         return res
+
+    @staticmethod
+    def _polish_offset(warm: tuple | None, search: int | None) -> tuple[float, float] | None:
+        """Where the last revolution's polish ended from its first stage's end, ``(dphi_r,
+        dtheta_c)`` (0 after a one-stage fit): the start of this revolution's polish, for a first
+        stage of more than :data:`CONTACT_TERMS` terms (a quiet channel's ``many_terms`` stage
+        polished with 6 terms: the 6-term patch lies ~0.003 rad below the 5-term one at 700 N,
+        10 km/h, 19-47 s^2 away in the polish's cost: the polish took 4-8 evaluations from the
+        first stage's end, 1-3 from there; 1 ue, 1 kHz 10 km/h: 6.6 -> 5.1 evaluations a
+        revolution, 2 kHz 10 and 30 km/h: 6.6, 7.0 -> 4.9, 5.6, Fz and Fx rms unchanged to
+        3 digits; ``docs/fit-performance.md``). None for a uniform-tau (:data:`CONTACT_TERMS`)
+        first stage: with 3-4 terms from ~2-4 samples across the patch the polish then found
+        other minima (90 km/h, 5 ue: Fx rms 10.1 -> 19.9 N)."""
+        if warm is None or search is None or search <= CONTACT_TERMS:
+            return None
+        offset = (warm[0] - warm[4], warm[1] - warm[5])
+        if abs(offset[0]) > POLISH_OFFSET_MAX_RAD or abs(offset[1]) > POLISH_OFFSET_MAX_RAD:
+            return None  # not this stage's offset (the last fit's first stage was another one)
+        return offset
 
     def centre_prior(self, rev: Revolution) -> CentrePrior | None:
         """The patch-centre prior of an angle-referenced revolution (None without an angle
@@ -1116,18 +1196,19 @@ class FrtmFitter:
         return CentrePrior(_wrap(centre), CENTRE_PRIOR_SD_RAD, noise)
 
     def terms_for(self, rev: Revolution, phi_r: float) -> int:
-        """Legendre terms of tau for the revolution (at most the model's), by the samples across
-        the patch (``2 phi_r / dtheta``) and the channel's pooled noise:
+        """Legendre terms of tau for the revolution's forces (at most the model's), by the samples
+        across the patch (``2 phi_r / dtheta``) and the channel's pooled noise:
 
-        ============================  ============  ======================================
-        samples across the patch      terms         (1 kHz, 1 ue: the benchmark's speeds)
-        ============================  ============  ======================================
-        >= 12                         ``many_terms`` (5)   10 km/h
-        5.5 - 12, noise <= 2 ue       6             30, 60 (1000 N) km/h
-        4.5 - 12                      5             60 km/h; 30 km/h at 5 ue
-        3.2 - 4.5, noise <= 2 ue      4             90 km/h (700, 1000 N)
-        below                         3             120 km/h; 90 km/h at 5 ue
-        ============================  ============  ======================================
+        ============================  ==================  ================================
+        samples across the patch      terms               (1 kHz, 1 ue: the benchmark's speeds)
+        ============================  ==================  ================================
+        >= 12, noise <= 2 ue          6 (search with 5)   10 km/h; 10-30 km/h at 2 kHz
+        >= 12                         ``many_terms`` (5)  10 km/h at 5 ue
+        5.5 - 12, noise <= 2 ue       6                   30, 60 (1000 N) km/h
+        4.5 - 12                      5                   60 km/h; 30 km/h at 5 ue
+        3.2 - 4.5, noise <= 2 ue      4                   90 km/h (700, 1000 N)
+        below                         3                   120 km/h; 90 km/h at 5 ue
+        ============================  ==================  ================================
 
         The choice is the bias-variance trade that ``bench/bench_estimator_speed.py
         --decompose`` measures (``docs/estimator-bound.md``). The Legendre tau does not
@@ -1138,26 +1219,89 @@ class FrtmFitter:
         (Fx bound 1.57 -> 1.82 N): worth it at 1-2 ue, not at 5 ue (bound 2.2 -> 2.65 N).
         90 km/h, 700 N / +0.02: 3 terms 2.15 N and 0.63, 4 terms 0.07 and 0.72. With >= 12
         samples the 6th term costs no variance (10 km/h: Fz bound 0.090 N with 5 and with 6)
-        and takes the bias from 0.11 to 0.04 N rms, but it moves the contact length of the
-        noise-free paper test 1 by -1.6 to -2.1 % (``phi_r`` trades off against the odd 6th
-        term; 5 terms: within 0.6 %), past that test's 2 %: ``FrtmFitter(tire, many_terms=6)``
-        opts in (same cost: up to :data:`SEARCH_TERMS` terms are searched directly). A model
-        with more than :data:`SEARCH_TERMS` terms (``n_legendre=7, many_terms=7``) searches the
-        patch with :data:`SEARCH_TERMS` and fits the forces with all, searching again (twice
-        the evaluations)."""
+        and takes the bias from 0.11 to 0.04 N rms, but where it is searched ``phi_r`` trades
+        off against the odd 6th term (noise-free paper test 1: the contact length -1.6 to
+        -2.1 % off, 5 terms: within 0.6 %). So a quiet channel there searches the patch with
+        ``many_terms`` first (the contact length comes from that search, :meth:`stages_for`)
+        and polishes the forces with 6 terms from there (about twice the evaluations; a
+        noisier channel, where the 6th term would not pay, is fitted in one search as before).
+        ``FrtmFitter(tire, many_terms=6)`` searches 6 terms directly (the contact length then
+        from 6). A model with more than :data:`SEARCH_TERMS` terms (``n_legendre=7,
+        many_terms=7``) searches the patch with :data:`SEARCH_TERMS` and fits the forces with
+        all, searching again (twice the evaluations)."""
         nmax = self.model.n_legendre
         across = 2.0 * phi_r * len(rev.strain_ue) / TWO_PI
-        if across >= MANY_PATCH_SAMPLES:
-            return min(self.many_terms, nmax)
         quiet = False
         if across >= FEW_PATCH_SAMPLES_QUIET:
             noise = self.pooled_noise(rev.channel)[0]
             quiet = math.isfinite(noise) and noise <= QUIET_NOISE_UE
+        if across >= MANY_PATCH_SAMPLES:
+            return min(max(self.many_terms, QUIET_MANY_TERMS) if quiet else self.many_terms, nmax)
         if quiet and across >= MANY_PATCH_SAMPLES_QUIET:
             return min(QUIET_MID_TERMS, nmax)
         if across >= FEW_PATCH_SAMPLES:
             return min(MID_TERMS, nmax)
         return min(QUIET_FEW_TERMS if quiet else FEW_TERMS, nmax)
+
+    def stages_for(self, rev: Revolution, phi_r: float) -> tuple[int, int | None]:
+        """``(terms, search_terms)`` of the revolution's fit (:func:`fit_revolution`): the forces'
+        terms (:meth:`terms_for`) and the terms of a first search stage that gives the patch and
+        the contact length (None: one search with all terms).
+
+        * at most :data:`CONTACT_SEARCH_MAX_TERMS` terms (few samples across the patch): the
+          patch from a :data:`CONTACT_TERMS`-term search;
+        * more terms than ``many_terms`` with >= :data:`MANY_PATCH_SAMPLES` samples across
+          (a quiet channel): the patch and the contact length from a ``many_terms`` search;
+        * more than :data:`SEARCH_TERMS`: the patch from :data:`SEARCH_TERMS` terms."""
+        terms = self.terms_for(rev, phi_r)
+        if terms <= CONTACT_SEARCH_MAX_TERMS:
+            return terms, CONTACT_TERMS
+        across = 2.0 * phi_r * len(rev.strain_ue) / TWO_PI
+        if across >= MANY_PATCH_SAMPLES and terms > self.many_terms:
+            return terms, min(self.many_terms, SEARCH_TERMS)
+        if terms > SEARCH_TERMS:
+            return terms, SEARCH_TERMS
+        return terms, None
+
+    def fz_terms_for(self, rev: Revolution, phi_r: float) -> int:
+        """Legendre terms of the fit that gives the revolution's Fz: :data:`FZ_TERMS` (7) on a
+        quiet channel (<= :data:`QUIET_NOISE_UE`) with :data:`FZ_PATCH_SAMPLES` to
+        :data:`FZ_PATCH_SAMPLES_MAX` samples across the patch (at most the model's terms), else
+        :meth:`terms_for`'s.
+
+        There the 6-term fit (:meth:`terms_for`) leaves the largest truncation bias in Fz
+        beside its bound, and a 7th term takes most of it away at a small cost in Fz's bound
+        but a large one in Fx's: noise-free fits of random brush-model conditions (Fz 300-1200
+        N, slip +-0.03, mu_d 0.5-0.75, 30-120 km/h at 1 and 2 kHz) with 5.5-7 samples across
+        the patch: Fz bias 0.47 -> 0.12 N rms, its bound at 1 ue 0.47 -> 0.50 N; Fx's bound
+        1.6 -> 2.5 N. So Fz comes from a second fit with 7 terms started at the first fit's
+        patch (:meth:`_polish_fz`, ~4 more evaluations) and Fx, the contact length and the
+        residual from the first. From 7-9 samples the 7th term was neutral on those conditions
+        (0.31 -> 0.30 N), from 9-12 slightly better (0.22 -> 0.19 N) but worse on the
+        benchmark's 30 km/h, 1 kHz levels (0.13 -> 0.18 N): the range stops at 9
+        (``docs/estimator-bound.md``)."""
+        terms = self.terms_for(rev, phi_r)
+        across = 2.0 * phi_r * len(rev.strain_ue) / TWO_PI
+        if not FZ_PATCH_SAMPLES <= across < FZ_PATCH_SAMPLES_MAX:
+            return terms
+        noise = self.pooled_noise(rev.channel)[0]
+        if math.isfinite(noise) and noise <= QUIET_NOISE_UE:
+            return max(terms, min(FZ_TERMS, self.model.n_legendre))
+        return terms
+
+    def _polish_fz(
+        self, rev: Revolution, res: FitResult, omega: float, n_terms: int, prior: CentrePrior | None
+    ) -> FitResult:
+        """``res`` with ``fz_polished_n``, ``fz_polished_sd_n`` from a fit of ``n_terms`` tau terms
+        started at its patch (unchanged but for the evaluations when that fit does not converge)."""
+        pol = fit_revolution(
+            self.model, rev.theta_rad, rev.strain_ue, (res.phi_r, res.theta_c), omega, n_terms=n_terms,
+            centre_prior=prior,
+        )  # fmt: skip
+        n_eval = res.n_eval + pol.n_eval
+        if not (pol.converged and math.isfinite(pol.fz_n) and math.isfinite(pol.fz_sd_n)):
+            return replace(res, n_eval=n_eval)
+        return replace(res, fz_polished_n=pol.fz_n, fz_polished_sd_n=pol.fz_sd_n, n_eval=n_eval)
 
     def model_sd(self, rev: Revolution, res: FitResult) -> tuple[float, float]:
         """The fit's own resolution (N, 1 sigma) for Fz and Fx, added in quadrature to the
@@ -1216,7 +1360,7 @@ class FrtmFitter:
             channel=rev.channel,
             t_start_s=rev.t_start_s,
             t_end_s=rev.t_end_s,
-            fz_n=res.fz_n,
+            fz_n=res.fz_reported_n,
             fx_n=res.fx_n,
             speed_mps=speed,
             method="frtm-fit",
@@ -1226,7 +1370,7 @@ class FrtmFitter:
             flags=flags,
             wheel=rev.wheel,
             t_peak_s=rev.t_peak_s + res.theta_c * rev.dt_turn_s / TWO_PI,
-            fz_sd_n=math.hypot(res.fz_sd_n, mz),
+            fz_sd_n=math.hypot(res.fz_reported_sd_n, mz),
             fx_sd_n=math.hypot(res.fx_sd_n, mx),
             noise_ue=noise,
             misfit=misfit,
