@@ -601,20 +601,21 @@ def main() -> int:
         steady_p = np.array([p[1:] for p in parts if w0 <= p[0] <= w1]) * 1000.0
         if len(steady_p):
             pct = np.percentile(steady_p, [50, 99], axis=0)
-            q = ", ".join(
-                f"{name} p50 {pct[0, i]:.1f} / p99 {pct[1, i]:.1f} ms"
-                for i, name in enumerate(("DAQ (last sample -> block queued)",
-                                          "estimation (queue, segmentation, fits, pipes)",
-                                          "storage (wake-up, transaction)"))
-            )  # fmt: skip
+
+            def by_part(start: int, names: tuple[str, ...]) -> str:
+                return ", ".join(
+                    f"{name} p50 {pct[0, start + i]:.1f} / p99 {pct[1, start + i]:.1f} ms"
+                    for i, name in enumerate(names)
+                )
+
+            q = by_part(0, ("DAQ (last sample -> block queued)",
+                            "estimation (queue, segmentation, fits, pipes)",
+                            "storage (wake-up, transaction)"))  # fmt: skip
             print(f"  fused latency by part, after warm-up: {q}")
             if np.isfinite(pct[:, 3:]).all():
-                q = ", ".join(
-                    f"{name} p50 {pct[0, 3 + i]:.1f} / p99 {pct[1, 3 + i]:.1f} ms"
-                    for i, name in enumerate(("down (queue, forwarding thread, pipe)",
-                                              "in the estimator process (fits, the batch's other work)",
-                                              "up (pipe, output thread)"))
-                )  # fmt: skip
+                q = by_part(3, ("down (queue, forwarding thread, pipe)",
+                                "in the estimator process (fits, the batch's other work)",
+                                "up (pipe, output thread)"))  # fmt: skip
                 print(f"  the estimation part: {q}")
         if pub.late_max_s > 0.05:  # sample times follow the nodes' 1 kHz counters, not the late sends
             print(
