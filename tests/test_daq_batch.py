@@ -21,7 +21,7 @@ import yaml
 from itire.config import config_from_dict
 from itire.daq.assembler import FrameProcessor, WheelAssembler
 from itire.daq.codec import default_contract
-from tests.test_daq_reader import EXAMPLE
+from tests.test_daq_reader import EXAMPLE, inject_faults
 
 C = default_contract()
 NODES = (0, 1, 5)
@@ -66,20 +66,7 @@ def node_stream(rng, node: int, n: int, fd: bool, counter0: int, t0: float):
 
 
 def faulty(rng, frames, restart: bool):
-    frames = list(frames)
-    for _ in range(8):
-        kind = int(rng.integers(0, 5))
-        i = int(rng.integers(20, len(frames) - 60))
-        if kind == 0:
-            del frames[i]  # a lost frame
-        elif kind == 1:
-            frames.insert(i, frames[i])  # a duplicate
-        elif kind == 2:
-            frames[i], frames[i + 1] = frames[i + 1], frames[i]  # a swap within the window
-        elif kind == 3:
-            frames.insert(i + 5, frames.pop(i))  # one frame late by a few frames
-        else:
-            del frames[i : i + 40]  # a lost run of samples: a gap
+    frames = inject_faults(rng, frames, 8, kinds=5, lo=20, margin=60)
     t, i, b = frames[len(frames) // 3]
     stray = bytes([(b[0] + 99) % 256, (b[1] + 50) % 256]) + b[2:]
     frames.insert(len(frames) // 3 + 1, (t, i, stray))  # one frame with a far counter

@@ -12,26 +12,14 @@ import numpy as np
 import pytest
 
 from itire.daq.assembler import FrameProcessor, WheelAssembler
-from tests.test_daq_reader import make_config, strain_frames
+from tests.test_daq_reader import inject_faults, make_config, strain_frames
 
 
 def stream(seed: int, faults: bool):
     rng = np.random.default_rng(seed)
     msgs, _ = strain_frames(1500, counter0=int(rng.integers(0, 65536)), seed=seed)
     frames = [(m.timestamp, m.arbitration_id, m.dlc, bytes(m.data), False) for m in msgs]
-    if faults:
-        for _ in range(6):
-            kind = rng.integers(0, 4)
-            i = int(rng.integers(10, len(frames) - 10))
-            if kind == 0:
-                del frames[i]  # a lost frame
-            elif kind == 1:
-                frames.insert(i, frames[i])  # a duplicate
-            elif kind == 2:
-                frames[i], frames[i + 1] = frames[i + 1], frames[i]  # a swap within the window
-            else:
-                frames.insert(i + 5, frames.pop(i))  # one frame late by a few frames
-    return frames
+    return inject_faults(rng, frames, 6, kinds=4, lo=10, margin=10) if faults else frames
 
 
 def run(frames, cuts, clean: bool, batch: bool = False):

@@ -43,6 +43,27 @@ def channel() -> str:
     return f"test-daq-{next(_chan)}"
 
 
+def inject_faults(rng, frames: list, count: int, kinds: int, lo: int, margin: int) -> list:
+    """``frames`` (a new list) with ``count`` seeded faults at positions ``lo``..len-``margin``:
+    kind 0 a lost frame, 1 a duplicate, 2 a swap within the reordering window, 3 one frame late
+    by a few frames, 4 (with ``kinds`` = 5) a lost run of 40 frames, a gap."""
+    frames = list(frames)
+    for _ in range(count):
+        kind = int(rng.integers(0, kinds))
+        i = int(rng.integers(lo, len(frames) - margin))
+        if kind == 0:
+            del frames[i]  # a lost frame
+        elif kind == 1:
+            frames.insert(i, frames[i])  # a duplicate
+        elif kind == 2:
+            frames[i], frames[i + 1] = frames[i + 1], frames[i]  # a swap within the window
+        elif kind == 3:
+            frames.insert(i + 5, frames.pop(i))  # one frame late by a few frames
+        else:
+            del frames[i : i + 40]  # a lost run of samples: a gap
+    return frames
+
+
 def strain_frames(n=3000, counter0=0, node=0, seed=0, t0=1000.0):
     """Frames of n samples (r1, r2, r3 per sample + an angle frame every 10): list of can.Message."""
     rng = np.random.default_rng(seed)
