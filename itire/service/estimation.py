@@ -519,11 +519,16 @@ def _dispatch_many(stage: EstimationStage, commands) -> Iterator[list[tuple[str,
     command.
 
     Yields one list per command (possibly empty), plus one for the deferred work when there was any.
+
+    The live service does not defer (``defer=False`` below): deferring let a wheel's revolution
+    n+1 be published before revolution n at the start of a drive (the dash's ITIRE_LATERAL frames
+    out of order: ``tests/test_e2e_lateral.py`` failed 4 of 7 runs), and it bought no measurable
+    latency (``bench_stage.py --batched`` against ``--no-defer``).
     """
     for kind, obj in commands:
         if kind != "block" and stage.deferred:
             yield _dispatch(stage, "deferred", None)
-        yield _dispatch(stage, kind, obj, defer=True)
+        yield _dispatch(stage, kind, obj, defer=False)
     if stage.deferred:
         yield _dispatch(stage, "deferred", None)
 
