@@ -131,6 +131,14 @@ STOP_FRACTION = 0.02  # converged once the predicted decrease of the cost left i
 # none), the polish the forces (~0.22 sigma, <= 2.5 %): 1.2 fewer evaluations of ~9 at 120 km/h
 SEARCH_STOP = 0.1
 POLISH_STOP = 0.05
+# a quiet channel's first stage (5 terms, >= 12 samples across the patch) stops on the Newton step,
+# unevaluated, once the decrease left is <= this x s^2 (within ~1.4 sigma: the step's end lies
+# within ~0.2 sigma of the stage's minimum, docs/fit-performance.md): one evaluation fewer
+SEARCH_NEWTON = 2.0
+# ... and its polish (6 terms) steps at most this many phi_r grid steps in phi_r (0.001 rad): from
+# the first stage's end the 6-term cost is indefinite or flat in phi_r, and its (Gauss-)Newton
+# steps overshot the minimum (~0.001-0.005 rad away) by 2-10 times, each a failed evaluation
+POLISH_STEP_MAX_CELLS = 0.25
 MODEL_TOL = 5e-4  # rms model error tolerated by the misfit test, fraction of the peak-to-peak
 NOISE_FLOOR_UE = 0.05  # the misfit test's noise level is at least this (ideal, noise-free data)
 FEW_PATCH_SAMPLES = 4.5  # below this many samples across the patch (2 phi_r / dtheta) ...
@@ -153,6 +161,7 @@ FZ_PATCH_SAMPLES_MAX = 9.0  # (FrtmFitter.fz_terms_for; Fx and the rest from the
 FEW_PATCH_SAMPLES_QUIET = 3.2
 CONTACT_SEARCH_MAX_TERMS = 4  # a fit with at most this many terms searches with CONTACT_TERMS first
 CONTACT_TERMS = 1  # few samples across the patch: the search for phi_r, theta_c uses 1 tau term
+POLISH_OFFSET_MOVE = 0.05  # nor when the first stage moved phi_r by more than this fraction (a load change)
 POLISH_OFFSET_MAX_RAD = 0.01  # a larger polish offset is not used (FrtmFitter._polish_offset; ~0.003 seen)
 NOISE_POOL = 32  # revolutions pooled per channel for the misfit test's noise level
 CENTRE_PRIOR_SD_RAD = math.radians(0.5)  # width of the patch-centre prior (FrtmFitter.centre_prior)
@@ -882,7 +891,19 @@ def fit_revolution(
         pt[8] = (G, AtV, v00, v01, v11)
         return (g0, g1), (h00, h01, h11), (n00, n01, n11)
 
-    def lm(p: tuple, max_iter: int, pt: list | None = None, stop: float = STOP_FRACTION):
+    def lm(
+        p: tuple,
+        max_iter: int,
+        pt: list | None = None,
+        stop: float = STOP_FRACTION,
+        newton_stop: float = 0.0,
+        step_max: float = 0.0,
+    ):
+        """The damped Newton search from ``p`` (``pt``: its evaluation, if made). Converged when the
+        decrease left is <= ``stop`` s^2, or (``newton_stop`` > 0, a first stage that only gives a
+        patch) it is <= ``newton_stop`` s^2 with a positive definite Hessian: then the Newton step's
+        end is returned unevaluated (``pt`` stays at the point before it). ``step_max`` > 0: a step
+        moves ``phi_r`` by at most this (rad; the step shortened along its direction)."""
         pt = evaluate(p) if pt is None else pt
         D = derivatives(pt)
         lam = 1e-3
@@ -904,6 +925,12 @@ def fit_revolution(
             if left <= stop * s2:
                 converged = True
                 break
+            if newton and left <= newton_stop * s2:
+                q0, q1 = p[0] - u0, p[1] - u1
+                if lo < q0 < hi and (theta_c_bound is None or abs(q1) < theta_c_bound):  # inside the bounds
+                    p = clip((q0, q1))
+                    converged = True
+                    break
             M = Hn if newton else H
             improved = False
             at_minimum = None  # the stall test, made once 10 steps have failed to descend
@@ -919,6 +946,9 @@ def fit_revolution(
                             break
                         continue
                     delta = (-d0, -d1)
+                    if step_max and abs(d0) > step_max:  # the polish's trust region in phi_r
+                        k = step_max / abs(d0)
+                        delta = (-d0 * k, -d1 * k)
                 q = clip((p[0] + delta[0], p[1] + delta[1]))
                 new = evaluate(q)
                 if new[0] <= cost:
@@ -970,13 +1000,19 @@ def fit_revolution(
             if pt1[0] < pt0[0]:
                 p, pt0 = q, pt1
     # a two-stage search stops its stages a little earlier (their stops: the constants' comments)
-    p, pt, D, converged = lm(p, max_iter, pt0, SEARCH_STOP if snb < nb else STOP_FRACTION)
+    # a quiet channel's first stage (more than CONTACT_TERMS terms) gives only the patch: it may
+    # end on an unevaluated Newton step (SEARCH_NEWTON)
+    newton_stop = SEARCH_NEWTON if nb > snb > 1 + CONTACT_TERMS else 0.0
+    p, pt, D, converged = lm(p, max_iter, pt0, SEARCH_STOP if snb < nb else STOP_FRACTION, newton_stop)
     contact_phi_r, contact_theta_c = p
     if snb < nb:  # the patch found with few terms (identifiable); all terms polish from there
         cur[0] = nb
-        if polish_offset is not None:  # where the last revolution's polish went from its first stage
+        moved = start is not None and abs(p[0] - start[0]) > POLISH_OFFSET_MOVE * start[0]
+        if polish_offset is not None and not moved:  # where the last revolution's polish went from its own
             p = clip((p[0] + polish_offset[0], p[1] + polish_offset[1]))
-        p, pt, D, converged = lm(p, max_iter, None, POLISH_STOP)
+        # a quiet channel's polish: its steps in phi_r capped (POLISH_STEP_MAX_CELLS)
+        step_max = POLISH_STEP_MAX_CELLS * float(grid[1] - grid[0]) if newton_stop else 0.0
+        p, pt, D, converged = lm(p, max_iter, None, POLISH_STOP, 0.0, step_max)
     phi_r, theta_c = p
     r, coef, fac = pt[1], pt[2], pt[5]
     cost = float(r @ r)  # the data's RSS (without the centre prior's penalty)
