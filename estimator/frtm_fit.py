@@ -161,8 +161,9 @@ FZ_PATCH_SAMPLES_MAX = 9.0  # (FrtmFitter.fz_terms_for; Fx and the rest from the
 FEW_PATCH_SAMPLES_QUIET = 3.2
 CONTACT_SEARCH_MAX_TERMS = 4  # a fit with at most this many terms searches with CONTACT_TERMS first
 CONTACT_TERMS = 1  # few samples across the patch: the search for phi_r, theta_c uses 1 tau term
-POLISH_OFFSET_MOVE = 0.05  # nor when the first stage moved phi_r by more than this fraction (a load change)
 POLISH_OFFSET_MAX_RAD = 0.01  # a larger polish offset is not used (FrtmFitter._polish_offset; ~0.003 seen)
+POLISH_OFFSET_POOL = 16  # polish offsets kept per channel (FrtmFitter._polish_offset) ...
+POLISH_OFFSET_MOVE = 0.05  # ... one is used from a first stage within this fraction of its phi_r
 NOISE_POOL = 32  # revolutions pooled per channel for the misfit test's noise level
 CENTRE_PRIOR_SD_RAD = math.radians(0.5)  # width of the patch-centre prior (FrtmFitter.centre_prior)
 CENTRE_PRIOR_MIN = 5  # angle-referenced revolutions of a channel before its centre prior is used
@@ -710,7 +711,7 @@ def fit_revolution(
     search_terms: int | None = None,
     start_fz_n: float | None = None,
     centre_prior: CentrePrior | None = None,
-    polish_offset: tuple[float, float] | None = None,
+    polish_offset: tuple[tuple[float, float, float], ...] | None = None,
 ) -> FitResult:
     """Variable-projection fit of one revolution.
 
@@ -739,9 +740,12 @@ def fit_revolution(
     start_fz_n : Fz (N) of the revolution the warm start comes from: when the Fz fitted at
         ``start`` differs from it by more than 5 %, ``phi_r`` is first rescaled by the square
         root of the ratio (the patch law) if that lowers the cost.
-    polish_offset : ``(dphi_r, dtheta_c)``, rad: a two-stage search (``search_terms``) starts its
-        polish at the first stage's end plus this (:meth:`FrtmFitter.fit` passes where the last
-        revolution's polish ended from its first stage); None: at the first stage's end.
+    polish_offset : candidates ``(contact_phi_r, dphi_r, dtheta_c)``, rad: a two-stage search
+        (``search_terms``) starts its polish at the first stage's end plus the ``(dphi_r,
+        dtheta_c)`` of the candidate whose ``contact_phi_r`` is nearest that end's ``phi_r``, within
+        :data:`POLISH_OFFSET_MOVE` of it (the newest on a tie; :meth:`FrtmFitter.fit` passes where
+        the channel's recent polishes ended from their first stages); none there or None: at the
+        first stage's end.
     centre_prior : a Gaussian prior on ``theta_c`` (:class:`CentrePrior`): the search minimises
         ``RSS + noise^2 ((theta_c - centre) / sd)^2`` (the maximum a posteriori estimate for
         white noise of that level) and the uncertainties include the prior's information;
@@ -1007,9 +1011,13 @@ def fit_revolution(
     contact_phi_r, contact_theta_c = p
     if snb < nb:  # the patch found with few terms (identifiable); all terms polish from there
         cur[0] = nb
-        moved = start is not None and abs(p[0] - start[0]) > POLISH_OFFSET_MOVE * start[0]
-        if polish_offset is not None and not moved:  # where the last revolution's polish went from its own
-            p = clip((p[0] + polish_offset[0], p[1] + polish_offset[1]))
+        # where a recent polish at this patch (a load seen before) went from its first stage's end
+        best, near = None, POLISH_OFFSET_MOVE * p[0]
+        for cand in reversed(polish_offset or ()):
+            if abs(cand[0] - p[0]) < near:
+                best, near = cand, abs(cand[0] - p[0])
+        if best is not None:
+            p = clip((p[0] + best[1], p[1] + best[2]))
         # a quiet channel's polish: its steps in phi_r capped (POLISH_STEP_MAX_CELLS)
         step_max = POLISH_STEP_MAX_CELLS * float(grid[1] - grid[0]) if newton_stop else 0.0
         p, pt, D, converged = lm(p, max_iter, None, POLISH_STOP, 0.0, step_max)
@@ -1151,6 +1159,8 @@ class FrtmFitter:
         self.tire = self.model.tire
         # channel -> (phi_r, theta_c, residual, Fz, contact_phi_r, contact_theta_c) of its last revolution
         self._warm: dict[str, tuple[float, float, float, float, float, float]] = {}
+        # (channel, speed band) -> (contact_phi_r, dphi_r, dtheta_c) of its last polishes (_polish_offset)
+        self._offsets: dict[tuple[str, int], deque[tuple[float, float, float]]] = {}
         self._noise: dict[str, deque[tuple[float, int]]] = {}
         # channel -> (theta_c, noise_ue) of its last angle-referenced revolutions (centre prior)
         self._centres: dict[str, deque[tuple[float, float]]] = {}
@@ -1166,10 +1176,11 @@ class FrtmFitter:
         start = None if warm is None else warm[4:6]
         terms, search = self.stages_for(rev, 0.15 if warm is None else warm[0])
         prior = self.centre_prior(rev)
+        key = (rev.channel, self._speed_key(omega))
         res = fit_revolution(
             self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, search_terms=search,
             start_fz_n=None if warm is None else warm[3], centre_prior=prior,
-            polish_offset=self._polish_offset(warm, search),
+            polish_offset=self._polish_offset(self._offsets.get(key), search),
         )  # fmt: skip
         if warm is not None and (not res.converged or res.residual_ue > 3.0 * warm[2] + 1.0):
             cold = fit_revolution(
@@ -1186,27 +1197,40 @@ class FrtmFitter:
         self._warm[rev.channel] = (
             res.phi_r, res.theta_c, res.residual_ue, res.fz_n, res.contact_phi_r, res.contact_theta_c,
         )  # fmt: skip
+        if search is not None and search > CONTACT_TERMS:
+            offset = (res.phi_r - res.contact_phi_r, res.theta_c - res.contact_theta_c)
+            if abs(offset[0]) <= POLISH_OFFSET_MAX_RAD and abs(offset[1]) <= POLISH_OFFSET_MAX_RAD:
+                pool = self._offsets.setdefault(key, deque(maxlen=POLISH_OFFSET_POOL))
+                pool.append((res.contact_phi_r, *offset))
         self.last_fit = res
         return res
 
     @staticmethod
-    def _polish_offset(warm: tuple | None, search: int | None) -> tuple[float, float] | None:
-        """Where the last revolution's polish ended from its first stage's end, ``(dphi_r,
-        dtheta_c)`` (0 after a one-stage fit): the start of this revolution's polish, for a first
-        stage of more than :data:`CONTACT_TERMS` terms (a quiet channel's ``many_terms`` stage
-        polished with 6 terms: the 6-term patch lies ~0.003 rad below the 5-term one at 700 N,
-        10 km/h, 19-47 s^2 away in the polish's cost: the polish took 4-8 evaluations from the
-        first stage's end, 1-3 from there; 1 ue, 1 kHz 10 km/h: 6.6 -> 5.1 evaluations a
-        revolution, 2 kHz 10 and 30 km/h: 6.6, 7.0 -> 4.9, 5.6, Fz and Fx rms unchanged to
-        3 digits; ``docs/fit-performance.md``). None for a uniform-tau (:data:`CONTACT_TERMS`)
-        first stage: with 3-4 terms from ~2-4 samples across the patch the polish then found
-        other minima (90 km/h, 5 ue: Fx rms 10.1 -> 19.9 N)."""
-        if warm is None or search is None or search <= CONTACT_TERMS:
+    def _speed_key(omega: float) -> int:
+        """The speed band (5 % wide, in log Omega) a polish offset belongs to."""
+        return round(math.log(max(omega, 1e-3)) / math.log1p(POLISH_OFFSET_MOVE))
+
+    @staticmethod
+    def _polish_offset(pool, search: int | None) -> tuple[tuple[float, float, float], ...] | None:
+        """Where the channel's recent polishes (at this speed band) ended from their first stages'
+        ends, ``(contact_phi_r, dphi_r, dtheta_c)`` each, newest last (``pool``, from :meth:`fit`;
+        at most :data:`POLISH_OFFSET_POOL`, each within :data:`POLISH_OFFSET_MAX_RAD`): the
+        candidates of this revolution's polish start (:func:`fit_revolution` takes the one nearest
+        its first stage's ``phi_r``), for a first stage of more than :data:`CONTACT_TERMS` terms.
+
+        A quiet channel's ``many_terms`` stage is polished with 6 terms: the 6-term patch lies
+        ~0.001-0.005 rad from the 5-term one (-0.0012 rad at 400 N, +0.005 at 1000 N, 10 km/h),
+        19-47 s^2 away in the polish's cost: the polish took 4-8 evaluations from the first
+        stage's end, 1-3 from the last revolution's offset (1 ue, 1 kHz 10 km/h: 6.6 -> 5.1
+        evaluations a revolution, Fz and Fx rms unchanged to 3 digits). After a load change the
+        last revolution's offset is another load's (the polish then took 6-13 evaluations); one
+        from a recent revolution at this patch (within :data:`POLISH_OFFSET_MOVE`) is that load's
+        (``docs/fit-performance.md``). None for a uniform-tau (:data:`CONTACT_TERMS`) first
+        stage: with 3-4 terms from ~2-4 samples across the patch the polish then found other
+        minima (90 km/h, 5 ue: Fx rms 10.1 -> 19.9 N)."""
+        if not pool or search is None or search <= CONTACT_TERMS:
             return None
-        offset = (warm[0] - warm[4], warm[1] - warm[5])
-        if abs(offset[0]) > POLISH_OFFSET_MAX_RAD or abs(offset[1]) > POLISH_OFFSET_MAX_RAD:
-            return None  # not this stage's offset (the last fit's first stage was another one)
-        return offset
+        return tuple(pool)
 
     def centre_prior(self, rev: Revolution) -> CentrePrior | None:
         """The patch-centre prior of an angle-referenced revolution (None without an angle
