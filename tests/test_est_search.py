@@ -223,3 +223,56 @@ def test_polish_starts_where_the_last_polish_went(seed, monkeypatch):
     dx = np.abs(offset[:, 1] - plain[:, 1]) / plain[:, 3]
     for d in (dz, dx):
         assert float(np.median(d)) <= 0.05 and float(np.max(d)) <= 0.3, (np.median(d), np.max(d))
+
+
+def _quiet_runs(seed: int, loads, revolutions: int) -> np.ndarray:
+    """(Fz, Fx, Fz sd, Fx sd, evaluations, contact phi_r, phi_r sd) of each warm revolution at
+    10 km/h, 1 kHz, 1 ue (a quiet channel: a 5-term search, 6-term polish)."""
+    sc = scenario(10, 1.0, revolutions, loads=loads)
+    revs = segment_record(simulate(sc, seed=seed).record, ["r1.circ"])["r1.circ"]
+    fitter = FrtmFitter(TIRE)
+    out = []
+    for r in revs:
+        e = fitter.estimate(r)
+        f = fitter.last_fit
+        if r.index > 0:
+            out.append((e.fz_n, e.fx_n, e.fz_sd_n, e.fx_sd_n, f.n_eval, f.contact_phi_r, f.phi_r_sd))
+    return np.array(out)
+
+
+def _same_forces(a: np.ndarray, b: np.ndarray, median: float = 0.05, worst: float = 0.3) -> None:
+    assert len(a) == len(b) >= 18
+    for d in (np.abs(a[:, 0] - b[:, 0]) / b[:, 2], np.abs(a[:, 1] - b[:, 1]) / b[:, 3]):
+        assert float(np.median(d)) <= median and float(np.max(d)) <= worst, (np.median(d), np.max(d))
+
+
+@pytest.mark.parametrize("seed", [5, 6])
+def test_quiet_first_stage_ends_on_its_newton_step(seed, monkeypatch):
+    """A quiet channel's 5-term first stage gives only the patch (the contact length and the
+    polish's start): it stops on its Newton step, unevaluated, once <= SEARCH_NEWTON s^2 is left
+    (measured 0.79-0.86x the evaluations of the search that evaluates the step's end first). The
+    contact patch moves by a small fraction of its sd (median measured <= 1e-4 sigma) and the
+    polished forces stay (median <= 0.002 sigma, all <= 0.05)."""
+    loads = ((400.0, 0.01), (700.0, 0.02))
+    newton = _quiet_runs(seed, loads, 10)
+    monkeypatch.setattr(ff, "SEARCH_NEWTON", 0.0)
+    plain = _quiet_runs(seed, loads, 10)
+    assert np.mean(newton[:, 4]) <= 0.92 * np.mean(plain[:, 4]), (np.mean(newton[:, 4]), np.mean(plain[:, 4]))
+    dphi = np.abs(newton[:, 5] - plain[:, 5]) / plain[:, 6]
+    assert float(np.median(dphi)) <= 0.05 and float(np.mean(dphi)) <= 0.2, (np.median(dphi), np.mean(dphi))
+    _same_forces(newton, plain)
+
+
+@pytest.mark.parametrize("seed", [5, 6])
+def test_polish_offset_from_a_recent_revolution_at_that_load(seed, monkeypatch):
+    """After a load change the last revolution's polish offset is another load's (the 6-term patch
+    lies -0.001 rad from the 5-term one at 400 N, +0.004 at 1000 N): the polish starts from the
+    offset of a recent revolution whose first stage ended at this patch (within POLISH_OFFSET_MOVE).
+    Alternating 400 N / 1000 N levels of 4 revolutions: from the third level on, <= 0.93x the
+    evaluations of a fitter that keeps only the last offset (measured 0.81-0.88x), the same forces."""
+    loads = ((400.0, 0.01), (1000.0, -0.015)) * 3
+    pool = _quiet_runs(seed, loads, 4)
+    monkeypatch.setattr(ff, "POLISH_OFFSET_POOL", 1)
+    last = _quiet_runs(seed, loads, 4)
+    assert np.mean(pool[8:, 4]) <= 0.93 * np.mean(last[8:, 4]), (np.mean(pool[8:, 4]), np.mean(last[8:, 4]))
+    _same_forces(pool, last)
