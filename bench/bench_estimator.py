@@ -6,7 +6,8 @@ Prints SBFE microseconds per revolution (target <= 100 us), then FRTM-fit millis
 revolution timed side by side with SBFE on the same revolutions (issue 12: <= 1 ms and <= 20x
 SBFE at 1 kHz, 10 km/h, 5 ue + 100 ue; also 2 kHz and 120 km/h; ``--timing`` stops there,
 ``--scaling`` prints only the fit time against samples per revolution; ``--profile`` where a warm
-revolution's time goes (cProfile, own time per function); ``--against FILE`` times
+revolution's time goes (cProfile, own time per function; ``--profile quiet`` only the quiet-channel
+cases, any words of the labels); ``--against FILE`` times
 another copy of ``frtm_fit.py`` against this one, e.g. ``git show main:estimator/frtm_fit.py >
 /tmp/main_fit.py``), then the max-over-levels mean-trend
 errors (the paper's metric) for numerical tests 1 and 2: sbfe and sbfe-paper on the
@@ -139,8 +140,10 @@ def timing() -> None:
     ]
     for v, fs in ((10, 1000.0), (10, 2000.0), (120, 1000.0), (120, 2000.0)):
         cases.append((f"damped, {fs / 1000:.0f} kHz, {v} km/h, 5+100 ue", _damped_case(v, fs), None))
-    # a quiet channel (<= 2 ue): 5-term search, 6-term polish at 10 km/h (FrtmFitter.stages_for)
+    # a quiet channel (<= 2 ue): 5-term search, 6-term polish at 10 km/h (FrtmFitter.stages_for);
+    # at 90 km/h, 2 kHz (5.5-9 samples across the patch) Fz from a second, 7-term fit (fz_terms_for)
     cases.append(("damped, 1 kHz, 10 km/h, 1+100 ue", _damped_case(10, 1000.0, 1.0), None))
+    cases.append(("damped, 2 kHz, 90 km/h, 1+100 ue", _damped_case(90, 2000.0, 1.0), None))
     for label, scb, _ in cases:
         simb = simulate(scb, seed=0)
         revs = segment_record(simb.record, ["r1.circ"])["r1.circ"]
@@ -197,8 +200,11 @@ def profile(passes: int = 20) -> None:
         ("paper-test-1, 1 kHz, 10 km/h, 5+100 ue", load_scenario("paper-test-1", measurement=NOISY)),
         ("damped, 1 kHz, 10 km/h, 5+100 ue", _damped_case(10, 1000.0)),
         ("damped, 1 kHz, 120 km/h, 5+100 ue", _damped_case(120, 1000.0)),
+        ("damped, 1 kHz, 10 km/h, 1+100 ue (quiet)", _damped_case(10, 1000.0, 1.0)),
+        ("damped, 2 kHz, 90 km/h, 1+100 ue (quiet, 7-term Fz)", _damped_case(90, 2000.0, 1.0)),
     ]
-    for label, scb in cases:
+    only = [c for c in cases if any(w in c[0] for w in _PROFILE_ONLY)] if _PROFILE_ONLY else cases
+    for label, scb in only:
         revs = segment_record(simulate(scb, seed=0).record, ["r1.circ"])["r1.circ"]
         model = fit_model(scb.tire, "bending")
         model.speed(2 * math.pi / revs[1].dt_turn_s)
@@ -270,6 +276,7 @@ def accuracy() -> None:
                 )
 
 
+_PROFILE_ONLY: list[str] = []  # --profile [WORDS]: only the cases whose label contains one of them
 _AGAINST = ((120, 1000.0), (120, 2000.0), (10, 1000.0))  # (km/h, Hz) of --against's damped cases
 
 
@@ -291,6 +298,7 @@ def against(path: str, rounds: int = 15) -> None:
     cases = [(f"damped, {fs / 1000:.0f} kHz, {v} km/h, 5 ue", _damped_case(v, fs)) for v, fs in _AGAINST]
     cases.append(("paper-test-1, 1 kHz, 10 km/h, 5 ue", load_scenario("paper-test-1", measurement=NOISY)))
     cases.append(("damped, 1 kHz, 10 km/h, 1 ue", _damped_case(10, 1000.0, 1.0)))  # a quiet channel
+    cases.append(("damped, 2 kHz, 90 km/h, 1 ue", _damped_case(90, 2000.0, 1.0)))  # ... and its 7-term Fz
     for label, scb in cases:
         tire = scb.tire
         revs = segment_record(simulate(scb, seed=0).record, ["r1.circ"])["r1.circ"]
@@ -331,6 +339,7 @@ if __name__ == "__main__":
         against(sys.argv[sys.argv.index("--against") + 1])
         raise SystemExit(0)
     if "--profile" in sys.argv[1:]:
+        _PROFILE_ONLY.extend(a for a in sys.argv[sys.argv.index("--profile") + 1 :] if not a.startswith("-"))
         profile()
         raise SystemExit(0)
     if "--scaling" in sys.argv[1:]:

@@ -361,7 +361,13 @@ class FitModel:
 
 
 def _gather_rows(
-    lower: np.ndarray, upper: np.ndarray | None, a: float, g: int, i0: np.ndarray, nb: int | None = None
+    lower: np.ndarray,
+    upper: np.ndarray | None,
+    a: float,
+    g: int,
+    i0: np.ndarray,
+    nb: int | None = None,
+    b0: int = 0,
 ) -> np.ndarray:
     """The four Catmull-Rom rows ``g .. g+3`` of the tables at the angle cells ``i0`` and ``i0 + 1``,
     (4, B, 2n), blended between two speed nodes (``lower + a (upper - lower)``, as :class:`_Blender`)
@@ -370,25 +376,27 @@ def _gather_rows(
     ``nb``: only the leading ``nb`` unit loads (B = nb), gathered row by row from the tables'
     contiguous ``(nb, m + 2)`` blocks into one contiguous result (``take`` on a view sliced
     along B copies the whole view first, and slicing the gathered rows leaves a strided array
-    that the caller's reshape copies again: ~5 % of a 10 km/h fit)."""
+    that the caller's reshape copies again: ~5 % of a 10 km/h fit). ``b0``: from unit load ``b0``
+    on (B = nb - b0; the 7-term Fz fit's added column)."""
     idx = np.concatenate([i0, i0 + 1])
-    rows = _take_rows(lower, g, idx, nb)
+    rows = _take_rows(lower, g, idx, nb, b0)
     if upper is not None:
         lo = rows
-        rows = _take_rows(upper, g, idx, nb)
+        rows = _take_rows(upper, g, idx, nb, b0)
         rows -= lo
         rows *= a
         rows += lo
     return rows
 
 
-def _take_rows(table: np.ndarray, g: int, idx: np.ndarray, nb: int | None) -> np.ndarray:
-    """``table[g : g + 4, :nb, idx]`` as a contiguous (4, nb, len(idx)) array (exact copies)."""
-    if nb is None or nb >= table.shape[1]:
+def _take_rows(table: np.ndarray, g: int, idx: np.ndarray, nb: int | None, b0: int = 0) -> np.ndarray:
+    """``table[g : g + 4, b0:nb, idx]`` as a contiguous (4, nb - b0, len(idx)) array (exact copies)."""
+    if b0 == 0 and (nb is None or nb >= table.shape[1]):
         return table[g : g + 4].take(idx, axis=2)
-    out = np.empty((4, nb, len(idx)), table.dtype)
+    nb = table.shape[1] if nb is None else nb
+    out = np.empty((4, nb - b0, len(idx)), table.dtype)
     for i in range(4):
-        table[g + i, :nb].take(idx, axis=1, out=out[i], mode="clip")  # in range: clip is exact
+        table[g + i, b0:nb].take(idx, axis=1, out=out[i], mode="clip")  # in range: clip is exact
     return out
 
 
@@ -712,6 +720,7 @@ def fit_revolution(
     start_fz_n: float | None = None,
     centre_prior: CentrePrior | None = None,
     polish_offset: tuple[tuple[float, float, float], ...] | None = None,
+    fz_terms: int | None = None,
 ) -> FitResult:
     """Variable-projection fit of one revolution.
 
@@ -746,6 +755,10 @@ def fit_revolution(
         :data:`POLISH_OFFSET_MOVE` of it (the newest on a tie; :meth:`FrtmFitter.fit` passes where
         the channel's recent polishes ended from their first stages); none there or None: at the
         first stage's end.
+    fz_terms : more tau terms than ``n_terms`` (at most the model's): after the fit, a further
+        search with this many from its end gives ``FitResult.fz_polished_n`` and its sd (when it
+        converges; everything else stays this fit's, :meth:`FrtmFitter.fz_terms_for`). Its first
+        evaluation is the fit's last one with the added columns: only those are gathered.
     centre_prior : a Gaussian prior on ``theta_c`` (:class:`CentrePrior`): the search minimises
         ``RSS + noise^2 ((theta_c - centre) / sd)^2`` (the maximum a posteriori estimate for
         white noise of that level) and the uncertainties include the prior's information;
@@ -787,7 +800,7 @@ def fit_revolution(
     grid = model.phi_r_grid
     m = model.m
     n_eval = 0
-    dof0 = max(n - n_par, 1)
+    dofs = [max(n - n_par, 1)]  # n - p of the current search stage
     xs = theta * (m / TWO_PI)
     xs %= m
     rows_dtype = lower.dtype
@@ -797,7 +810,8 @@ def fit_revolution(
     m_per_rad = m / TWO_PI
     neg_slope = rows_dtype.type(-m_per_rad)  # d/dtheta_c = -d/dtheta, per rad, in the tables' precision
     res_phi, res_theta = resolution
-    scales = {k: [] for k in (snb, nb)}  # the column scaling of each stage's solves (_solve)
+    nfz = 0 if fz_terms is None else max(0, min(int(fz_terms), model.n_legendre) - nl)  # Fz fit's added terms
+    scales = {k: [] for k in (snb, nb, nb + nfz)}  # the column scaling of each search stage's solves (_solve)
 
     def evaluate(p) -> list:
         """The projected fit at ``p = (phi_r, theta_c)``: [cost, r, coef, A^T (B + 1, n), A^T A,
@@ -815,6 +829,10 @@ def fit_revolution(
         i0 = x.astype(np.intp)
         f = (x - i0).astype(rows_dtype)
         rows = _gather_rows(lower, upper, a_w, g, i0, cnb).reshape(4, -1)
+        return project(rows, w32, f, i0, cnb, theta_c)
+
+    def project(rows, w32, f, i0, cnb, theta_c) -> list:
+        """:func:`evaluate` from the gathered rows (4, cnb * 2n) on."""
         a2 = (w32[0] @ rows).reshape(cnb, 2, n)
         da = a2[:, 1] - a2[:, 0]
         At = np.empty((cnb + 1, n))
@@ -827,7 +845,7 @@ def fit_revolution(
         cost = float(r @ r)
         if prior_w:
             cost += prior_w * _wrap(theta_c - prior_c) ** 2
-        return [cost, r, coef, At, AtA, fac, (w32, rows, da, f, cnb), theta_c, None]
+        return [cost, r, coef, At, AtA, fac, (w32, rows, da, f, cnb), theta_c, None, i0]
 
     def derivatives(pt: list) -> np.ndarray:
         """(4, B, n): d(basis)/d(phi_r), d(basis)/d(theta_c), d2(basis)/d(phi_r)^2 and
@@ -915,7 +933,7 @@ def fit_revolution(
         for _ in range(max_iter):
             cost = pt[0]
             (g0, g1), H, Hn = gradient(pt, D)
-            s2 = cost / dof0
+            s2 = cost / dofs[0]
             gn0, gn1 = _solve2(H, 1e-12 * (H[0] + H[2] + 1e-30), g0, g1)
             pred = g0 * gn0 + g1 * gn1  # the Gauss-Newton decrease of the cost still to be had
             newton = Hn[0] > 0 and Hn[0] * Hn[2] > Hn[1] ** 2
@@ -1065,6 +1083,43 @@ def fit_revolution(
     else:
         fz_sd = fx_sd = phi_sd = tc_sd = math.inf
     noise, noise_dof = residual_noise(theta, r, theta_c, phi_r)
+    fz_pol = fz_pol_sd = math.nan
+    nb7 = nb + nfz
+    if nfz and n >= nb7 + 5:
+        # the Fz fit with more terms from this fit's end: its first evaluation is this fit's last one
+        # with the added unit loads gathered at the same cells (the same numbers as a new gather)
+        cur[0] = nb7
+        dofs[0] = max(n - nb7 - 3, 1)
+        w32, rows, _, f, cnb = pt[6]
+        if blender is not None:
+            blender.ensure(_cell(grid, phi_r), nb7)
+        extra = _gather_rows(lower, upper, a_w, _cell(grid, phi_r), pt[9], nb7, cnb)
+        rows = np.concatenate([rows.reshape(4, cnb, 2 * n), extra], axis=1).reshape(4, -1)
+        n_eval += 1
+        p7, pt7, D7, conv7 = lm(p, max_iter, project(rows, w32, f, pt[9], nb7, theta_c), STOP_FRACTION)
+        if not (lo < p7[0] < hi) or (theta_c_bound is not None and abs(p7[1]) >= theta_c_bound):
+            conv7 = False
+        if conv7:
+            if pt7[8] is None:
+                gradient(pt7, D7)
+            r7 = pt7[1]
+            s2_7 = float(r7 @ r7) / (n - nb7 - 3)
+            G7, AtV7, v00, v01, v11 = pt7[8]
+            GV7 = G7[:, :2]
+            (k00, k01), (_, k11) = (AtV7.T @ GV7).tolist()
+            s00, s01, s11 = v00 - k00, v01 - k01, v11 - k11
+            if centre_prior is not None:
+                s11 += s2_7 / centre_prior.sd_rad**2
+            e0 = np.zeros(nb7 + 1)
+            e0[0] = 1.0
+            zfz = float(_factor_solve(pt7[5], e0)[0])
+            u0, u1 = GV7[0].tolist()
+            det = s00 * s11 - s01 * s01
+            if s00 > 0.0 and det > 0.0:
+                var = zfz + (s11 * u0 * u0 - 2.0 * s01 * u0 * u1 + s00 * u1 * u1) / det
+                fz_pol, fz_pol_sd = float(pt7[2][0]), math.sqrt(max(var * s2_7, 0.0))
+            if not (math.isfinite(fz_pol) and math.isfinite(fz_pol_sd)):
+                fz_pol = fz_pol_sd = math.nan
     return FitResult(
         fz_n=float(coef[0]),
         fx_n=fx,
@@ -1087,6 +1142,8 @@ def fit_revolution(
         rss=cost,
         contact_phi_r=contact_phi_r if snb < nb else phi_r,
         contact_theta_c=contact_theta_c if snb < nb else theta_c,
+        fz_polished_n=fz_pol,
+        fz_polished_sd_n=fz_pol_sd,
     )
 
 
@@ -1177,10 +1234,13 @@ class FrtmFitter:
         terms, search = self.stages_for(rev, 0.15 if warm is None else warm[0])
         prior = self.centre_prior(rev)
         key = (rev.channel, self._speed_key(omega))
+        # a quiet channel's Fz from more terms (fz_terms_for): a further search from the fit's end
+        fz_terms = self.fz_terms_for(rev, 0.15 if warm is None else warm[0])
         res = fit_revolution(
             self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, search_terms=search,
             start_fz_n=None if warm is None else warm[3], centre_prior=prior,
             polish_offset=self._polish_offset(self._offsets.get(key), search),
+            fz_terms=fz_terms if fz_terms > terms else None,
         )  # fmt: skip
         if warm is not None and (not res.converged or res.residual_ue > 3.0 * warm[2] + 1.0):
             cold = fit_revolution(
@@ -1191,9 +1251,8 @@ class FrtmFitter:
                 cold.converged and not res.converged and cold.residual_ue <= 1.001 * res.residual_ue
             ):
                 res = cold
-        fz_terms = self.fz_terms_for(rev, 0.15 if warm is None else warm[0])
-        if fz_terms > terms:
-            res = self._polish_fz(rev, res, omega, fz_terms, prior)
+                if fz_terms > terms:
+                    res = self._polish_fz(rev, res, omega, fz_terms, prior)
         self._warm[rev.channel] = (
             res.phi_r, res.theta_c, res.residual_ue, res.fz_n, res.contact_phi_r, res.contact_theta_c,
         )  # fmt: skip
