@@ -813,10 +813,11 @@ def fit_revolution(
     nfz = 0 if fz_terms is None else max(0, min(int(fz_terms), model.n_legendre) - nl)  # Fz fit's added terms
     scales = {k: [] for k in (snb, nb, nb + nfz)}  # the column scaling of each search stage's solves (_solve)
 
-    def evaluate(p) -> list:
+    def evaluate(p, prev: np.ndarray | None = None) -> list:
         """The projected fit at ``p = (phi_r, theta_c)``: [cost, r, coef, A^T (B + 1, n), A^T A,
         factor, gathered rows, theta_c, the gradient's products (None until :func:`gradient`)]; the
-        cost is the RSS plus the centre prior's penalty."""
+        cost is the RSS plus the centre prior's penalty. ``prev``: the gathered rows of an evaluation
+        at the same point with fewer unit loads (the Fz fit's start): only the added ones are gathered."""
         nonlocal n_eval
         n_eval += 1
         phi_r, theta_c = float(p[0]), float(p[1])
@@ -828,11 +829,12 @@ def fit_revolution(
         np.add(x, m, out=x, where=x < 0.0)  # ... [0, m]: m itself only by rounding (the two wrap rows)
         i0 = x.astype(np.intp)
         f = (x - i0).astype(rows_dtype)
-        rows = _gather_rows(lower, upper, a_w, g, i0, cnb).reshape(4, -1)
-        return project(rows, w32, f, i0, cnb, theta_c)
-
-    def project(rows, w32, f, i0, cnb, theta_c) -> list:
-        """:func:`evaluate` from the gathered rows (4, cnb * 2n) on."""
+        if prev is None:
+            rows = _gather_rows(lower, upper, a_w, g, i0, cnb).reshape(4, -1)
+        else:  # the same cells: the leading unit loads' rows as they were, the added ones gathered
+            pb = prev.shape[1] // (2 * n)
+            rows = _gather_rows(lower, upper, a_w, g, i0, cnb, pb)
+            rows = np.concatenate([prev.reshape(4, pb, 2 * n), rows], axis=1).reshape(4, -1)
         a2 = (w32[0] @ rows).reshape(cnb, 2, n)
         da = a2[:, 1] - a2[:, 0]
         At = np.empty((cnb + 1, n))
@@ -845,7 +847,7 @@ def fit_revolution(
         cost = float(r @ r)
         if prior_w:
             cost += prior_w * _wrap(theta_c - prior_c) ** 2
-        return [cost, r, coef, At, AtA, fac, (w32, rows, da, f, cnb), theta_c, None, i0]
+        return [cost, r, coef, At, AtA, fac, (w32, rows, da, f, cnb), theta_c, None]
 
     def derivatives(pt: list) -> np.ndarray:
         """(4, B, n): d(basis)/d(phi_r), d(basis)/d(theta_c), d2(basis)/d(phi_r)^2 and
@@ -1090,13 +1092,7 @@ def fit_revolution(
         # with the added unit loads gathered at the same cells (the same numbers as a new gather)
         cur[0] = nb7
         dofs[0] = max(n - nb7 - 3, 1)
-        w32, rows, _, f, cnb = pt[6]
-        if blender is not None:
-            blender.ensure(_cell(grid, phi_r), nb7)
-        extra = _gather_rows(lower, upper, a_w, _cell(grid, phi_r), pt[9], nb7, cnb)
-        rows = np.concatenate([rows.reshape(4, cnb, 2 * n), extra], axis=1).reshape(4, -1)
-        n_eval += 1
-        p7, pt7, D7, conv7 = lm(p, max_iter, project(rows, w32, f, pt[9], nb7, theta_c), STOP_FRACTION)
+        p7, pt7, D7, conv7 = lm(p, max_iter, evaluate(p, pt[6][1]), STOP_FRACTION)
         if not (lo < p7[0] < hi) or (theta_c_bound is not None and abs(p7[1]) >= theta_c_bound):
             conv7 = False
         if conv7:
