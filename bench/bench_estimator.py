@@ -94,6 +94,18 @@ def _damped_case(v_kmh: float, fs: float, noise_ue: float = 5.0) -> Scenario:
     return Scenario("t", seg, sample_rate_hz=fs, tire=DAMPED, measurement=meas)
 
 
+def _four_levels(v_kmh: float, fs: float, noise_ue: float) -> Scenario:
+    """bench_estimator_speed's four levels (400 N / +0.01, 700 N / +0.02, 1000 N / -0.015, 600 N
+    free rolling), 12 revolutions each, on the damped tire, ``noise_ue`` rms + 100 ue: each load once
+    a pass (the two-level cases see each load again after 8 revolutions)."""
+    seg = tuple(
+        Segment(12, fz, v_kmh * KMH, s, mu_s=0.8, mu_d=0.6)
+        for fz, s in ((400.0, 0.01), (700.0, 0.02), (1000.0, -0.015), (600.0, 0.0))
+    )
+    meas = MeasurementParams(ideal=False, noise_ue_rms=noise_ue, offset_ue=100.0)
+    return Scenario("t4", seg, sample_rate_hz=fs, tire=DAMPED, measurement=meas)
+
+
 def timing() -> None:
     sc = load_scenario("paper-test-1", strain_model="paper")
     sim = simulate(sc, seed=0)
@@ -144,6 +156,7 @@ def timing() -> None:
     # at 90 km/h, 2 kHz (5.5-9 samples across the patch) Fz from a second, 7-term fit (fz_terms_for)
     cases.append(("damped, 1 kHz, 10 km/h, 1+100 ue", _damped_case(10, 1000.0, 1.0), None))
     cases.append(("damped, 2 kHz, 90 km/h, 1+100 ue", _damped_case(90, 2000.0, 1.0), None))
+    cases.append(("damped, 1 kHz, 10 km/h, 1+100 ue, 4 levels", _four_levels(10, 1000.0, 1.0), None))
     for label, scb, _ in cases:
         simb = simulate(scb, seed=0)
         revs = segment_record(simb.record, ["r1.circ"])["r1.circ"]
@@ -299,6 +312,7 @@ def against(path: str, rounds: int = 15) -> None:
     cases.append(("paper-test-1, 1 kHz, 10 km/h, 5 ue", load_scenario("paper-test-1", measurement=NOISY)))
     cases.append(("damped, 1 kHz, 10 km/h, 1 ue", _damped_case(10, 1000.0, 1.0)))  # a quiet channel
     cases.append(("damped, 2 kHz, 90 km/h, 1 ue", _damped_case(90, 2000.0, 1.0)))  # ... and its 7-term Fz
+    cases.append(("damped, 1 kHz, 10 km/h, 1 ue, 4 levels", _four_levels(10, 1000.0, 1.0)))
     for label, scb in cases:
         tire = scb.tire
         revs = segment_record(simulate(scb, seed=0).record, ["r1.circ"])["r1.circ"]
