@@ -459,18 +459,29 @@ def _catmull_rom(grid: np.ndarray, x: float, dtype=np.float64) -> tuple[int, np.
 class _Blender:
     """The Omega-interpolated table of one revolution, blended row by row as the search touches
     ``phi_r`` cells (a few rows per revolution instead of two gathers per evaluation). One per
-    model and thread; the scratch table is reused from revolution to revolution."""
+    model and thread; the scratch table is reused from revolution to revolution, and so are the
+    rows' differences ``upper - lower`` while the revolutions stay between the same two speed nodes
+    (39.5 rad/s apart on the damped Table 2 tire: ~33 km/h): a row then costs two passes over its
+    cells instead of three, with the same arithmetic (``lower + a (upper - lower)`` in float32).
+    Only the rows touched take memory (the two scratch tables are allocated, not written, up
+    front)."""
 
     def __init__(self, shape: tuple[int, ...]) -> None:
         self.table = np.empty(shape, TABLE_DTYPE)
-        self.stamp = np.zeros(shape[0], np.int64)
-        self.cols = np.zeros(shape[0], np.int64)  # unit loads blended in the row this revolution
+        self.diff = np.empty(shape, TABLE_DTYPE)
+        self.stamp = [0] * shape[0]
+        self.cols = [0] * shape[0]  # unit loads blended in the row this revolution
+        self.dstamp = [0] * shape[0]
+        self.dcols = [0] * shape[0]  # unit loads of the row's difference for this pair of nodes
         self.token = 0
+        self.pair = 0  # the pair of nodes' token: changes with either node
         self.lower = self.upper = self.table
         self.a = 0.0
 
     def begin(self, lower: np.ndarray, upper: np.ndarray, a: float) -> None:
         self.token += 1
+        if lower is not self.lower or upper is not self.upper:  # held here: a rebuilt node is a new array
+            self.pair += 1
         self.lower, self.upper, self.a = lower, upper, a
 
     def ensure(self, g0: int, nb: int | None = None) -> None:
@@ -478,14 +489,16 @@ class _Blender:
         when None: a 5-term fit on a 6-term model blends 6 of 7)."""
         nb = self.table.shape[1] if nb is None else nb
         for g in range(g0, g0 + 4):
-            done = int(self.cols[g]) if self.stamp[g] == self.token else 0
+            done = self.cols[g] if self.stamp[g] == self.token else 0
             if done < nb:
+                dd = self.dcols[g] if self.dstamp[g] == self.pair else 0
+                if dd < nb:
+                    np.subtract(self.upper[g, dd:nb], self.lower[g, dd:nb], out=self.diff[g, dd:nb])
+                    self.dstamp[g], self.dcols[g] = self.pair, nb
                 row = self.table[g, done:nb]
-                np.subtract(self.upper[g, done:nb], self.lower[g, done:nb], out=row)
-                row *= self.a
+                np.multiply(self.diff[g, done:nb], self.a, out=row)
                 row += self.lower[g, done:nb]
-                self.stamp[g] = self.token
-                self.cols[g] = nb
+                self.stamp[g], self.cols[g] = self.token, nb
 
 
 def _cell(grid: np.ndarray, x: float) -> int:
