@@ -215,6 +215,7 @@ def profile(passes: int = 20) -> None:
         ("damped, 1 kHz, 120 km/h, 5+100 ue", _damped_case(120, 1000.0)),
         ("damped, 1 kHz, 10 km/h, 1+100 ue (quiet)", _damped_case(10, 1000.0, 1.0)),
         ("damped, 2 kHz, 90 km/h, 1+100 ue (quiet, 7-term Fz)", _damped_case(90, 2000.0, 1.0)),
+        ("damped, 1 kHz, 10 km/h, 1+100 ue, 4 levels (quiet)", _four_levels(10, 1000.0, 1.0)),
     ]
     only = [c for c in cases if any(w in c[0] for w in _PROFILE_ONLY)] if _PROFILE_ONLY else cases
     for label, scb in only:
