@@ -1242,13 +1242,14 @@ class FrtmFitter:
         start = None if warm is None else warm[4:6]
         terms, search = self.stages_for(rev, 0.15 if warm is None else warm[0])
         prior = self.centre_prior(rev)
-        key = (rev.channel, self._speed_key(omega))
+        # a quiet channel's polish offsets (_polish_offset): per channel and speed band
+        key = (rev.channel, self._speed_key(omega)) if search is not None and search > CONTACT_TERMS else None
         # a quiet channel's Fz from more terms (fz_terms_for): a further search from the fit's end
         fz_terms = self.fz_terms_for(rev, 0.15 if warm is None else warm[0])
         res = fit_revolution(
             self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, search_terms=search,
             start_fz_n=None if warm is None else warm[3], centre_prior=prior,
-            polish_offset=self._polish_offset(self._offsets.get(key), search),
+            polish_offset=None if key is None else self._polish_offset(self._offsets.get(key), search),
             fz_terms=fz_terms if fz_terms > terms else None,
         )  # fmt: skip
         if warm is not None and (not res.converged or res.residual_ue > 3.0 * warm[2] + 1.0):
@@ -1265,7 +1266,7 @@ class FrtmFitter:
         self._warm[rev.channel] = (
             res.phi_r, res.theta_c, res.residual_ue, res.fz_n, res.contact_phi_r, res.contact_theta_c,
         )  # fmt: skip
-        if search is not None and search > CONTACT_TERMS:
+        if key is not None:
             offset = (res.phi_r - res.contact_phi_r, res.theta_c - res.contact_theta_c)
             if abs(offset[0]) <= POLISH_OFFSET_MAX_RAD and abs(offset[1]) <= POLISH_OFFSET_MAX_RAD:
                 pool = self._offsets.setdefault(key, deque(maxlen=POLISH_OFFSET_POOL))
