@@ -58,8 +58,10 @@ Warm starts and the patch-centre prior
     A two-stage search (few samples across the patch) starts its first stage where the
     previous revolution's first stage ended (``FitResult.contact_phi_r``, ``contact_theta_c``),
     not at its polished patch, which can lie far up the uniform-tau cost; a quiet channel's
-    polish (a 5-term search, 6 terms) starts at its first stage's end plus where the last
-    revolution's polish went from its own (:meth:`FrtmFitter._polish_offset`). With an angle
+    polish (a 5-term search, 6 terms) starts at its first stage's end plus where a recent
+    revolution's polish at that patch went from its own (:meth:`FrtmFitter._polish_offset`); its
+    first stage ends on an unevaluated Newton step (:data:`SEARCH_NEWTON`) and its polish steps at
+    most :data:`POLISH_STEP_MAX_CELLS` of the ``phi_r`` grid (``docs/fit-performance.md``). With an angle
     reference, :meth:`FrtmFitter.centre_prior` adds a Gaussian prior on ``theta_c``
     (:class:`CentrePrior`, :data:`CENTRE_PRIOR_SD_RAD` = 0.5 deg) centred on the median patch
     centre of the channel's recent good revolutions: the search minimises
@@ -1404,7 +1406,8 @@ class FrtmFitter:
         N, slip +-0.03, mu_d 0.5-0.75, 30-120 km/h at 1 and 2 kHz) with 5.5-7 samples across
         the patch: Fz bias 0.47 -> 0.12 N rms, its bound at 1 ue 0.47 -> 0.50 N; Fx's bound
         1.6 -> 2.5 N. So Fz comes from a second fit with 7 terms started at the first fit's
-        patch (:meth:`_polish_fz`, ~4 more evaluations) and Fx, the contact length and the
+        patch (``fit_revolution(fz_terms=)``: its first evaluation is the first fit's last one
+        with the added column gathered; 2-6 more evaluations) and Fx, the contact length and the
         residual from the first. From 7-9 samples the 7th term was neutral on those conditions
         (0.31 -> 0.30 N), from 9-12 slightly better (0.22 -> 0.19 N) but worse on the
         benchmark's 30 km/h, 1 kHz levels (0.13 -> 0.18 N): the range stops at 9
