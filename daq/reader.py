@@ -7,9 +7,10 @@ Threads
     kernel timestamps, as numpy columns, no Python per frame); on every other bus it is a
     blocking ``bus.recv(timeout)`` for the first frame and ``bus.recv(0)`` for what the bus
     already holds, the python-can Messages kept as they are (no per-frame tuple or copy). Once the
-    bus is drained the thread pauses :attr:`Reader.pace_s` (5 ms, at most a quarter of
-    ``batch_interval_s``) so that frames gather in the bus's queue or socket buffer: one wake-up
-    per pause instead of one per frame. When ``queue_size`` frames are already waiting a chunk
+    bus is drained the thread sleeps until its next turn is due, :attr:`Reader.pace_s` after the
+    last (:func:`receive_pace`: ``batch_interval_s`` where the bus can hold a batch's frames, else
+    5 ms, at most a quarter of it), so that frames gather in the bus's queue or socket buffer: one
+    wake-up per turn instead of one per frame. When ``queue_size`` frames are already waiting a chunk
     is dropped and its frames counted as ``queue_dropped``. A ``CanError`` or
     ``OSError`` from ``recv`` (bus error, bus-off, a vanished interface) is recorded as a
     ``bus_error`` event and the thread reconnects with exponential backoff
@@ -17,7 +18,8 @@ Threads
     when one is given (the old bus is shut down, the new one gets the same filters; a
     ``reconnect`` event when it works), otherwise by retrying ``recv`` on the same bus.
     *worker* (``itire-daq-worker``): drains the queue in batches of about ``batch_size`` frames
-    (whole chunks), turns them into columns (:func:`chunk_columns`: one C-level pass per field
+    (whole chunks): woken by the receive thread's chunk when that thread paces the batches, else
+    every ``batch_interval_s``; turns them into columns (:func:`chunk_columns`: one C-level pass per field
     of the Messages), writes them to the raw recording when configured, and runs the shared decode path
     (:class:`itire.daq.assembler.FrameProcessor`: decode, gaps/duplicates/order, conversion,
     timing). SampleBlocks go to ``on_block`` (a callable) or, by default, a bounded queue
@@ -147,6 +149,29 @@ def enlarge_receive_buffer(bus, size: int) -> int | None:
         return None
 
 
+#: frames/s a bus may carry at most, for :func:`receive_pace` (a 1 Mbit/s classical CAN bus carries
+#: ~8,900; margin for a faster one)
+PACE_MAX_FRAMES_PER_S = 20_000
+#: kernel receive-buffer bytes one frame may take (an skb's truesize: ~0.7-1 KB for a CAN frame)
+PACE_BYTES_PER_FRAME = 2048
+
+
+def receive_pace(batch_interval_s: float, rcvbuf_bytes: int | None, has_socket: bool) -> float:
+    """The receive thread's turn, s: ``batch_interval_s`` (one wake-up per batch; the worker then
+    wakes on the chunk: two wake-ups per batch instead of six) where the bus can hold a whole
+    batch interval of frames meanwhile (a bus without a kernel socket: its own queue; a socket
+    whose granted buffer holds ``batch_interval_s * PACE_MAX_FRAMES_PER_S`` frames of
+    ``PACE_BYTES_PER_FRAME``), else 5 ms (at most a quarter of ``batch_interval_s``): a kernel
+    buffer left at its default (~208 KB without ``net.core.rmem_max`` raised) holds ~250 frames,
+    fewer than 25 ms of four wheels."""
+    if batch_interval_s <= 0:
+        return 0.0
+    need = batch_interval_s * PACE_MAX_FRAMES_PER_S * PACE_BYTES_PER_FRAME
+    if not has_socket or (rcvbuf_bytes is not None and rcvbuf_bytes >= need):
+        return batch_interval_s
+    return min(0.005, batch_interval_s / 4)
+
+
 def filters_in_hardware(bus: can.BusABC) -> bool:
     """Whether ``bus`` filters IDs in the kernel or the hardware (its interface implements
     ``BusABC._apply_filters``, e.g. socketcan, which passes error frames through
@@ -202,8 +227,10 @@ class Reader:
         self.frames: queue.SimpleQueue = queue.SimpleQueue()  # chunks: lists of Messages / RawChunks
         #: frames per receive chunk (one queue entry)
         self.chunk_frames = 512
-        #: pause of the receive thread once the bus is drained (frames gather meanwhile)
-        self.pace_s = min(0.005, self.settings.batch_interval_s / 4)
+        #: the receive thread's turn, s (frames gather meanwhile); None: :func:`receive_pace` for each
+        #: bus (at start and after a reconnect)
+        self.pace_s: float | None = None
+        self._pace = min(0.005, self.settings.batch_interval_s / 4)  # in use (set with the bus)
         #: the receive thread's :class:`itire.daq.bulk.BulkReceiver` (None: python-can's ``recv``)
         self.bulk_receiver = None
         self._put_frames = 0  # frames enqueued (written by the receive thread only)
@@ -312,12 +339,17 @@ class Reader:
     def _apply_filters(self, bus: can.BusABC) -> None:
         if filters_in_hardware(bus):
             bus.set_filters(self.processor.filters())
-        enlarge_receive_buffer(bus, self.settings.socket_rcvbuf_bytes)
+        granted = enlarge_receive_buffer(bus, self.settings.socket_rcvbuf_bytes)
+        if self.pace_s is not None:
+            self._pace = self.pace_s
+        else:
+            self._pace = receive_pace(self.settings.batch_interval_s, granted, bus_socket(bus) is not None)
 
     def _rx_loop(self) -> None:
         """Receive in chunks: a blocking ``recv`` for the first frame, then what the bus already
         holds without blocking (``recv(0)``), one queue entry per chunk; when the bus is drained the
-        thread pauses ``pace_s`` so frames gather (one wake-up per pace, not one per frame)."""
+        thread sleeps until its next turn (``pace_s`` after the last) so frames gather (one wake-up
+        per turn, not one per frame)."""
         put = self.frames.put
         limit = self.settings.queue_size
         delay = self.settings.reconnect_initial_s
@@ -328,6 +360,8 @@ class Reader:
         drained = 0
         drain_until = None
         bulk = bulk_bus = None
+        monotonic = time.monotonic
+        due = monotonic()  # the next turn
         while True:
             draining = stop.is_set()  # stop: take what the bus already holds, then end
             if draining and drain_until is None:
@@ -377,8 +411,18 @@ class Reader:
                 self.queue_dropped += n
             self.frames_received += n
             drained += n if draining else 0
-            if not full and not draining and self.pace_s > 0:
-                sleep(self.pace_s)  # let frames gather in the bus (its queue / socket buffer)
+            pace = self._pace
+            if not full and not draining and pace > 0:
+                # let frames gather in the bus (its queue / socket buffer) until the next turn is due
+                due += pace
+                wait = due - monotonic()
+                if wait <= 0:  # late (a long drain, a starved thread): the next turn a pace from now
+                    wait = pace
+                    due = monotonic() + pace
+                if wait <= 0.1:
+                    sleep(wait)
+                else:  # a long interval: stop is noticed meanwhile
+                    stop.wait(wait)
 
     def _bulk_for(self, bus):
         """The bulk receiver of ``bus`` (SocketCAN: ``recvmmsg`` on its raw socket), or None."""
@@ -416,9 +460,11 @@ class Reader:
         return delay
 
     def _work_loop(self) -> None:
-        """One wake-up per batch: sleep until ``batch_interval_s`` after the last batch, take every
-        chunk waiting (up to ``batch_size`` frames), process them; when none is waiting, block for
-        the next one (at most 20 ms: the silence check runs meanwhile). Every chunk taken is
+        """One wake-up per batch: when the receive thread paces the batches (its turn is
+        ``batch_interval_s``), block for its next chunk (at most ``min(0.1, silence_timeout_s / 4)``:
+        the silence check runs meanwhile); else sleep until ``batch_interval_s`` after the last batch
+        and, when no chunk is waiting, block for the next one (at most 20 ms). Then take every chunk
+        waiting (up to ``batch_size`` frames) and process them. Every chunk taken is
         processed before the silence check that follows (a node is never judged silent on frames
         already taken from the queue)."""
         get = self.frames.get
@@ -429,12 +475,15 @@ class Reader:
         silence = self.settings.silence_timeout_s
         next_check = 0.0
         interval = self.settings.batch_interval_s
+        idle_wait = min(0.1, silence / 4)  # paced: the longest wait for a chunk (the silence check's pace)
         sleep = time.sleep  # the pause (<= batch_interval_s): no Condition machinery per batch
         monotonic = time.monotonic
         last_batch = monotonic()
         while True:
             stopping = self._stop.is_set() and not self._rx.is_alive()
-            if not stopping:
+            # the receive thread paces the batches (a turn per batch): wake on its chunk, not on a timer
+            paced = self._pace >= interval
+            if not stopping and not paced:
                 # let a batch gather for batch_interval_s (per-batch numpy work dominates small batches)
                 wait = last_batch + interval - monotonic()
                 if wait > 0:
@@ -445,8 +494,8 @@ class Reader:
             chunks = []
             n = 0
             try:
-                if not stopping and empty():  # idle: wait for the next chunk (<= 20 ms), then take it now
-                    c = get(timeout=0.02)
+                if not stopping and empty():  # idle: wait for the next chunk, then take it now
+                    c = get(timeout=idle_wait if paced else 0.02)
                     chunks.append(c)
                     n += len(c)
                 while n < batch_size:

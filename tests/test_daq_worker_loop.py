@@ -82,3 +82,61 @@ def test_a_chunk_taken_while_idle_is_processed_before_the_silence_check():
         assert seen["processed"] == len(msgs) and seen["checks"] >= len(chunks)
     finally:
         rx.shutdown()
+
+
+def test_receive_pace_is_the_batch_interval_only_where_the_bus_holds_a_batch():
+    from itire.daq.reader import PACE_BYTES_PER_FRAME, PACE_MAX_FRAMES_PER_S, receive_pace
+
+    need = int(0.025 * PACE_MAX_FRAMES_PER_S * PACE_BYTES_PER_FRAME)
+    assert receive_pace(0.025, None, has_socket=False) == 0.025  # the bus's own queue (virtual, pcan, ...)
+    assert receive_pace(0.025, need, has_socket=True) == 0.025
+    assert receive_pace(0.025, need - 1, has_socket=True) == 0.005  # a small kernel buffer: 5 ms turns
+    assert receive_pace(0.025, 212_992, has_socket=True) == 0.005  # the kernel's default buffer
+    assert receive_pace(0.025, None, has_socket=True) == 0.005  # a socket whose buffer is unknown
+    assert receive_pace(0.01, 0, has_socket=True) == 0.0025  # at most a quarter of the interval
+    assert receive_pace(0.0, None, has_socket=False) == 0.0
+
+
+def test_a_paced_worker_processes_the_receive_threads_chunk_at_once():
+    """With the receive thread pacing the batches (its turn the batch interval), the worker wakes on
+    its chunk: a chunk put is processed long before the worker's own batch interval (5 s here) would
+    have come round; on a reader given a short receive turn, the worker waits for its interval."""
+    for pace, prompt in ((5.0, True), (0.005, False)):
+        rx = can.Bus(interface="virtual", channel=channel())
+        try:
+            reader = Reader(rx, make_config(batch_interval_s=5.0), recv_timeout=0.01)
+            reader.pace_s = pace
+            reader._apply_filters(rx)  # what start() does: the pace in use for this bus
+            assert reader._pace == pace
+            probe = ProbeQueue()
+            reader.frames = probe
+            done = threading.Event()
+            process = reader.processor.process_columns
+
+            def process_columns(*a, _process=process, _done=done, **k):
+                out = _process(*a, **k)
+                _done.set()
+                return out
+
+            reader.processor.process_columns = process_columns
+            reader._worker.start()
+            msgs, _ = strain_frames(30)
+            if prompt:
+                assert probe.waiting.wait(5), "the paced worker never waited for a chunk"
+            probe.put(msgs)
+            assert done.wait(2.0) is prompt
+            reader._stop.set()
+            reader._worker.join(10)
+            assert not reader._worker.is_alive()
+            reader.check()
+        finally:
+            rx.shutdown()
+
+
+def test_a_reader_on_a_bus_without_a_socket_takes_a_turn_per_batch():
+    rx = can.Bus(interface="virtual", channel=channel())
+    try:
+        with Reader(rx, make_config(batch_interval_s=0.025), recv_timeout=0.01) as reader:
+            assert reader._pace == 0.025
+    finally:
+        rx.shutdown()
