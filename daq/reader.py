@@ -83,6 +83,8 @@ def message_columns(msgs: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
 def chunk_columns(chunks: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The receive thread's chunks (lists of Messages, or :class:`itire.daq.bulk.RawChunk`) in
     arrival order -> one batch of columns (see :meth:`FrameProcessor.process_columns`)."""
+    if len(chunks) == 1 and type(chunks[0]) is list:  # the common case: one chunk per batch
+        return message_columns(chunks[0])
     if all(isinstance(c, list) for c in chunks):
         return message_columns(chunks[0] if len(chunks) == 1 else list(itertools.chain.from_iterable(chunks)))
     parts = [message_columns(c) if isinstance(c, list) else c.columns() for c in chunks]
@@ -470,6 +472,7 @@ class Reader:
         get = self.frames.get
         get_nowait = self.frames.get_nowait
         empty = self.frames.empty
+        rx_events_empty = self._rx_events.empty
         batch_size = self.settings.batch_size
         proc = self.processor
         silence = self.settings.silence_timeout_s
@@ -493,19 +496,21 @@ class Reader:
                         self._stop.wait(wait)
             chunks = []
             n = 0
-            try:
-                if not stopping and empty():  # idle: wait for the next chunk, then take it now
+            if not stopping and empty():  # idle: wait for the next chunk, then take it now
+                try:
                     c = get(timeout=idle_wait if paced else 0.02)
                     chunks.append(c)
                     n += len(c)
-                while n < batch_size:
-                    c = get_nowait()
-                    chunks.append(c)
-                    n += len(c)
-            except queue.Empty:
-                pass
+                except queue.Empty:
+                    pass
+            # the rest without an exception per batch (only this thread takes from the queue)
+            while n < batch_size and not empty():
+                c = get_nowait()
+                chunks.append(c)
+                n += len(c)
             self._got_frames += n
-            self._drain_rx_events()
+            if not rx_events_empty():
+                self._drain_rx_events()
             if chunks:
                 last_batch = monotonic()
                 cols = chunk_columns(chunks)
