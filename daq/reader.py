@@ -364,11 +364,23 @@ class Reader:
         bulk = bulk_bus = None
         monotonic = time.monotonic
         due = monotonic()  # the next turn
+        batch_size = self.settings.batch_size
+        turn: list = []  # this turn's chunks, not yet handed over
+        turn_frames = 0
+
+        def hand_over() -> None:
+            nonlocal turn_frames
+            for c in turn:
+                put(c)
+            turn.clear()
+            turn_frames = 0
+
         while True:
             draining = stop.is_set()  # stop: take what the bus already holds, then end
             if draining and drain_until is None:
                 drain_until = time.monotonic() + self.drain_s  # a node that never pauses: bounded
             if draining and (drained >= limit or time.monotonic() >= drain_until):
+                hand_over()
                 break
             bus = self._bus
             if bus is not bulk_bus:  # the first bus, or a new one after a reconnect
@@ -392,6 +404,7 @@ class Reader:
                         n = len(chunk)
                         full = n >= chunk_max
             except (can.CanError, OSError, ValueError) as exc:  # ValueError: recv on a closed socket
+                hand_over()
                 if draining:
                     break
                 self.bus_errors += 1
@@ -401,18 +414,24 @@ class Reader:
                 delay = self._recover(delay)
                 continue
             if not n:
+                hand_over()
                 if draining:
                     break
                 continue
             delay = self.settings.reconnect_initial_s
-            # the thin listener: enqueue the chunk, nothing else
+            # the thin listener: enqueue the chunk, nothing else; the chunks of one turn are handed
+            # over together when the bus is drained (one batch for the worker), or once they hold
+            # batch_size frames (a bus that is never drained)
             if self._put_frames - self._got_frames + n <= limit:
                 self._put_frames += n
-                put(chunk)
+                turn.append(chunk)
+                turn_frames += n
             else:
                 self.queue_dropped += n
             self.frames_received += n
             drained += n if draining else 0
+            if not full or draining or turn_frames >= batch_size:
+                hand_over()
             pace = self._pace
             if not full and not draining and pace > 0:
                 # let frames gather in the bus (its queue / socket buffer) until the next turn is due

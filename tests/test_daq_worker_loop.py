@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import queue
 import threading
+import time
 
 import can
 
@@ -139,4 +140,45 @@ def test_a_reader_on_a_bus_without_a_socket_takes_a_turn_per_batch():
         with Reader(rx, make_config(batch_interval_s=0.025), recv_timeout=0.01) as reader:
             assert reader._pace == 0.025
     finally:
+        rx.shutdown()
+
+
+def test_the_chunks_of_one_receive_turn_are_handed_over_together():
+    """A turn that drains more than a chunk's frames from the bus hands its chunks to the worker
+    once the bus is drained (one batch for the worker), not each as it fills."""
+    from can.interfaces.virtual import VirtualBus
+
+    log: list[str] = []
+
+    class LoggedBus(VirtualBus):  # python-can's virtual bus, its recv calls logged
+        def recv(self, timeout=None):
+            msg = super().recv(timeout)
+            log.append("frame" if msg is not None else "none")
+            return msg
+
+    class LoggedQueue(ProbeQueue):
+        def put(self, chunk) -> None:
+            log.append(f"put {len(chunk)}")
+            super().put(chunk)
+
+    ch = channel()
+    tx = can.Bus(interface="virtual", channel=ch)
+    rx = LoggedBus(channel=ch)
+    try:
+        reader = Reader(rx, make_config(batch_interval_s=0.5), recv_timeout=0.01)
+        reader.chunk_frames = 10
+        reader.frames = LoggedQueue()
+        msgs, _ = strain_frames(12)  # 36 frames: four chunks of one turn
+        for m in msgs:
+            tx.send(m)
+        with reader:
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline and reader._got_frames < len(msgs):
+                time.sleep(0.01)
+        assert reader._got_frames == len(msgs)
+        first_put = next(i for i, e in enumerate(log) if e.startswith("put"))
+        assert log[:first_put].count("frame") == len(msgs), log
+        assert [e for e in log if e.startswith("put")] == ["put 10", "put 10", "put 10", "put 6"]
+    finally:
+        tx.shutdown()
         rx.shutdown()
