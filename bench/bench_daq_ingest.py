@@ -228,14 +228,64 @@ def count_work(make_proc, batches: list) -> tuple[float, float, float, list]:
     return sum(lines.values()) / n, sum(py.values()) / n, sum(cc.values()) / n, top
 
 
+#: the worker's stages timed by ``--stages``: (label, owner, attribute); nested stages are inside
+#: ``process_arrays`` (decode and assembly: the rest of it is the per-wheel glue)
+STAGES = (
+    ("columns", "itire.daq.reader", "message_columns"),
+    ("group", "itire.daq.codec:Contract", "group_classical"),
+    ("rows", "itire.daq.assembler:FrameProcessor", "_rows_grouped"),
+    ("batch", "itire.daq.assembler:FrameProcessor", "_batch"),
+    ("commit", "itire.daq.assembler:WheelAssembler", "_commit_batch"),
+    ("block", "itire.daq.assembler:WheelAssembler", "_block"),
+    ("process_arrays", "itire.daq.assembler:FrameProcessor", "process_arrays"),
+)
+
+
+class StageTimer:
+    """Thread CPU (``time.thread_time_ns``) spent in each of :data:`STAGES`, summed, while active
+    (wrappers set on the owners and removed on exit; each costs a clock read or two)."""
+
+    def __init__(self) -> None:
+        import collections
+
+        self.ns: collections.Counter = collections.Counter()
+        self._saved: list = []
+
+    def __enter__(self) -> StageTimer:
+        import functools
+        import importlib
+
+        for label, owner, name in STAGES:
+            mod, _, cls = owner.partition(":")
+            obj = importlib.import_module(mod)
+            obj = getattr(obj, cls) if cls else obj
+            f = getattr(obj, name)
+
+            def timed(*a, _f=f, _label=label, **k):
+                t0 = time.thread_time_ns()
+                try:
+                    return _f(*a, **k)
+                finally:
+                    self.ns[_label] += time.thread_time_ns() - t0
+
+            self._saved.append((obj, name, f))
+            setattr(obj, name, functools.wraps(f)(timed))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for obj, name, f in reversed(self._saved):
+            setattr(obj, name, f)
+        self._saved.clear()
+
+
 def worker_only(nodes: int, fs: float, seconds: float, batch_s: float, repeat: int = 5,
-                count: bool = False, pause_s: float = 0.0) -> None:  # fmt: skip
+                count: bool = False, pause_s: float = 0.0, stages: bool = False) -> None:  # fmt: skip
     """The worker's path alone (``chunk_columns`` + ``FrameProcessor.process_columns``, no threads)
     over ``seconds`` of ``nodes`` nodes at ``fs`` cut into ``batch_s`` batches, classical frames
     (3 strain frames per sample, an angle frame every 10) against CAN FD frames (one per three
     instants); CPU per batch, per frame and per second of driving (best of ``repeat``)."""
+    from itire.daq import reader as daq_reader
     from itire.daq.assembler import FrameProcessor
-    from itire.daq.reader import chunk_columns
 
     c = default_contract()
     cfg = make_config(nodes, 2_000_000, batch_s)
@@ -272,21 +322,29 @@ def worker_only(nodes: int, fs: float, seconds: float, batch_s: float, repeat: i
             [msgs[a:b]] for a, b in zip([0, *edges[:-1].tolist()], edges.tolist(), strict=True) if b > a
         ]
         best = float("inf")
+        best_stages = {}
         for _ in range(repeat):
             proc = FrameProcessor(cfg.wheels, cfg.contract(), cfg.daq.reorder_window)
-            if pause_s:  # the worker's CPU per batch when it sleeps between batches, as it does live
-                cpu = 0.0
-                for ch in batches:
-                    time.sleep(pause_s)
+            timer = StageTimer()
+            if stages:
+                timer.__enter__()
+            try:
+                if pause_s:  # the worker's CPU per batch when it sleeps between batches, as it does live
+                    cpu = 0.0
+                    for ch in batches:
+                        time.sleep(pause_s)
+                        t0 = time.thread_time()
+                        proc.process_columns(*daq_reader.chunk_columns(ch))
+                        cpu += time.thread_time() - t0
+                else:
                     t0 = time.thread_time()
-                    proc.process_columns(*chunk_columns(ch))
-                    cpu += time.thread_time() - t0
-                best = min(best, cpu)
-                continue
-            t0 = time.process_time()
-            for ch in batches:
-                proc.process_columns(*chunk_columns(ch))
-            best = min(best, time.process_time() - t0)
+                    for ch in batches:
+                        proc.process_columns(*daq_reader.chunk_columns(ch))
+                    cpu = time.thread_time() - t0
+            finally:
+                timer.__exit__()
+            if cpu < best:
+                best, best_stages = cpu, dict(timer.ns)
         per = len(msgs) / len(batches)
         kind = "CAN FD   " if fd else "classical"
         if count:
@@ -299,6 +357,11 @@ def worker_only(nodes: int, fs: float, seconds: float, batch_s: float, repeat: i
         print(f"  {kind}: {len(msgs) / seconds:7,.0f} frames/s, {per:4.0f} frames/batch: "
               f"worker {1e6 * best / len(batches):4.0f} us/batch, {1e6 * best / len(msgs):5.2f} us/frame, "
               f"{100 * best / seconds:.2f} % of a core per second of driving")  # fmt: skip
+        if stages:
+            nb = len(batches)
+            parts = ", ".join(f"{k} {v / 1e3 / nb:.0f}" for k, v in best_stages.items())
+            print(f"    stages, us/batch (thread CPU, best run's; batch, commit and block are inside "
+                  f"process_arrays): {parts}")  # fmt: skip
 
 
 def main() -> None:
@@ -331,13 +394,18 @@ def main() -> None:
                     help="with --worker-only: count the worker's Python lines, Python calls and C calls "
                          "per batch (sys.settrace / sys.setprofile; numpy's operators on arrays are "
                          "not calls and are not counted)")  # fmt: skip
+    ap.add_argument("--stages", action="store_true",
+                    help="with --worker-only: the thread CPU per batch of each stage of the worker's path "
+                         "(the Messages' columns, the grouping, the rows, the batch across wheels, each "
+                         "wheel's commit and block)")  # fmt: skip
     args = ap.parse_args()
     if args.switch_interval is not None:
         sys.setswitchinterval(args.switch_interval)
     if args.worker_only:
         for bi in args.batch_interval or [0.025]:
             for pause in args.pause or [0.0]:
-                worker_only(args.nodes, 1000.0, args.side_seconds, bi, count=args.count, pause_s=pause)
+                worker_only(args.nodes, 1000.0, args.side_seconds, bi, count=args.count, pause_s=pause,
+                            stages=args.stages)  # fmt: skip
         return
     faults = ("gaps", "missing", "dropped", "duplicates", "late", "malformed", "unknown")
     us = 1e6
