@@ -344,8 +344,9 @@ class Reader:
         granted = enlarge_receive_buffer(bus, self.settings.socket_rcvbuf_bytes)
         if self.pace_s is not None:
             self._pace = self.pace_s
-        else:
-            self._pace = receive_pace(self.settings.batch_interval_s, granted, bus_socket(bus) is not None)
+        else:  # a turn well inside the silence timeout (frames waiting in the bus are not seen)
+            pace = receive_pace(self.settings.batch_interval_s, granted, bus_socket(bus) is not None)
+            self._pace = min(pace, self.settings.silence_timeout_s / 4)
 
     def _rx_loop(self) -> None:
         """Receive in chunks: a blocking ``recv`` for the first frame, then what the bus already

@@ -182,3 +182,15 @@ def test_the_chunks_of_one_receive_turn_are_handed_over_together():
     finally:
         tx.shutdown()
         rx.shutdown()
+
+
+def test_a_receive_turn_stays_well_inside_the_silence_timeout():
+    """Frames waiting in the bus are not seen by the silence check: a batch interval longer than a
+    quarter of ``silence_timeout_s`` gets shorter receive turns (and the worker its own timer)."""
+    rx = can.Bus(interface="virtual", channel=channel())
+    try:
+        reader = Reader(rx, make_config(batch_interval_s=2.0, silence_timeout_s=1.0), recv_timeout=0.01)
+        reader._apply_filters(rx)
+        assert reader._pace == 0.25 < reader.settings.batch_interval_s
+    finally:
+        rx.shutdown()
