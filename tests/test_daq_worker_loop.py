@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import queue
 import threading
+import time
 
 import can
 
@@ -80,5 +81,116 @@ def test_a_chunk_taken_while_idle_is_processed_before_the_silence_check():
         assert not reader._worker.is_alive()
         assert early == []
         assert seen["processed"] == len(msgs) and seen["checks"] >= len(chunks)
+    finally:
+        rx.shutdown()
+
+
+def test_receive_pace_is_the_batch_interval_only_where_the_bus_holds_a_batch():
+    from itire.daq.reader import PACE_BYTES_PER_FRAME, PACE_MAX_FRAMES_PER_S, receive_pace
+
+    need = int(0.025 * PACE_MAX_FRAMES_PER_S * PACE_BYTES_PER_FRAME)
+    assert receive_pace(0.025, None, has_socket=False) == 0.025  # the bus's own queue (virtual, pcan, ...)
+    assert receive_pace(0.025, need, has_socket=True) == 0.025
+    assert receive_pace(0.025, need - 1, has_socket=True) == 0.005  # a small kernel buffer: 5 ms turns
+    assert receive_pace(0.025, 212_992, has_socket=True) == 0.005  # the kernel's default buffer
+    assert receive_pace(0.025, None, has_socket=True) == 0.005  # a socket whose buffer is unknown
+    assert receive_pace(0.01, 0, has_socket=True) == 0.0025  # at most a quarter of the interval
+    assert receive_pace(0.0, None, has_socket=False) == 0.0
+
+
+def test_a_paced_worker_processes_the_receive_threads_chunk_at_once():
+    """With the receive thread pacing the batches (its turn the batch interval), the worker wakes on
+    its chunk: a chunk put is processed long before the worker's own batch interval (5 s here) would
+    have come round; on a reader given a short receive turn, the worker waits for its interval."""
+    for pace, prompt in ((5.0, True), (0.005, False)):
+        rx = can.Bus(interface="virtual", channel=channel())
+        try:
+            reader = Reader(rx, make_config(batch_interval_s=5.0), recv_timeout=0.01)
+            reader.pace_s = pace
+            reader._apply_filters(rx)  # what start() does: the pace in use for this bus
+            assert reader._pace == pace
+            probe = ProbeQueue()
+            reader.frames = probe
+            done = threading.Event()
+            process = reader.processor.process_columns
+
+            def process_columns(*a, _process=process, _done=done, **k):
+                out = _process(*a, **k)
+                _done.set()
+                return out
+
+            reader.processor.process_columns = process_columns
+            reader._worker.start()
+            msgs, _ = strain_frames(30)
+            if prompt:
+                assert probe.waiting.wait(5), "the paced worker never waited for a chunk"
+            probe.put(msgs)
+            assert done.wait(2.0) is prompt
+            reader._stop.set()
+            reader._worker.join(10)
+            assert not reader._worker.is_alive()
+            reader.check()
+        finally:
+            rx.shutdown()
+
+
+def test_a_reader_on_a_bus_without_a_socket_takes_a_turn_per_batch():
+    rx = can.Bus(interface="virtual", channel=channel())
+    try:
+        with Reader(rx, make_config(batch_interval_s=0.025), recv_timeout=0.01) as reader:
+            assert reader._pace == 0.025
+    finally:
+        rx.shutdown()
+
+
+def test_the_chunks_of_one_receive_turn_are_handed_over_together():
+    """A turn that drains more than a chunk's frames from the bus hands its chunks to the worker
+    once the bus is drained (one batch for the worker), not each as it fills."""
+    from can.interfaces.virtual import VirtualBus
+
+    log: list[str] = []
+
+    class LoggedBus(VirtualBus):  # python-can's virtual bus, its recv calls logged
+        def recv(self, timeout=None):
+            msg = super().recv(timeout)
+            log.append("frame" if msg is not None else "none")
+            return msg
+
+    class LoggedQueue(ProbeQueue):
+        def put(self, chunk) -> None:
+            log.append(f"put {len(chunk)}")
+            super().put(chunk)
+
+    ch = channel()
+    tx = can.Bus(interface="virtual", channel=ch)
+    rx = LoggedBus(channel=ch)
+    try:
+        reader = Reader(rx, make_config(batch_interval_s=0.5), recv_timeout=0.01)
+        reader.chunk_frames = 10
+        reader.frames = LoggedQueue()
+        msgs, _ = strain_frames(12)  # 36 frames: four chunks of one turn
+        for m in msgs:
+            tx.send(m)
+        with reader:
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline and reader._got_frames < len(msgs):
+                time.sleep(0.01)
+        assert reader._got_frames == len(msgs)
+        first_put = next(i for i, e in enumerate(log) if e.startswith("put"))
+        assert log[:first_put].count("frame") == len(msgs), log
+        assert [e for e in log if e.startswith("put")] == ["put 10", "put 10", "put 10", "put 6"]
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+
+
+def test_a_receive_turn_stays_well_inside_the_silence_timeout():
+    """Frames waiting in the bus are not seen by the silence check: a batch interval longer than a
+    quarter of ``silence_timeout_s`` gets shorter receive turns (and the worker its own timer)."""
+    rx = can.Bus(interface="virtual", channel=channel())
+    try:
+        reader = Reader(rx, make_config(batch_interval_s=2.0, silence_timeout_s=1.0), recv_timeout=0.01)
+        reader._apply_filters(rx)
+        assert reader._pace == 0.25 < reader.settings.batch_interval_s
     finally:
         rx.shutdown()
