@@ -45,6 +45,7 @@ from __future__ import annotations
 import functools
 import itertools
 import logging
+import math
 import operator
 import queue
 import threading
@@ -237,6 +238,10 @@ class Reader:
         self.bulk_receiver = None
         self._put_frames = 0  # frames enqueued (written by the receive thread only)
         self._got_frames = 0  # frames dequeued (written by the worker only)
+        # monotonic time up to which the receive thread has handed over all the bus held (it
+        # found the bus empty after it): the worker judges silence on what it has seen, so a
+        # starved receive thread does not make a node look silent (written by the receive thread)
+        self._rx_drained = time.monotonic()
         self.blocks: queue.Queue = queue.Queue(maxsize=self.settings.output_queue_size)
         self._rx_events: queue.SimpleQueue = queue.SimpleQueue()
         self.queue_dropped = 0
@@ -377,6 +382,7 @@ class Reader:
             turn_frames = 0
 
         while True:
+            t_turn = monotonic()  # what the bus held at this instant is all handed over once drained
             draining = stop.is_set()  # stop: take what the bus already holds, then end
             if draining and drain_until is None:
                 drain_until = time.monotonic() + self.drain_s  # a node that never pauses: bounded
@@ -406,6 +412,7 @@ class Reader:
                         full = n >= chunk_max
             except (can.CanError, OSError, ValueError) as exc:  # ValueError: recv on a closed socket
                 hand_over()
+                self._rx_drained = math.inf  # no bus to wait for: silence is judged by the clock
                 if draining:
                     break
                 self.bus_errors += 1
@@ -416,6 +423,7 @@ class Reader:
                 continue
             if not n:
                 hand_over()
+                self._rx_drained = monotonic()  # the bus was empty when recv gave up
                 if draining:
                     break
                 continue
@@ -433,6 +441,8 @@ class Reader:
             drained += n if draining else 0
             if not full or draining or turn_frames >= batch_size:
                 hand_over()
+                if not full:  # drained: everything the bus held at t_turn is in the queue
+                    self._rx_drained = t_turn
             pace = self._pace
             if not full and not draining and pace > 0:
                 # let frames gather in the bus (its queue / socket buffer) until the next turn is due
@@ -488,7 +498,10 @@ class Reader:
         and, when no chunk is waiting, block for the next one (at most 20 ms). Then take every chunk
         waiting (up to ``batch_size`` frames) and process them. Every chunk taken is
         processed before the silence check that follows (a node is never judged silent on frames
-        already taken from the queue)."""
+        already taken from the queue), and the check judges at the receive thread's last drain
+        when the queue is empty, at most ``silence_timeout_s`` behind the clock: a receive thread
+        starved of CPU (frames waiting in the bus) does not make a node look silent, and a node
+        that stops is reported within twice the timeout even when the receive thread is stuck."""
         get = self.frames.get
         get_nowait = self.frames.get_nowait
         empty = self.frames.empty
@@ -502,6 +515,7 @@ class Reader:
         sleep = time.sleep  # the pause (<= batch_interval_s): no Condition machinery per batch
         monotonic = time.monotonic
         last_batch = monotonic()
+        seen_upto = last_batch  # every frame the bus held until then is processed (the silence check)
         while True:
             stopping = self._stop.is_set() and not self._rx.is_alive()
             # the receive thread paces the batches (a turn per batch): wake on its chunk, not on a timer
@@ -538,9 +552,16 @@ class Reader:
                     self._record(chunks)
                 mono = monotonic()
                 self._deliver(proc.process_columns(*cols, now=proc.host_now(self.clock(), mono), mono=mono))
-            now = proc.host_now(self.clock(), monotonic())
+            mono = monotonic()
+            now = proc.host_now(self.clock(), mono)
             if now >= next_check:
-                self._deliver(proc.check_silence(now, silence))
+                # judged on what this thread has seen: up to the receive thread's last drain when
+                # the queue is empty (read before the test), never more than `silence` behind
+                drained = self._rx_drained
+                if empty():
+                    seen_upto = drained
+                behind = min(max(0.0, mono - seen_upto), silence)
+                self._deliver(proc.check_silence(now - behind, silence))
                 next_check = now + min(0.1, silence / 4)
             if stopping and not chunks:
                 break

@@ -194,3 +194,95 @@ def test_a_receive_turn_stays_well_inside_the_silence_timeout():
         assert reader._pace == 0.25 < reader.settings.batch_interval_s
     finally:
         rx.shutdown()
+
+
+class StallingBus(can.BusABC):
+    """A virtual bus whose receive thread can be stalled: after :meth:`stall`, the next ``recv``
+    blocks ``seconds`` (or until :meth:`release`) while the sender's frames pile up in the bus,
+    as when the receive thread is starved of CPU (user-mode Linux's one CPU under load)."""
+
+    def __init__(self, channel, **kw):
+        self.inner = can.Bus(interface="virtual", channel=channel)
+        self.stall_s = 0.0
+        self.stalled = threading.Event()  # the receive thread is inside a stall
+        self._release = threading.Event()
+        super().__init__(channel=channel, **kw)
+
+    def stall(self, seconds: float) -> None:
+        self._release.clear()
+        self.stalled.clear()
+        self.stall_s = seconds
+
+    def release(self) -> None:
+        self._release.set()
+
+    def _recv_internal(self, timeout):
+        if self.stall_s:
+            seconds, self.stall_s = self.stall_s, 0.0
+            self.stalled.set()
+            self._release.wait(seconds)  # the injected stall itself, not a wait for a result
+        msg = self.inner.recv(timeout)
+        return msg, False
+
+    def send(self, msg, timeout=None):
+        self.inner.send(msg, timeout)
+
+    def shutdown(self):
+        self.inner.shutdown()
+        super().shutdown()
+
+
+def _until(cond, seconds: float = 10.0) -> bool:
+    deadline = time.monotonic() + seconds
+    while not cond():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.002)  # polling a condition, with a deadline
+    return True
+
+
+def test_a_stalled_receive_thread_does_not_make_a_node_look_silent():
+    """The receive thread stalls 1.5x ``silence_timeout_s`` while the node goes on sending: the
+    frames wait in the bus, nothing is judged silent and no sample is lost (before: a ``silent``
+    event, the node's pending samples flushed as incomplete, and a gap when the rest arrived).
+    A node that really stops is still reported while the receive thread is stalled, within twice
+    the timeout."""
+    ch = channel()
+    tx = can.Bus(interface="virtual", channel=ch)
+    rx = StallingBus(ch)
+    events: list = []
+    blocks: list = []
+    timeout = 0.3
+    reader = Reader(rx, make_config(silence_timeout_s=timeout), on_block=blocks.append,
+                    on_event=events.append, recv_timeout=0.01)  # fmt: skip
+    a, _ = strain_frames(300)
+    b, _ = strain_frames(300, counter0=300, seed=3, t0=1000.3)
+    try:
+        reader.start()
+        for m in a:
+            tx.send(m)
+        assert _until(lambda: reader._got_frames == len(a)), "the first frames never reached the worker"
+        rx.stall(1.5 * timeout)
+        assert rx.stalled.wait(5)
+        for m in b:  # sent while the receive thread is stalled: they wait in the bus
+            tx.send(m)
+        assert _until(lambda: reader._got_frames == len(a) + len(b)), "the rest never reached the worker"
+        assert [e for e in events if e.kind == "silent"] == []
+        # now the node stops and the receive thread stalls for good: the silence is still reported
+        rx.stall(10.0)
+        assert rx.stalled.wait(5)
+        t0 = time.monotonic()
+        assert _until(lambda: any(e.kind == "silent" for e in events), 5.0), "a silent node not reported"
+        assert time.monotonic() - t0 < 2 * timeout + 0.5
+        rx.release()
+        reader.stop()
+        reader.check()
+        c = reader.counters()
+    finally:
+        rx.release()
+        if reader.running:
+            reader.stop()
+        tx.shutdown()
+        rx.shutdown()
+    assert c["w1.samples"] == 600 and c.get("w1.incomplete_samples", 0) == 0 and c.get("w1.gaps", 0) == 0
+    assert sum(blk.time_s.shape[0] for blk in blocks) == 600
