@@ -1,7 +1,7 @@
 """Where the logger's non-DAQ CPU goes, per wheel revolution: the estimation stage replayed in one thread.
 
     python bench/bench_stage.py [--minutes 1] [--wheels 4] [--out rows.csv] [--compare rows.csv]
-                                [--batched [--no-defer]] [--paced]
+                                [--batched] [--paced]
 
 The drive of ``bench/bench_e2e.py`` (the same seeded scenarios, 4 wheels x 3 rosettes x 3 grids
 at 1 kHz) is cut into the blocks the DAQ hands on (one per wheel every ``--block-ms``, 25 ms by
@@ -24,11 +24,11 @@ replays in real time, sleeping between blocks as the live estimator process does
 then costs more CPU (caches and branch predictors gone cold, other processes in between).
 
 ``--batched`` hands the blocks on as the live service does: the wheels' blocks of one DAQ batch
-(the same block interval) in one command list (``_dispatch_many``: the windows that complete no
-revolution deferred to the batch's end; ``--no-defer``: command by command), and prints how long each
-fused row waited in the stage, from the batch's start to the output list carrying it, on the
+(the same block interval) in one command list (``_dispatch_many``, in order), and prints how long
+each fused row waited in the stage, from the batch's start to the output list carrying it, on the
 thread's CPU clock (the estimation stage's share of the live latency without the pipes, the
-machine's run queue and the DAQ): the p50/p99 over the drive.
+machine's run queue and the DAQ: its own work plus the other wheels' work queued before it in
+the same batch): the p50/p99 over the drive. Without it each block is its own batch.
 
 ``--out FILE`` writes every stored row (``Estimate.as_row``, full precision) to a CSV;
 ``--compare FILE`` compares this run's rows with such a file (the same rows, values within a
@@ -151,9 +151,6 @@ def main() -> int:
     ap.add_argument("--no-lateral", action="store_true")
     ap.add_argument("--paced", action="store_true", help="replay in real time (sleeping between blocks)")
     ap.add_argument("--batched", action="store_true", help="the wheels' blocks of one interval as one batch")
-    ap.add_argument(
-        "--no-defer", action="store_true", help="with --batched: command by command (no deferral)"
-    )
     ap.add_argument("--out", type=Path, help="write every stored row to this CSV")
     ap.add_argument("--compare", type=Path, help="compare the rows with this CSV (exit 1 when they differ)")
     args = ap.parse_args()
@@ -215,7 +212,7 @@ def main() -> int:
         stored.extend(b for b in batch if isinstance(b, Estimate))
         return 1
 
-    waited: list[float] = []  # --batched: CPU s from the batch's start to each fused row's output list
+    waited: list[float] = []  # CPU s from the batch's start to each fused row's output list
     if args.batched:  # one batch: every wheel's block of the same interval (the same first sample)
         batches: dict[int, list[SampleBlock]] = defaultdict(list)
         for blk in blocks:
@@ -233,10 +230,7 @@ def main() -> int:
         cmds = [decode(*pickle.loads(pickle.dumps(encode("block", blk), protocol=pickle.HIGHEST_PROTOCOL)))
                 for blk in batch]  # fmt: skip
         ACC["IPC: block down (pickle + unpickle)"] += time.thread_time() - t0
-        if args.batched and not args.no_defer:
-            lists = est_mod._dispatch_many(stage, cmds)
-        else:
-            lists = (est_mod._dispatch(stage, *cmd) for cmd in cmds)
+        lists = est_mod._dispatch_many(stage, cmds)
         spent = 0.0  # CPU in the stage since the batch's start (not the output side's, done meanwhile live)
         while True:
             t0 = time.thread_time()
@@ -285,8 +279,8 @@ def main() -> int:
     print(f"  at the drive's {rate:.1f} wheel revolutions/s: {total * rate / 10:.1f} % of a core")
     if waited:
         w = np.asarray(waited) * 1e3
-        how = "command by command" if args.no_defer else "what completes nothing deferred to the batch's end"
-        print(f"  batched ({how}): a fused row's wait in the stage from its batch's start (CPU ms): "
+        how = "the wheels' blocks of an interval in one batch" if args.batched else "one block a batch"
+        print(f"  {how}: a fused row's wait in the stage from its batch's start (CPU ms): "
               f"p50 {np.percentile(w, 50):.2f}, p90 {np.percentile(w, 90):.2f}, "
               f"p99 {np.percentile(w, 99):.2f}, max {w.max():.2f} (n={w.size})")  # fmt: skip
 

@@ -225,9 +225,6 @@ class EstimationStage:
         self.segmentation_errors = 0
         self.last_error: str | None = None
         self.events: list[DaqEvent] = []  # what the stage itself noticed (drained by _dispatch)
-        # wheel -> (windows left for later: they complete no group, the block's other windows, the
-        # wheel's newest index before them): process_block(defer=True), run_deferred
-        self.deferred: dict[str, tuple[list[Revolution], list[Revolution], int]] = {}
 
     def channels(self, wheel: str) -> tuple[str, ...]:
         return self.wheels[wheel].channels
@@ -246,24 +243,12 @@ class EstimationStage:
             raise ConfigError(f"estimator.channels: {missing[0]!r} is not a channel of wheel {wcfg.name!r}")
         return tuple(chans)
 
-    def process_block(self, block: SampleBlock, defer: bool = False) -> list[RevolutionResult]:
-        """The block's complete revolutions estimated; the groups they complete.
-
-        ``defer=True`` (the live service, a DAQ batch's blocks one after the other): the windows
-        that complete no revolution's group (in the default layout r3's, 123.75 deg ahead of the
-        r1/r2 pair: its group waits a third of a turn for the pair) are left in :attr:`deferred`
-        for :meth:`run_deferred`, so that the windows that complete a group (its fused row) of
-        every wheel of the batch are estimated first. The estimates are the same as without: a
-        wheel's deferred windows are estimated before anything else of that wheel (its next
-        block, a flush), with the same fitters and pressure; only the order of work across wheels
-        and across channels (whose fits share no state) changes.
-        """
+    def process_block(self, block: SampleBlock) -> list[RevolutionResult]:
+        """The block's complete revolutions estimated; the groups they complete, in order."""
         w = self.wheels.get(block.wheel)
         if w is None:
             return []
-        out = self.run_deferred(block.wheel)
-        if block.gap_before:
-            out += self.flush_pending(block.wheel)
+        out = self.flush_pending(block.wheel) if block.gap_before else []
         if math.isfinite(block.pressure_pa):
             w.pressure_pa = block.pressure_pa
         if math.isfinite(block.temperature_c):
@@ -277,44 +262,12 @@ class EstimationStage:
             t0 = float(block.time_s[0])
             self.events.append(DaqEvent(t0, "segmentation_error", block.wheel, 1, str(exc)))
             return out + self.flush_pending(block.wheel)
-        no_angle = w.segmenter.blocks_without_angle > skipped
-        later = self._not_completing(w, revs) if defer and revs and not no_angle else []
-        if later:
-            now = [r for r in revs if not any(r is x for x in later)]
-            newest = w.newest
-            out += self._estimate(w, now, final=False, early=True)
-            self.deferred[w.name] = (later, now, newest)
-        else:
-            out += self._estimate(w, revs, final=False)
-        if no_angle:  # a gap-like event: nothing joined across it
+        out += self._estimate(w, revs, final=False)
+        if w.segmenter.blocks_without_angle > skipped:  # a gap-like event: nothing joined across it
             n = int(block.time_s.shape[0])
             self.events.append(DaqEvent(float(block.time_s[0]), "no_angle", block.wheel, n,
                                         "block without the angle reference: not segmented"))  # fmt: skip
             out += self.flush_pending(block.wheel)
-        return out
-
-    @staticmethod
-    def _not_completing(w: _Wheel, revs: list[Revolution]) -> list[Revolution]:
-        """The windows of ``revs`` whose revolution's group stays incomplete after ``revs`` (a
-        channel is still to come): estimating them can wait."""
-        need = len(w.channels)
-        have: dict[int, set[str]] = {}
-        for r in revs:
-            have.setdefault(r.index, set()).add(r.channel)
-        for k, chans in have.items():
-            chans.update(w.pending.get(k, ()))
-            chans.update(ch for (i, _), slot in w.pair_wait.items() if i == k for ch in slot)
-        return [r for r in revs if len(have[r.index]) < need]
-
-    def run_deferred(self, wheel: str | None = None) -> list[RevolutionResult]:
-        """Estimate the windows :meth:`process_block` deferred (``wheel``'s, or every wheel's, in
-        the order they were deferred); the groups they complete."""
-        out: list[RevolutionResult] = []
-        for name in [wheel] if wheel is not None else list(self.deferred):
-            item = self.deferred.pop(name, None)
-            if item is not None:
-                later, now, newest = item
-                out += self._estimate(self.wheels[name], later, final=False, seen=(now, newest))
         return out
 
     def flush_pending(self, wheel: str) -> list[RevolutionResult]:
@@ -322,8 +275,7 @@ class EstimationStage:
         w = self.wheels.get(wheel)
         if w is None:
             return []
-        out = self.run_deferred(wheel)
-        out += [self._finish(w, k, [w.pending[k][c] for c in w.channels if c in w.pending[k]])
+        out = [self._finish(w, k, [w.pending[k][c] for c in w.channels if c in w.pending[k]])
                 for k in sorted(w.pending)]  # fmt: skip
         w.pending.clear()
         w.windows.clear()
@@ -331,7 +283,7 @@ class EstimationStage:
 
     def flush(self) -> list[RevolutionResult]:
         """End of stream: estimate what the buffered data complete, emit every pending group."""
-        out = self.run_deferred()
+        out = []
         for w in self.wheels.values():
             out += self._estimate(w, w.segmenter.flush(), final=True)
         return out
@@ -386,14 +338,9 @@ class EstimationStage:
         return out
 
     def _pairs_first(
-        self, w: _Wheel, revs: list[Revolution], final: bool, early: bool = False, seen=None
+        self, w: _Wheel, revs: list[Revolution], final: bool
     ) -> list[tuple[Revolution, Estimate]]:
-        """Estimates of ``revs`` in order; a pair's window waits for its partner (same index).
-
-        ``early`` (the windows :meth:`process_block` estimates before it defers the others):
-        a lone window whose partner is lost waits for the deferred call, which passes ``seen``
-        (the early windows and the wheel's newest index before them) so that it decides and fits
-        exactly as one call over all the block's windows would."""
+        """Estimates of ``revs`` in order; a pair's window waits for its partner (same index)."""
         out: list[tuple[Revolution, Estimate]] = []
         for rev in revs:
             pair = w.pair_of.get(rev.channel)
@@ -406,23 +353,16 @@ class EstimationStage:
             if len(slot) == 2:
                 del w.pair_wait[key]
                 out += self._estimate_pair(w, pair, slot)
-        if early:
-            return out
-        newest, others = (w.newest, ()) if seen is None else (seen[1], seen[0])
-        stale = [k for k in w.pair_wait if final or newest - k[0] >= 2 or
-                 any(r.index - k[0] >= 2 for r in (*revs, *others))]  # fmt: skip
+        stale = [k for k in w.pair_wait if final or w.newest - k[0] >= 2 or
+                 any(r.index - k[0] >= 2 for r in revs)]  # fmt: skip
         for k in stale:  # the partner is lost (a gap): estimate the lone window as it is
             for r in w.pair_wait.pop(k).values():
                 out.append((r, self._estimate_one(w, r)))
         return out
 
-    def _estimate(
-        self, w: _Wheel, revs: list[Revolution], final: bool, early: bool = False, seen=None
-    ) -> list[RevolutionResult]:
-        """Estimate ``revs``; the groups now complete (or stale), in order. ``early``: only the
-        complete ones (a stale group waits for the deferred call, which may still complete it);
-        ``seen``: see :meth:`_pairs_first`."""
-        for rev, est in self._pairs_first(w, revs, final, early, seen):
+    def _estimate(self, w: _Wheel, revs: list[Revolution], final: bool) -> list[RevolutionResult]:
+        """Estimate ``revs``; the groups now complete (or stale), in order."""
+        for rev, est in self._pairs_first(w, revs, final):
             self.revolutions += 1
             self.fresh.append(est)
             w.pending.setdefault(rev.index, {})[rev.channel] = est
@@ -432,7 +372,7 @@ class EstimationStage:
         out: list[RevolutionResult] = []
         for k in sorted(w.pending):
             group = w.pending[k]
-            if final or len(group) == len(w.channels) or (not early and w.newest - k >= 2):
+            if final or len(group) == len(w.channels) or w.newest - k >= 2:
                 del w.pending[k]
                 out.append(self._finish(w, k, [group[c] for c in w.channels if c in group]))
             else:
@@ -481,15 +421,12 @@ class _WheelsOnly:
         self.source = source
 
 
-def _dispatch(stage: EstimationStage, kind: str, obj, defer: bool = False) -> list[tuple[str, object]]:
+def _dispatch(stage: EstimationStage, kind: str, obj) -> list[tuple[str, object]]:
     """One command -> the ordered outputs: ("estimate", Estimate) for each sensor estimate fitted,
     then ("result", RevolutionResult) for each complete revolution, ("event", DaqEvent),
-    ("done", None) after the final flush. ``defer``: a block's pair windows are left for
-    :meth:`EstimationStage.run_deferred` (:func:`_dispatch_many`)."""
+    ("done", None) after the final flush."""
     if kind == "block":
-        results = stage.process_block(obj, defer=defer)
-    elif kind == "deferred":
-        results = stage.run_deferred()
+        results = stage.process_block(obj)
     elif kind == "flush_pending":
         results = stage.flush_pending(obj)
     elif kind == "event":
@@ -509,28 +446,10 @@ def _dispatch(stage: EstimationStage, kind: str, obj, defer: bool = False) -> li
 
 
 def _dispatch_many(stage: EstimationStage, commands) -> Iterator[list[tuple[str, object]]]:
-    """The outputs of several commands (what one DAQ batch queued), each command's as soon as they
-    exist, ordered for latency: the windows that complete no revolution are deferred
-    (:meth:`EstimationStage.process_block` ``defer=True``) until the batch's blocks are all
-    through, so the windows that complete one (its fused row: in the default layout the r1/r2
-    pair, whose lateral pass is most of a revolution's CPU) wait behind no other wheel's r3 fit.
-    The deferred work runs before any other command (an event, a flush) and at the end: nothing
-    stays deferred between calls, and the estimates are those of :func:`_dispatch` command by
-    command.
-
-    Yields one list per command (possibly empty), plus one for the deferred work when there was any.
-
-    The live service does not defer (``defer=False`` below): deferring let a wheel's revolution
-    n+1 be published before revolution n at the start of a drive (the dash's ITIRE_LATERAL frames
-    out of order: ``tests/test_e2e_lateral.py`` failed 4 of 7 runs), and it bought no measurable
-    latency (``bench_stage.py --batched`` against ``--no-defer``).
-    """
+    """The outputs of several commands (what one DAQ batch queued), in order: one list per
+    command (possibly empty), each yielded as soon as it exists (its rows go on at once)."""
     for kind, obj in commands:
-        if kind != "block" and stage.deferred:
-            yield _dispatch(stage, "deferred", None)
-        yield _dispatch(stage, kind, obj, defer=False)
-    if stage.deferred:
-        yield _dispatch(stage, "deferred", None)
+        yield _dispatch(stage, kind, obj)
 
 
 def encode_block(block: SampleBlock) -> tuple:

@@ -1,6 +1,5 @@
-"""The live stage's batch order (``_dispatch_many``): the windows that complete no revolution are
-estimated after the DAQ batch's other blocks, so a wheel's fused row does not wait behind another
-wheel's fit, and the rows are exactly those of the blocks handed on one by one (gaps included)."""
+"""The live stage's batches (``_dispatch_many``: a DAQ batch's commands in one call): the rows are
+exactly those of the blocks handed on one by one (gaps included), one output list a command."""
 
 from __future__ import annotations
 
@@ -36,11 +35,11 @@ def drive() -> tuple[object, list[list[SampleBlock]]]:
             "bus": {"interface": "virtual", "channel": "x"},
             "wheels": [{"name": f"w{i + 1}", "node": i} for i in range(4)],
         },
-        source="defer.yaml",
+        source="dispatch.yaml",
     )
     per_wheel = []
     for i, (v, fz) in enumerate(((14.0, 600.0), (19.0, 750.0), (16.5, 500.0), (22.0, 820.0))):
-        rec = simulate(scenario_from_dict(_scenario(f"w{i + 1}", v, fz), "defer"), seed=10 + i).record
+        rec = simulate(scenario_from_dict(_scenario(f"w{i + 1}", v, fz), "dispatch"), seed=10 + i).record
         keep = np.ones(len(rec.time_s), bool)
         if i == 1:
             keep[1000:1060] = False
@@ -86,9 +85,9 @@ def test_batched_rows_are_those_of_the_blocks_one_by_one(drive):
     many = EstimationStage(cfg)
     got = []
     for batch in batches:
-        for outs in _dispatch_many(many, [("block", b) for b in batch]):
-            got += outs
-        assert not many.deferred  # nothing stays deferred between batches
+        lists = list(_dispatch_many(many, [("block", b) for b in batch]))
+        assert len(lists) == len(batch)  # one output list a command, in order
+        got += [o for outs in lists for o in outs]
     got += _dispatch(many, "flush", None)
     assert len(ref) == len(got)
     fused = [o for k, o in ref if k == "result" and o.fused is not None]
