@@ -67,7 +67,9 @@ from bench_daq_ingest import logger_loop as can_logger_loop  # noqa: E402  (pyth
 
 from itire.config import config_from_dict  # noqa: E402
 from itire.daq.reader import bus_socket, enlarge_receive_buffer  # noqa: E402
+from itire.records import SampleBlock  # noqa: E402
 from itire.service import LoggerService, ServiceOptions  # noqa: E402
+from itire.service.estimation import ProcessBackend  # noqa: E402
 from itire.simulator.generate import simulate  # noqa: E402
 from itire.simulator.node import FrameSet, node_frames, publish  # noqa: E402
 from itire.simulator.scenario import scenario_from_dict  # noqa: E402
@@ -389,8 +391,12 @@ def main() -> int:
     cap_b = int(span_s / min(args.batch_interval, 0.025) * 3) + 1000
     blk = {w: (np.full((cap_b, 2), np.nan), [0]) for w in names}  # (last sample time, host time)
     back_at = {w: np.full(int(span_s * 40) + 1000, np.nan) for w in names}  # by revolution index
-    # and when its child process received the command list holding the block and sent the answer
-    child_at = {w: np.full((int(span_s * 40) + 1000, 2), np.nan) for w in names}
+    # when the forwarding thread took each block off the service's queue, and the send_many holding
+    # it began and returned (the pipe write); when its child process was done with the message
+    # before, received the command list holding the block and sent the answer
+    took = {w: (np.full(cap_b, np.nan), [0]) for w in names}
+    sent = {w: (np.full((cap_b, 2), np.nan), [0]) for w in names}
+    child_at = {w: np.full((int(span_s * 40) + 1000, 3), np.nan) for w in names}
     commit_at = np.full(int(span_s * 400) + 1000, np.nan)  # host time after the COMMIT, by batch seq
     on_block, handle = svc._on_block, svc._handle
 
@@ -404,8 +410,39 @@ def main() -> int:
     def timed_handle(kind: str, obj) -> None:
         if kind == "result" and 0 <= obj.revolution < len(back_at[obj.wheel]):
             back_at[obj.wheel][obj.revolution] = time.time()
-            child_at[obj.wheel][obj.revolution] = getattr(svc.backend, "child_times", (math.nan, math.nan))
+            ct = tuple(getattr(svc.backend, "child_times", ()))
+            child_at[obj.wheel][obj.revolution] = (ct if len(ct) == 3 else (math.nan, *ct[-2:]))[:3]
         handle(kind, obj)
+
+    class TimedQueue(type(svc._queue)):
+        """The service's queue, noting when the forwarding thread takes each block (its get)."""
+
+        def _get(self):
+            item = super()._get()
+            if isinstance(item, SampleBlock) and item.wheel in took:
+                a, n = took[item.wheel]
+                if n[0] < len(a):
+                    a[n[0]] = time.time()
+                    n[0] += 1
+            return item
+
+    svc._queue = TimedQueue(maxsize=svc._queue.maxsize)
+    backend_cls = ProcessBackend if cfg.estimator.get("workers", 1) else None
+    send_many0 = backend_cls.send_many if backend_cls is not None else None
+
+    def timed_send_many(self, commands) -> None:
+        t0 = time.time()
+        send_many0(self, commands)
+        t1 = time.time()
+        for kind, obj in commands:
+            if kind == "block" and obj.wheel in sent:
+                a, n = sent[obj.wheel]
+                if n[0] < len(a):
+                    a[n[0]] = (t0, t1)
+                    n[0] += 1
+
+    if backend_cls is not None:
+        backend_cls.send_many = timed_send_many
 
     def on_commit(seq: int, _n: int) -> None:
         if 0 <= seq < len(commit_at):
@@ -513,7 +550,9 @@ def main() -> int:
         return [(t, committed(b) - t) for t, b in rows if math.isfinite(committed(b))]
 
     # fused rows: last sample -> its block queued -> the group back from the estimator -> committed
-    parts: list[tuple[float, ...]] = []  # (t_end, daq, estimation, storage, pipe down, child, pipe up)
+    # (t_end, daq, estimation, storage, pipe down, child, pipe up,
+    #  down: queue wait, taken -> send_many, the pipe write, child busy before, the child's wake-up)
+    parts: list[tuple[float, ...]] = []
     rows = con.execute("SELECT wheel, revolution, t_end_s, batch FROM revolutions WHERE session_id = ? "
                        "AND channel = 'fused'", (sid,))  # fmt: skip
     for wheel, rev, te, b in rows:
@@ -523,9 +562,13 @@ def main() -> int:
             continue
         k = int(np.searchsorted(bt[:, 0], te - 1e-9))  # the first block holding the last sample
         if k < len(bt):
-            c_got, c_sent = child_at[wheel][rev]
+            c_idle, c_got, c_sent = child_at[wheel][rev]
+            tk = took[wheel][0][k] if k < took[wheel][1][0] else math.nan
+            s0, s1 = sent[wheel][0][k] if k < sent[wheel][1][0] else (math.nan, math.nan)
             parts.append((te, bt[k, 1] - te, back - bt[k, 1], committed(b) - back,
-                          c_got - bt[k, 1], c_sent - c_got, back - c_sent))  # fmt: skip
+                          c_got - bt[k, 1], c_sent - c_got, back - c_sent,
+                          tk - bt[k, 1], s0 - tk, s1 - s0, max(0.0, c_idle - s1),
+                          c_got - max(c_idle, s1)))  # fmt: skip
     lat_f = latencies("= 'fused'")
     lat_s = latencies("LIKE 'r%'")
     n_fused = con.execute("SELECT COUNT(*) FROM revolutions WHERE channel='fused'").fetchone()[0]
@@ -617,6 +660,19 @@ def main() -> int:
                                 "in the estimator process (fits, the batch's other work)",
                                 "up (pipe, output thread)"))  # fmt: skip
                 print(f"  the estimation part: {q}")
+            if np.isfinite(pct[:, 6:]).all():
+                q = by_part(6, ("queued -> taken by the forwarding thread", "taken -> send_many",
+                                "send_many (pickle, pipe write)", "the child busy with the message before",
+                                "the child's wake-up (pipe, recv, unpickle)"))  # fmt: skip
+                print(f"  the down hop: {q}")
+                d = steady_p[:, 6:]
+                top = np.argmax(d, axis=1)[steady_p[:, 3] >= pct[1, 3]]
+                counts = np.bincount(top, minlength=5)
+                print(
+                    "  the down hop's slowest 1 % (>= its p99), the part that dominated each: "
+                    + ", ".join(f"{c}" for c in counts)
+                    + " (in the order above)"
+                )
         if pub.late_max_s > 0.05:  # sample times follow the nodes' 1 kHz counters, not the late sends
             print(
                 f"  NOTE: the simulated nodes fell behind real time (a frame up to {pub.late_max_s:.2f} s "

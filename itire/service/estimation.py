@@ -550,6 +550,7 @@ def _child_main(
     cpu = time.thread_time
     stage_cpu = 0.0  # CPU seconds inside the stage (the rest of the process: pipes, wake-ups)
     while True:
+        t_idle = time.time()  # done with the previous message (host clock, like t_got: for bench_e2e)
         try:
             msg = rx.recv()
         except EOFError:  # the parent is gone
@@ -567,7 +568,7 @@ def _child_main(
             # a command's outputs go up at once (latency); one without any (most blocks) sends nothing
             if outs:  # the flush's always holds "done"
                 counts = (stage.revolutions, stage.estimate_errors, stage_cpu)
-                tx.send(("batch", outs, *counts, t_got, time.time()))
+                tx.send(("batch", outs, *counts, t_idle, t_got, time.time()))
         if flush:
             return
 
@@ -629,8 +630,9 @@ class ProcessBackend:
             self._child_ends += [down_r, up_w]
         self.start_timeout_s = start_timeout_s
         self._counts = [(0, 0, 0.0)] * n  # per child: revolutions, estimate errors, stage CPU s
-        #: host times (s) of the answer being handed on: its child received the command list, sent it
-        self.child_times: tuple[float, float] = (math.nan, math.nan)
+        #: host times (s) of the answer being handed on: its child was done with the message before
+        #: (waiting on the pipe from then), received the command list, sent the answer
+        self.child_times: tuple[float, float, float] = (math.nan, math.nan, math.nan)
         self.exception: BaseException | None = None
         self._lock = threading.Lock()
         self._closed = False
