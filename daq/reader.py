@@ -159,6 +159,12 @@ PACE_MAX_FRAMES_PER_S = 20_000
 PACE_BYTES_PER_FRAME = 2048
 
 
+#: how far behind the clock the silence check may judge (x ``daq.silence_timeout_s``) while the
+#: receive thread still takes its turns: a process starved of CPU for seconds (user-mode Linux's
+#: one CPU under load: the frames waited 2-10 s in the socket) does not make its nodes look silent
+SILENCE_BEHIND_MAX = 10.0
+
+
 def receive_pace(batch_interval_s: float, rcvbuf_bytes: int | None, has_socket: bool) -> float:
     """The receive thread's turn, s: ``batch_interval_s`` (one wake-up per batch; the worker then
     wakes on the chunk: two wake-ups per batch instead of six) where the bus can hold a whole
@@ -242,6 +248,7 @@ class Reader:
         # found the bus empty after it): the worker judges silence on what it has seen, so a
         # starved receive thread does not make a node look silent (written by the receive thread)
         self._rx_drained = time.monotonic()
+        self._rx_turn = self._rx_drained  # monotonic start of the receive thread's latest turn
         self.blocks: queue.Queue = queue.Queue(maxsize=self.settings.output_queue_size)
         self._rx_events: queue.SimpleQueue = queue.SimpleQueue()
         self.queue_dropped = 0
@@ -383,6 +390,7 @@ class Reader:
 
         while True:
             t_turn = monotonic()  # what the bus held at this instant is all handed over once drained
+            self._rx_turn = t_turn
             draining = stop.is_set()  # stop: take what the bus already holds, then end
             if draining and drain_until is None:
                 drain_until = time.monotonic() + self.drain_s  # a node that never pauses: bounded
@@ -499,9 +507,11 @@ class Reader:
         waiting (up to ``batch_size`` frames) and process them. Every chunk taken is
         processed before the silence check that follows (a node is never judged silent on frames
         already taken from the queue), and the check judges at the receive thread's last drain
-        when the queue is empty, at most ``silence_timeout_s`` behind the clock: a receive thread
-        starved of CPU (frames waiting in the bus) does not make a node look silent, and a node
-        that stops is reported within twice the timeout even when the receive thread is stuck."""
+        when the queue is empty (frames still waiting in the bus are not seen yet): a process
+        starved of CPU does not make a node look silent (up to ``SILENCE_BEHIND_MAX`` timeouts
+        behind the clock). A receive thread stuck in ``recv`` (no turn for a timeout while this
+        thread ran on time) is judged by the clock a timeout behind: a node that stops is then
+        reported within twice the timeout."""
         get = self.frames.get
         get_nowait = self.frames.get_nowait
         empty = self.frames.empty
@@ -516,6 +526,9 @@ class Reader:
         monotonic = time.monotonic
         last_batch = monotonic()
         seen_upto = last_batch  # every frame the bus held until then is processed (the silence check)
+        starved_at = last_iter = last_batch  # this thread's last late turn (starved of CPU), its last turn
+        late = 2 * (interval + idle_wait)  # a turn of the loop later than this: the process was starved
+        behind_max = SILENCE_BEHIND_MAX * silence
         while True:
             stopping = self._stop.is_set() and not self._rx.is_alive()
             # the receive thread paces the batches (a turn per batch): wake on its chunk, not on a timer
@@ -553,14 +566,20 @@ class Reader:
                 mono = monotonic()
                 self._deliver(proc.process_columns(*cols, now=proc.host_now(self.clock(), mono), mono=mono))
             mono = monotonic()
+            if mono - last_iter > late:
+                starved_at = mono
+            last_iter = mono
             now = proc.host_now(self.clock(), mono)
             if now >= next_check:
                 # judged on what this thread has seen: up to the receive thread's last drain when
-                # the queue is empty (read before the test), never more than `silence` behind
+                # the queue is empty (read before the test)
                 drained = self._rx_drained
                 if empty():
                     seen_upto = drained
-                behind = min(max(0.0, mono - seen_upto), silence)
+                # the receive thread stuck (no turn for a timeout while this thread ran on time):
+                # judged by the clock, a timeout behind; else on what was seen, up to behind_max
+                stuck = mono - self._rx_turn > silence and mono - starved_at > silence
+                behind = min(max(0.0, mono - seen_upto), silence if stuck else behind_max)
                 self._deliver(proc.check_silence(now - behind, silence))
                 next_check = now + min(0.1, silence / 4)
             if stopping and not chunks:

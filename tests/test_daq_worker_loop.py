@@ -286,3 +286,56 @@ def test_a_stalled_receive_thread_does_not_make_a_node_look_silent():
         rx.shutdown()
     assert c["w1.samples"] == 600 and c.get("w1.incomplete_samples", 0) == 0 and c.get("w1.gaps", 0) == 0
     assert sum(blk.time_s.shape[0] for blk in blocks) == 600
+
+
+def test_a_process_starved_of_cpu_for_seconds_does_not_make_a_node_look_silent():
+    """Both DAQ threads stall for 3.5 timeouts at once (the whole process starved of CPU, as on
+    user-mode Linux's one CPU under load, where frames waited 2-10 s in the socket) while the
+    node goes on sending: the worker, late itself, judges on what it has seen, so nothing is
+    silent and no sample is lost (a stall of the receive thread alone is judged by the clock
+    after one timeout: the test above)."""
+    ch = channel()
+    tx = can.Bus(interface="virtual", channel=ch)
+    rx = StallingBus(ch)
+    events: list = []
+    timeout = 0.2
+    reader = Reader(rx, make_config(silence_timeout_s=timeout), on_event=events.append, recv_timeout=0.01)
+    probe = ProbeQueue()
+    reader.frames = probe
+    get = probe.get
+    worker_stall = {"s": 0.0}
+    worker_stalled = threading.Event()
+
+    def stalling_get(timeout=None):
+        if worker_stall["s"]:  # the worker idle, waiting for a chunk: starved there
+            seconds, worker_stall["s"] = worker_stall["s"], 0.0
+            worker_stalled.set()
+            rx._release.wait(seconds)  # the injected stall itself, not a wait for a result
+        return get(timeout=timeout)
+
+    probe.get = stalling_get
+    a, _ = strain_frames(300)
+    b, _ = strain_frames(300, counter0=300, seed=3, t0=1000.3)
+    try:
+        reader.start()
+        for m in a:
+            tx.send(m)
+        assert _until(lambda: reader._got_frames == len(a))
+        # the worker wakes first, to an empty queue (the receive thread a half timeout later)
+        rx.stall(4 * timeout)
+        worker_stall["s"] = 3.5 * timeout
+        assert rx.stalled.wait(5) and worker_stalled.wait(5)
+        for m in b:  # sent while both threads are stalled: they wait in the bus
+            tx.send(m)
+        assert _until(lambda: reader._got_frames == len(a) + len(b)), "the rest never reached the worker"
+        reader.stop()
+        reader.check()
+        c = reader.counters()
+    finally:
+        rx.release()
+        if reader.running:
+            reader.stop()
+        tx.shutdown()
+        rx.shutdown()
+    assert [e for e in events if e.kind == "silent"] == []
+    assert c["w1.samples"] == 600 and c.get("w1.incomplete_samples", 0) == 0 and c.get("w1.gaps", 0) == 0
