@@ -241,51 +241,78 @@ def _until(cond, seconds: float = 10.0) -> bool:
     return True
 
 
+class Stalled:
+    """A reader on a :class:`StallingBus` with ``silence_timeout_s = timeout``, a sender, the
+    events and blocks it emits, and two runs of 300 samples of one node (``a`` then ``b``)."""
+
+    def __init__(self, timeout: float, frames=None) -> None:
+        self.timeout = timeout
+        ch = channel()
+        self.tx = can.Bus(interface="virtual", channel=ch)
+        self.rx = StallingBus(ch)
+        self.events: list = []
+        self.blocks: list = []
+        self.reader = Reader(self.rx, make_config(silence_timeout_s=timeout), on_block=self.blocks.append,
+                             on_event=self.events.append, recv_timeout=0.01)  # fmt: skip
+        self.a, _ = strain_frames(300)
+        self.b, _ = strain_frames(300, counter0=300, seed=3, t0=1000.3)
+        if frames is not None:  # the chunk queue between the reader's threads, before they start
+            self.reader.frames = frames
+
+    def send(self, msgs) -> None:
+        for m in msgs:
+            self.tx.send(m)
+
+    def silent(self) -> list:
+        return [e for e in self.events if e.kind == "silent"]
+
+    def finish(self) -> dict:
+        self.rx.release()
+        self.reader.stop()
+        self.reader.check()
+        return self.reader.counters()
+
+    def __enter__(self) -> Stalled:
+        self.reader.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.rx.release()
+        if self.reader.running:
+            self.reader.stop()
+        self.tx.shutdown()
+        self.rx.shutdown()
+
+
+def _all_samples_whole(c: dict) -> bool:
+    return c["w1.samples"] == 600 and c.get("w1.incomplete_samples", 0) == 0 and c.get("w1.gaps", 0) == 0
+
+
 def test_a_stalled_receive_thread_does_not_make_a_node_look_silent():
     """The receive thread stalls 1.5x ``silence_timeout_s`` while the node goes on sending: the
     frames wait in the bus, nothing is judged silent and no sample is lost (before: a ``silent``
     event, the node's pending samples flushed as incomplete, and a gap when the rest arrived).
     A node that really stops is still reported while the receive thread is stalled, within twice
     the timeout."""
-    ch = channel()
-    tx = can.Bus(interface="virtual", channel=ch)
-    rx = StallingBus(ch)
-    events: list = []
-    blocks: list = []
-    timeout = 0.3
-    reader = Reader(rx, make_config(silence_timeout_s=timeout), on_block=blocks.append,
-                    on_event=events.append, recv_timeout=0.01)  # fmt: skip
-    a, _ = strain_frames(300)
-    b, _ = strain_frames(300, counter0=300, seed=3, t0=1000.3)
-    try:
-        reader.start()
-        for m in a:
-            tx.send(m)
-        assert _until(lambda: reader._got_frames == len(a)), "the first frames never reached the worker"
-        rx.stall(1.5 * timeout)
-        assert rx.stalled.wait(5)
-        for m in b:  # sent while the receive thread is stalled: they wait in the bus
-            tx.send(m)
-        assert _until(lambda: reader._got_frames == len(a) + len(b)), "the rest never reached the worker"
-        assert [e for e in events if e.kind == "silent"] == []
+    with Stalled(0.3) as t:
+        t.send(t.a)
+        assert _until(lambda: t.reader._got_frames == len(t.a)), "the first frames never reached the worker"
+        t.rx.stall(1.5 * t.timeout)
+        assert t.rx.stalled.wait(5)
+        t.send(t.b)  # sent while the receive thread is stalled: they wait in the bus
+        assert _until(lambda: t.reader._got_frames == len(t.a) + len(t.b)), (
+            "the rest never reached the worker"
+        )
+        assert t.silent() == []
         # now the node stops and the receive thread stalls for good: the silence is still reported
-        rx.stall(10.0)
-        assert rx.stalled.wait(5)
+        t.rx.stall(10.0)
+        assert t.rx.stalled.wait(5)
         t0 = time.monotonic()
-        assert _until(lambda: any(e.kind == "silent" for e in events), 5.0), "a silent node not reported"
-        assert time.monotonic() - t0 < 2 * timeout + 0.5
-        rx.release()
-        reader.stop()
-        reader.check()
-        c = reader.counters()
-    finally:
-        rx.release()
-        if reader.running:
-            reader.stop()
-        tx.shutdown()
-        rx.shutdown()
-    assert c["w1.samples"] == 600 and c.get("w1.incomplete_samples", 0) == 0 and c.get("w1.gaps", 0) == 0
-    assert sum(blk.time_s.shape[0] for blk in blocks) == 600
+        assert _until(lambda: bool(t.silent()), 5.0), "a silent node not reported"
+        assert time.monotonic() - t0 < 2 * t.timeout + 0.5
+        c = t.finish()
+    assert _all_samples_whole(c)
+    assert sum(blk.time_s.shape[0] for blk in t.blocks) == 600
 
 
 def test_a_process_starved_of_cpu_for_seconds_does_not_make_a_node_look_silent():
@@ -294,48 +321,32 @@ def test_a_process_starved_of_cpu_for_seconds_does_not_make_a_node_look_silent()
     node goes on sending: the worker, late itself, judges on what it has seen, so nothing is
     silent and no sample is lost (a stall of the receive thread alone is judged by the clock
     after one timeout: the test above)."""
-    ch = channel()
-    tx = can.Bus(interface="virtual", channel=ch)
-    rx = StallingBus(ch)
-    events: list = []
-    timeout = 0.2
-    reader = Reader(rx, make_config(silence_timeout_s=timeout), on_event=events.append, recv_timeout=0.01)
     probe = ProbeQueue()
-    reader.frames = probe
     get = probe.get
     worker_stall = {"s": 0.0}
     worker_stalled = threading.Event()
+    release = threading.Event()  # set at the end only: the stall ends by its timeout
 
     def stalling_get(timeout=None):
         if worker_stall["s"]:  # the worker idle, waiting for a chunk: starved there
             seconds, worker_stall["s"] = worker_stall["s"], 0.0
             worker_stalled.set()
-            rx._release.wait(seconds)  # the injected stall itself, not a wait for a result
+            release.wait(seconds)  # the injected stall itself, not a wait for a result
         return get(timeout=timeout)
 
     probe.get = stalling_get
-    a, _ = strain_frames(300)
-    b, _ = strain_frames(300, counter0=300, seed=3, t0=1000.3)
-    try:
-        reader.start()
-        for m in a:
-            tx.send(m)
-        assert _until(lambda: reader._got_frames == len(a))
+    with Stalled(0.2, frames=probe) as t:
+        t.send(t.a)
+        assert _until(lambda: t.reader._got_frames == len(t.a))
         # the worker wakes first, to an empty queue (the receive thread a half timeout later)
-        rx.stall(4 * timeout)
-        worker_stall["s"] = 3.5 * timeout
-        assert rx.stalled.wait(5) and worker_stalled.wait(5)
-        for m in b:  # sent while both threads are stalled: they wait in the bus
-            tx.send(m)
-        assert _until(lambda: reader._got_frames == len(a) + len(b)), "the rest never reached the worker"
-        reader.stop()
-        reader.check()
-        c = reader.counters()
-    finally:
-        rx.release()
-        if reader.running:
-            reader.stop()
-        tx.shutdown()
-        rx.shutdown()
-    assert [e for e in events if e.kind == "silent"] == []
-    assert c["w1.samples"] == 600 and c.get("w1.incomplete_samples", 0) == 0 and c.get("w1.gaps", 0) == 0
+        t.rx.stall(4 * t.timeout)
+        worker_stall["s"] = 3.5 * t.timeout
+        assert t.rx.stalled.wait(5) and worker_stalled.wait(5)
+        t.send(t.b)  # sent while both threads are stalled: they wait in the bus
+        assert _until(lambda: t.reader._got_frames == len(t.a) + len(t.b)), (
+            "the rest never reached the worker"
+        )
+        c = t.finish()
+        release.set()
+    assert t.silent() == []
+    assert _all_samples_whole(c)
