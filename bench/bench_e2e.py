@@ -564,11 +564,16 @@ def main() -> int:
         if k < len(bt):
             c_idle, c_got, c_sent = child_at[wheel][rev]
             tk = took[wheel][0][k] if k < took[wheel][1][0] else math.nan
-            s0, s1 = sent[wheel][0][k] if k < sent[wheel][1][0] else (math.nan, math.nan)
+            sw, nw = sent[wheel][0], sent[wheel][1][0]
+            s0, s1 = sw[k] if k < nw else (math.nan, math.nan)
+            # the block that completed the revolution: the wheel's last one sent before the child
+            # had it (a later one than k when the end crossing's sample came in the next block)
+            kc = max(k, int(np.searchsorted(sw[:nw, 1], c_got, side="right")) - 1) if k < nw else k
+            sc = sw[kc, 1] if kc < nw else s1
             parts.append((te, bt[k, 1] - te, back - bt[k, 1], committed(b) - back,
                           c_got - bt[k, 1], c_sent - c_got, back - c_sent,
-                          tk - bt[k, 1], s0 - tk, s1 - s0, max(0.0, c_idle - s1),
-                          c_got - max(c_idle, s1)))  # fmt: skip
+                          tk - bt[k, 1], s0 - tk, s1 - s0, sc - s1, max(0.0, c_idle - sc),
+                          c_got - max(c_idle, sc)))  # fmt: skip
     lat_f = latencies("= 'fused'")
     lat_s = latencies("LIKE 'r%'")
     n_fused = con.execute("SELECT COUNT(*) FROM revolutions WHERE channel='fused'").fetchone()[0]
@@ -662,12 +667,14 @@ def main() -> int:
                 print(f"  the estimation part: {q}")
             if np.isfinite(pct[:, 6:]).all():
                 q = by_part(6, ("queued -> taken by the forwarding thread", "taken -> send_many",
-                                "send_many (pickle, pipe write)", "the child busy with the message before",
+                                "send_many (pickle, pipe write)",
+                                "the next block (the end crossing's sample in it)",
+                                "the child busy with the message before",
                                 "the child's wake-up (pipe, recv, unpickle)"))  # fmt: skip
                 print(f"  the down hop: {q}")
                 d = steady_p[:, 6:]
                 top = np.argmax(d, axis=1)[steady_p[:, 3] >= pct[1, 3]]
-                counts = np.bincount(top, minlength=5)
+                counts = np.bincount(top, minlength=6)
                 print(
                     "  the down hop's slowest 1 % (>= its p99), the part that dominated each: "
                     + ", ".join(f"{c}" for c in counts)
