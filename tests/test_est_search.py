@@ -194,37 +194,6 @@ def test_two_stage_search_stops_short_but_near_its_minimum(seed, monkeypatch):
         assert float(np.median(d)) <= 0.15 and float(np.percentile(d, 90)) <= 0.35, (np.median(d), max(d))
 
 
-def _quiet_fits(seed: int) -> list[tuple[float, float, float, float, int]]:
-    """(Fz, Fx, Fz sd, Fx sd, evaluations) of each warm revolution at 10 km/h, 1 kHz, 1 ue, two
-    levels: a quiet channel with ~30 samples across the patch (a 5-term search, 6-term polish)."""
-    sc = scenario(10, 1.0, 10, loads=((400.0, 0.01), (700.0, 0.02)))
-    revs = segment_record(simulate(sc, seed=seed).record, ["r1.circ"])["r1.circ"]
-    fitter = FrtmFitter(TIRE)
-    out = []
-    for r in revs:
-        e = fitter.estimate(r)
-        if r.index > 0:
-            out.append((e.fz_n, e.fx_n, e.fz_sd_n, e.fx_sd_n, fitter.last_fit.n_eval))
-    return out
-
-
-@pytest.mark.parametrize("seed", [5, 6])
-def test_polish_starts_where_the_last_polish_went(seed, monkeypatch):
-    """A quiet channel's polish starts at its first stage's end plus where the last revolution's
-    polish went from its own (FrtmFitter._polish_offset): fewer evaluations (6.6 -> 5.1 a
-    revolution over six seeds) than the polish from the first stage's end, and the same forces
-    within 0.05 sigma (median; 0.3 sigma for all): both stop near the same minimum."""
-    offset = np.array(_quiet_fits(seed))
-    monkeypatch.setattr(FrtmFitter, "_polish_offset", staticmethod(lambda warm, search: None))
-    plain = np.array(_quiet_fits(seed))
-    assert len(offset) == len(plain) >= 18
-    assert np.mean(offset[:, 4]) <= 0.85 * np.mean(plain[:, 4]), (np.mean(offset[:, 4]), np.mean(plain[:, 4]))
-    dz = np.abs(offset[:, 0] - plain[:, 0]) / plain[:, 2]
-    dx = np.abs(offset[:, 1] - plain[:, 1]) / plain[:, 3]
-    for d in (dz, dx):
-        assert float(np.median(d)) <= 0.05 and float(np.max(d)) <= 0.3, (np.median(d), np.max(d))
-
-
 def _quiet_runs(seed: int, loads, revolutions: int) -> np.ndarray:
     """(Fz, Fx, Fz sd, Fx sd, evaluations, contact phi_r, phi_r sd) of each warm revolution at
     10 km/h, 1 kHz, 1 ue (a quiet channel: a 5-term search, 6-term polish)."""
@@ -244,6 +213,20 @@ def _same_forces(a: np.ndarray, b: np.ndarray, median: float = 0.05, worst: floa
     assert len(a) == len(b) >= 18
     for d in (np.abs(a[:, 0] - b[:, 0]) / b[:, 2], np.abs(a[:, 1] - b[:, 1]) / b[:, 3]):
         assert float(np.median(d)) <= median and float(np.max(d)) <= worst, (np.median(d), np.max(d))
+
+
+@pytest.mark.parametrize("seed", [5, 6])
+def test_polish_starts_where_the_last_polish_went(seed, monkeypatch):
+    """A quiet channel's polish starts at its first stage's end plus where the last revolution's
+    polish went from its own (FrtmFitter._polish_offset): fewer evaluations (6.6 -> 5.1 a
+    revolution over six seeds) than the polish from the first stage's end, and the same forces
+    within 0.05 sigma (median; 0.3 sigma for all): both stop near the same minimum."""
+    loads = ((400.0, 0.01), (700.0, 0.02))
+    offset = _quiet_runs(seed, loads, 10)
+    monkeypatch.setattr(FrtmFitter, "_polish_offset", staticmethod(lambda pool, search: None))
+    plain = _quiet_runs(seed, loads, 10)
+    assert np.mean(offset[:, 4]) <= 0.85 * np.mean(plain[:, 4]), (np.mean(offset[:, 4]), np.mean(plain[:, 4]))
+    _same_forces(offset, plain)
 
 
 @pytest.mark.parametrize("seed", [5, 6])

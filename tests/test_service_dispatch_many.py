@@ -72,9 +72,8 @@ def _rows(outputs) -> list[tuple]:
         elif kind == "result":
             rows += [e.as_row() for e in obj.derived()]
             rows += [("flags", e.wheel, e.channel, e.revolution, e.flags) for e in obj.flag_updates]
-    key = [tuple(sorted((k, "nan" if isinstance(v, float) and math.isnan(v) else v)
-                        for k, v in r.items())) if isinstance(r, dict) else r for r in rows]  # fmt: skip
-    return sorted(key)
+    return [tuple(sorted((k, "nan" if isinstance(v, float) and math.isnan(v) else v)
+                         for k, v in r.items())) if isinstance(r, dict) else r for r in rows]  # fmt: skip
 
 
 def test_batched_rows_are_those_of_the_blocks_one_by_one(drive):
@@ -92,4 +91,4 @@ def test_batched_rows_are_those_of_the_blocks_one_by_one(drive):
     assert len(ref) == len(got)
     fused = [o for k, o in ref if k == "result" and o.fused is not None]
     assert len(fused) >= 12 and one.estimate_errors == 0
-    assert _rows(ref) == _rows(got)
+    assert _rows(ref) == _rows(got)  # the same rows in the same order
