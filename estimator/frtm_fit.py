@@ -1067,19 +1067,26 @@ def fit_revolution(
     fx = float(fxc @ tau)
     dof = n - n_par
     s2 = cost / dof
+
     # the covariance s^2 (J^T J)^-1 of the full Jacobian [A, V] over (Fz, tau_j, offset, phi_r,
     # theta_c), by blocks: with G_V = (A^T A)^-1 A^T V (the gradient's solve) the nonlinear block
     # is the inverse of the Schur complement S = V^T V - (A^T V)^T G_V, and a linear combination
     # e (linear part e_c, nonlinear e_p) has e^T (J^T J)^-1 e = e_c^T (A^T A)^-1 e_c + u^T S^-1 u,
     # u = G_V^T e_c - e_p
-    if pt[8] is None:
-        gradient(pt, D)
-    G, AtV, v00, v01, v11 = pt[8]
-    GV = G[:, :2]
-    (k00, k01), (_, k11) = (AtV.T @ GV).tolist()
-    s00, s01, s11 = v00 - k00, v01 - k01, v11 - k11
-    if centre_prior is not None:  # the prior's information on theta_c: 1 / sd^2, in units of s^2
-        s11 += s2 / centre_prior.sd_rad**2
+    def schur(pt: list, D, s2: float):
+        """G_V and the Schur complement S of the evaluation ``pt`` (its gradient's products; the
+        centre prior's information on theta_c added: 1 / sd^2, in units of s^2)."""
+        if pt[8] is None:
+            gradient(pt, D)
+        G, AtV, v00, v01, v11 = pt[8]
+        GV = G[:, :2]
+        (k00, k01), (_, k11) = (AtV.T @ GV).tolist()
+        s00, s01, s11 = v00 - k00, v01 - k01, v11 - k11
+        if centre_prior is not None:
+            s11 += s2 / centre_prior.sd_rad**2
+        return GV, s00, s01, s11
+
+    GV, s00, s01, s11 = schur(pt, D, s2)
     Ec = np.zeros((nb + 1, 2))
     Ec[0, 0] = 1.0  # Fz
     Ec[1 : 1 + nl, 1] = fxc  # Fx = fxc(phi_r) . tau
@@ -1111,16 +1118,9 @@ def fit_revolution(
         if not (lo < p7[0] < hi) or (theta_c_bound is not None and abs(p7[1]) >= theta_c_bound):
             conv7 = False
         if conv7:
-            if pt7[8] is None:
-                gradient(pt7, D7)
             r7 = pt7[1]
             s2_7 = float(r7 @ r7) / (n - nb7 - 3)
-            G7, AtV7, v00, v01, v11 = pt7[8]
-            GV7 = G7[:, :2]
-            (k00, k01), (_, k11) = (AtV7.T @ GV7).tolist()
-            s00, s01, s11 = v00 - k00, v01 - k01, v11 - k11
-            if centre_prior is not None:
-                s11 += s2_7 / centre_prior.sd_rad**2
+            GV7, s00, s01, s11 = schur(pt7, D7, s2_7)
             e0 = np.zeros(nb7 + 1)
             e0[0] = 1.0
             zfz = float(_factor_solve(pt7[5], e0)[0])
