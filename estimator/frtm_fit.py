@@ -141,6 +141,10 @@ SEARCH_NEWTON = 2.0
 # the first stage's end the 6-term cost is indefinite or flat in phi_r, and its (Gauss-)Newton
 # steps overshot the minimum (~0.001-0.005 rad away) by 2-10 times, each a failed evaluation
 POLISH_STEP_MAX_CELLS = 0.25
+# ... and ends on its Newton step once the decrease left is <= this x s^2 (the step within that cap):
+# the step's end evaluated (coefficients, residual and uncertainty exact there) but not tested for
+# convergence (no second derivatives, no gradient; docs/fit-performance.md section 9)
+QUIET_NEWTON_END = 0.5
 MODEL_TOL = 5e-4  # rms model error tolerated by the misfit test, fraction of the peak-to-peak
 NOISE_FLOOR_UE = 0.05  # the misfit test's noise level is at least this (ideal, noise-free data)
 FEW_PATCH_SAMPLES = 4.5  # below this many samples across the patch (2 phi_r / dtheta) ...
@@ -862,7 +866,7 @@ def fit_revolution(
         cost = float(r @ r)
         if prior_w:
             cost += prior_w * _wrap(theta_c - prior_c) ** 2
-        return [cost, r, coef, At, AtA, fac, (w32, rows, da, f, cnb), theta_c, None]
+        return [cost, r, coef, At, AtA, fac, (w32, rows, da, f, cnb), theta_c, None, phi_r]
 
     def derivatives(pt: list) -> np.ndarray:
         """(4, B, n): d(basis)/d(phi_r), d(basis)/d(theta_c), d2(basis)/d(phi_r)^2 and
@@ -937,12 +941,17 @@ def fit_revolution(
         stop: float = STOP_FRACTION,
         newton_stop: float = 0.0,
         step_max: float = 0.0,
+        newton_end: float = 0.0,
     ):
         """The damped Newton search from ``p`` (``pt``: its evaluation, if made). Converged when the
         decrease left is <= ``stop`` s^2, or (``newton_stop`` > 0, a first stage that only gives a
         patch) it is <= ``newton_stop`` s^2 with a positive definite Hessian: then the Newton step's
         end is returned unevaluated (``pt`` stays at the point before it). ``step_max`` > 0: a step
-        moves ``phi_r`` by at most this (rad; the step shortened along its direction)."""
+        moves ``phi_r`` by at most this (rad; the step shortened along its direction).
+        ``newton_end`` > 0: likewise at <= ``newton_end`` s^2 left (and a Newton step within
+        ``step_max``), but the step's end is evaluated and, if the cost went down, returned converged
+        without its derivatives (``pt`` marked by an 11th item, the evaluation before it; the
+        uncertainty from its first derivatives, :func:`schur`)."""
         pt = evaluate(p) if pt is None else pt
         D = derivatives(pt)
         lam = 1e-3
@@ -970,6 +979,16 @@ def fit_revolution(
                     p = clip((q0, q1))
                     converged = True
                     break
+            if newton and left <= newton_end * s2 and (not step_max or abs(u0) <= step_max):
+                q0, q1 = p[0] - u0, p[1] - u1
+                if lo < q0 < hi and (theta_c_bound is None or abs(q1) < theta_c_bound):
+                    q = clip((q0, q1))
+                    new = evaluate(q)
+                    if new[0] <= cost:
+                        new.append(pt)
+                        p, pt = q, new
+                        converged = True
+                        break
             M = Hn if newton else H
             improved = False
             at_minimum = None  # the stall test, made once 10 steps have failed to descend
@@ -1055,7 +1074,9 @@ def fit_revolution(
             p = clip((p[0] + best[1], p[1] + best[2]))
         # a quiet channel's polish: its steps in phi_r capped (POLISH_STEP_MAX_CELLS)
         step_max = POLISH_STEP_MAX_CELLS * float(grid[1] - grid[0]) if newton_stop else 0.0
-        p, pt, D, converged = lm(p, max_iter, None, POLISH_STOP, 0.0, step_max)
+        # ... ending on its Newton step, evaluated but not tested, once <= QUIET_NEWTON_END s^2 is left
+        newton_end = QUIET_NEWTON_END if step_max else 0.0
+        p, pt, D, converged = lm(p, max_iter, None, POLISH_STOP, 0.0, step_max, newton_end)
     phi_r, theta_c = p
     r, coef, fac = pt[1], pt[2], pt[5]
     cost = float(r @ r)  # the data's RSS (without the centre prior's penalty)
@@ -1075,8 +1096,20 @@ def fit_revolution(
     # u = G_V^T e_c - e_p
     def schur(pt: list, D, s2: float):
         """G_V and the Schur complement S of the evaluation ``pt`` (its gradient's products; the
-        centre prior's information on theta_c added: 1 / sd^2, in units of s^2)."""
-        if pt[8] is None:
+        centre prior's information on theta_c added: 1 / sd^2, in units of s^2). A search's end that
+        was not differentiated (lm's ``newton_end``): from its first derivatives alone (``V``)."""
+        if pt[8] is None and len(pt) > 10:
+            w32, rows, da, f, cnb = pt[6]
+            d1 = (w32[1] @ rows).reshape(cnb, 2, n)
+            D1 = np.empty((2, cnb, n), rows.dtype)  # derivatives' first two, the same arithmetic
+            np.multiply(d1[:, 1] - d1[:, 0], f, out=D1[0])
+            D1[0] += d1[:, 0]
+            np.multiply(da, neg_slope, out=D1[1])
+            V = pt[2][:-1] @ D1.astype(np.float64)
+            AtV = pt[3] @ V.T
+            (v00, v01), (_, v11) = (V @ V.T).tolist()
+            pt[8] = (_factor_solve(pt[5], AtV), AtV, v00, v01, v11)
+        elif pt[8] is None:
             gradient(pt, D)
         G, AtV, v00, v01, v11 = pt[8]
         GV = G[:, :2]
@@ -1232,6 +1265,10 @@ class FrtmFitter:
         self._noise: dict[str, deque[tuple[float, int]]] = {}
         # channel -> (theta_c, noise_ue) of its last angle-referenced revolutions (centre prior)
         self._centres: dict[str, deque[tuple[float, float]]] = {}
+        # channel -> its pooled noise and its centre prior as last computed (dropped when the
+        # histories above change: each is asked for several times a revolution)
+        self._pooled: dict[str, tuple[float, int]] = {}
+        self._prior: dict[str, CentrePrior] = {}
         self.last_fit: FitResult | None = None
 
     def fit(self, rev: Revolution) -> FitResult:
@@ -1321,10 +1358,13 @@ class FrtmFitter:
         hist = self._centres.get(rev.channel)
         if not rev.angle_referenced or hist is None or len(hist) < CENTRE_PRIOR_MIN:
             return None
-        last = hist[-1][0]
-        centre = last + median([_wrap(tc - last) for tc, _ in hist])
-        noise = max(median([nz for _, nz in hist]), NOISE_FLOOR_UE)
-        return CentrePrior(_wrap(centre), CENTRE_PRIOR_SD_RAD, noise)
+        prior = self._prior.get(rev.channel)
+        if prior is None:
+            last = hist[-1][0]
+            centre = last + median([_wrap(tc - last) for tc, _ in hist])
+            noise = max(median([nz for _, nz in hist]), NOISE_FLOOR_UE)
+            prior = self._prior[rev.channel] = CentrePrior(_wrap(centre), CENTRE_PRIOR_SD_RAD, noise)
+        return prior
 
     def terms_for(self, rev: Revolution, phi_r: float) -> int:
         """Legendre terms of tau for the revolution's forces (at most the model's), by the samples
@@ -1449,10 +1489,14 @@ class FrtmFitter:
 
     def pooled_noise(self, channel: str) -> tuple[float, int]:
         """The channel's noise level (median over recent revolutions) and its pooled count."""
+        hit = self._pooled.get(channel)
+        if hit is not None:
+            return hit
         pool = self._noise.get(channel)
         if not pool:
             return math.nan, 0
-        return float(median([s for s, _ in pool])), int(sum(d for _, d in pool))
+        hit = self._pooled[channel] = (float(median([s for s, _ in pool])), int(sum(d for _, d in pool)))
+        return hit
 
     def estimate(self, rev: Revolution) -> Estimate:
         """An :class:`~itire.records.Estimate` (method ``frtm-fit``) for one revolution."""
@@ -1472,6 +1516,7 @@ class FrtmFitter:
         pool = self._noise.setdefault(rev.channel, deque(maxlen=NOISE_POOL))
         if math.isfinite(res.noise_ue) and res.noise_ue > 0:
             pool.append((res.noise_ue, res.noise_dof))
+            self._pooled.pop(rev.channel, None)
         noise, noise_dof = self.pooled_noise(rev.channel)
         ref = max(noise, NOISE_FLOOR_UE) if math.isfinite(noise) else NOISE_FLOOR_UE
         misfit = res.rss / res.dof / ref**2
@@ -1487,6 +1532,7 @@ class FrtmFitter:
             # a good angle-referenced fit: its patch centre joins the channel's centre prior
             hist = self._centres.setdefault(rev.channel, deque(maxlen=NOISE_POOL))
             hist.append((res.theta_c, ref))
+            self._prior.pop(rev.channel, None)
         return Estimate(
             revolution=rev.index,
             channel=rev.channel,

@@ -259,3 +259,37 @@ def test_polish_offset_from_a_recent_revolution_at_that_load(seed, monkeypatch):
     last = _quiet_runs(seed, loads, 4)
     assert np.mean(pool[8:, 4]) <= 0.93 * np.mean(last[8:, 4]), (np.mean(pool[8:, 4]), np.mean(last[8:, 4]))
     _same_forces(pool, last)
+
+
+@pytest.mark.parametrize("seed", [5, 6])
+def test_quiet_polish_ends_on_its_newton_step(seed, monkeypatch):
+    """A quiet channel's polish ends on its Newton step once <= QUIET_NEWTON_END s^2 is left: the
+    step's end is evaluated but not tested (no second derivatives, no gradient there). What it
+    reports is a full evaluation's at that point: refitting at the reported patch with no search
+    step (``max_iter=0``: the gradient's own Schur complement) gives the same Fz, Fx, RSS and sds
+    (to 1e-9). Against the polish that tests every end (QUIET_NEWTON_END = 0), the forces stay within
+    0.05 sigma (median; 0.3 for all) in no more evaluations."""
+    loads = ((400.0, 0.01), (700.0, 0.02))
+    sc = scenario(10, 1.0, 10, loads=loads)
+    revs = segment_record(simulate(sc, seed=seed).record, ["r1.circ"])["r1.circ"]
+    fitter = FrtmFitter(TIRE)
+    checked = 0
+    for r in revs:
+        prior = fitter.centre_prior(r)
+        fitter.estimate(r)
+        f = fitter.last_fit
+        if r.index == 0 or f.contact_phi_r == f.phi_r:
+            continue
+        again = fit_revolution(
+            fitter.model, r.theta_rad, r.strain_ue, (f.phi_r, f.theta_c), f.omega_rad_s,
+            max_iter=0, n_terms=len(f.tau_coef), centre_prior=prior,
+        )  # fmt: skip
+        for name in ("fz_n", "fx_n", "rss", "fz_sd_n", "fx_sd_n", "phi_r_sd", "theta_c_sd"):
+            assert getattr(again, name) == pytest.approx(getattr(f, name), rel=1e-9, abs=1e-12), name
+        checked += 1
+    assert checked >= 18
+    newton = _quiet_runs(seed, loads, 10)
+    monkeypatch.setattr(ff, "QUIET_NEWTON_END", 0.0)
+    plain = _quiet_runs(seed, loads, 10)
+    assert np.mean(newton[:, 4]) <= np.mean(plain[:, 4]), (np.mean(newton[:, 4]), np.mean(plain[:, 4]))
+    _same_forces(newton, plain)
