@@ -5,7 +5,8 @@
 Prints SBFE microseconds per revolution (target <= 100 us), then FRTM-fit milliseconds per
 revolution timed side by side with SBFE on the same revolutions (issue 12: <= 1 ms and <= 20x
 SBFE at 1 kHz, 10 km/h, 5 ue + 100 ue; also 2 kHz and 120 km/h; ``--timing`` stops there,
-``--scaling`` prints only the fit time against samples per revolution; ``--profile`` where a warm
+``--scaling`` prints only the fit time against samples per revolution; ``--stages`` the quiet
+channel's evaluations a revolution by search stage and at the load changes; ``--profile`` where a warm
 revolution's time goes (cProfile, own time per function; ``--profile quiet`` only the quiet-channel
 cases, any words of the labels); ``--against FILE`` times
 another copy of ``frtm_fit.py`` against this one, e.g. ``git show main:estimator/frtm_fit.py >
@@ -254,6 +255,69 @@ def profile(passes: int = 20) -> None:
             print(f"  {key[:58]:58s} {c:9.2f} {t:7.1f} {t / (total / nrev * 1e6):6.1%} {cum:10.1f}")
 
 
+def _load_changes(fzs: list[float]) -> list[bool]:
+    """A revolution at a load change: its estimated Fz more than 10 % off the revolution before's."""
+    return [i > 0 and abs(fzs[i] - fzs[i - 1]) > 0.1 * fzs[i - 1] for i in range(len(fzs))]
+
+
+def _stage_row(label: str, fits: list, change: list[bool], passes: int) -> None:
+    """One ``--stages`` row: evaluations a revolution by stage, the load changes a pass, the
+    evaluations of a revolution at a load change and of the rest, the load changes' share."""
+    ev = np.array([f.stage_evals for f in fits], float)
+    change = np.array(change)
+    tot = ev.sum(axis=1)
+    ch, st = tot[change], tot[~change]
+    print(
+        f"{label:44s} {tot.mean():>5.2f} | "
+        f"{ev[:, 0].mean():>5.2f} {ev[:, 1].mean():>6.2f} {ev[:, 2].mean():>5.2f} | "
+        f"{change.sum() / passes:>5.1f} {ch.mean() if len(ch) else math.nan:>6.1f} {st.mean():>6.2f} "
+        f"{ch.sum() / tot.sum():>6.1%}"
+    )
+
+
+def stages() -> None:
+    """Evaluations a revolution by stage (``FitResult.stage_evals``: the first search with its warm
+    start's rescale, the polish, the 7-term Fz fit) on the quiet channel's cases: ``--timing``'s
+    (warm, three passes after a first; a pass repeats the same revolutions, so a load's revolutions
+    of the pass before are in the polish offsets' pool) and ``bench_estimator_speed``'s four levels
+    in one pass from the cold start (each load once; 4 seeds; the cold start left out). Load
+    changes: :func:`_load_changes`; their share of all evaluations."""
+    print("evaluations a revolution by stage, 1 ue + 100 ue, damped Table 2 tire")
+    head = f"{'case':44s} {'all':>5} | {'first':>5} {'polish':>6} {'Fz':>5} | "
+    print(head + f"{'loads':>5} {'at one':>6} {'steady':>6} {'share':>6}")
+    print(f"{'':44s} {'':>5} | {'':>5} {'':>6} {'':>5} | {'/pass':>5} {'':>6} {'':>6} {'(load)':>6}")
+    for label, scb in (
+        ("timing: 1 kHz, 10 km/h, two levels", _damped_case(10, 1000.0, 1.0)),
+        ("timing: 2 kHz, 90 km/h, two levels", _damped_case(90, 2000.0, 1.0)),
+        ("timing: 1 kHz, 10 km/h, four levels", _four_levels(10, 1000.0, 1.0)),
+    ):
+        revs = segment_record(simulate(scb, seed=0).record, ["r1.circ"])["r1.circ"]
+        fitter = FrtmFitter(scb.tire)
+        fzs = [fitter.estimate(r).fz_n for r in revs]
+        fits, change = [], []
+        for _ in range(3):
+            last = fzs[-1]
+            fzs = []
+            for r in revs:
+                fzs.append(fitter.estimate(r).fz_n)
+                fits.append(fitter.last_fit)
+            change += _load_changes([last, *fzs])[1:]
+        _stage_row(label, fits, change, 3)
+    from bench_estimator_speed import TIRE, scenario  # its four levels, 12 revolutions each
+
+    for v, fs in ((10, 1000.0), (10, 2000.0), (30, 1000.0), (30, 2000.0), (60, 2000.0), (90, 2000.0)):
+        fits, change = [], []
+        for seed in range(4):
+            revs = segment_record(simulate(scenario(v, fs, 1.0), seed=seed).record, ["r1.circ"])["r1.circ"]
+            fitter = FrtmFitter(TIRE)
+            fzs = [fitter.estimate(r).fz_n for r in revs[:1]]
+            for r in revs[1:]:
+                fzs.append(fitter.estimate(r).fz_n)
+                fits.append(fitter.last_fit)
+            change += _load_changes(fzs)[1:]
+        _stage_row(f"speed: {fs / 1000:.0f} kHz, {v} km/h, four levels, one pass", fits, change, 4)
+
+
 def accuracy() -> None:
     rows = [
         ("sbfe", "paper", False, "auto"),
@@ -356,6 +420,9 @@ if __name__ == "__main__":
     if "--profile" in sys.argv[1:]:
         _PROFILE_ONLY.extend(a for a in sys.argv[sys.argv.index("--profile") + 1 :] if not a.startswith("-"))
         profile()
+        raise SystemExit(0)
+    if "--stages" in sys.argv[1:]:
+        stages()
         raise SystemExit(0)
     if "--scaling" in sys.argv[1:]:
         scaling()

@@ -566,6 +566,9 @@ class FitResult:
     fz_polished_n, fz_polished_sd_n : Fz (N) and its 1-sigma from a second fit with more tau
         terms started at this fit's patch (:meth:`FrtmFitter.fz_terms_for`), NaN without one;
         everything else (the tau coefficients, the residual, Fx) is this fit's.
+    stage_evals : the evaluations of ``n_eval`` by stage: the first search (with the cold start or
+        the warm start's ``sqrt(Fz)`` rescale), the polish of a two-stage search, the Fz fit
+        (``bench/bench_estimator.py --stages``).
     """
 
     fz_n: float
@@ -591,6 +594,7 @@ class FitResult:
     contact_theta_c: float = math.nan
     fz_polished_n: float = math.nan
     fz_polished_sd_n: float = math.nan
+    stage_evals: tuple[int, int, int] = (0, 0, 0)
 
     @property
     def fz_reported_n(self) -> float:
@@ -1063,6 +1067,7 @@ def fit_revolution(
     newton_stop = SEARCH_NEWTON if nb > snb > 1 + CONTACT_TERMS else 0.0
     p, pt, D, converged = lm(p, max_iter, pt0, SEARCH_STOP if snb < nb else STOP_FRACTION, newton_stop)
     contact_phi_r, contact_theta_c = p
+    e_first = n_eval
     if snb < nb:  # the patch found with few terms (identifiable); all terms polish from there
         cur[0] = nb
         # where a recent polish at this patch (a load seen before) went from its first stage's end
@@ -1078,6 +1083,7 @@ def fit_revolution(
         newton_end = QUIET_NEWTON_END if step_max else 0.0
         p, pt, D, converged = lm(p, max_iter, None, POLISH_STOP, 0.0, step_max, newton_end)
     phi_r, theta_c = p
+    e_polish = n_eval - e_first
     r, coef, fac = pt[1], pt[2], pt[5]
     cost = float(r @ r)  # the data's RSS (without the centre prior's penalty)
     if not (lo < phi_r < hi) or (theta_c_bound is not None and abs(theta_c) >= theta_c_bound):
@@ -1188,6 +1194,7 @@ def fit_revolution(
         contact_theta_c=contact_theta_c if snb < nb else theta_c,
         fz_polished_n=fz_pol,
         fz_polished_sd_n=fz_pol_sd,
+        stage_evals=(e_first, e_polish, n_eval - e_first - e_polish),
     )
 
 
@@ -1471,9 +1478,12 @@ class FrtmFitter:
             centre_prior=prior,
         )  # fmt: skip
         n_eval = res.n_eval + pol.n_eval
+        stages = (*res.stage_evals[:2], res.stage_evals[2] + pol.n_eval)
         if not (pol.converged and math.isfinite(pol.fz_n) and math.isfinite(pol.fz_sd_n)):
-            return replace(res, n_eval=n_eval)
-        return replace(res, fz_polished_n=pol.fz_n, fz_polished_sd_n=pol.fz_sd_n, n_eval=n_eval)
+            return replace(res, n_eval=n_eval, stage_evals=stages)
+        return replace(
+            res, fz_polished_n=pol.fz_n, fz_polished_sd_n=pol.fz_sd_n, n_eval=n_eval, stage_evals=stages
+        )
 
     def model_sd(self, rev: Revolution, res: FitResult) -> tuple[float, float]:
         """The fit's own resolution (N, 1 sigma) for Fz and Fx, added in quadrature to the

@@ -278,8 +278,10 @@ def test_quiet_polish_ends_on_its_newton_step(seed, monkeypatch):
         prior = fitter.centre_prior(r)
         fitter.estimate(r)
         f = fitter.last_fit
+        assert sum(f.stage_evals) == f.n_eval and f.stage_evals[0] >= 1
         if r.index == 0 or f.contact_phi_r == f.phi_r:
             continue
+        assert f.stage_evals[1] >= 1  # a two-stage search: its polish evaluated
         again = fit_revolution(
             fitter.model, r.theta_rad, r.strain_ue, (f.phi_r, f.theta_c), f.omega_rad_s,
             max_iter=0, n_terms=len(f.tau_coef), centre_prior=prior,
