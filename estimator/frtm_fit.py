@@ -145,6 +145,10 @@ POLISH_STEP_MAX_CELLS = 0.25
 # the step's end evaluated (coefficients, residual and uncertainty exact there) but not tested for
 # convergence (no second derivatives, no gradient; docs/fit-performance.md section 9)
 QUIET_NEWTON_END = 0.5
+# a quiet channel's 7-term Fz fit (fz_terms) steps at most this many phi_r grid steps in phi_r
+# (0.002 rad): at 5.5-9 samples across the patch its cost is flat or indefinite in phi_r at the
+# 6-term fit's end, where it starts (90 km/h, 2 kHz: 2.64 -> 2.27 evaluations a revolution)
+FZ_STEP_MAX_CELLS = 0.5
 MODEL_TOL = 5e-4  # rms model error tolerated by the misfit test, fraction of the peak-to-peak
 NOISE_FLOOR_UE = 0.05  # the misfit test's noise level is at least this (ideal, noise-free data)
 FEW_PATCH_SAMPLES = 4.5  # below this many samples across the patch (2 phi_r / dtheta) ...
@@ -1153,7 +1157,8 @@ def fit_revolution(
         # with the added unit loads gathered at the same cells (the same numbers as a new gather)
         cur[0] = nb7
         dofs[0] = max(n - nb7 - 3, 1)
-        p7, pt7, D7, conv7 = lm(p, max_iter, evaluate(p, pt[6][1]), STOP_FRACTION)
+        step7 = FZ_STEP_MAX_CELLS * float(grid[1] - grid[0])  # its steps in phi_r capped
+        p7, pt7, D7, conv7 = lm(p, max_iter, evaluate(p, pt[6][1]), STOP_FRACTION, 0.0, step7)
         if not (lo < p7[0] < hi) or (theta_c_bound is not None and abs(p7[1]) >= theta_c_bound):
             conv7 = False
         if conv7:

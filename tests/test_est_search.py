@@ -295,3 +295,36 @@ def test_quiet_polish_ends_on_its_newton_step(seed, monkeypatch):
     plain = _quiet_runs(seed, loads, 10)
     assert np.mean(newton[:, 4]) <= np.mean(plain[:, 4]), (np.mean(newton[:, 4]), np.mean(plain[:, 4]))
     _same_forces(newton, plain)
+
+
+def _fz_runs(seed: int) -> np.ndarray:
+    """(Fz, its sd, the Fz fit's evaluations) of each warm revolution at 90 km/h, 2 kHz, 1 ue (the
+    four levels) that has a 7-term Fz fit (5.5-9 samples across the patch)."""
+    sc = scenario(90, 1.0, 12)
+    sc = Scenario(sc.name, sc.segments, sample_rate_hz=2000.0, tire=TIRE, measurement=sc.measurement)
+    revs = segment_record(simulate(sc, seed=seed).record, ["r1.circ"])["r1.circ"]
+    fitter = FrtmFitter(TIRE)
+    out = []
+    for r in revs:
+        fitter.estimate(r)
+        f = fitter.last_fit
+        if r.index > 0 and math.isfinite(f.fz_polished_n):
+            out.append((f.fz_polished_n, f.fz_polished_sd_n, f.stage_evals[2]))
+    return np.array(out)
+
+
+def test_fz_fit_steps_capped_in_phi_r(monkeypatch):
+    """A quiet channel's 7-term Fz fit starts at the 6-term fit's end, where its cost is flat or
+    indefinite in phi_r: its steps there move phi_r by at most FZ_STEP_MAX_CELLS of the grid
+    (0.002 rad). Over 4 seeds of bench_estimator_speed's four levels: fewer evaluations in it
+    (<= 0.92x; measured 0.86x) than with uncapped steps, the same Fz within 0.05 sigma (median;
+    0.2 for 95 %; measured 0.00, 0.06 and 0.42 at most)."""
+    capped = np.concatenate([_fz_runs(seed) for seed in range(4)])
+    monkeypatch.setattr(ff, "FZ_STEP_MAX_CELLS", 0.0)
+    free = np.concatenate([_fz_runs(seed) for seed in range(4)])
+    assert len(capped) == len(free) >= 100
+    assert np.mean(capped[:, 2]) <= 0.92 * np.mean(free[:, 2]), (np.mean(capped[:, 2]), np.mean(free[:, 2]))
+    d = np.abs(capped[:, 0] - free[:, 0]) / free[:, 1]
+    med, p95 = float(np.median(d)), float(np.percentile(d, 95))
+    assert med <= 0.05 and p95 <= 0.2, (med, p95)
+    assert float(np.max(d)) <= 0.6, np.max(d)  # one of 140 measured 0.42: the flat valley's other end
