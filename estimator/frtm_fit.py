@@ -134,9 +134,11 @@ STOP_FRACTION = 0.02  # converged once the predicted decrease of the cost left i
 SEARCH_STOP = 0.1
 POLISH_STOP = 0.05
 # a quiet channel's first stage (5 terms, >= 12 samples across the patch) stops on the Newton step,
-# unevaluated, once the decrease left is <= this x s^2 (within ~1.4 sigma: the step's end lies
-# within ~0.2 sigma of the stage's minimum, docs/fit-performance.md): one evaluation fewer
-SEARCH_NEWTON = 2.0
+# unevaluated, once the decrease left is <= this x s^2 (within ~2.8 sigma): one evaluation fewer
+# where it is 2-8 (2.0 before: the step's end within ~0.2 sigma of the stage's minimum; at 8 the
+# contact length's rms error 1.18 -> 1.20 % at 10 km/h 1 kHz, 1.25 -> 1.28 % at 30 km/h 2 kHz, the
+# forces unchanged: docs/fit-performance.md section 9)
+SEARCH_NEWTON = 8.0
 # ... and its polish (6 terms) steps at most this many phi_r grid steps in phi_r (0.001 rad): from
 # the first stage's end the 6-term cost is indefinite or flat in phi_r, and its (Gauss-)Newton
 # steps overshot the minimum (~0.001-0.005 rad away) by 2-10 times, each a failed evaluation

@@ -233,9 +233,9 @@ def test_polish_starts_where_the_last_polish_went(seed, monkeypatch):
 def test_quiet_first_stage_ends_on_its_newton_step(seed, monkeypatch):
     """A quiet channel's 5-term first stage gives only the patch (the contact length and the
     polish's start): it stops on its Newton step, unevaluated, once <= SEARCH_NEWTON s^2 is left
-    (measured 0.79-0.86x the evaluations of the search that evaluates the step's end first). The
-    contact patch moves by a small fraction of its sd (median measured <= 1e-4 sigma) and the
-    polished forces stay (median <= 0.002 sigma, all <= 0.05)."""
+    (measured 0.73-0.78x the evaluations of the search that evaluates the step's end first; 0.79-0.85x
+    at SEARCH_NEWTON = 2). The contact patch moves by a small fraction of its sd (median measured
+    <= 6e-4 sigma, mean 0.13-0.16) and the polished forces stay (median <= 0.005 sigma, all <= 0.04)."""
     loads = ((400.0, 0.01), (700.0, 0.02))
     newton = _quiet_runs(seed, loads, 10)
     monkeypatch.setattr(ff, "SEARCH_NEWTON", 0.0)
