@@ -60,8 +60,10 @@ Warm starts and the patch-centre prior
     not at its polished patch, which can lie far up the uniform-tau cost; a quiet channel's
     polish (a 5-term search, 6 terms) starts at its first stage's end plus where a recent
     revolution's polish at that patch went from its own (:meth:`FrtmFitter._polish_offset`); its
-    first stage ends on an unevaluated Newton step (:data:`SEARCH_NEWTON`) and its polish steps at
-    most :data:`POLISH_STEP_MAX_CELLS` of the ``phi_r`` grid (``docs/fit-performance.md``). With an angle
+    first stage ends on an unevaluated Newton step (:data:`SEARCH_NEWTON`), its polish steps at
+    most :data:`POLISH_STEP_MAX_CELLS` of the ``phi_r`` grid and ends on a Newton step evaluated but not
+    tested (:data:`QUIET_NEWTON_END`), and its 7-term Fz fit steps at most :data:`FZ_STEP_MAX_CELLS`
+    (``docs/fit-performance.md``). With an angle
     reference, :meth:`FrtmFitter.centre_prior` adds a Gaussian prior on ``theta_c``
     (:class:`CentrePrior`, :data:`CENTRE_PRIOR_SD_RAD` = 0.5 deg) centred on the median patch
     centre of the channel's recent good revolutions: the search minimises
