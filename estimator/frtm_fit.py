@@ -60,8 +60,10 @@ Warm starts and the patch-centre prior
     not at its polished patch, which can lie far up the uniform-tau cost; a quiet channel's
     polish (a 5-term search, 6 terms) starts at its first stage's end plus where a recent
     revolution's polish at that patch went from its own (:meth:`FrtmFitter._polish_offset`); its
-    first stage ends on an unevaluated Newton step (:data:`SEARCH_NEWTON`) and its polish steps at
-    most :data:`POLISH_STEP_MAX_CELLS` of the ``phi_r`` grid (``docs/fit-performance.md``). With an angle
+    first stage ends on an unevaluated Newton step (:data:`SEARCH_NEWTON`), its polish steps at
+    most :data:`POLISH_STEP_MAX_CELLS` of the ``phi_r`` grid and ends on a Newton step evaluated but not
+    tested (:data:`QUIET_NEWTON_END`), and its 7-term Fz fit steps at most :data:`FZ_STEP_MAX_CELLS`
+    (``docs/fit-performance.md``). With an angle
     reference, :meth:`FrtmFitter.centre_prior` adds a Gaussian prior on ``theta_c``
     (:class:`CentrePrior`, :data:`CENTRE_PRIOR_SD_RAD` = 0.5 deg) centred on the median patch
     centre of the channel's recent good revolutions: the search minimises
@@ -134,13 +136,23 @@ STOP_FRACTION = 0.02  # converged once the predicted decrease of the cost left i
 SEARCH_STOP = 0.1
 POLISH_STOP = 0.05
 # a quiet channel's first stage (5 terms, >= 12 samples across the patch) stops on the Newton step,
-# unevaluated, once the decrease left is <= this x s^2 (within ~1.4 sigma: the step's end lies
-# within ~0.2 sigma of the stage's minimum, docs/fit-performance.md): one evaluation fewer
-SEARCH_NEWTON = 2.0
+# unevaluated, once the decrease left is <= this x s^2 (within ~2.8 sigma): one evaluation fewer
+# where it is 2-8 (2.0 before: the step's end within ~0.2 sigma of the stage's minimum; at 8 the
+# contact length's rms error 1.18 -> 1.20 % at 10 km/h 1 kHz, 1.25 -> 1.28 % at 30 km/h 2 kHz, the
+# forces unchanged: docs/fit-performance.md section 9)
+SEARCH_NEWTON = 8.0
 # ... and its polish (6 terms) steps at most this many phi_r grid steps in phi_r (0.001 rad): from
 # the first stage's end the 6-term cost is indefinite or flat in phi_r, and its (Gauss-)Newton
 # steps overshot the minimum (~0.001-0.005 rad away) by 2-10 times, each a failed evaluation
 POLISH_STEP_MAX_CELLS = 0.25
+# ... and ends on its Newton step once the decrease left is <= this x s^2 (the step within that cap):
+# the step's end evaluated (coefficients, residual and uncertainty exact there) but not tested for
+# convergence (no second derivatives, no gradient; docs/fit-performance.md section 9)
+QUIET_NEWTON_END = 0.5
+# a quiet channel's 7-term Fz fit (fz_terms) steps at most this many phi_r grid steps in phi_r
+# (0.002 rad): at 5.5-9 samples across the patch its cost is flat or indefinite in phi_r at the
+# 6-term fit's end, where it starts (90 km/h, 2 kHz: 2.64 -> 2.27 evaluations a revolution)
+FZ_STEP_MAX_CELLS = 0.5
 MODEL_TOL = 5e-4  # rms model error tolerated by the misfit test, fraction of the peak-to-peak
 NOISE_FLOOR_UE = 0.05  # the misfit test's noise level is at least this (ideal, noise-free data)
 FEW_PATCH_SAMPLES = 4.5  # below this many samples across the patch (2 phi_r / dtheta) ...
@@ -562,6 +574,9 @@ class FitResult:
     fz_polished_n, fz_polished_sd_n : Fz (N) and its 1-sigma from a second fit with more tau
         terms started at this fit's patch (:meth:`FrtmFitter.fz_terms_for`), NaN without one;
         everything else (the tau coefficients, the residual, Fx) is this fit's.
+    stage_evals : the evaluations of ``n_eval`` by stage: the first search (with the cold start or
+        the warm start's ``sqrt(Fz)`` rescale), the polish of a two-stage search, the Fz fit
+        (``bench/bench_estimator.py --stages``).
     """
 
     fz_n: float
@@ -587,6 +602,7 @@ class FitResult:
     contact_theta_c: float = math.nan
     fz_polished_n: float = math.nan
     fz_polished_sd_n: float = math.nan
+    stage_evals: tuple[int, int, int] = (0, 0, 0)
 
     @property
     def fz_reported_n(self) -> float:
@@ -862,7 +878,7 @@ def fit_revolution(
         cost = float(r @ r)
         if prior_w:
             cost += prior_w * _wrap(theta_c - prior_c) ** 2
-        return [cost, r, coef, At, AtA, fac, (w32, rows, da, f, cnb), theta_c, None]
+        return [cost, r, coef, At, AtA, fac, (w32, rows, da, f, cnb), theta_c, None, phi_r]
 
     def derivatives(pt: list) -> np.ndarray:
         """(4, B, n): d(basis)/d(phi_r), d(basis)/d(theta_c), d2(basis)/d(phi_r)^2 and
@@ -937,12 +953,17 @@ def fit_revolution(
         stop: float = STOP_FRACTION,
         newton_stop: float = 0.0,
         step_max: float = 0.0,
+        newton_end: float = 0.0,
     ):
         """The damped Newton search from ``p`` (``pt``: its evaluation, if made). Converged when the
         decrease left is <= ``stop`` s^2, or (``newton_stop`` > 0, a first stage that only gives a
         patch) it is <= ``newton_stop`` s^2 with a positive definite Hessian: then the Newton step's
         end is returned unevaluated (``pt`` stays at the point before it). ``step_max`` > 0: a step
-        moves ``phi_r`` by at most this (rad; the step shortened along its direction)."""
+        moves ``phi_r`` by at most this (rad; the step shortened along its direction).
+        ``newton_end`` > 0: likewise at <= ``newton_end`` s^2 left (and a Newton step within
+        ``step_max``), but the step's end is evaluated and, if the cost went down, returned converged
+        without its derivatives (``pt`` marked by an 11th item, the evaluation before it; the
+        uncertainty from its first derivatives, :func:`schur`)."""
         pt = evaluate(p) if pt is None else pt
         D = derivatives(pt)
         lam = 1e-3
@@ -970,6 +991,16 @@ def fit_revolution(
                     p = clip((q0, q1))
                     converged = True
                     break
+            if newton and left <= newton_end * s2 and (not step_max or abs(u0) <= step_max):
+                q0, q1 = p[0] - u0, p[1] - u1
+                if lo < q0 < hi and (theta_c_bound is None or abs(q1) < theta_c_bound):
+                    q = clip((q0, q1))
+                    new = evaluate(q)
+                    if new[0] <= cost:
+                        new.append(pt)
+                        p, pt = q, new
+                        converged = True
+                        break
             M = Hn if newton else H
             improved = False
             at_minimum = None  # the stall test, made once 10 steps have failed to descend
@@ -1044,6 +1075,7 @@ def fit_revolution(
     newton_stop = SEARCH_NEWTON if nb > snb > 1 + CONTACT_TERMS else 0.0
     p, pt, D, converged = lm(p, max_iter, pt0, SEARCH_STOP if snb < nb else STOP_FRACTION, newton_stop)
     contact_phi_r, contact_theta_c = p
+    e_first = n_eval
     if snb < nb:  # the patch found with few terms (identifiable); all terms polish from there
         cur[0] = nb
         # where a recent polish at this patch (a load seen before) went from its first stage's end
@@ -1055,8 +1087,11 @@ def fit_revolution(
             p = clip((p[0] + best[1], p[1] + best[2]))
         # a quiet channel's polish: its steps in phi_r capped (POLISH_STEP_MAX_CELLS)
         step_max = POLISH_STEP_MAX_CELLS * float(grid[1] - grid[0]) if newton_stop else 0.0
-        p, pt, D, converged = lm(p, max_iter, None, POLISH_STOP, 0.0, step_max)
+        # ... ending on its Newton step, evaluated but not tested, once <= QUIET_NEWTON_END s^2 is left
+        newton_end = QUIET_NEWTON_END if step_max else 0.0
+        p, pt, D, converged = lm(p, max_iter, None, POLISH_STOP, 0.0, step_max, newton_end)
     phi_r, theta_c = p
+    e_polish = n_eval - e_first
     r, coef, fac = pt[1], pt[2], pt[5]
     cost = float(r @ r)  # the data's RSS (without the centre prior's penalty)
     if not (lo < phi_r < hi) or (theta_c_bound is not None and abs(theta_c) >= theta_c_bound):
@@ -1075,8 +1110,20 @@ def fit_revolution(
     # u = G_V^T e_c - e_p
     def schur(pt: list, D, s2: float):
         """G_V and the Schur complement S of the evaluation ``pt`` (its gradient's products; the
-        centre prior's information on theta_c added: 1 / sd^2, in units of s^2)."""
-        if pt[8] is None:
+        centre prior's information on theta_c added: 1 / sd^2, in units of s^2). A search's end that
+        was not differentiated (lm's ``newton_end``): from its first derivatives alone (``V``)."""
+        if pt[8] is None and len(pt) > 10:
+            w32, rows, da, f, cnb = pt[6]
+            d1 = (w32[1] @ rows).reshape(cnb, 2, n)
+            D1 = np.empty((2, cnb, n), rows.dtype)  # derivatives' first two, the same arithmetic
+            np.multiply(d1[:, 1] - d1[:, 0], f, out=D1[0])
+            D1[0] += d1[:, 0]
+            np.multiply(da, neg_slope, out=D1[1])
+            V = pt[2][:-1] @ D1.astype(np.float64)
+            AtV = pt[3] @ V.T
+            (v00, v01), (_, v11) = (V @ V.T).tolist()
+            pt[8] = (_factor_solve(pt[5], AtV), AtV, v00, v01, v11)
+        elif pt[8] is None:
             gradient(pt, D)
         G, AtV, v00, v01, v11 = pt[8]
         GV = G[:, :2]
@@ -1114,7 +1161,8 @@ def fit_revolution(
         # with the added unit loads gathered at the same cells (the same numbers as a new gather)
         cur[0] = nb7
         dofs[0] = max(n - nb7 - 3, 1)
-        p7, pt7, D7, conv7 = lm(p, max_iter, evaluate(p, pt[6][1]), STOP_FRACTION)
+        step7 = FZ_STEP_MAX_CELLS * float(grid[1] - grid[0])  # its steps in phi_r capped
+        p7, pt7, D7, conv7 = lm(p, max_iter, evaluate(p, pt[6][1]), STOP_FRACTION, 0.0, step7)
         if not (lo < p7[0] < hi) or (theta_c_bound is not None and abs(p7[1]) >= theta_c_bound):
             conv7 = False
         if conv7:
@@ -1155,6 +1203,7 @@ def fit_revolution(
         contact_theta_c=contact_theta_c if snb < nb else theta_c,
         fz_polished_n=fz_pol,
         fz_polished_sd_n=fz_pol_sd,
+        stage_evals=(e_first, e_polish, n_eval - e_first - e_polish),
     )
 
 
@@ -1232,6 +1281,10 @@ class FrtmFitter:
         self._noise: dict[str, deque[tuple[float, int]]] = {}
         # channel -> (theta_c, noise_ue) of its last angle-referenced revolutions (centre prior)
         self._centres: dict[str, deque[tuple[float, float]]] = {}
+        # channel -> its pooled noise and its centre prior as last computed (dropped when the
+        # histories above change: each is asked for several times a revolution)
+        self._pooled: dict[str, tuple[float, int]] = {}
+        self._prior: dict[str, CentrePrior] = {}
         self.last_fit: FitResult | None = None
 
     def fit(self, rev: Revolution) -> FitResult:
@@ -1321,10 +1374,13 @@ class FrtmFitter:
         hist = self._centres.get(rev.channel)
         if not rev.angle_referenced or hist is None or len(hist) < CENTRE_PRIOR_MIN:
             return None
-        last = hist[-1][0]
-        centre = last + median([_wrap(tc - last) for tc, _ in hist])
-        noise = max(median([nz for _, nz in hist]), NOISE_FLOOR_UE)
-        return CentrePrior(_wrap(centre), CENTRE_PRIOR_SD_RAD, noise)
+        prior = self._prior.get(rev.channel)
+        if prior is None:
+            last = hist[-1][0]
+            centre = last + median([_wrap(tc - last) for tc, _ in hist])
+            noise = max(median([nz for _, nz in hist]), NOISE_FLOOR_UE)
+            prior = self._prior[rev.channel] = CentrePrior(_wrap(centre), CENTRE_PRIOR_SD_RAD, noise)
+        return prior
 
     def terms_for(self, rev: Revolution, phi_r: float) -> int:
         """Legendre terms of tau for the revolution's forces (at most the model's), by the samples
@@ -1431,9 +1487,12 @@ class FrtmFitter:
             centre_prior=prior,
         )  # fmt: skip
         n_eval = res.n_eval + pol.n_eval
+        stages = (*res.stage_evals[:2], res.stage_evals[2] + pol.n_eval)
         if not (pol.converged and math.isfinite(pol.fz_n) and math.isfinite(pol.fz_sd_n)):
-            return replace(res, n_eval=n_eval)
-        return replace(res, fz_polished_n=pol.fz_n, fz_polished_sd_n=pol.fz_sd_n, n_eval=n_eval)
+            return replace(res, n_eval=n_eval, stage_evals=stages)
+        return replace(
+            res, fz_polished_n=pol.fz_n, fz_polished_sd_n=pol.fz_sd_n, n_eval=n_eval, stage_evals=stages
+        )
 
     def model_sd(self, rev: Revolution, res: FitResult) -> tuple[float, float]:
         """The fit's own resolution (N, 1 sigma) for Fz and Fx, added in quadrature to the
@@ -1449,10 +1508,14 @@ class FrtmFitter:
 
     def pooled_noise(self, channel: str) -> tuple[float, int]:
         """The channel's noise level (median over recent revolutions) and its pooled count."""
+        hit = self._pooled.get(channel)
+        if hit is not None:
+            return hit
         pool = self._noise.get(channel)
         if not pool:
             return math.nan, 0
-        return float(median([s for s, _ in pool])), int(sum(d for _, d in pool))
+        hit = self._pooled[channel] = (float(median([s for s, _ in pool])), int(sum(d for _, d in pool)))
+        return hit
 
     def estimate(self, rev: Revolution) -> Estimate:
         """An :class:`~itire.records.Estimate` (method ``frtm-fit``) for one revolution."""
@@ -1472,6 +1535,7 @@ class FrtmFitter:
         pool = self._noise.setdefault(rev.channel, deque(maxlen=NOISE_POOL))
         if math.isfinite(res.noise_ue) and res.noise_ue > 0:
             pool.append((res.noise_ue, res.noise_dof))
+            self._pooled.pop(rev.channel, None)
         noise, noise_dof = self.pooled_noise(rev.channel)
         ref = max(noise, NOISE_FLOOR_UE) if math.isfinite(noise) else NOISE_FLOOR_UE
         misfit = res.rss / res.dof / ref**2
@@ -1487,6 +1551,7 @@ class FrtmFitter:
             # a good angle-referenced fit: its patch centre joins the channel's centre prior
             hist = self._centres.setdefault(rev.channel, deque(maxlen=NOISE_POOL))
             hist.append((res.theta_c, ref))
+            self._prior.pop(rev.channel, None)
         return Estimate(
             revolution=rev.index,
             channel=rev.channel,

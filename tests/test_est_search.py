@@ -233,9 +233,9 @@ def test_polish_starts_where_the_last_polish_went(seed, monkeypatch):
 def test_quiet_first_stage_ends_on_its_newton_step(seed, monkeypatch):
     """A quiet channel's 5-term first stage gives only the patch (the contact length and the
     polish's start): it stops on its Newton step, unevaluated, once <= SEARCH_NEWTON s^2 is left
-    (measured 0.79-0.86x the evaluations of the search that evaluates the step's end first). The
-    contact patch moves by a small fraction of its sd (median measured <= 1e-4 sigma) and the
-    polished forces stay (median <= 0.002 sigma, all <= 0.05)."""
+    (measured 0.73-0.78x the evaluations of the search that evaluates the step's end first; 0.79-0.85x
+    at SEARCH_NEWTON = 2). The contact patch moves by a small fraction of its sd (median measured
+    <= 6e-4 sigma, mean 0.13-0.16) and the polished forces stay (median <= 0.005 sigma, all <= 0.04)."""
     loads = ((400.0, 0.01), (700.0, 0.02))
     newton = _quiet_runs(seed, loads, 10)
     monkeypatch.setattr(ff, "SEARCH_NEWTON", 0.0)
@@ -259,3 +259,72 @@ def test_polish_offset_from_a_recent_revolution_at_that_load(seed, monkeypatch):
     last = _quiet_runs(seed, loads, 4)
     assert np.mean(pool[8:, 4]) <= 0.93 * np.mean(last[8:, 4]), (np.mean(pool[8:, 4]), np.mean(last[8:, 4]))
     _same_forces(pool, last)
+
+
+@pytest.mark.parametrize("seed", [5, 6])
+def test_quiet_polish_ends_on_its_newton_step(seed, monkeypatch):
+    """A quiet channel's polish ends on its Newton step once <= QUIET_NEWTON_END s^2 is left: the
+    step's end is evaluated but not tested (no second derivatives, no gradient there). What it
+    reports is a full evaluation's at that point: refitting at the reported patch with no search
+    step (``max_iter=0``: the gradient's own Schur complement) gives the same Fz, Fx, RSS and sds
+    (to 1e-9). Against the polish that tests every end (QUIET_NEWTON_END = 0), the forces stay within
+    0.05 sigma (median; 0.3 for all) in no more evaluations."""
+    loads = ((400.0, 0.01), (700.0, 0.02))
+    sc = scenario(10, 1.0, 10, loads=loads)
+    revs = segment_record(simulate(sc, seed=seed).record, ["r1.circ"])["r1.circ"]
+    fitter = FrtmFitter(TIRE)
+    checked = 0
+    for r in revs:
+        prior = fitter.centre_prior(r)
+        fitter.estimate(r)
+        f = fitter.last_fit
+        assert sum(f.stage_evals) == f.n_eval and f.stage_evals[0] >= 1
+        if r.index == 0 or f.contact_phi_r == f.phi_r:
+            continue
+        assert f.stage_evals[1] >= 1  # a two-stage search: its polish evaluated
+        again = fit_revolution(
+            fitter.model, r.theta_rad, r.strain_ue, (f.phi_r, f.theta_c), f.omega_rad_s,
+            max_iter=0, n_terms=len(f.tau_coef), centre_prior=prior,
+        )  # fmt: skip
+        for name in ("fz_n", "fx_n", "rss", "fz_sd_n", "fx_sd_n", "phi_r_sd", "theta_c_sd"):
+            assert getattr(again, name) == pytest.approx(getattr(f, name), rel=1e-9, abs=1e-12), name
+        checked += 1
+    assert checked >= 18
+    newton = _quiet_runs(seed, loads, 10)
+    monkeypatch.setattr(ff, "QUIET_NEWTON_END", 0.0)
+    plain = _quiet_runs(seed, loads, 10)
+    assert np.mean(newton[:, 4]) <= np.mean(plain[:, 4]), (np.mean(newton[:, 4]), np.mean(plain[:, 4]))
+    _same_forces(newton, plain)
+
+
+def _fz_runs(seed: int) -> np.ndarray:
+    """(Fz, its sd, the Fz fit's evaluations) of each warm revolution at 90 km/h, 2 kHz, 1 ue (the
+    four levels) that has a 7-term Fz fit (5.5-9 samples across the patch)."""
+    sc = scenario(90, 1.0, 12)
+    sc = Scenario(sc.name, sc.segments, sample_rate_hz=2000.0, tire=TIRE, measurement=sc.measurement)
+    revs = segment_record(simulate(sc, seed=seed).record, ["r1.circ"])["r1.circ"]
+    fitter = FrtmFitter(TIRE)
+    out = []
+    for r in revs:
+        fitter.estimate(r)
+        f = fitter.last_fit
+        if r.index > 0 and math.isfinite(f.fz_polished_n):
+            out.append((f.fz_polished_n, f.fz_polished_sd_n, f.stage_evals[2]))
+    return np.array(out)
+
+
+def test_fz_fit_steps_capped_in_phi_r(monkeypatch):
+    """A quiet channel's 7-term Fz fit starts at the 6-term fit's end, where its cost is flat or
+    indefinite in phi_r: its steps there move phi_r by at most FZ_STEP_MAX_CELLS of the grid
+    (0.002 rad). Over 4 seeds of bench_estimator_speed's four levels: fewer evaluations in it
+    (<= 0.92x; measured 0.86x) than with uncapped steps, the same Fz within 0.05 sigma (median;
+    0.2 for 95 %; measured 0.00, 0.06 and 0.42 at most)."""
+    capped = np.concatenate([_fz_runs(seed) for seed in range(4)])
+    monkeypatch.setattr(ff, "FZ_STEP_MAX_CELLS", 0.0)
+    free = np.concatenate([_fz_runs(seed) for seed in range(4)])
+    assert len(capped) == len(free) >= 100
+    assert np.mean(capped[:, 2]) <= 0.92 * np.mean(free[:, 2]), (np.mean(capped[:, 2]), np.mean(free[:, 2]))
+    d = np.abs(capped[:, 0] - free[:, 0]) / free[:, 1]
+    med, p95 = float(np.median(d)), float(np.percentile(d, 95))
+    assert med <= 0.05 and p95 <= 0.2, (med, p95)
+    assert float(np.max(d)) <= 0.6, np.max(d)  # one of 140 measured 0.42: the flat valley's other end
