@@ -40,6 +40,7 @@ Nothing a frame contains raises: unknown IDs, wrong DLCs, error frames are only 
 
 from __future__ import annotations
 
+import bisect
 import itertools
 import math
 from collections import Counter, deque
@@ -1274,178 +1275,193 @@ class FrameProcessor:
         """
         nc = len(cands)
         asms = [c[1] for c in cands]
-        # every wheel's state in two calls
-        ints = np.array([(c[2], c[3], c[4], c[5], a.high, a.last_key & 7, a.window, a.a_u.shape[0], c[6])
-                         for c, a in zip(cands, asms, strict=True)], np.int64).T  # fmt: skip
-        s_lo0, s_hi0, a_lo0, a_hi0, high, lk7, win, n_old, first = ints
-        t_last, stall, period = np.array([(a.t_last, a.stall_slack_s, a.period) for a in asms]).T
-        ns, na = s_hi0 - s_lo0, a_hi0 - a_lo0
+        rng = range(nc)
+        # per wheel: Python numbers and lists (a numpy call on a 4-element array costs ~10-20 us
+        # after the worker's sleep, as much as on the batch's 300 rows); numpy only along the rows
+        ns = [c[3] - c[2] for c in cands]
+        na = [c[5] - c[4] for c in cands]
+        # every wheel has strain frames, not too many (else the others without it)
+        if min(ns) == 0 or max(ns) > WheelAssembler.CHUNK:
+            good = [c for c, k in zip(cands, ns, strict=True) if 0 < k <= WheelAssembler.CHUNK]
+            return self._batch(strain, angles, good, n_rows) if len(good) >= self.batch_min_wheels else {}
         s_row, s_k, s_ctr, s_c, s_t = strain
         a_row, a_ctr, a_ang, a_ic, a_om, a_t = angles
         if not _contiguous(cands, 2, 3, s_row.shape[0]):
-            take = _ranges(s_lo0, ns)
+            take = _ranges(np.array([c[2] for c in cands], np.int64), np.array(ns, np.int64))
             s_row, s_k, s_ctr, s_c, s_t = (x[take] for x in strain)
         if not _contiguous(cands, 4, 5, a_row.shape[0]):
-            take = _ranges(a_lo0, na)
+            take = _ranges(np.array([c[4] for c in cands], np.int64), np.array(na, np.int64))
             a_row, a_ctr, a_ang, a_ic, a_om, a_t = (x[take] for x in angles)
-        s_lo = ns.cumsum() - ns  # each wheel's first strain row (and angle row) here
-        a_lo = na.cumsum() - na
-        s_sid = np.arange(nc).repeat(ns)
-        a_sid = np.arange(nc).repeat(na)
-        # every wheel has strain frames, not too many (else the others without it)
-        bad = (ns == 0) | (ns > WheelAssembler.CHUNK)
-        if _any(bad):
-            good = [c for c, b in zip(cands, bad.tolist(), strict=True) if not b]
-            return self._batch(strain, angles, good, n_rows) if len(good) >= self.batch_min_wheels else {}
+        s_lo = list(itertools.accumulate(ns, initial=0))  # wheel i's strain rows: s_lo[i]:s_lo[i + 1]
+        a_lo = list(itertools.accumulate(na, initial=0))  # and its angle rows
+        high = [a.high for a in asms]
+        win = [a.window for a in asms]
+        start = [h * 3 + (a.last_key & 7) + 1 for h, a in zip(high, asms, strict=True)]
+        first = [c[6] for c in cands]
+        bad: set[int] = set()
         # strain frames: every rosette of consecutive samples continuing the stream (_feed_clean):
-        # key index u * 3 + rosette relative to high * 3 is lk7 + 1, lk7 + 2, ... along each wheel's rows
-        d_s = (s_ctr - ((high & 0xFFFF) - 32768)[s_sid]) % 65536 - 32768  # u - high
-        rel = d_s * 3 + s_k
-        off_s = rel != np.arange(rel.shape[0]) + (lk7 + 1 - s_lo)[s_sid]
+        # wheel i's j-th frame is key index start_i + j, i.e. counter (start_i + j) // 3 (mod 2**16)
+        # and rosette (start_i + j) % 3; when it is, its unwrapped counter is that quotient
+        idx = np.repeat([st - lo for st, lo in zip(start, s_lo, strict=False)], ns)
+        idx += np.arange(s_lo[-1])
+        s_u, k_exp = np.divmod(idx, 3)
+        off_s = s_ctr != (s_u & 0xFFFF)
+        off_s |= s_k != k_exp
         if _any(off_s):
-            bad[s_sid[off_s]] = True
-        s_u = high[s_sid] + d_s
+            bad.update(bisect.bisect_right(s_lo, r) - 1 for r in off_s.nonzero()[0].tolist())
         # arrival time: a jump that might be a stall (_first_off_track) takes the per-wheel path
-        t_max = np.maximum.reduceat(s_t, s_lo)
-        has_a = na > 0
-        if a_row.shape[0]:
-            t_max[has_a] = np.maximum(t_max[has_a], np.maximum.reduceat(a_t, a_lo[has_a]))
-        bad |= t_max - t_last > stall
-        # angle points: in counter order (else _angle_points sorts), none off the stream: with the
-        # strain rows consecutive, a wheel's rows are all within the reorder window of the running
-        # highest counter when each angle point is within it of the strain row before it (or of
-        # ``high``) and the strain row after it is not more than the window below it
-        ua = high[a_sid] + (a_ctr.astype(np.int64) - (high & 0xFFFF)[a_sid] + 32768) % 65536 - 32768
-        # (cheaper first: every angle point within [last strain row - window, high + window] of its
-        # wheel lies within the window of any strain row before it and of ``high``, and no strain
-        # row after it is more than the window below it; the exact test only when that fails)
-        if ua.shape[0]:
-            back = (ua[1:] < ua[:-1]) & (a_sid[1:] == a_sid[:-1])
-            bad[a_sid[1:][back]] = True
-            u_last = s_u[np.maximum(s_lo + ns - 1, 0)]
-            a_hi = (high + win)[a_sid]
-            a_lo_u = (u_last - win)[a_sid]
-        if ua.shape[0] and _any((ua > a_hi) | (ua < a_lo_u)):
-            pos = (s_sid * n_rows + s_row).searchsorted(a_sid * n_rows + a_row, side="right")
-            lo_s, hi_s = s_lo[a_sid], (s_lo + ns)[a_sid]
-            before = np.where(pos > lo_s, s_u[np.maximum(pos - 1, 0)], high[a_sid])
-            w_a = win[a_sid]
-            after = np.where(pos < hi_s, s_u[np.minimum(pos, s_u.shape[0] - 1)], ua)
-            off = (ua > before + w_a) | (ua < before - w_a) | (after < ua - w_a)
-            bad[a_sid[off]] = True
-        if ua.shape[0]:
-            for i in (has_a & (n_old > 0)).nonzero()[0].tolist():
-                if int(asms[i].a_u[-1]) > int(ua[a_lo[i]]):
-                    bad[i] = True
-        bad |= n_old + na > 100_000
-        if _any(bad):
-            good = [c for c, b in zip(cands, bad.tolist(), strict=True) if not b]
+        t_max = np.maximum.reduceat(s_t, s_lo[:-1]).tolist()
+        has_a = [i for i in rng if na[i]]
+        if has_a:
+            for i, t in zip(has_a, np.maximum.reduceat(a_t, [a_lo[i] for i in has_a]).tolist(), strict=True):
+                t_max[i] = max(t_max[i], t)
+        bad.update(i for i in rng if t_max[i] - asms[i].t_last > asms[i].stall_slack_s)
+        # angle points (a few a wheel: Python): in counter order (else _angle_points sorts), none off
+        # the stream: with the strain rows consecutive, a wheel's rows are all within the reorder
+        # window of the running highest counter when each angle point is within it of the strain
+        # row before it (or of ``high``) and the strain row after it is not more than the window below it
+        ua: list[int] = []
+        n_old = [a.a_u.shape[0] for a in asms]
+        if has_a:
+            ctr = a_ctr.tolist()
+            for i in rng:
+                h = high[i]
+                hm = (h & 0xFFFF) - 32768
+                ua += [h + (c - hm) % 65536 - 32768 for c in ctr[a_lo[i] : a_lo[i + 1]]]
+            exact = []  # wheels whose points are not all within [last strain row - window, high + window]
+            for i in has_a:
+                u_i = ua[a_lo[i] : a_lo[i + 1]]
+                if any(b < a for a, b in zip(u_i[:-1], u_i[1:], strict=True)):
+                    bad.add(i)
+                u_last = (start[i] + ns[i] - 1) // 3  # the wheel's last strain row
+                if max(u_i) > high[i] + win[i] or min(u_i) < u_last - win[i]:
+                    exact.append(i)
+                if n_old[i] and int(asms[i].a_u[-1]) > u_i[0]:
+                    bad.add(i)
+            for i in exact:  # the exact test: against the strain rows before and after each point
+                j0, j1, w = s_lo[i], s_lo[i + 1], win[i]
+                u_s = s_u[j0:j1]
+                pos = s_row[j0:j1].searchsorted(a_row[a_lo[i] : a_lo[i + 1]], side="right").tolist()
+                for p, u in zip(pos, ua[a_lo[i] : a_lo[i + 1]], strict=True):
+                    before = int(u_s[p - 1]) if p > 0 else high[i]
+                    after = int(u_s[p]) if p < j1 - j0 else u
+                    if u > before + w or u < before - w or after < u - w:
+                        bad.add(i)
+        bad.update(i for i in rng if n_old[i] + na[i] > 100_000)
+        if bad:
+            good = [c for i, c in enumerate(cands) if i not in bad]
             return self._batch(strain, angles, good, n_rows) if len(good) >= self.batch_min_wheels else {}
 
         # the final samples of every wheel: the first 3 m frames of pending + new
-        start = high * 3 + lk7 + 1
-        m = np.maximum((start + ns - 1) // 3 - win - first // 3 + 1, 0)
-        npend = start - first
-        e_p = np.minimum(3 * m, npend)
-        p_off = npend.cumsum() - npend
-        nm = int(_sum(m))
+        m = [max((st + k - 1) // 3 - w - f // 3 + 1, 0)
+             for st, k, w, f in zip(start, ns, win, first, strict=True)]  # fmt: skip
+        npend = [st - f for st, f in zip(start, first, strict=True)]
+        emits = [i for i in rng if m[i]]
+        nm = sum(m)
+        e_lo = list(itertools.accumulate(m, initial=0))
+        periods = [a.period for a in asms]
+        p0 = periods[0]
+        one_rate = all(p == p0 for p in periods)
         if nm:
-            take = _ranges(np.array((p_off, int(_sum(npend)) + s_lo)).T.reshape(-1),
-                           np.array((e_p, 3 * m - e_p)).T.reshape(-1))  # fmt: skip
-            pool_c = np.concatenate([a.p_c for a in asms] + [s_c])
-            pool_t = np.concatenate([a.p_t for a in asms] + [s_t])
-            counts9 = pool_c[take].reshape(nm, 9)
-            t_host = _min(pool_t[take].reshape(nm, 3), 1)
+            parts_c, parts_t = [], []
+            for i in emits:
+                a, e_p, j0 = asms[i], min(3 * m[i], npend[i]), s_lo[i]
+                if e_p:
+                    parts_c.append(a.p_c[:e_p])
+                    parts_t.append(a.p_t[:e_p])
+                if 3 * m[i] > e_p:
+                    parts_c.append(s_c[j0 : j0 + 3 * m[i] - e_p])
+                    parts_t.append(s_t[j0 : j0 + 3 * m[i] - e_p])
+            counts9 = np.concatenate(parts_c).reshape(nm, 9)
+            t_host = _min(np.concatenate(parts_t).reshape(nm, 3), 1)
             # times (_times): each wheel's anchor from the low quantile of its samples' residuals
-            ssid = np.arange(nc).repeat(m)
-            e_lo = m.cumsum() - m
-            cu = np.arange(nm) + (first // 3 - e_lo)[ssid]  # consecutive from each wheel's first
-            p0 = float(period[0])
-            per = p0 if _all(period == p0) else period[ssid]  # one sample rate: a scalar
+            u0 = [f // 3 for f in first]  # each wheel's first final sample; consecutive from it
+            cu = np.repeat([u - e for u, e in zip(u0, e_lo, strict=False)], m)
+            cu += np.arange(nm)
+            per = p0 if one_rate else np.repeat(periods, m)  # one sample rate: a scalar
             anchored = [a.t_anchor is not None for a in asms]
-            u0 = (first // 3).tolist()  # each wheel's first final sample
-            uref = np.array([a.u_anchor if an else u for a, an, u in zip(asms, anchored, u0, strict=True)],
-                            np.int64)  # fmt: skip
-            x = t_host - (cu - uref[ssid]) * per
-            xs = x[np.lexsort((x, ssid))]
-            emits = m.nonzero()[0]
-            qv = dict(zip(emits.tolist(), xs[e_lo[emits] + (0.1 * (m[emits] - 1)).astype(np.int64)].tolist(),
-                          strict=True))  # fmt: skip
-            t_anc = np.zeros(nc)
-            u_anc = uref.copy()
-            for i, a in enumerate(asms):
-                if i not in qv:
-                    continue
+            uref = [a.u_anchor if an else u for a, an, u in zip(asms, anchored, u0, strict=True)]
+            x = (t_host - (cu - np.repeat(uref, m)) * per).tolist()
+            t_anc = [0.0] * nc
+            u_anc = uref
+            for i in emits:
+                a, mi = asms[i], m[i]
+                qv = sorted(x[e_lo[i] : e_lo[i] + mi])[int(0.1 * (mi - 1))]
                 if anchored[i]:
                     q = 0.25 * a.period
-                    t_anc[i] = a.t_anchor + min(q, max(-q, 0.05 * (qv[i] - a.t_anchor)))
+                    t_anc[i] = a.t_anchor + min(q, max(-q, 0.05 * (qv - a.t_anchor)))
                 else:
-                    t_anc[i] = qv[i]
-            times = t_anc[ssid] + (cu - u_anc[ssid]) * per
+                    t_anc[i] = qv
+            times = np.repeat(t_anc, m) + (cu - np.repeat(u_anc, m)) * per
             # conversion: one gather when the wheels share the table; saturation: two reductions
-            tables = {id(asms[i]._conv.table): asms[i]._conv.table for i in emits.tolist()}
+            tables = {id(asms[i]._conv.table): asms[i]._conv.table for i in emits}
             if len(tables) == 1:
                 strain = next(iter(tables.values()))[counts9.view(np.uint16)]
             else:
                 strain = np.empty(counts9.shape)
-                for i in emits.tolist():
-                    sl = slice(int(e_lo[i]), int(e_lo[i] + m[i]))
+                for i in emits:
+                    sl = slice(e_lo[i], e_lo[i + 1])
                     strain[sl] = asms[i]._conv.table[counts9[sl].view(np.uint16)]
-            r_lo = max(asms[i]._rails[0] for i in emits.tolist())
-            r_hi = min(asms[i]._rails[1] for i in emits.tolist())
+            r_lo = max(asms[i]._rails[0] for i in emits)
+            r_hi = min(asms[i]._rails[1] for i in emits)
             no_rail = r_lo < int(_min(counts9, None)) and int(_max(counts9, None)) < r_hi
             sat = np.zeros(counts9.shape, bool) if no_rail else None
-        # angle points after the batch, every wheel's in one array (old points, then new)
-        npts = n_old + na
-        ptot = int(_sum(npts))
+        # angle points after the batch, every wheel's in one array (its old points, then its new)
+        npts = [o + k for o, k in zip(n_old, na, strict=True)]
+        p_lo = list(itertools.accumulate(npts, initial=0))
+        ptot = p_lo[-1]
         angle = None
+        a_index = [a.a_index for a in asms]
+        a_nan = [a.a_nan for a in asms]
         if ptot:
-            iref = np.array([a.a_index if a.a_index is not None else int(a_ic[a_lo[i]])
-                             if na[i] else 0 for i, a in enumerate(asms)], np.int64)  # fmt: skip
-            ir = iref[a_sid]
-            ui = ir + ((a_ic.astype(np.int64) - (ir & 0xFFFF) + 32768) % 65536 - 32768)
-            th_new = TWO_PI * ui + a_ang
-            om_new = a_om
-            a_nan = np.array([a.a_nan for a in asms])
-            nan_new = np.isnan(om_new)
-            if _any(nan_new):  # FD frames carry no OMEGA
-                a_nan |= np.bincount(a_sid[nan_new], minlength=nc) > 0
-            # each wheel's old points, then its new ones (slices: a wheel has a few of each)
-            a_b = list(zip(a_lo.tolist(), (a_lo + na).tolist(), strict=True))
-            pairs = list(zip(asms, a_b, strict=True))
-            u_all = np.concatenate([x for a, (i, j) in pairs for x in (a.a_u, ua[i:j])])
-            th_all = np.concatenate([x for a, (i, j) in pairs for x in (a.a_th, th_new[i:j])])
-            om_all = np.concatenate([x for a, (i, j) in pairs for x in (a.a_om, om_new[i:j])])
-            p_lo = npts.cumsum() - npts
-            if nm and _any(npts[emits] > 0):  # _angles: from the last point at or before each sample
-                pt_sid = np.arange(nc).repeat(npts)
-                key = np.arange(nc) * _NODE_KEY - high  # each wheel's counters apart, in one sorted array
-                gi = (u_all + key[pt_sid]).searchsorted(cu + key[ssid], side="right") - 1
-                local = gi - p_lo[ssid]
-                last_local = local[e_lo[emits] + m[emits] - 1]
-                gi = np.minimum(p_lo[ssid] + np.maximum(local, 0), ptot - 1)
+            ic, ang, om_new = a_ic.tolist(), a_ang.tolist(), a_om.tolist()
+            u_l, th_l, om_l = [], [], []
+            for i, a in enumerate(asms):
+                k0, k1 = a_lo[i], a_lo[i + 1]
+                if n_old[i]:
+                    u_l += a.a_u.tolist()
+                    th_l += a.a_th.tolist()
+                    om_l += a.a_om.tolist()
+                if k1 > k0:
+                    ir = a_index[i] if a_index[i] is not None else ic[k0]
+                    im = (ir & 0xFFFF) - 32768
+                    ui = [ir + (c - im) % 65536 - 32768 for c in ic[k0:k1]]
+                    a_index[i] = ui[-1]
+                    u_l += ua[k0:k1]
+                    th_l += [TWO_PI * u + t for u, t in zip(ui, ang[k0:k1], strict=True)]
+                    o = om_new[k0:k1]
+                    om_l += o
+                    a_nan[i] = a_nan[i] or any(v != v for v in o)  # FD frames carry no OMEGA (NaN)
+            u_all = np.array(u_l, np.int64)
+            th_all = np.array(th_l, np.float64)
+            om_all = np.array(om_l, np.float64)
+            if nm and any(npts[i] for i in emits):  # _angles: from the last point at or before each sample
+                # each wheel's counters apart in one sorted array
+                key = [i * _NODE_KEY - h for i, h in enumerate(high)]
+                gi = (u_all + np.repeat(key, npts)).searchsorted(cu + np.repeat(key, m), side="right")
+                gi -= 1
+                last = gi[[e_lo[i + 1] - 1 for i in emits]].tolist()  # each wheel's last sample's point
+                drop = {i: max(g - p_lo[i] - 1, 0) for i, g in zip(emits, last, strict=True)}
+                gi = np.maximum(gi, np.repeat([min(p, ptot - 1) for p in p_lo[:-1]], m))
                 om = om_all
-                if _any(a_nan):  # FD frames: slope from the previous point (the next for a wheel's first)
-                    per_pt = period[pt_sid]
+                if any(a_nan):  # FD frames: slope from the previous point (the next for a wheel's first)
+                    per_pt = np.repeat(periods, npts)
                     with np.errstate(divide="ignore", invalid="ignore"):
                         slope = np.diff(th_all) / (np.diff(u_all) * per_pt[1:])
                     back_s = np.empty(ptot)
                     back_s[1:] = slope
-                    two = npts >= 2
-                    back_s[p_lo[npts > 0]] = 0.0
-                    back_s[p_lo[two]] = slope[p_lo[two]]
-                    nan_pt = a_nan[pt_sid]
+                    back_s[[p_lo[i] for i in rng if npts[i]]] = 0.0
+                    two = [p_lo[i] for i in rng if npts[i] >= 2]
+                    back_s[two] = slope[two]
+                    nan_pt = np.repeat(a_nan, npts)
                     om = np.where(nan_pt & np.isnan(om), back_s, om)
                     om = np.where(nan_pt & ~np.isfinite(om), 0.0, om)
                 th = th_all[gi] + om[gi] * (cu - u_all[gi]) * per
                 angle = (th + math.pi) % TWO_PI - math.pi
-                drop = dict(zip(emits.tolist(), np.maximum(last_local - 1, 0).tolist(), strict=True))
         # every wheel's share (Python per wheel: slices and scalars)
         plans: dict[int, _NodePlan] = {}
-        s_hi = s_lo + ns
-        m_, npend_, s_lo_, s_hi_, npts_, na_ = (x.tolist() for x in (m, npend, s_lo, s_hi, npts, na))
         for i, (node, a) in enumerate(zip((c[0] for c in cands), asms, strict=True)):
-            mi, npi, j0, j1 = m_[i], npend_[i], s_lo_[i], s_hi_[i]
+            mi, npi, j0, j1 = m[i], npend[i], s_lo[i], s_lo[i + 1]
             if 3 * mi >= npi:
                 j = j0 + 3 * mi - npi
                 pending = (s_u[j:j1], s_k[j:j1], s_c[j:j1], s_t[j:j1])
@@ -1454,19 +1470,16 @@ class FrameProcessor:
                 olds, news = (a.p_u, a.p_k, a.p_c, a.p_t), (s_u, s_k, s_c, s_t)
                 pending = tuple(np.concatenate([p[j:], q[j0:j1]]) for p, q in zip(olds, news, strict=True))
             angles = emit = None
-            if npts_[i] and (na_[i] or mi):
-                k0 = int(p_lo[i]) + (drop[i] if mi and angle is not None else 0)
-                k1 = int(p_lo[i]) + npts_[i]
-                a_index = int(ui[a_lo[i] + na_[i] - 1]) if na_[i] else a.a_index
-                angles = (u_all[k0:k1], th_all[k0:k1], om_all[k0:k1], a_index, bool(a_nan[i]))
+            if npts[i] and (na[i] or mi):
+                k0 = p_lo[i] + (drop[i] if mi and angle is not None else 0)
+                k1 = p_lo[i + 1]
+                angles = (u_all[k0:k1], th_all[k0:k1], om_all[k0:k1], a_index[i], bool(a_nan[i]))
             if mi:
-                e0 = int(e_lo[i])
-                sl = slice(e0, e0 + mi)
-                ang = angle[sl] if angle is not None and npts_[i] else None
+                sl = slice(e_lo[i], e_lo[i + 1])
+                ang = angle[sl] if angle is not None and npts[i] else None
                 emit = (cu[sl], times[sl], counts9[sl], strain[sl], None if sat is None else sat[sl], ang,
                         float(t_anc[i]), int(u_anc[i]))  # fmt: skip
-            plan = _NodePlan(int(ns[i]), int(start[i]), float(t_max[i]), pending, angles, emit)
-            plans[node] = plan
+            plans[node] = _NodePlan(ns[i], start[i], t_max[i], pending, angles, emit)
         return plans
 
     def _stamp(self, name: str, blocks: list[SampleBlock], now: float) -> list[SampleBlock]:

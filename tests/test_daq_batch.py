@@ -188,3 +188,25 @@ def test_one_clean_wheel_takes_its_own_path(monkeypatch):
     for a in range(0, len(both), 200):
         proc.process(both[a : a + 200])
     assert calls["batch"] > 10
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_batch_equals_each_wheel_alone_with_angle_frames_moved(seed):
+    """Angle frames early, late, swapped and behind the previous batch's points (within and beyond
+    the reorder window): the batch's angle tests send such a wheel its own way, with the same result."""
+    rng = np.random.default_rng(300 + seed)
+    frames = stream(seed, False, False)
+    angle_ids = {C.node_ids(n)["angle"] for n in NODES[:2]}
+    where = [k for k, f in enumerate(frames) if f[1] in angle_ids]
+    moved = list(frames)
+    for k in rng.choice(where, 40, replace=False).tolist():
+        f = frames[k]
+        moved.remove(f)
+        to = min(len(moved), max(0, k + int(rng.choice([-1, 1]) * rng.integers(5, 400))))
+        moved.insert(to, f)
+    times = sorted(f[0] for f in frames)  # the arrival times stay increasing
+    moved = [(t, *f[1:]) for t, f in zip(times, moved, strict=True)]
+    cuts = np.unique(np.concatenate([[0, len(moved)], rng.integers(1, len(moved), 80)])).tolist()
+    batched = run(moved, cuts, True, True)
+    same(batched, run(moved, cuts, False, True))
+    same(batched, run(moved, cuts, False, False))
