@@ -185,6 +185,12 @@ _sum, _any, _min, _max = np.add.reduce, np.logical_or.reduce, np.minimum.reduce,
 _all = np.logical_and.reduce
 
 
+def _rep(values: list, counts: list) -> np.ndarray:
+    """``np.repeat(values, counts)`` of Python lists through the array's own method (``np.repeat``
+    of a list takes a Python detour through ``asarray``)."""
+    return np.array(values).repeat(counts)
+
+
 def _low_quantile(x: np.ndarray, q: float = 0.1) -> float:
     """The ``q`` quantile (lower order statistic) of ``x``: robust to late timestamps, cheap."""
     k = int(q * (x.shape[0] - 1))
@@ -1302,7 +1308,7 @@ class FrameProcessor:
         # strain frames: every rosette of consecutive samples continuing the stream (_feed_clean):
         # wheel i's j-th frame is key index start_i + j, i.e. counter (start_i + j) // 3 (mod 2**16)
         # and rosette (start_i + j) % 3; when it is, its unwrapped counter is that quotient
-        idx = np.repeat([st - lo for st, lo in zip(start, s_lo, strict=False)], ns)
+        idx = _rep([st - lo for st, lo in zip(start, s_lo, strict=False)], ns)
         idx += np.arange(s_lo[-1])
         s_u, k_exp = np.divmod(idx, 3)
         off_s = s_ctr != (s_u & 0xFFFF)
@@ -1376,12 +1382,12 @@ class FrameProcessor:
             t_host = _min(np.concatenate(parts_t).reshape(nm, 3), 1)
             # times (_times): each wheel's anchor from the low quantile of its samples' residuals
             u0 = [f // 3 for f in first]  # each wheel's first final sample; consecutive from it
-            cu = np.repeat([u - e for u, e in zip(u0, e_lo, strict=False)], m)
+            cu = _rep([u - e for u, e in zip(u0, e_lo, strict=False)], m)
             cu += np.arange(nm)
-            per = p0 if one_rate else np.repeat(periods, m)  # one sample rate: a scalar
+            per = p0 if one_rate else _rep(periods, m)  # one sample rate: a scalar
             anchored = [a.t_anchor is not None for a in asms]
             uref = [a.u_anchor if an else u for a, an, u in zip(asms, anchored, u0, strict=True)]
-            x = (t_host - (cu - np.repeat(uref, m)) * per).tolist()
+            x = (t_host - (cu - _rep(uref, m)) * per).tolist()
             t_anc = [0.0] * nc
             u_anc = uref
             for i in emits:
@@ -1392,7 +1398,7 @@ class FrameProcessor:
                     t_anc[i] = a.t_anchor + min(q, max(-q, 0.05 * (qv - a.t_anchor)))
                 else:
                     t_anc[i] = qv
-            times = np.repeat(t_anc, m) + (cu - np.repeat(u_anc, m)) * per
+            times = _rep(t_anc, m) + (cu - _rep(u_anc, m)) * per
             # conversion: one gather when the wheels share the table; saturation: two reductions
             tables = {id(asms[i]._conv.table): asms[i]._conv.table for i in emits}
             if len(tables) == 1:
@@ -1438,14 +1444,14 @@ class FrameProcessor:
             if nm and any(npts[i] for i in emits):  # _angles: from the last point at or before each sample
                 # each wheel's counters apart in one sorted array
                 key = [i * _NODE_KEY - h for i, h in enumerate(high)]
-                gi = (u_all + np.repeat(key, npts)).searchsorted(cu + np.repeat(key, m), side="right")
+                gi = (u_all + _rep(key, npts)).searchsorted(cu + _rep(key, m), side="right")
                 gi -= 1
                 last = gi[[e_lo[i + 1] - 1 for i in emits]].tolist()  # each wheel's last sample's point
                 drop = {i: max(g - p_lo[i] - 1, 0) for i, g in zip(emits, last, strict=True)}
-                gi = np.maximum(gi, np.repeat([min(p, ptot - 1) for p in p_lo[:-1]], m))
+                gi = np.maximum(gi, _rep([min(p, ptot - 1) for p in p_lo[:-1]], m))
                 om = om_all
                 if any(a_nan):  # FD frames: slope from the previous point (the next for a wheel's first)
-                    per_pt = np.repeat(periods, npts)
+                    per_pt = _rep(periods, npts)
                     with np.errstate(divide="ignore", invalid="ignore"):
                         slope = np.diff(th_all) / (np.diff(u_all) * per_pt[1:])
                     back_s = np.empty(ptot)
@@ -1453,7 +1459,7 @@ class FrameProcessor:
                     back_s[[p_lo[i] for i in rng if npts[i]]] = 0.0
                     two = [p_lo[i] for i in rng if npts[i] >= 2]
                     back_s[two] = slope[two]
-                    nan_pt = np.repeat(a_nan, npts)
+                    nan_pt = _rep(a_nan, npts)
                     om = np.where(nan_pt & np.isnan(om), back_s, om)
                     om = np.where(nan_pt & ~np.isfinite(om), 0.0, om)
                 th = th_all[gi] + om[gi] * (cu - u_all[gi]) * per

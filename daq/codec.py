@@ -40,6 +40,8 @@ KIND_FD = 8
 # frame groups of :meth:`Contract.group_classical` (code = group * max_nodes + node)
 GROUP_STRAIN, GROUP_ANGLE, GROUP_STATUS, GROUP_FD = 0, 1, 2, 3
 GROUPS = 4
+#: payload lengths of :meth:`Contract.group_classical`'s table (0..64 bytes: CAN FD's largest)
+LENGTHS = 65
 
 
 def _dtype_of(message) -> np.dtype:
@@ -185,6 +187,13 @@ class Contract:
             self._code_by_id[ids] = group_of[kind] * mx + np.arange(mx)
             self._rosette_by_id[ids] = kind if kind <= 2 else 0
             self._length_by_id[ids] = self.length_table[off]
+        # the group code by ID and payload length in one table (a known ID with another length:
+        # malformed): one lookup a frame at ``id * LENGTHS + length``
+        by_len = np.repeat(self._code_by_id[:, None], LENGTHS, axis=1)
+        known = self._code_by_id != self.group_unknown
+        wrong = known[:, None] & (np.arange(LENGTHS)[None, :] != self._length_by_id[:, None])
+        by_len[wrong] = self.group_malformed
+        self._code_by_id_length = by_len.reshape(-1)
         #: every classical layout is one 8-byte word (the DBC's): :meth:`group_classical` applies
         self._words8 = all(d.itemsize == 8 for d in (self.strain_dtype, self.angle_dtype, self.status_dtype))
 
@@ -327,11 +336,8 @@ class Contract:
         """
         if data.ndim != 2 or data.shape[1] != 8 or not self._words8:
             return None
-        code = self._code_by_id.take(ids, mode="clip")  # IDs above the nodes' range: the last entry
-        bad = lengths != self._length_by_id.take(ids, mode="clip")
-        bad &= code != self.group_unknown
-        if np.logical_or.reduce(bad):
-            code = np.where(bad, code.dtype.type(self.group_malformed), code)
+        # one lookup by ID and length (IDs above the nodes' range: the last entry, an unknown ID)
+        code = self._code_by_id_length.take(ids * LENGTHS + lengths, mode="clip")
         order = code.argsort(kind="stable")
         count = np.bincount(code, minlength=self.group_codes)
         words = np.ascontiguousarray(data).view("<u8").reshape(-1)[order]
@@ -473,6 +479,18 @@ def angle_to_raw(angle_rad: np.ndarray) -> np.ndarray:
     return ((raw + 32768) % 65536 - 32768).astype(np.int16)
 
 
+_EIGHTS = np.zeros(0, np.int64)
+
+
+def _eights(n: int) -> np.ndarray:
+    """(n,) int64 of 8, read-only: a view of one array kept for the purpose (no new array a batch)."""
+    global _EIGHTS
+    if _EIGHTS.shape[0] < n:
+        _EIGHTS = np.full(max(n, 2 * _EIGHTS.shape[0], 4096), 8, np.int64)
+        _EIGHTS.flags.writeable = False
+    return _EIGHTS[:n]
+
+
 def pack_payloads(payloads: list[bytes], width: int | None = 8) -> tuple[np.ndarray, np.ndarray]:
     """List of payload bytes -> ((M, width) uint8 zero padded / truncated, (M,) lengths).
 
@@ -483,7 +501,7 @@ def pack_payloads(payloads: list[bytes], width: int | None = 8) -> tuple[np.ndar
     if n and width in (None, 8):  # the common case, every payload 8 bytes: one join, one max()
         joined = b"".join(payloads)
         if len(joined) == 8 * n and max(map(len, payloads)) == 8:
-            return np.frombuffer(joined, dtype=np.uint8).reshape(n, 8), np.full(n, 8, np.int64)
+            return np.frombuffer(joined, dtype=np.uint8).reshape(n, 8), _eights(n)
     lengths = np.fromiter(map(len, payloads), dtype=np.int64, count=n)
     if width is None:
         width = 64 if lengths.size and lengths.max() > 8 else 8
