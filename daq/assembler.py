@@ -233,10 +233,10 @@ class _NodePlan(NamedTuple):
     ``n`` strain frames continuing the stream at key index ``start`` (``u * 3 + rosette``);
     ``t_max`` the newest arrival time, s; ``pending`` the new ``(p_u, p_k, p_c, p_t)``;
     ``angles`` the angle points after the batch ``(a_u, a_th, a_om, a_index, a_nan)`` (None:
-    unchanged); ``emit`` the final samples (None: none) ``(cu, times, counts, strain, saturated,
-    angle, t_anchor, u_anchor)``: counters (m,), times (m,) s, counts (m, 9) int16, microstrain
-    (m, 9) before the zero, saturated (m, 9) bool (None: to be computed), angle (m,) rad or None,
-    and the time anchor after them.
+    unchanged); ``emit`` the final samples (None: none) ``(cu, cu0, times, counts, strain,
+    saturated, angle, t_anchor, u_anchor)``: counters (m,) (the first, ``cu0``, as a Python int),
+    times (m,) s, counts (m, 9) int16, microstrain (m, 9) before the zero, saturated (m, 9) bool
+    (None: to be computed), angle (m,) rad or None, and the time anchor after them.
     """
 
     n: int
@@ -759,13 +759,13 @@ class WheelAssembler:
         self._batch_next = start + n - self.p_u.shape[0]  # the first pending frame (whole samples)
         if plan.emit is None:
             return None
-        cu, times, counts, strain, sat, angle, self.t_anchor, self.u_anchor = plan.emit
-        cu0 = int(cu[0])
+        cu, cu0, times, counts, strain, sat, angle, self.t_anchor, self.u_anchor = plan.emit
+        m = cu.shape[0]
         prev = self.last_emitted
         step = 1 if prev is None else cu0 - prev
-        self.last_emitted = cu0 + cu.shape[0] - 1  # consecutive
+        self.last_emitted = cu0 + m - 1  # consecutive
         self._recent_add(cu)
-        stats["samples"] += cu.shape[0]
+        stats["samples"] += m
         gap = step > 1 or self.gap_next
         if step > 1:
             missing = step - 1
@@ -1078,17 +1078,17 @@ class FrameProcessor:
         )  # fmt: skip
 
     def process_columns(
-        self, ts: np.ndarray, ids: np.ndarray, data: np.ndarray, lengths: np.ndarray, err: np.ndarray,
+        self, ts: np.ndarray, ids: np.ndarray, data: np.ndarray, lengths: np.ndarray, err: np.ndarray | None,
         now: float | None = None, mono: float | None = None,
     ) -> list[SampleBlock]:  # fmt: skip
         """As :meth:`process` for a batch already in columns: ``ts`` (M,) s, ``ids`` (M,) int64
         arbitration IDs (error frames: their error class), ``data`` (M, W) uint8 zero padded,
-        ``lengths`` (M,) payload bytes, ``err`` (M,) bool error frames."""
+        ``lengths`` (M,) payload bytes, ``err`` (M,) bool error frames (None: none)."""
         if ts.shape[0] == 0:
             return []
         if mono is not None:
             ts = self.wallclock.correct(ts, mono)
-        if _any(err):
+        if err is not None and _any(err):
             n_err = int(err.sum())
             self.stats["error_frames"] += n_err
             busoff = err & ((ids & CAN_ERR_BUSOFF) != 0)
@@ -1483,8 +1483,8 @@ class FrameProcessor:
             if mi:
                 sl = slice(e_lo[i], e_lo[i + 1])
                 ang = angle[sl] if angle is not None and npts[i] else None
-                emit = (cu[sl], times[sl], counts9[sl], strain[sl], None if sat is None else sat[sl], ang,
-                        float(t_anc[i]), int(u_anc[i]))  # fmt: skip
+                emit = (cu[sl], u0[i], times[sl], counts9[sl], strain[sl], None if sat is None else sat[sl],
+                        ang, float(t_anc[i]), int(u_anc[i]))  # fmt: skip
             plans[node] = _NodePlan(ns[i], start[i], t_max[i], pending, angles, emit)
         return plans
 

@@ -71,12 +71,13 @@ _ERR = operator.attrgetter("is_error_frame")
 
 def message_columns(msgs: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """python-can Messages -> ``(ts, ids, data (M, 8|64) uint8, lengths, err)``: one C-level pass
-    per field (``map`` of an ``attrgetter``), no Python code per frame."""
+    per field (``map`` of an ``attrgetter``), no Python code per frame; ``err`` None when no
+    Message is an error frame (the decode then skips its test)."""
     n = len(msgs)
     ts = np.fromiter(map(_TS, msgs), np.float64, n)
     ids = np.fromiter(map(_ID, msgs), np.int64, n)
     # error frames are rare: a C-level any() first, the column only when there is one
-    err = np.fromiter(map(_ERR, msgs), np.bool_, n) if any(map(_ERR, msgs)) else np.zeros(n, np.bool_)
+    err = np.fromiter(map(_ERR, msgs), np.bool_, n) if any(map(_ERR, msgs)) else None
     data, lengths = pack_payloads(list(map(_DATA, msgs)), None)
     return ts, ids, data, lengths, err
 
@@ -95,7 +96,10 @@ def chunk_columns(chunks: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     data = [
         p[2] if p[2].shape[1] == width else np.pad(p[2], ((0, 0), (0, width - p[2].shape[1]))) for p in parts
     ]
-    ts, ids, lengths, err = (np.concatenate([p[j] for p in parts]) for j in (0, 1, 3, 4))
+    ts, ids, lengths = (np.concatenate([p[j] for p in parts]) for j in (0, 1, 3))
+    err = None
+    if any(p[4] is not None for p in parts):
+        err = np.concatenate([np.zeros(p[0].shape[0], np.bool_) if p[4] is None else p[4] for p in parts])
     return ts, ids, np.concatenate(data), lengths, err
 
 
