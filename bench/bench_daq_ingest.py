@@ -50,6 +50,19 @@ def thread_cpu(t: threading.Thread) -> float:
     return time.clock_gettime(time.pthread_getcpuclockid(t.ident))
 
 
+def thread_switches(t: threading.Thread | None) -> tuple[int, int]:
+    """A thread's voluntary and involuntary context switches so far (``/proc/self/task/TID/status``;
+    (0, 0) where there is none)."""
+    if t is None or t.native_id is None:
+        return 0, 0
+    try:
+        text = Path(f"/proc/self/task/{t.native_id}/status").read_text()
+    except OSError:
+        return 0, 0
+    got = dict(line.split(":", 1) for line in text.splitlines() if "ctxt_switches" in line)
+    return int(got.get("voluntary_ctxt_switches", 0)), int(got.get("nonvoluntary_ctxt_switches", 0))
+
+
 class Sender(threading.Thread):
     """Paced sender of ``nodes`` nodes; frames generated per 50 ms chunk (counters keep counting)."""
 
@@ -168,6 +181,8 @@ def phase(nodes: int, rate: float, seconds: float, with_logger: bool, tmp: str, 
         time.sleep(0.05)
     rx_cpu = thread_cpu(reader._rx)
     wk_cpu = thread_cpu(reader._worker)
+    switches = {name: thread_switches(t) for name, t in
+                (("rx", reader._rx), ("worker", reader._worker), ("can.logger", lthread))}  # fmt: skip
     lg_cpu = thread_cpu(lthread) if lthread is not None else 0.0
     rc_cpu = thread_cpu(rthread) if rthread is not None else 0.0
     reader.stop()
@@ -188,7 +203,8 @@ def phase(nodes: int, rate: float, seconds: float, with_logger: bool, tmp: str, 
     return dict(sent=sender.sent, elapsed=sender.elapsed, late_max=sender.late_max, counters=c,
                 lost=lost, samples=samples, expected=expected, rx_cpu=rx_cpu, wk_cpu=wk_cpu, lg_cpu=lg_cpu,
                 lcount=lcount[0], proc_cpu=cpu, snd_cpu=sender.cpu, rc_cpu=rc_cpu,
-                rcount=rcount[0])  # fmt: skip
+                rcount=rcount[0], switches=switches,
+                batch_interval_s=cfg.daq.batch_interval_s)  # fmt: skip
 
 
 def count_work(make_proc, batches: list) -> tuple[float, float, float, list]:
@@ -453,6 +469,9 @@ def side(args, tmp: str, batch_interval_s: float | None) -> None:
         print(f"  python-can recv(1) loop alone (can.logger without writing):  {rc_us:.1f} us/frame, "
               f"{r['rcount']:,} frames: can.logger's writer {lg_us - rc_us:.1f} us/frame, itire's "
               f"worker {wk_us:.1f}")  # fmt: skip
+    turns = r["elapsed"] / r["batch_interval_s"]
+    sw = ", ".join(f"{k} {v[0] / turns:.2f} / {v[1] / turns:.2f}" for k, v in r["switches"].items())
+    print(f"  context switches per batch interval, voluntary / involuntary (/proc): {sw}")
     print(f"  itire reader / can.logger = {(rx_us + wk_us) / lg_us:.2f}x (goal <= 1.0x; {args.nodes} nodes, "
           f"GIL switch interval {sys.getswitchinterval() * 1e3:g} ms)")  # fmt: skip
 

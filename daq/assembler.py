@@ -222,10 +222,6 @@ def _contiguous(cands: list[tuple], lo: int, hi: int, n: int) -> bool:
     )
 
 
-#: segment stride of the keys that keep every node's counters apart in one sorted array
-_NODE_KEY = 1 << 40
-
-
 class _NodePlan(NamedTuple):
     """One wheel's share of a batch, computed for all wheels at once by
     :meth:`FrameProcessor._batch` and taken by :meth:`WheelAssembler._commit_batch`.
@@ -1387,7 +1383,8 @@ class FrameProcessor:
             per = p0 if one_rate else _rep(periods, m)  # one sample rate: a scalar
             anchored = [a.t_anchor is not None for a in asms]
             uref = [a.u_anchor if an else u for a, an, u in zip(asms, anchored, u0, strict=True)]
-            x = (t_host - (cu - _rep(uref, m)) * per).tolist()
+            rel_t = (cu - _rep(uref, m)) * per  # each sample's time after its wheel's anchor
+            x = (t_host - rel_t).tolist()
             t_anc = [0.0] * nc
             u_anc = uref
             for i in emits:
@@ -1398,7 +1395,7 @@ class FrameProcessor:
                     t_anc[i] = a.t_anchor + min(q, max(-q, 0.05 * (qv - a.t_anchor)))
                 else:
                     t_anc[i] = qv
-            times = _rep(t_anc, m) + (cu - _rep(u_anc, m)) * per
+            times = _rep(t_anc, m) + rel_t  # u_anc is uref
             # conversion: one gather when the wheels share the table; saturation: two reductions
             tables = {id(asms[i]._conv.table): asms[i]._conv.table for i in emits}
             if len(tables) == 1:
@@ -1442,13 +1439,27 @@ class FrameProcessor:
             th_all = np.array(th_l, np.float64)
             om_all = np.array(om_l, np.float64)
             if nm and any(npts[i] for i in emits):  # _angles: from the last point at or before each sample
-                # each wheel's counters apart in one sorted array
-                key = [i * _NODE_KEY - h for i, h in enumerate(high)]
-                gi = (u_all + _rep(key, npts)).searchsorted(cu + _rep(key, m), side="right")
-                gi -= 1
-                last = gi[[e_lo[i + 1] - 1 for i in emits]].tolist()  # each wheel's last sample's point
-                drop = {i: max(g - p_lo[i] - 1, 0) for i, g in zip(emits, last, strict=True)}
-                gi = np.maximum(gi, _rep([min(p, ptot - 1) for p in p_lo[:-1]], m))
+                # a wheel's samples are consecutive and its points sorted: the point of each sample
+                # (the last at or before it, else the first) in runs, from the points' counters
+                g_pt, g_len = [], []
+                drop = {}
+                for i in emits:
+                    c0, c1, k0, k1 = u0[i], u0[i] + m[i] - 1, p_lo[i], p_lo[i + 1]
+                    if k1 == k0:  # no point: its angle is not used (any point will do)
+                        g_pt.append(0)
+                        g_len.append(m[i])
+                        continue
+                    lo = c0
+                    for k in range(k0, k1):
+                        hi = c1 if k == k1 - 1 else min(u_l[k + 1] - 1, c1)
+                        if hi >= lo:
+                            g_pt.append(k)
+                            g_len.append(hi - lo + 1)
+                            lo = hi + 1
+                    # the last sample's point (-1: before the first); the points before the one
+                    # before it are no longer needed
+                    drop[i] = max(bisect.bisect_right(u_l, c1, k0, k1) - k0 - 2, 0)
+                gi = _rep(g_pt, g_len)
                 om = om_all
                 if any(a_nan):  # FD frames: slope from the previous point (the next for a wheel's first)
                     per_pt = _rep(periods, npts)
