@@ -1202,7 +1202,7 @@ class FrameProcessor:
         s_row = order[:ns]
         s_ctr, s_counts = c.strain_rows(words[:ns])
         strain = (s_row, c.rosettes_of(ids[s_row]), s_ctr, s_counts, ts_o[:ns])
-        arec = dict(zip(c.angle_dtype.names, c.fields(words[ns:a1], c.angle_dtype), strict=True))
+        arec = words[ns:a1].view(c.angle_dtype)
         angles = (order[ns:a1], arec["COUNTER"], arec["ANGLE"].astype(np.float64) * c.angle_scale,
                   arec["INDEX_COUNT"], arec["OMEGA"].astype(np.float64) * c.omega_scale,
                   ts_o[ns:a1])  # fmt: skip

@@ -163,7 +163,6 @@ class Contract:
             self.kind_table[off] = kind
             self.length_table[off] = m.length
         self._group_tables()
-        self._field_plans: dict = {}  # record dtype -> (2-byte dtype, word offset) a field: fields()
         self.angle_scale = self.angle_msg.get_signal_by_name("ANGLE").scale
         self.omega_scale = self.angle_msg.get_signal_by_name("OMEGA").scale
         self.excitation_scale = self.status_msg.get_signal_by_name("EXCITATION").scale
@@ -351,26 +350,10 @@ class Contract:
     def strain_rows(self, words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Classical strain payloads as 8-byte words (n,) -> ``(counter (n,) uint16, counts (n, 3)
         int16)`` (views when the DBC's layout allows)."""
-        if self._grids_in_row:
-            return self.fields(words, self.strain_dtype)[0], words.view(np.int16).reshape(-1, 4)[:, 1:4]
         srec = words.view(self.strain_dtype)
+        if self._grids_in_row:
+            return srec["COUNTER"], words.view(np.int16).reshape(-1, 4)[:, 1:4]
         return srec["COUNTER"], np.stack([srec[g] for g in GRID_SIGNALS], axis=1)
-
-    def fields(self, words: np.ndarray, dtype: np.dtype) -> tuple[np.ndarray, ...]:
-        """Contiguous 8-byte words (n,) -> the fields of the record ``dtype`` (its field order),
-        each (n,): strided views of the words as 2-byte integers when every field is one at an even
-        offset (the angle and strain layouts: no structured view, whose safety check is Python
-        code a batch), else the structured view's fields."""
-        plan = self._field_plans.get(dtype)
-        if plan is None:
-            f = dtype.fields
-            two = dtype.itemsize == 8 and all(f[k][0].itemsize == 2 and f[k][1] % 2 == 0 for k in dtype.names)
-            plan = tuple((f[k][0], f[k][1] // 2) for k in dtype.names) if two else ()
-            self._field_plans[dtype] = plan
-        if not plan:
-            rec = words.view(dtype)
-            return tuple(rec[k] for k in dtype.names)
-        return tuple(words.view(t)[j::4] for t, j in plan)
 
     def decode_batch(self, ids: np.ndarray, data: np.ndarray, dlc: np.ndarray) -> Decoded:
         """Decode a batch of frames of any nodes.
