@@ -380,6 +380,107 @@ def worker_only(nodes: int, fs: float, seconds: float, batch_s: float, repeat: i
                   f"process_arrays): {parts}")  # fmt: skip
 
 
+def calibrate(pause_s: float = 0.02, reps: int = 40) -> None:
+    """What a thread pays for code it touches right after a sleep, against back to back (thread CPU,
+    median of ``reps``): 16 different numpy calls on 4-element arrays, the same work in plain
+    Python on lists, one numpy call 15 times; and whether the batch's kind of numpy calls lets a
+    thread waiting for the GIL in (a second thread spinning in Python, the switch interval 1 s: it
+    runs only when the GIL is released)."""
+    a, b, f = np.arange(4), np.arange(4) + 3, np.arange(4.0)
+    lst, lst2, flt = [0, 1, 2, 3], [3, 4, 5, 6], [0.0, 1.0, 2.0, 3.0]
+
+    def numpy_calls():
+        e = (a == 0) | (a > 100)
+        a.cumsum() - a, np.arange(4).repeat(a), np.logical_or.reduce(e), np.maximum(a, b), a * 3 + b
+        f.tolist(), np.minimum(a, 2), b // 3, np.array([1, 2, 3, 4]), a[b > 4], f + 1.0, np.where(e, a, b)
+        a.nonzero()
+
+    def python_lists():
+        c, acc = [0], 0
+        for x in lst[:-1]:
+            acc += x
+            c.append(acc)
+        e = [x == 0 or x > 100 for x in lst]
+        (
+            [i for i, x in enumerate(lst) for _ in range(x)],
+            any(e),
+            [max(x, y) for x, y in zip(lst, lst2, strict=True)],
+        )
+        (
+            [x * 3 + y for x, y in zip(lst, lst2, strict=True)],
+            [min(x, 2) for x in lst],
+            [y // 3 for y in lst2],
+            [1, 2, 3, 4],
+        )
+        (
+            [x for x, y in zip(lst, lst2, strict=True) if y > 4],
+            [x + 1.0 for x in flt],
+            [x if q else y for x, y, q in zip(lst, lst2, e, strict=True)],
+        )
+        [i for i, x in enumerate(lst) if x]
+
+    def one_call_15_times():
+        for _ in range(15):
+            a + b
+
+    print(f"calibration: thread CPU of a piece of code back to back and right after a {1e3 * pause_s:g} ms "
+          f"sleep (median of {reps})")  # fmt: skip
+    for fn in (numpy_calls, python_lists, one_call_15_times):
+        got = []
+        for pause in (0.0, pause_s):
+            runs = []
+            for _ in range(reps):
+                if pause:
+                    time.sleep(pause)
+                sum(range(3))  # the interpreter awake first
+                t0 = time.thread_time_ns()
+                fn()
+                runs.append(time.thread_time_ns() - t0)
+            got.append(float(np.median(runs)) / 1e3)
+        print(f"  {fn.__name__:18s}: back to back {got[0]:6.1f} us, after the sleep {got[1]:6.1f} us")
+    rng = np.random.default_rng(0)
+    code = rng.integers(0, 66, 310).astype(np.uint8)
+    order = code.argsort(kind="stable")
+    words, table = np.arange(310, dtype=np.uint64), np.arange(65536.0)
+    counts = rng.integers(-3000, 3000, (34, 9)).astype(np.int16)
+    big, pts, cu = np.arange(2700.0), np.arange(12) * 10, np.arange(100)
+    calls = {
+        "argsort(kind='stable') of 310 uint8": lambda: code.argsort(kind="stable"),
+        "take of 310": lambda: table.take(order),
+        "gather of 310 words": lambda: words[order],
+        "the conversion's gather (34 x 9)": lambda: table[counts.view(np.uint16)],
+        "a ufunc on 2700 float64": lambda: big + 1.0,
+        "searchsorted of 100 in 12": lambda: pts.searchsorted(cu, side="right"),
+        "bincount of 310": lambda: np.bincount(code, minlength=66),
+        "time.sleep(0) (releases the GIL)": lambda: time.sleep(0),
+        "np.sort of 100,000 float64": lambda: np.sort(big.repeat(37)[::-1]),
+    }
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1.0)
+    spins, done = [0], threading.Event()
+
+    def spin():
+        while not done.is_set():
+            spins[0] += 1
+
+    t = threading.Thread(target=spin, daemon=True)
+    t.start()
+    time.sleep(0.01)
+    print("  a thread waiting for the GIL got it during (of 200 calls each):")
+    try:
+        for name, call in calls.items():
+            n = 0
+            for _ in range(200):
+                before = spins[0]
+                call()
+                n += spins[0] != before
+            print(f"    {name:36s}: {n / 2:3.0f} %")
+    finally:
+        done.set()
+        t.join()
+        sys.setswitchinterval(old)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=60.0, help="phase 1 duration (default 60)")
@@ -414,7 +515,14 @@ def main() -> None:
                     help="with --worker-only: the thread CPU per batch of each stage of the worker's path "
                          "(the Messages' columns, the grouping, the rows, the batch across wheels, each "
                          "wheel's commit and block)")  # fmt: skip
+    ap.add_argument("--calibrate", action="store_true",
+                    help="only what code costs right after a sleep (numpy calls, plain Python) and "
+                         "whether the batch's kind of numpy calls hands the GIL to a waiting "
+                         "thread")  # fmt: skip
     args = ap.parse_args()
+    if args.calibrate:
+        calibrate()
+        return
     if args.switch_interval is not None:
         sys.setswitchinterval(args.switch_interval)
     if args.worker_only:
