@@ -8,7 +8,11 @@ Two ways to know where a revolution is:
     is the window where the unwrapped ``theta`` lies in ``[2 pi k - pi, 2 pi k + pi)``
     (one exact revolution of angle). ``t_peak`` is the interpolated time of
     ``theta = 2 pi k`` and ``dt_turn`` the time between the interpolated crossings of the
-    window bounds (sub-sample).
+    window bounds (sub-sample). A window closes as soon as the samples show it whole: either a
+    sample at or past ``2 pi k + pi`` is there, or the last sample's successor, one step on at
+    the current rate, lies past it by more than :func:`close_margin` (see
+    :meth:`AngleStrategy.window_end`): a live window whose last sample ends a DAQ block is
+    then emitted with that block instead of one batch later.
 ``timing``
     No angle: the paper's recipe (Sect. 2, Fig. 3): two consecutive strain maxima, a
     window of that length centred on the first. The maxima come from a period-tracking
@@ -50,6 +54,8 @@ from itire.records import FLAG_OK, FLAG_SATURATED, Revolution, SampleBlock, Stra
 
 TWO_PI = 2.0 * math.pi
 EARLY_MIN_CORR = 0.85  # an early period estimate (few samples) must correlate this well
+#: resolution of the angle reference on the bus (``ITIRE_ANGLE.ANGLE``: 2 pi / 65536 rad a bit)
+ANGLE_RESOLUTION_RAD = TWO_PI / 65536
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,6 +73,11 @@ class SegmenterParams:
         convincing period there the detector slides on by ``init_s / 4``.
     max_buffer_s : the buffer never holds more than this (s): a revolution that takes longer
         (standstill, no periodic strain) is abandoned, so memory stays bounded.
+    max_decel_mps2 : angle mode: the largest peripheral deceleration (and acceleration) of the
+        wheel, m/s^2, with ``radius_m`` the margin of a window closed on its last sample's
+        predicted successor (:func:`close_margin`). 3 g by default.
+    close_early : angle mode: close a window on the predicted successor of its last sample
+        (False: only once a sample past the window's end has arrived).
     """
 
     mode: str = "auto"
@@ -75,6 +86,8 @@ class SegmenterParams:
     speed_range_mps: tuple[float, float] = (0.5, 60.0)
     init_s: float = 4.0
     max_buffer_s: float = 15.0
+    max_decel_mps2: float = 3.0 * 9.81
+    close_early: bool = True
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
@@ -256,6 +269,11 @@ class SegmentationStrategy(ABC):
     def dropped(self, k: int) -> None:
         """The buffer forgot its first ``k`` samples."""
 
+    @property
+    def samples_outside(self) -> int:
+        """Samples that fell in no window (the angle strategy's early close; 0 here)."""
+        return 0
+
     def _revolution(
         self,
         buf: SampleBuffer,
@@ -285,11 +303,44 @@ class SegmentationStrategy(ABC):
 
 
 class _AngleChannel(_Channel):
-    __slots__ = ("next_k",)
+    __slots__ = ("next_k", "closed_at", "outside")
 
     def __init__(self, name: str, col: int, mount: float) -> None:
         super().__init__(name, col, mount)
         self.next_k: int | None = None  # next revolution to emit
+        self.closed_at: int | None = None  # absolute index after a window closed on a prediction
+        self.outside = 0  # samples that fell in no window (a prediction undone: see window_end)
+
+
+def close_margin(dt_s: np.ndarray | float, alpha_rad_s2: float) -> np.ndarray | float:
+    """How far past a window's end (rad) the predicted next sample must lie to close the window.
+
+    The angle reference reaches the segmenter as the DAQ's per-sample extrapolation of the node's
+    ``ITIRE_ANGLE`` points (``ANGLE`` + ``OMEGA`` at 100 Hz, the angle quantised to
+    :data:`ANGLE_RESOLUTION_RAD`). The prediction is ``theta_j + (theta_j - theta_{j-1})``: the
+    last step repeated. Between two angle points the DAQ's steps are equal (one ``OMEGA``), so
+    the prediction is exact to rounding; within one sample period the wheel itself can change
+    its step by at most ``alpha dt^2`` (``alpha`` = the deceleration bound over the radius: 3 g
+    at 0.23 m is 128 rad/s^2, 1.3e-4 rad at 1 kHz); where a new angle point starts, its
+    quantisation moves the angle by up to a bit at each of the two points. The margin is the sum
+    of both: ``alpha dt^2 + 2 ANGLE_RESOLUTION_RAD`` (3.2e-4 rad at 1 kHz: 3 % of a step at
+    10 km/h, 1 % at 30 km/h, so 97-99 % of the windows close on their last sample).
+
+    What it does not cover: at a new angle point the DAQ's extrapolation from the previous one is
+    corrected by the true angle's curvature over one angle-frame interval ``T`` (10 ms),
+    ``alpha T^2 / 2``: up to 6.4e-3 rad under 3 g, half a step at 10 km/h. A margin covering that
+    would leave a quarter to a half of the windows ending a block waiting for the next one. So
+    under hard braking, when an angle point falls on the sample after a window's end, that
+    sample may land short of the end: it then belongs to no window (counted,
+    :attr:`RevolutionSegmenter.samples_outside`); the window keeps its samples and its end time
+    comes from the prediction (wrong by less than one sample period).
+
+    Parameters
+    ----------
+    dt_s : the last sample period(s), s.
+    alpha_rad_s2 : the angular deceleration bound, rad/s^2.
+    """
+    return alpha_rad_s2 * dt_s * dt_s + 2.0 * ANGLE_RESOLUTION_RAD
 
 
 class AngleStrategy(SegmentationStrategy):
@@ -302,6 +353,7 @@ class AngleStrategy(SegmentationStrategy):
         self, channels: Sequence[tuple[str, int, float]], params: SegmenterParams, wheel: str
     ) -> None:
         super().__init__(channels, params, wheel)
+        self._alpha = params.max_decel_mps2 / params.radius_m  # rad/s^2, for close_margin
         self._psi = np.empty(0)  # unwrapped reference angle of the buffered samples
         self._last_psi: tuple[float, float, float] | None = None  # (t, psi, rate) at buffer end
 
@@ -333,30 +385,46 @@ class AngleStrategy(SegmentationStrategy):
 
     def _emit_channel(self, buf: SampleBuffer, st: _AngleChannel, final: bool) -> list[Revolution]:
         psi = self._psi
+        t = buf.t
         if st.next_k is None:
             # the first window fully inside
             st.next_k = int(math.ceil((psi[0] + st.mount + math.pi - 1e-9) / TWO_PI))
-        elif not final and psi[-1] + st.mount < TWO_PI * st.next_k + math.pi:
-            return []  # the pending window is not complete (most blocks): theta_u not needed
+        elif not final:
+            # the pending window is not complete (most blocks): theta_u not needed. Conservative
+            # by 1e-9 rad (psi + mount rounds differently from theta_u): window_end decides
+            end = TWO_PI * st.next_k + math.pi - st.mount - 1e-9
+            last = psi[-1]
+            if last < end:
+                if not self.params.close_early or len(psi) < 2:
+                    return []
+                dt = t[-1] - t[-2]
+                if 2.0 * last - psi[-2] < end + close_margin(dt, self._alpha):
+                    return []
         theta_u = psi + st.mount  # unwrapped gauge angle
         out = []
-        step = float(theta_u[-1] - theta_u[-2]) if len(theta_u) >= 2 else 0.0
-        t = buf.t
+        n = len(theta_u)
+        step = float(theta_u[-1] - theta_u[-2]) if n >= 2 else 0.0
         while True:
             k = st.next_k
             lo, hi = TWO_PI * k - math.pi, TWO_PI * k + math.pi
-            if theta_u[-1] < hi:
-                # at the end of the stream a window missing less than one sample step is complete
-                if not (final and step > 0 and hi - theta_u[-1] < step):
-                    break
-            st.next_k = k + 1
             i0 = int(np.searchsorted(theta_u, lo, "left"))
-            i1 = int(np.searchsorted(theta_u, hi, "left"))
+            i1, predicted = self.window_end(theta_u, t, i0, hi)
+            if i1 >= n and not predicted:
+                # at the end of the stream a window missing less than one sample step is complete
+                if not (final and n >= 2 and step > 0 and hi - theta_u[-1] < step):
+                    break
+                i1 = n
+                predicted = True
+            st.next_k = k + 1
+            if st.closed_at is not None:  # samples between a predicted end and this window
+                st.outside += max(0, buf.n0 + i0 - st.closed_at)
+            st.closed_at = buf.n0 + i1 if predicted else None
             if i1 - i0 < 8:
                 continue
             t_lo = _cross(t, theta_u, i0, lo)
-            if i1 >= len(theta_u):  # extrapolate the last crossing by one step (end of stream)
-                t_hi = float(t[-1] + (hi - theta_u[-1]) / step * (t[-1] - t[-2]))
+            if predicted:  # extrapolate the end crossing by one step from the last sample
+                j = i1 - 1
+                t_hi = float(t[j] + (hi - theta_u[j]) / (theta_u[j] - theta_u[j - 1]) * (t[j] - t[j - 1]))
             else:
                 t_hi = _cross(t, theta_u, i1, hi)
             ic = int(np.searchsorted(theta_u, TWO_PI * k, "left"))
@@ -369,6 +437,41 @@ class AngleStrategy(SegmentationStrategy):
             )
         return out
 
+    def window_end(self, theta_u: np.ndarray, t: np.ndarray, i0: int, hi: float) -> tuple[int, bool]:
+        """Where the window from ``i0`` ending at the gauge angle ``hi`` ends.
+
+        The end (exclusive) is the first sample at or past ``hi`` or, before it, the sample after
+        the first ``j`` whose predicted successor ``2 theta_j - theta_{j-1}`` lies past ``hi`` by
+        more than :func:`close_margin` of its period ``t_j - t_{j-1}`` (with ``close_early``).
+        Both look at samples up to ``j`` only, so the live (block by block) and the whole-record
+        segmentation cut the same windows wherever the blocks end.
+
+        Parameters
+        ----------
+        theta_u : (N,) unwrapped gauge angle, rad, increasing.
+        t : (N,) time, s.
+        i0 : the window's first sample.
+        hi : the window's end, rad.
+
+        Returns
+        -------
+        (end, predicted) : ``end`` N when neither is in the buffer yet; ``predicted`` True when the
+        end comes from the prediction (the sample at ``end``, if any, may still lie below ``hi``:
+        it then belongs to no window).
+        """
+        i1 = int(np.searchsorted(theta_u, hi, "left"))
+        if not self.params.close_early:
+            return i1, False
+        a = max(i0, 1)
+        if i1 <= a:
+            return i1, False
+        th = theta_u[a - 1 : i1]
+        dt = np.diff(t[a - 1 : i1])
+        hit = np.flatnonzero(2.0 * th[1:] - th[:-1] >= hi + close_margin(dt, self._alpha))
+        if hit.size:
+            return a + int(hit[0]) + 1, True
+        return i1, False
+
     def close_before_gap(self, buf: SampleBuffer) -> list[Revolution]:
         """Every window the buffer holds whole (as at the end of the stream)."""
         return _in_completion_order(self.emit(buf, final=True)) if len(buf) >= 3 else []
@@ -377,6 +480,7 @@ class AngleStrategy(SegmentationStrategy):
         self._psi = self._psi[:0]
         for st in self.channels:
             st.next_k = None
+            st.closed_at = None
 
     def keep_from(self, buf: SampleBuffer) -> int:
         keep = len(buf)
@@ -390,6 +494,13 @@ class AngleStrategy(SegmentationStrategy):
     def abandon(self, buf: SampleBuffer, keep_from: int) -> None:
         for st in self.channels:
             st.next_k = None
+            st.closed_at = None
+
+    @property
+    def samples_outside(self) -> int:
+        """Samples that fell in no window: the successor of a window closed on its prediction
+        landed short of the window's end (see :func:`close_margin`), summed over the channels."""
+        return sum(st.outside for st in self.channels)
 
     def dropped(self, k: int) -> None:
         self._psi = self._psi[k:]
@@ -741,6 +852,12 @@ class RevolutionSegmenter:
     def buffered(self) -> int:
         """Samples held now."""
         return len(self.buffer)
+
+    @property
+    def samples_outside(self) -> int:
+        """Angle mode: samples that fell in no window (a window closed on its last sample's
+        predicted successor, which then landed short of its end: :func:`close_margin`)."""
+        return 0 if self.strategy is None else self.strategy.samples_outside
 
     # ------------------------------------------------------------------ input
     def process_block(self, block: SampleBlock) -> list[Revolution]:

@@ -254,3 +254,123 @@ def test_two_strategies_behind_one_interface():
     timing = RevolutionSegmenter(rec.channels, DEFAULT_LAYOUT)
     timing.process(rec.time_s[:50], rec.strain_ue[:50])
     assert isinstance(timing.strategy, TimingStrategy) and timing.mode == "timing"
+
+
+def _uniform_turns(theta0: float, step: float, n: int, fs: float = 1000.0):
+    """``n`` samples of r1's angle rising by ``step`` a sample from ``theta0`` (unwrapped), and a
+    strain column counting the samples (so a revolution's samples can be named)."""
+    t = np.arange(n) / fs
+    theta = theta0 + step * np.arange(n)
+    return t, theta, np.arange(n, dtype=float).reshape(n, 1)
+
+
+def _wrapped(theta: np.ndarray) -> np.ndarray:
+    return (theta + math.pi) % (2 * math.pi) - math.pi
+
+
+def _angle_segmenter(**kw) -> RevolutionSegmenter:
+    return RevolutionSegmenter(["r1.circ"], DEFAULT_LAYOUT, SegmenterParams(mode="angle", **kw))
+
+
+def test_a_revolution_whose_last_sample_ends_a_block_comes_with_that_block():
+    """Angle mode: window 1 is r1's angle in [pi, 3 pi); its last sample (600) lies half a step
+    short of 3 pi and ends a block. The next sample, one step on, is past the end by far more
+    than the margin: the revolution is emitted with the block, not one block later, with the
+    samples and the turn time of the whole-record cut."""
+    step = 0.02  # rad a sample: 20 rad/s at 1 kHz (16.6 km/h)
+    t, theta, x = _uniform_turns(3 * math.pi - 0.5 * step - 600 * step, step, 1200)
+    ang = _wrapped(theta)
+    seg = _angle_segmenter()
+    got = seg.process(t[:601], x[:601], ang[:601])
+    assert [r.index for r in got] == [1]
+    rev = got[0]
+    assert rev.strain_ue[-1] == 600.0 and rev.theta_rad[-1] < math.pi
+    assert rev.dt_turn_s == pytest.approx(2 * math.pi / (step * 1000.0), rel=1e-9)
+    whole = _angle_segmenter()
+    ref = [r for r in whole.process(t, x, ang) if r.index == 1]
+    assert np.array_equal(ref[0].strain_ue, rev.strain_ue)
+    assert ref[0].dt_turn_s == pytest.approx(rev.dt_turn_s, rel=1e-12)
+    assert seg.samples_outside == 0
+    # without the early close (the rule before): it waits for the sample past the end
+    late = _angle_segmenter(close_early=False)
+    assert late.process(t[:601], x[:601], ang[:601]) == []
+    assert [r.index for r in late.process(t[601:626], x[601:626], ang[601:626])] == [1]
+
+
+def test_a_prediction_within_the_margin_waits_for_the_next_block():
+    """The last sample's successor would pass the window's end by less than the margin: the
+    window is not closed on it; the next block's first sample (past the end) closes it."""
+    from itire.estimator.segmentation import close_margin
+
+    step = 0.02
+    margin = close_margin(1e-3, 3 * 9.81 / 0.23)  # 1 kHz, 3 g at the default radius
+    assert 2e-4 < margin < 5e-4
+    last = 3 * math.pi - step + 0.5 * margin  # the prediction overshoots by half the margin
+    t, theta, x = _uniform_turns(last - 600 * step, step, 1200)
+    ang = _wrapped(theta)
+    seg = _angle_segmenter()
+    assert seg.process(t[:601], x[:601], ang[:601]) == []
+    got = seg.process(t[601:626], x[601:626], ang[601:626])
+    assert [r.index for r in got] == [1] and got[0].strain_ue[-1] == 600.0
+
+
+def test_a_sample_short_of_a_window_closed_early_belongs_to_no_window():
+    """The window closed on its last sample's prediction, then the next sample lands short of
+    the end (the angle jumped back a quarter step, as a DAQ angle point can under hard braking):
+    that sample is in neither revolution, it is counted, and the whole-record cut is the same."""
+    step = 0.02
+    t, theta, x = _uniform_turns(3 * math.pi - 0.5 * step - 600 * step, step, 1100)
+    theta[601:] -= 0.75 * step  # sample 601 at 3 pi - step / 4: short of window 1's end
+    ang = _wrapped(theta)
+    live = _angle_segmenter()
+    revs = live.process(t[:601], x[:601], ang[:601])
+    assert [r.index for r in revs] == [1]
+    for a in range(601, 1100, 25):
+        revs += live.process(t[a : a + 25], x[a : a + 25], ang[a : a + 25])
+    assert [r.index for r in revs] == [1, 2]
+    assert revs[0].strain_ue[-1] == 600.0 and revs[1].strain_ue[0] == 602.0  # 601 in neither
+    assert revs[1].theta_rad[0] >= -math.pi
+    assert live.samples_outside == 1
+    whole = _angle_segmenter()
+    ref = whole.process(t, x, ang) + whole.flush()
+    assert whole.samples_outside == 1
+    assert [r.index for r in ref] == [1, 2]
+    for a, b in zip(revs, ref, strict=True):
+        assert np.array_equal(a.strain_ue, b.strain_ue)
+        assert a.dt_turn_s == pytest.approx(b.dt_turn_s, rel=1e-12)
+
+
+@pytest.mark.parametrize("block", [1, 7, 25])
+def test_live_equals_whole_record_on_the_daqs_stepped_angle(block):
+    """The DAQ's angle: the node's points every 10 samples (quantised to the frame's bit),
+    extrapolated per sample at their OMEGA, on drive-demo (accelerating and braking). Fed in
+    blocks of 1, 7 and 25 samples (every sample the last of a block with 1), the live cut is the
+    whole-record cut: the same revolutions with the same samples."""
+    from itire.simulator.node import angle_frames_data
+
+    sc = load_scenario("drive-demo")
+    rec = simulate(sc, seed=0).record
+    n = min(len(rec.time_s), 12_000)
+    t, x = rec.time_s[:n], rec.strain_ue[:n]
+    a, index, omega = angle_frames_data(rec.angle_rad[:n], t)
+    i = np.arange(n)
+    p = (i // 10) * 10
+    theta = 2 * math.pi * index[p] + a[p] + np.round(omega[p], 2) * (t - t[p])
+    ang = _wrapped(theta)
+    params = SegmenterParams(mode="angle")
+    whole = RevolutionSegmenter(rec.channels, DEFAULT_LAYOUT, params)
+    ref = whole.process(t, x, ang) + whole.flush()
+    live = RevolutionSegmenter(rec.channels, DEFAULT_LAYOUT, params)
+    got = []
+    for k in range(0, n, block):
+        got += live.process(t[k : k + block], x[k : k + block], ang[k : k + block])
+    got += live.flush()
+    assert len(ref) > 100
+    key = lambda r: (r.channel, r.index)  # noqa: E731
+    assert sorted(map(key, got)) == sorted(map(key, ref))
+    by = {key(r): r for r in ref}
+    for r in got:
+        assert np.array_equal(r.time_s, by[key(r)].time_s)
+        assert r.dt_turn_s == pytest.approx(by[key(r)].dt_turn_s, rel=1e-9)
+        assert r.t_peak_s == pytest.approx(by[key(r)].t_peak_s, abs=1e-9)
+    assert live.samples_outside == whole.samples_outside
