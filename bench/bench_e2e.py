@@ -56,6 +56,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -395,8 +396,9 @@ def main() -> int:
     # it began and returned (the pipe write); when its child process was done with the message
     # before, received the command list holding the block and sent the answer
     took = {w: (np.full(cap_b, np.nan), [0]) for w in names}
-    sent = {w: (np.full((cap_b, 2), np.nan), [0]) for w in names}
-    child_at = {w: np.full((int(span_s * 40) + 1000, 3), np.nan) for w in names}
+    sent = {w: (np.full((cap_b, 3), np.nan), [0]) for w in names}  # t0, t1, the child's message number
+    child_at = {w: np.full((int(span_s * 40) + 1000, 4), np.nan) for w in names}
+    msgs: dict[int, int] = defaultdict(int)  # messages written to each child
     commit_at = np.full(int(span_s * 400) + 1000, np.nan)  # host time after the COMMIT, by batch seq
     on_block, handle = svc._on_block, svc._handle
 
@@ -411,7 +413,7 @@ def main() -> int:
         if kind == "result" and 0 <= obj.revolution < len(back_at[obj.wheel]):
             back_at[obj.wheel][obj.revolution] = time.time()
             ct = tuple(getattr(svc.backend, "child_times", ()))
-            child_at[obj.wheel][obj.revolution] = (ct if len(ct) == 3 else (math.nan, *ct[-2:]))[:3]
+            child_at[obj.wheel][obj.revolution] = ct if len(ct) == 4 else (math.nan,) * 4
         handle(kind, obj)
 
     class TimedQueue(type(svc._queue)):
@@ -434,11 +436,14 @@ def main() -> int:
         t0 = time.time()
         send_many0(self, commands)
         t1 = time.time()
-        for kind, obj in commands:
+        to = [self._child_of(kind, obj) for kind, obj in commands]
+        for j in range(len(self._down)) if None in to else set(to):
+            msgs[j] += 1  # the message send_many wrote to child j
+        for (kind, obj), j in zip(commands, to, strict=True):
             if kind == "block" and obj.wheel in sent:
                 a, n = sent[obj.wheel]
                 if n[0] < len(a):
-                    a[n[0]] = (t0, t1)
+                    a[n[0]] = (t0, t1, msgs[j])
                     n[0] += 1
 
     if backend_cls is not None:
@@ -562,13 +567,19 @@ def main() -> int:
             continue
         k = int(np.searchsorted(bt[:, 0], te - 1e-9))  # the first block holding the last sample
         if k < len(bt):
-            c_idle, c_got, c_sent = child_at[wheel][rev]
+            c_idle, c_got, c_sent, seq = child_at[wheel][rev]
             tk = took[wheel][0][k] if k < took[wheel][1][0] else math.nan
             sw, nw = sent[wheel][0], sent[wheel][1][0]
-            s0, s1 = sw[k] if k < nw else (math.nan, math.nan)
-            # the block that completed the revolution: the wheel's last one sent before the child
-            # had it (a later one than k when the end crossing's sample came in the next block)
-            kc = max(k, int(np.searchsorted(sw[:nw, 1], c_got, side="right")) - 1) if k < nw else k
+            s0, s1 = sw[k, :2] if k < nw else (math.nan, math.nan)
+            # the block that completed the revolution: the wheel's block in the message the child
+            # answered with it (a later one than k when the end crossing's sample came in the next
+            # block); by the message number, not by time (a child behind gets later blocks sent
+            # before it reads the one that completed the revolution)
+            kc = k
+            if k < nw and math.isfinite(seq):
+                j = int(np.searchsorted(sw[:nw, 2], seq, side="right")) - 1
+                if j >= k and sw[j, 2] == seq:
+                    kc = j
             sc = sw[kc, 1] if kc < nw else s1
             parts.append((te, bt[k, 1] - te, back - bt[k, 1], committed(b) - back,
                           c_got - bt[k, 1], c_sent - c_got, back - c_sent,

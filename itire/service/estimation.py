@@ -549,6 +549,7 @@ def _child_main(
     tx.send(("ready", None, 0, 0, 0.0))
     cpu = time.thread_time
     stage_cpu = 0.0  # CPU seconds inside the stage (the rest of the process: pipes, wake-ups)
+    seq = 0  # messages received (which one an answer is for: bench_e2e's latency by part)
     while True:
         t_idle = time.time()  # done with the previous message (host clock, like t_got: for bench_e2e)
         try:
@@ -556,6 +557,7 @@ def _child_main(
         except EOFError:  # the parent is gone
             return
         t_got = time.time()  # (host clock: where a revolution's latency goes, for bench_e2e)
+        seq += 1
         cmds = [_decode_command(*c) for c in (msg[1] if msg[0] == "many" else (msg,))]
         flush = cmds[-1][0] == "flush"
         outputs = _dispatch_many(stage, cmds)
@@ -568,7 +570,7 @@ def _child_main(
             # a command's outputs go up at once (latency); one without any (most blocks) sends nothing
             if outs:  # the flush's always holds "done"
                 counts = (stage.revolutions, stage.estimate_errors, stage_cpu)
-                tx.send(("batch", outs, *counts, t_idle, t_got, time.time()))
+                tx.send(("batch", outs, *counts, t_idle, t_got, time.time(), seq))
         if flush:
             return
 
@@ -631,8 +633,9 @@ class ProcessBackend:
         self.start_timeout_s = start_timeout_s
         self._counts = [(0, 0, 0.0)] * n  # per child: revolutions, estimate errors, stage CPU s
         #: host times (s) of the answer being handed on: its child was done with the message before
-        #: (waiting on the pipe from then), received the command list, sent the answer
-        self.child_times: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+        #: (waiting on the pipe from then), received the command list, sent the answer; and which
+        #: of the child's messages (1, 2, ... in the order send_many wrote them) it answers
+        self.child_times: tuple[float, float, float, int] = (math.nan, math.nan, math.nan, 0)
         self.exception: BaseException | None = None
         self._lock = threading.Lock()
         self._closed = False
