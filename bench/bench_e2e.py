@@ -342,6 +342,9 @@ def main() -> int:
     ap.add_argument("--no-can-logger", action="store_true", help="without python-can's can.logger beside it")
     ap.add_argument("--no-lateral", action="store_true", help="estimator.lateral: false (no Fy/Mz pass)")
     ap.add_argument(
+        "--no-close-early", action="store_true", help="estimator.close_early: false (the rule before)"
+    )
+    ap.add_argument(
         "--workers", type=int, default=1, choices=(0, 1, 2, 3, 4), help="estimator.workers (default 1)"
     )
     ap.add_argument("--bus", choices=("virtual", "udp_multicast"), default="virtual",
@@ -373,7 +376,11 @@ def main() -> int:
             "wheels": cfg_wheels,
             "storage": {"database": str(db)},
             "daq": {"batch_interval_s": args.batch_interval, "reorder_window": args.reorder_window},
-            "estimator": {"workers": args.workers, **({"lateral": False} if args.no_lateral else {})},
+            "estimator": {
+                "workers": args.workers,
+                **({"lateral": False} if args.no_lateral else {}),
+                **({"close_early": False} if args.no_close_early else {}),
+            },
         },
         source="bench_e2e",
     )

@@ -51,6 +51,7 @@ The ``estimator:`` section of the configuration (validated by :func:`parse_estim
       strain_model: bending     # FRTM-fit model: bending | paper
       channels: [r1.circ, r2.circ, r3.circ]   # default: every *.circ channel of each wheel
       segmentation: auto        # auto | angle | timing
+      close_early: true         # angle: a revolution out on its last sample (false: on the one after)
       workers: 1                # N: estimation in N child processes (the wheels shared out); 0: in a thread
       fusion: {k: 4.0, rel: 0.05, abs_n: 10.0, exclude_poor_fit: true}   # itire.estimator.fusion.FusionParams
       smoothing: {r_fz_n: 5.0, r_fx_n: 5.0, gate: 5.0}  # itire.estimator.smoothing.SmootherParams
@@ -113,6 +114,11 @@ class EstimatorSettings:
         None, description="channels estimated (default: every *.circ channel)"
     )
     segmentation: Literal["auto", "angle", "timing"] = "auto"
+    close_early: StrictBool = Field(
+        True,
+        description="angle segmentation: a revolution closes on its last sample when the next cannot "
+        "fall short of its end (false: once that sample has arrived, up to a DAQ batch later)",
+    )
     workers: Annotated[int, Field(strict=True, ge=0, le=4)] = Field(
         1, description="N >= 1: estimation in N child processes, the wheels shared out; 0: in a thread"
     )
@@ -162,7 +168,9 @@ class _Wheel:
         self.channels = EstimationStage.channels_for(wcfg, settings)
         self.tire = wcfg.tire
         self.sample_rate_hz = wcfg.sample_rate_hz
-        params = SegmenterParams(mode=settings.segmentation, radius_m=wcfg.tire.R)
+        params = SegmenterParams(
+            mode=settings.segmentation, radius_m=wcfg.tire.R, close_early=settings.close_early
+        )
         self.segmenter = RevolutionSegmenter(
             wcfg.channels, wcfg.layout, params, wheel=wcfg.name, select=self.channels
         )
