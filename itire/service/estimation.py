@@ -51,6 +51,7 @@ The ``estimator:`` section of the configuration (validated by :func:`parse_estim
       strain_model: bending     # FRTM-fit model: bending | paper
       channels: [r1.circ, r2.circ, r3.circ]   # default: every *.circ channel of each wheel
       segmentation: auto        # auto | angle | timing
+      close_early: true         # angle: a revolution out on its last sample (false: on the one after)
       workers: 1                # N: estimation in N child processes (the wheels shared out); 0: in a thread
       fusion: {k: 4.0, rel: 0.05, abs_n: 10.0, exclude_poor_fit: true}   # itire.estimator.fusion.FusionParams
       smoothing: {r_fz_n: 5.0, r_fx_n: 5.0, gate: 5.0}  # itire.estimator.smoothing.SmootherParams
@@ -113,6 +114,11 @@ class EstimatorSettings:
         None, description="channels estimated (default: every *.circ channel)"
     )
     segmentation: Literal["auto", "angle", "timing"] = "auto"
+    close_early: StrictBool = Field(
+        True,
+        description="angle segmentation: a revolution closes on its last sample when the next cannot "
+        "fall short of its end (false: once that sample has arrived, up to a DAQ batch later)",
+    )
     workers: Annotated[int, Field(strict=True, ge=0, le=4)] = Field(
         1, description="N >= 1: estimation in N child processes, the wheels shared out; 0: in a thread"
     )
@@ -162,7 +168,9 @@ class _Wheel:
         self.channels = EstimationStage.channels_for(wcfg, settings)
         self.tire = wcfg.tire
         self.sample_rate_hz = wcfg.sample_rate_hz
-        params = SegmenterParams(mode=settings.segmentation, radius_m=wcfg.tire.R)
+        params = SegmenterParams(
+            mode=settings.segmentation, radius_m=wcfg.tire.R, close_early=settings.close_early
+        )
         self.segmenter = RevolutionSegmenter(
             wcfg.channels, wcfg.layout, params, wheel=wcfg.name, select=self.channels
         )
@@ -549,6 +557,7 @@ def _child_main(
     tx.send(("ready", None, 0, 0, 0.0))
     cpu = time.thread_time
     stage_cpu = 0.0  # CPU seconds inside the stage (the rest of the process: pipes, wake-ups)
+    seq = 0  # messages received (which one an answer is for: bench_e2e's latency by part)
     while True:
         t_idle = time.time()  # done with the previous message (host clock, like t_got: for bench_e2e)
         try:
@@ -556,6 +565,7 @@ def _child_main(
         except EOFError:  # the parent is gone
             return
         t_got = time.time()  # (host clock: where a revolution's latency goes, for bench_e2e)
+        seq += 1
         cmds = [_decode_command(*c) for c in (msg[1] if msg[0] == "many" else (msg,))]
         flush = cmds[-1][0] == "flush"
         outputs = _dispatch_many(stage, cmds)
@@ -568,7 +578,7 @@ def _child_main(
             # a command's outputs go up at once (latency); one without any (most blocks) sends nothing
             if outs:  # the flush's always holds "done"
                 counts = (stage.revolutions, stage.estimate_errors, stage_cpu)
-                tx.send(("batch", outs, *counts, t_idle, t_got, time.time()))
+                tx.send(("batch", outs, *counts, t_idle, t_got, time.time(), seq))
         if flush:
             return
 
@@ -631,8 +641,9 @@ class ProcessBackend:
         self.start_timeout_s = start_timeout_s
         self._counts = [(0, 0, 0.0)] * n  # per child: revolutions, estimate errors, stage CPU s
         #: host times (s) of the answer being handed on: its child was done with the message before
-        #: (waiting on the pipe from then), received the command list, sent the answer
-        self.child_times: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+        #: (waiting on the pipe from then), received the command list, sent the answer; and which
+        #: of the child's messages (1, 2, ... in the order send_many wrote them) it answers
+        self.child_times: tuple[float, float, float, int] = (math.nan, math.nan, math.nan, 0)
         self.exception: BaseException | None = None
         self._lock = threading.Lock()
         self._closed = False
