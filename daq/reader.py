@@ -69,7 +69,7 @@ _DATA = operator.attrgetter("data")
 _ERR = operator.attrgetter("is_error_frame")
 
 
-def message_columns(msgs: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def message_columns(msgs: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
     """python-can Messages -> ``(ts, ids, data (M, 8|64) uint8, lengths, err)``: one C-level pass
     per field (``map`` of an ``attrgetter``), no Python code per frame; ``err`` None when no
     Message is an error frame (the decode then skips its test)."""
@@ -82,7 +82,7 @@ def message_columns(msgs: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.
     return ts, ids, data, lengths, err
 
 
-def chunk_columns(chunks: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def chunk_columns(chunks: list) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
     """The receive thread's chunks (lists of Messages, or :class:`itire.daq.bulk.RawChunk`) in
     arrival order -> one batch of columns (see :meth:`FrameProcessor.process_columns`)."""
     if len(chunks) == 1 and type(chunks[0]) is list:  # the common case: one chunk per batch
