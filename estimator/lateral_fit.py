@@ -22,7 +22,13 @@ The model (``docs/lateral.md`` has the derivation)
 Speed
     The unit response is a tabulated periodic grid of ``u''`` for a unit line load (one inverse
     FFT per tire, :class:`LateralModel`) interpolated at ``phi - phi_j`` for the patch points:
-    no table over ``phi_r``, about 0.3 ms per revolution at 1 kHz (``bench/bench_lateral.py``).
+    no table over ``phi_r``. Per revolution the interpolation reduces the sample angles once and
+    reads a two-period copy of the grid with its forward differences (no modulo per element);
+    the patch's Legendre basis is cached (it does not depend on ``phi_r``); the deflection
+    weights use that the deflection between patch points depends on their lag only (79 angles,
+    not 40 x 40); the fit and its two nested refits are leading blocks of one scaled normal
+    matrix, inverted in one batched call. The same equations as the direct formulas, equal to
+    rounding (``tests/test_est_lateral_fast.py``); ``docs/lateral.md`` has the figures.
 
 Uncertainty and misfit (as :mod:`itire.estimator.frtm_fit`)
     The noise level ``sigma`` is measured from the residual's second differences away from the
@@ -143,6 +149,11 @@ class LateralModel:
 
     ``curvature_grid[j]`` is ``u''`` (m per rad^2) at ``psi_j = 2 pi j / m`` for ``Qy = 1`` N/m
     (a force of ``R`` N); from :func:`itire.physics.lateral.band_stiffness`.
+
+    The interpolation of :meth:`unit_curvature` reads two periods of the grid and its forward
+    differences (``_ext``, ``_ext_d``), so that after one reduction of the sample angles into
+    ``[0, 2 pi)`` every sample-minus-patch-point angle lands inside them without a second modulo.
+    The patch's Legendre basis does not depend on ``phi_r`` (:func:`_basis`, cached).
     """
 
     def __init__(self, tire: TireParams, n_modes: int = N_MODES, grid_points: int = GRID_POINTS) -> None:
@@ -157,6 +168,12 @@ class LateralModel:
         self.deflection_grid = frtm.grid_from_fourier(c / S, np.zeros_like(a), grid_points)
         self.deflection_grid.setflags(write=False)
         self.m = grid_points
+        g = self.curvature_grid
+        ext = np.concatenate([g, g, g[:1]])  # two periods and the first point again
+        self._ext = ext[:-1].copy()
+        self._ext_d = np.diff(ext)  # forward differences: value = ext[i] + f ext_d[i]
+        self._ext.setflags(write=False)
+        self._ext_d.setflags(write=False)
 
     def design(
         self,
@@ -172,26 +189,59 @@ class LateralModel:
         coefficients, and the weights (K,) of the band's mean deflection over the patch (m).
         ``columns``: :meth:`columns` of the same arguments, when the caller has them."""
         R = self.tire.R
-        phi0, dphi = _patch(phi_r, patch_points)
-        xi = -phi0 / phi_r  # x / a, + forward
-        P = npleg.legvander(xi, n_terms - 1)  # (Pp, K)
         if columns is None:
             columns = self.columns(phi, phi_r, n_terms, patch_points)
         A = np.empty((len(phi), n_terms + 1))
         A[:, :n_terms] = (-dz_m / R**2 * 1e6) * columns
         A[:, n_terms] = 1.0
-        dx = R * dphi
-        w_fy = dx * P.sum(axis=0)
-        w_mz = dx * ((R * phi_r * xi) @ P)
-        gu = frtm.sample_periodic(self.deflection_grid, np.subtract.outer(phi0, phi0))
-        w_u = np.mean(gu @ (P * dphi), axis=0)
+        w_fy, w_mz, w_u = self.weights(phi_r, n_terms, patch_points)
         return A, w_fy, w_mz, w_u
+
+    def weights(
+        self, phi_r: float, n_terms: int = N_TERMS, patch_points: int = PATCH_POINTS
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The Fy weights (K,) of the coefficients (N per N/m), their ``sum x q_y dx`` weights
+        (N m per N/m) and the weights (K,) of the band's mean lateral deflection over the patch
+        (m per N/m): midpoint sums over the patch of :data:`PATCH_POINTS` points.
+
+        The deflection at patch point ``i`` of a unit load at ``j`` depends on ``i - j`` only
+        (``phi0_i - phi0_j = (i - j) dphi``): the grid is interpolated at ``2 Pp - 1`` angles
+        and each load point's mean over the patch is a window sum of them."""
+        R = self.tire.R
+        dphi = 2.0 * phi_r / patch_points
+        xi, P, p_sum, xi_p, lags = _basis(n_terms, patch_points)
+        dx = R * dphi
+        w_fy = dx * p_sum
+        w_mz = (dx * R * phi_r) * xi_p
+        t = frtm.sample_periodic(self.deflection_grid, lags * dphi)  # (2 Pp - 1,): lag -(Pp-1) .. Pp-1
+        cs = np.concatenate(([0.0], np.cumsum(t)))
+        # load point j: the mean over i of t[i - j + Pp - 1], i = 0 .. Pp - 1
+        j = np.arange(patch_points)
+        col_mean = (cs[2 * patch_points - 1 - j] - cs[patch_points - 1 - j]) / patch_points
+        w_u = (col_mean @ P) * dphi
+        return w_fy, w_mz, w_u
 
     def unit_curvature(self, phi: np.ndarray, phi_r: float, patch_points: int = PATCH_POINTS) -> np.ndarray:
         """(n, Pp): ``u''`` at ``phi`` of a unit line load at each patch point (the grid
-        interpolated at n x ``patch_points`` angles: the costly part of :meth:`design`)."""
+        interpolated linearly at n x ``patch_points`` angles: the costly part of :meth:`design`).
+
+        The same interpolation as :func:`itire.physics.frtm.sample_periodic` at ``phi - phi0_j``
+        (equal to rounding): the angles are reduced once, in grid units, into ``[m / 2, 3 m / 2)``
+        (``[-pi, pi)`` one period up), so that ``x - phi0_j`` (``|phi0_j| < m / 4`` as
+        ``phi_r < pi / 2``) stays in ``(m / 4, 7 m / 4)`` of the two-period grid."""
+        m = self.m
+        s = m / (2.0 * math.pi)
         phi0, _ = _patch(phi_r, patch_points)
-        return frtm.sample_periodic(self.curvature_grid, np.subtract.outer(np.asarray(phi, float), phi0))
+        if not phi_r < math.pi / 2:
+            return frtm.sample_periodic(self.curvature_grid, np.subtract.outer(np.asarray(phi, float), phi0))
+        xs = np.asarray(phi, float) * s
+        xs += 0.5 * m
+        xs = np.mod(xs, m)
+        xs += 0.5 * m
+        x = np.subtract.outer(xs, phi0 * s)
+        i0 = x.astype(np.intp)  # x > 0: truncation is the floor
+        x -= i0
+        return self._ext[i0] + x * self._ext_d[i0]
 
     def columns(
         self,
@@ -204,15 +254,27 @@ class LateralModel:
         """(n, K): ``u''`` at ``phi`` (m per N/m) of each Legendre term of ``q_y`` on the patch, the
         design's columns before their ``-z/R^2`` scale; ``unit``: :meth:`unit_curvature` of the
         same ``phi, phi_r``, when the caller has it."""
-        phi0, dphi = _patch(phi_r, patch_points)
-        P = npleg.legvander(-phi0 / phi_r, n_terms - 1)  # (Pp, K)
+        P = _basis(n_terms, patch_points)[1]
         g = self.unit_curvature(phi, phi_r, patch_points) if unit is None else unit
-        return g @ (P * dphi)
+        return g @ (P * (2.0 * phi_r / patch_points))
 
 
 def _patch(phi_r: float, patch_points: int) -> tuple[np.ndarray, float]:
     dphi = 2.0 * phi_r / patch_points
     return -phi_r + (np.arange(patch_points) + 0.5) * dphi, dphi
+
+
+@lru_cache(maxsize=32)
+def _basis(n_terms: int, patch_points: int) -> tuple[np.ndarray, ...]:
+    """The patch's Legendre basis, independent of ``phi_r``: ``xi = x / a`` (+ forward) at the
+    patch points (Pp,), ``P = P_k(xi)`` (Pp, K), its column sums (K,), ``xi @ P`` (K,) and the
+    lags ``-(Pp-1) .. Pp-1`` (as floats) of :meth:`LateralModel.weights`; read-only."""
+    xi = 1.0 - (np.arange(patch_points) + 0.5) * (2.0 / patch_points)  # -phi0 / phi_r
+    P = npleg.legvander(xi, n_terms - 1)
+    out = (xi, P, P.sum(axis=0), xi @ P, np.arange(1 - patch_points, patch_points, dtype=float))
+    for a in out:
+        a.setflags(write=False)
+    return out
 
 
 @lru_cache(maxsize=8)
@@ -263,14 +325,27 @@ def fit_lateral(
     A1, w_fy1, w_mz1, w_u1 = model.design(phi, phi_r, dz_m, n_terms + 2, columns=G1)
     if math.isfinite(fx_n):
         w_mz1 = w_mz1 - fx_n * w_u1
-    keep = [*range(n_terms), n_terms + 2]
-    A = A1[:, keep]
-    x, r, cov1 = _lstsq(A, d)
+    # the columns reordered so that the fit and its two nested refits (the next term of each
+    # parity, below) are leading blocks: the K terms, the offset, then terms K and K + 1
+    order, blocks, fill = _nested_order(n_terms)
+    A1 = A1[:, order]
+    wfr = np.append(w_fy1, 0.0)[order]  # the offset weighs 0
+    wmr = np.append(w_mz1, 0.0)[order]
+    nested = len(d) > p + 3
+    sc = 1.0 / np.sqrt(np.einsum("ij,ij->j", A1, A1) + 1e-300)  # column scaling
+    As = A1 * sc
+    M = As.T @ As
+    # the leading blocks' inverses in one call: each block padded to the full size with the
+    # identity (block diagonal, so its inverse's block is the block's inverse)
+    Minv = np.linalg.inv(np.where(blocks, M, fill) if nested else M[:p, :p])
+    ss = sc[:, None] * sc[None, :]
+    x = (Minv[0, :p, :p] if nested else Minv) @ (As[:, :p].T @ d) * sc[:p]
+    cov1 = (Minv[0, :p, :p] if nested else Minv) * ss[:p, :p]
+    r = d - A1[:, :p] @ x
     rss = float(r @ r)
     dof = len(d) - p
     s2 = rss / dof
-    wf = np.append(w_fy1[:n_terms], 0.0)
-    wm = np.append(w_mz1[:n_terms], 0.0)
+    wf, wm = wfr[:p], wmr[:p]
     fy, mz = float(wf @ x), float(wm @ x)
     nz, ndof = residual_noise(phi, r, 0.0, phi_r)
     if noise_ue is not None and math.isfinite(noise_ue):
@@ -282,17 +357,20 @@ def fit_lateral(
     cov = s2 * cov1
     fy_var = float(wf @ cov @ wf)
     mz_var = float(wm @ cov @ wm)
-    if len(d) > p + 3:
+    if nested:
         # the truncation error of K terms, estimated by the next term of each one's parity: the
         # change of Fy (the even P_0's weight) when the next even term is fitted too, of Mz (the
         # odd P_1's first moment) when the next odd term is; less what noise alone makes of that
         # change (nested least squares under the same s^2: the difference of the two variances).
         # By parity the next term of the other kind hardly moves it: with K = 4 the fifth term
         # (P_4) left Mz's truncation (0.15-0.36 % noise-free, the old empirical floor) unseen.
-        for j, (w1, w0, q) in enumerate(((w_fy1, wf, fy), (w_mz1, wm, mz))):
-            m = n_terms + 1 if (n_terms + j) % 2 == 0 else n_terms + 2  # terms up to the next of parity j
-            x1, _, c1 = _lstsq(A1[:, [*range(m), n_terms + 2]], d)
-            wj = np.append(w1[:m], 0.0)
+        b_all = As.T @ d
+        for j, (wr, w0, q) in enumerate(((wfr, wf, fy), (wmr, wm, mz))):
+            k = 1 if (n_terms + j) % 2 == 0 else 2  # the block with the next term of parity j
+            size = p + k
+            c1 = Minv[k, :size, :size] * ss[:size, :size]
+            x1 = Minv[k, :size, :size] @ b_all[:size] * sc[:size]
+            wj = wr[:size]
             dq = float(wj @ x1) - q
             var = max(dq**2 - s2 * (float(wj @ c1 @ wj) - float(w0 @ cov1 @ w0)), 0.0)
             if j == 0:
@@ -327,17 +405,23 @@ def fit_lateral(
     return LateralFit(
         fy_n=fy, fy_sd_n=fy_sd, mz_nm=mz, mz_sd_nm=mz_sd, coef=x[:n_terms], offset_ue=float(x[n_terms]),
         residual_ue=math.sqrt(rss / len(d)), noise_ue=nz, noise_dof=ndof, dof=dof, rss=rss, poor_fit=poor,
-        signal_ue=float(np.std(d)), columns=model.columns(phi, phi_r, n_terms, unit=g),
+        signal_ue=float(np.std(d)), columns=G1[:, :n_terms],
     )  # fmt: skip
 
 
-def _lstsq(A: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Least squares with column scaling: ``x``, the residual and ``(A^T A)^-1``."""
-    s = 1.0 / np.sqrt(np.einsum("ij,ij->j", A, A) + 1e-300)
-    As = A * s
-    Minv = np.linalg.inv(As.T @ As)
-    x = (Minv @ (As.T @ d)) * s
-    return x, d - A @ x, Minv * s[:, None] * s[None, :]
+@lru_cache(maxsize=8)
+def _nested_order(n_terms: int) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """For :func:`fit_lateral`'s design of ``n_terms + 2`` terms and the offset: the column order
+    (the K terms, the offset, terms K and K + 1), the masks (3, p, p) of its leading blocks of
+    ``K + 1``, ``K + 2`` and ``K + 3`` columns, and the identity that pads them."""
+    p = n_terms + 3
+    order = [*range(n_terms), n_terms + 2, n_terms, n_terms + 1]
+    blocks = np.zeros((3, p, p), bool)
+    for k in range(3):
+        blocks[k, : n_terms + 1 + k, : n_terms + 1 + k] = True
+    fill = np.broadcast_to(np.eye(p), (3, p, p))
+    blocks.setflags(write=False)
+    return order, blocks, fill
 
 
 def predicted_curvature_strain(
