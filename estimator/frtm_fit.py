@@ -1329,6 +1329,21 @@ class FrtmFitter:
         self.last_fit = res
         return res
 
+    def warm_from(self, channel: str, res: FitResult) -> None:
+        """Start the next fit of ``channel`` from ``res``, another fit of the same revolution's
+        patch (the live lateral pair: the in-plane fit of the pair's mean, the same samples and
+        contact patch as each rosette's): its patch (``phi_r``, ``theta_c``), its first stage's
+        end and its Fz replace the channel's last revolution's; the channel's own last residual
+        stays (the cold-retry test compares with it). Nothing before the channel's first fit
+        (that one searches cold) or from a fit with a non-finite patch or Fz."""
+        old = self._warm.get(channel)
+        vals = (res.phi_r, res.theta_c, res.fz_n, res.contact_phi_r, res.contact_theta_c)
+        if old is None or not all(math.isfinite(v) for v in vals):
+            return
+        self._warm[channel] = (
+            res.phi_r, res.theta_c, old[2], res.fz_n, res.contact_phi_r, res.contact_theta_c,
+        )  # fmt: skip
+
     @staticmethod
     def _speed_key(omega: float) -> int:
         """The speed band (5 % wide, in log Omega) a polish offset belongs to."""

@@ -824,6 +824,7 @@ def pair_revolution(
     *,
     slip_angle: bool = False,
     centre_pool: list[float] | None = None,
+    warm: FrtmFitter | None = None,
 ) -> LivePair | None:
     """The live form of :func:`lateral_pass` for one revolution of a pair whose two windows are
     the same samples (one cross-section): the in-plane fit of the offset-weighted mean (with
@@ -832,7 +833,11 @@ def pair_revolution(
     fit is poor). None when the windows differ or the in-plane fit fails.
 
     ``centre_pool``: the pair's recent in-plane patch centres for Mz's sd (:func:`centre_sd`),
-    updated here; by default one pool per ``fitter`` (a pair's fitter lives as long as the pair)."""
+    updated here; by default one pool per ``fitter`` (a pair's fitter lives as long as the pair).
+
+    ``warm``: the fitter of the rosettes' own in-plane fits (which follow): their next fits of
+    the pair's channels start from the mean's fit (:meth:`FrtmFitter.warm_from`), this
+    revolution's patch, rather than from their last revolution's."""
     from dataclasses import replace
 
     ea, eb = rev_a.strain_ue, rev_b.strain_ue
@@ -845,6 +850,9 @@ def pair_revolution(
         return None
     if not math.isfinite(res.fz_n):
         return None
+    if warm is not None:
+        for ch in pair.channels:
+            warm.warm_from(ch, res)
     phi = rev_a.theta_rad - res.theta_c
     pool = centre_pool if centre_pool is not None else _LIVE_CENTRES.setdefault(fitter, [])
     sd_c = centre_sd(res.theta_c_sd, pool)

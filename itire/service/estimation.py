@@ -331,7 +331,10 @@ class EstimationStage:
         if fitter is None:
             fitter = w.pair_fitters[p0] = FrtmFitter(replace(w.tire, p0=p0), w.strain_model)
         try:
-            live = lateral_fit.pair_revolution(fitter, w.lateral_model, pair, ra, rb, slip_angle=w.slip_angle)
+            warm = w.fitter_for(w.pressure_pa)  # the rosettes' fits start from the mean's
+            live = lateral_fit.pair_revolution(
+                fitter, w.lateral_model, pair, ra, rb, slip_angle=w.slip_angle, warm=warm
+            )
         except (EstimationError, ArithmeticError, np.linalg.LinAlgError, ValueError) as exc:
             self.estimate_errors += 1
             self.last_error = f"{ra.wheel} {ca}/{cb} rev {ra.index} lateral: {exc}"
