@@ -13,8 +13,12 @@ table, revolution by revolution:
   N m; ``Fz err``: the rms of Fz, N (the in-plane fit with the lateral bending removed);
 * ``2sd``: the share of revolutions whose applied Fy lies within 2 reported sigma.
 
-Run: ``.venv/bin/python bench/bench_lateral_scenarios.py [--seed N]``. The figures depend only
-on the seed (no timing).
+Run: ``.venv/bin/python bench/bench_lateral_scenarios.py [--seed N] [--live [--cold-pair-fits]]``.
+The figures depend only on the seed (no timing). ``--live`` estimates the record as the logger
+does instead (:class:`itire.service.estimation.EstimationStage` fed 25 ms blocks of the wheel's
+nine channels, a left wheel ``FL``; the pair's rosettes' in-plane fits warm-started from the pair
+mean's fit); ``--cold-pair-fits`` with it starts those fits from their last revolution instead
+(the rule before ``FrtmFitter.warm_from``), for a side-by-side table.
 """
 
 from __future__ import annotations
@@ -31,11 +35,42 @@ from itire.simulator.scenario import load_scenario
 SCENARIOS = ("skidpad", "slalom", "braking-in-a-turn")
 
 
-def row(name: str, seed: int) -> dict[str, float]:
+def live_estimates(record) -> list:
+    """The record through the live estimation stage, 25 ms blocks: every row it outputs."""
+    from itire.config import config_from_dict
+    from itire.records import SampleBlock
+    from itire.service.estimation import EstimationStage, _dispatch
+
+    cfg = config_from_dict(
+        {"bus": {"interface": "virtual", "channel": "bench"}, "wheels": [{"name": "FL", "node": 0}]},
+        source="bench_lateral_scenarios",
+    )
+    channels = tuple(cfg.wheels[0].channels)
+    strain = np.column_stack([record.channel(ch) for ch in channels])
+    stage = EstimationStage(cfg)
+    step = max(1, round(0.025 * record.sample_rate_hz))
+    out = []
+    for a in range(0, len(record.time_s), step):
+        b = min(len(record.time_s), a + step)
+        blk = SampleBlock("FL", channels, a, record.time_s[a:b], strain[a:b],
+                          np.zeros((b - a, len(channels)), bool), record.angle_rad[a:b])  # fmt: skip
+        out += _dispatch(stage, "block", blk)
+    out += _dispatch(stage, "flush", None)
+    rows = []
+    for kind, obj in out:
+        if kind == "result":
+            rows.extend(obj.derived())
+    return [e for e in rows if e.channel == "fused"]
+
+
+def row(name: str, seed: int, live: bool = False) -> dict[str, float]:
     sc = load_scenario(name)
     res = simulate(sc, seed=seed)
     truth = {t.revolution: t for t in res.truth}
-    est = estimate_record(res.record, sc.tire, layout=sc.layout, side=sc.side)
+    if live:
+        est = live_estimates(res.record)
+    else:
+        est = estimate_record(res.record, sc.tire, layout=sc.layout, side=sc.side)
     fused = [e for e in est if e.channel == "fused" and math.isfinite(e.fy_n) and e.revolution in truth]
     dfy = np.array([e.fy_n - truth[e.revolution].fy_n for e in fused])
     dmz = np.array([e.mz_nm - truth[e.revolution].mz_nm for e in fused])
@@ -59,12 +94,18 @@ def row(name: str, seed: int) -> dict[str, float]:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--live", action="store_true", help="the live estimation stage, not the offline pipeline")
+    p.add_argument("--cold-pair-fits", action="store_true", help="with --live: no warm start from the mean")
     args = p.parse_args()
+    if args.cold_pair_fits:
+        from itire.estimator.frtm_fit import FrtmFitter
+
+        FrtmFitter.warm_from = lambda self, channel, res: None  # the rule before the warm start
     print("| scenario | revs | \\|Fy\\|max [N] | Fy/Fz | Fy err rms / max [N] | Mz err rms [N m] ", end="")
     print("| Fz err rms [N] | 2sd |")
     print("|---|---|---|---|---|---|---|---|")
     for name in SCENARIOS:
-        r = row(name, args.seed)
+        r = row(name, args.seed, args.live)
         print(
             f"| {name} | {r['revs']}/{r['of']} | {r['fy_max']:.0f} | {r['ratio']:.2f} | "
             f"{r['fy_rms']:.2f} / {r['fy_worst']:.2f} | {r['mz_rms']:.3f} | {r['fz_rms']:.2f} | "
