@@ -339,8 +339,10 @@ def fit_lateral(
     # identity (block diagonal, so its inverse's block is the block's inverse)
     Minv = np.linalg.inv(np.where(blocks, M, fill) if nested else M[:p, :p])
     ss = sc[:, None] * sc[None, :]
-    x = (Minv[0, :p, :p] if nested else Minv) @ (As[:, :p].T @ d) * sc[:p]
-    cov1 = (Minv[0, :p, :p] if nested else Minv) * ss[:p, :p]
+    b_all = As.T @ d
+    M0 = Minv[0, :p, :p] if nested else Minv
+    x = M0 @ b_all[:p] * sc[:p]
+    cov1 = M0 * ss[:p, :p]
     r = d - A1[:, :p] @ x
     rss = float(r @ r)
     dof = len(d) - p
@@ -364,7 +366,6 @@ def fit_lateral(
         # change (nested least squares under the same s^2: the difference of the two variances).
         # By parity the next term of the other kind hardly moves it: with K = 4 the fifth term
         # (P_4) left Mz's truncation (0.15-0.36 % noise-free, the old empirical floor) unseen.
-        b_all = As.T @ d
         for j, (wr, w0, q) in enumerate(((wfr, wf, fy), (wmr, wm, mz))):
             k = 1 if (n_terms + j) % 2 == 0 else 2  # the block with the next term of parity j
             size = p + k
@@ -400,13 +401,19 @@ def fit_lateral(
     mz_var += (abs(fy) * model.tire.R * _finite(centre_sd)) ** 2
     fy_sd, mz_sd = math.sqrt(max(fy_var, 0.0)), math.sqrt(max(mz_var, 0.0))
     ref = max(nz_ref, NOISE_FLOOR_UE) if math.isfinite(nz_ref) else NOISE_FLOOR_UE
-    tol = MODEL_TOL * float(np.ptp(d))
+    tol = MODEL_TOL * float(d.max() - d.min())
     poor = not (rss / dof <= misfit_limit(dof, ndof_ref) * ref**2 + tol**2)
     return LateralFit(
         fy_n=fy, fy_sd_n=fy_sd, mz_nm=mz, mz_sd_nm=mz_sd, coef=x[:n_terms], offset_ue=float(x[n_terms]),
         residual_ue=math.sqrt(rss / len(d)), noise_ue=nz, noise_dof=ndof, dof=dof, rss=rss, poor_fit=poor,
-        signal_ue=float(np.std(d)), columns=G1[:, :n_terms],
+        signal_ue=_std(d), columns=G1[:, :n_terms],
     )  # fmt: skip
+
+
+def _std(d: np.ndarray) -> float:
+    """``np.std(d)`` to rounding, without its argument handling (two numpy calls, not eight)."""
+    c = d - float(d.sum()) / len(d)
+    return math.sqrt(float(c @ c) / len(d))
 
 
 @lru_cache(maxsize=8)
