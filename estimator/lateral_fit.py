@@ -152,8 +152,9 @@ class LateralModel:
 
     The interpolation of :meth:`unit_curvature` reads two periods of the grid and its forward
     differences (``_ext``, ``_ext_d``), so that after one reduction of the sample angles into
-    ``[0, 2 pi)`` every sample-minus-patch-point angle lands inside them without a second modulo.
-    The patch's Legendre basis does not depend on ``phi_r`` (:func:`_basis`, cached).
+    ``[-pi, pi)`` (one period up) every sample-minus-patch-point angle lands inside them without
+    a second modulo; :meth:`weights` reads the deflection grid so (``_dext``, ``_dext_d``). The
+    patch's Legendre basis does not depend on ``phi_r`` (:func:`_basis`, cached).
     """
 
     def __init__(self, tire: TireParams, n_modes: int = N_MODES, grid_points: int = GRID_POINTS) -> None:
@@ -168,12 +169,8 @@ class LateralModel:
         self.deflection_grid = frtm.grid_from_fourier(c / S, np.zeros_like(a), grid_points)
         self.deflection_grid.setflags(write=False)
         self.m = grid_points
-        g = self.curvature_grid
-        ext = np.concatenate([g, g, g[:1]])  # two periods and the first point again
-        self._ext = ext[:-1].copy()
-        self._ext_d = np.diff(ext)  # forward differences: value = ext[i] + f ext_d[i]
-        self._ext.setflags(write=False)
-        self._ext_d.setflags(write=False)
+        self._ext, self._ext_d = _two_periods(self.curvature_grid)
+        self._dext, self._dext_d = _two_periods(self.deflection_grid)
 
     def design(
         self,
@@ -209,16 +206,23 @@ class LateralModel:
         and each load point's mean over the patch is a window sum of them."""
         R = self.tire.R
         dphi = 2.0 * phi_r / patch_points
-        xi, P, p_sum, xi_p, lags = _basis(n_terms, patch_points)
+        xi, P, p_sum, xi_p, lags, hi, lo = _basis(n_terms, patch_points)
         dx = R * dphi
         w_fy = dx * p_sum
         w_mz = (dx * R * phi_r) * xi_p
-        t = frtm.sample_periodic(self.deflection_grid, lags * dphi)  # (2 Pp - 1,): lag -(Pp-1) .. Pp-1
+        # the deflection at the lags -(Pp-1) .. Pp-1 times dphi (|lag dphi| < 2 phi_r): one period
+        # up in grid units, inside the two-period grid while phi_r < pi
+        if phi_r < math.pi:
+            x = lags * (dphi * self.m / (2.0 * math.pi))
+            x += self.m
+            i0 = x.astype(np.intp)
+            x -= i0
+            t = self._dext[i0] + x * self._dext_d[i0]
+        else:
+            t = frtm.sample_periodic(self.deflection_grid, lags * dphi)
         cs = np.concatenate(([0.0], np.cumsum(t)))
-        # load point j: the mean over i of t[i - j + Pp - 1], i = 0 .. Pp - 1
-        j = np.arange(patch_points)
-        col_mean = (cs[2 * patch_points - 1 - j] - cs[patch_points - 1 - j]) / patch_points
-        w_u = (col_mean @ P) * dphi
+        # load point j: the mean over i of t[i - j + Pp - 1], i = 0 .. Pp - 1 (a window sum)
+        w_u = ((cs[hi] - cs[lo]) @ P) * (dphi / patch_points)
         return w_fy, w_mz, w_u
 
     def unit_curvature(self, phi: np.ndarray, phi_r: float, patch_points: int = PATCH_POINTS) -> np.ndarray:
@@ -231,14 +235,14 @@ class LateralModel:
         ``phi_r < pi / 2``) stays in ``(m / 4, 7 m / 4)`` of the two-period grid."""
         m = self.m
         s = m / (2.0 * math.pi)
-        phi0, _ = _patch(phi_r, patch_points)
         if not phi_r < math.pi / 2:
+            phi0, _ = _patch(phi_r, patch_points)
             return frtm.sample_periodic(self.curvature_grid, np.subtract.outer(np.asarray(phi, float), phi0))
         xs = np.asarray(phi, float) * s
         xs += 0.5 * m
         xs = np.mod(xs, m)
         xs += 0.5 * m
-        x = np.subtract.outer(xs, phi0 * s)
+        x = np.subtract.outer(xs, _basis(1, patch_points)[0] * (-phi_r * s))  # phi0_j = -phi_r xi_j
         i0 = x.astype(np.intp)  # x > 0: truncation is the floor
         x -= i0
         return self._ext[i0] + x * self._ext_d[i0]
@@ -264,14 +268,27 @@ def _patch(phi_r: float, patch_points: int) -> tuple[np.ndarray, float]:
     return -phi_r + (np.arange(patch_points) + 0.5) * dphi, dphi
 
 
+def _two_periods(grid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A periodic grid over two periods and its forward differences (``value = ext[i] + f d[i]``
+    for ``0 <= i < 2 m``), read-only."""
+    ext = np.concatenate([grid, grid, grid[:1]])
+    out = (ext[:-1].copy(), np.diff(ext))
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
 @lru_cache(maxsize=32)
 def _basis(n_terms: int, patch_points: int) -> tuple[np.ndarray, ...]:
     """The patch's Legendre basis, independent of ``phi_r``: ``xi = x / a`` (+ forward) at the
-    patch points (Pp,), ``P = P_k(xi)`` (Pp, K), its column sums (K,), ``xi @ P`` (K,) and the
-    lags ``-(Pp-1) .. Pp-1`` (as floats) of :meth:`LateralModel.weights`; read-only."""
+    patch points (Pp,), ``P = P_k(xi)`` (Pp, K), its column sums (K,), ``xi @ P`` (K,), the
+    lags ``-(Pp-1) .. Pp-1`` (as floats) of :meth:`LateralModel.weights` and the window-sum
+    bounds ``2 Pp - 1 - j``, ``Pp - 1 - j`` of its load points; read-only."""
     xi = 1.0 - (np.arange(patch_points) + 0.5) * (2.0 / patch_points)  # -phi0 / phi_r
     P = npleg.legvander(xi, n_terms - 1)
-    out = (xi, P, P.sum(axis=0), xi @ P, np.arange(1 - patch_points, patch_points, dtype=float))
+    j = np.arange(patch_points)
+    lags = np.arange(1 - patch_points, patch_points, dtype=float)
+    out = (xi, P, P.sum(axis=0), xi @ P, lags, 2 * patch_points - 1 - j, patch_points - 1 - j)
     for a in out:
         a.setflags(write=False)
     return out
