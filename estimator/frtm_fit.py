@@ -178,6 +178,8 @@ CONTACT_TERMS = 1  # few samples across the patch: the search for phi_r, theta_c
 POLISH_OFFSET_MAX_RAD = 0.01  # a larger polish offset is not used (FrtmFitter._polish_offset; ~0.003 seen)
 POLISH_OFFSET_POOL = 16  # polish offsets kept per channel (FrtmFitter._polish_offset) ...
 POLISH_OFFSET_MOVE = 0.05  # ... one is used from a first stage within this fraction of its phi_r
+WARM_JUMP = 3.0  # a fit whose residual exceeds this times its warm start's (+1 ue) is retried ...
+WARM_REJECT_MAX = 2  # ... and, if still poor, no start for the next revolution, this many in a row
 NOISE_POOL = 32  # revolutions pooled per channel for the misfit test's noise level
 CENTRE_PRIOR_SD_RAD = math.radians(0.5)  # width of the patch-centre prior (FrtmFitter.centre_prior)
 CENTRE_PRIOR_MIN = 5  # angle-referenced revolutions of a channel before its centre prior is used
@@ -1286,6 +1288,9 @@ class FrtmFitter:
         self._pooled: dict[str, tuple[float, int]] = {}
         self._prior: dict[str, CentrePrior] = {}
         self.last_fit: FitResult | None = None
+        # (channel, its start before the last fit, the offset pool the fit added to): _reject_start
+        self._undo: tuple[str, tuple | None, deque | None] | None = None
+        self._rejected: dict[str, int] = {}  # channel -> its failed fits rejected as starts in a row
 
     def fit(self, rev: Revolution) -> FitResult:
         """Fit one revolution; raises EstimationError when it has too few samples."""
@@ -1307,7 +1312,7 @@ class FrtmFitter:
             polish_offset=None if key is None else self._polish_offset(self._offsets.get(key), search),
             fz_terms=fz_terms if fz_terms > terms else None,
         )  # fmt: skip
-        if warm is not None and (not res.converged or res.residual_ue > 3.0 * warm[2] + 1.0):
+        if warm is not None and (not res.converged or res.residual_ue > WARM_JUMP * warm[2] + 1.0):
             cold = fit_revolution(
                 self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, centres=(start[1],),
                 search_terms=search, centre_prior=prior,
@@ -1321,13 +1326,47 @@ class FrtmFitter:
         self._warm[rev.channel] = (
             res.phi_r, res.theta_c, res.residual_ue, res.fz_n, res.contact_phi_r, res.contact_theta_c,
         )  # fmt: skip
+        self._undo = (rev.channel, warm, None)
         if key is not None:
             offset = (res.phi_r - res.contact_phi_r, res.theta_c - res.contact_theta_c)
             if abs(offset[0]) <= POLISH_OFFSET_MAX_RAD and abs(offset[1]) <= POLISH_OFFSET_MAX_RAD:
                 pool = self._offsets.setdefault(key, deque(maxlen=POLISH_OFFSET_POOL))
                 pool.append((res.contact_phi_r, *offset))
+                self._undo = (rev.channel, warm, pool)
         self.last_fit = res
         return res
+
+    def _reject_start(self, channel: str, res: FitResult) -> bool:
+        """Keep a failed fit of ``channel`` from warm-starting the next revolution.
+
+        Called for the last :meth:`fit` of ``channel`` when it failed its misfit test or did not
+        converge. When its residual also jumped past :data:`WARM_JUMP` times its start's (+1
+        microstrain: the jump that made :meth:`fit` retry), it sits in a wrong basin (a revolution
+        across an abrupt change of load or speed, a transient): the channel keeps the start of
+        the revolution before and the fit's polish offset leaves the pool. At most
+        :data:`WARM_REJECT_MAX` revolutions in a row: a jump that lasts is the new normal (a
+        model that stops fitting, clipping), whose fits are started from each other as before.
+        Returns whether it rejected.
+
+        Warm-started from a failed fit, the next revolutions stayed in its basin: a 90-130 km/h
+        drive with instantaneous steps (``bench_scaling.py``'s) had one rosette wrong for six
+        revolutions after a step (Fz -483 to 287 N at 527 N applied, residual 160-244
+        microstrain, each ``poor_fit``): :meth:`fit`'s retry never ran, being judged against the
+        failed start's own residual.
+        """
+        undo = self._undo
+        if undo is None or undo[0] != channel or undo[1] is None:
+            return False
+        _, warm, pool = undo
+        runs = self._rejected.get(channel, 0)
+        if runs >= WARM_REJECT_MAX or not res.residual_ue > WARM_JUMP * warm[2] + 1.0:
+            return False
+        self._warm[channel] = warm
+        if pool:
+            pool.pop()
+        self._undo = None
+        self._rejected[channel] = runs + 1
+        return True
 
     @staticmethod
     def _speed_key(omega: float) -> int:
@@ -1542,6 +1581,8 @@ class FrtmFitter:
         tol = MODEL_TOL * float(np.ptp(rev.strain_ue))
         if not res.rss / res.dof <= misfit_limit(res.dof, noise_dof) * ref**2 + tol**2:
             flags |= FLAG_POOR_FIT
+        if not (flags & (FLAG_POOR_FIT | FLAG_NOT_CONVERGED) and self._reject_start(rev.channel, res)):
+            self._rejected.pop(rev.channel, None)
         mz, mx = self.model_sd(rev, res)
         if rev.flags & FLAG_SATURATED:
             flags |= FLAG_POOR_FIT  # clipped samples: the strain model does not hold there
