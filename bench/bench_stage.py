@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import functools
 import math
 import pickle
@@ -183,7 +184,8 @@ def main() -> int:
     # the commands as the pipe to the estimator process carries them
     encode = getattr(est_mod, "_encode_command", lambda k, o: (k, o))
     decode = getattr(est_mod, "_decode_command", lambda k, o: (k, o))
-    stored: list[Estimate] = []
+    stored: list[Estimate] = []  # the rows as the database holds them
+    where: dict[tuple[str, str, int], int] = {}
     commits = 0
     t_wall0, t_data0 = time.perf_counter(), float(blocks[0].time_s[-1])
 
@@ -197,11 +199,15 @@ def main() -> int:
         t0 = time.thread_time()
         batch: list = []
         for kind, obj in outs:
-            if kind == "estimate":
+            if kind == "estimate":  # main's code before the revolution left the stage whole
                 batch.append(obj)
             elif kind == "result":
-                batch.extend(obj.derived())
-                batch.extend(FlagUpdate(e.wheel, e.channel, e.revolution, e.flags) for e in obj.flag_updates)
+                if hasattr(obj, "rows"):  # the whole wheel revolution: 5 rows, final flags
+                    batch.extend(obj.rows())
+                else:  # main's: the group's derived rows, fusion's verdict as UPDATEs
+                    batch.extend(obj.derived())
+                    ups = obj.flag_updates
+                    batch.extend(FlagUpdate(e.wheel, e.channel, e.revolution, e.flags) for e in ups)
                 alerts.process_revolution(obj.alert_group())
         ACC["output thread (alerts, rows)"] += time.thread_time() - t0
         if not batch:
@@ -209,7 +215,13 @@ def main() -> int:
         t0 = time.thread_time()
         writer._write(batch)
         ACC["writer transaction"] += time.thread_time() - t0
-        stored.extend(b for b in batch if isinstance(b, Estimate))
+        for b in batch:
+            if isinstance(b, Estimate):
+                where[(b.wheel, b.channel, b.revolution)] = len(stored)
+                stored.append(b)
+            elif isinstance(b, FlagUpdate):  # main's code: the row as the UPDATE leaves it
+                i = where[(b.wheel, b.channel, b.revolution)]
+                stored[i] = dataclasses.replace(stored[i], flags=b.flags)
         return 1
 
     waited: list[float] = []  # CPU s from the batch's start to each fused row's output list
@@ -248,7 +260,7 @@ def main() -> int:
         if kind == "estimate":
             stored.append(obj)
         elif kind == "result":
-            stored.extend(obj.derived())
+            stored.extend(obj.rows() if hasattr(obj, "rows") else obj.derived())
     engine.dispose()
 
     fused = sum(1 for e in stored if e.channel == "fused")
@@ -305,6 +317,7 @@ def compare(rows: list[dict], path: Path) -> int:
         print(f"  compare: {len(rows)} rows, {path} has {len(ref)}: DIFFERENT")
         return 1
     worst: dict[str, float] = {}
+    other: dict[str, int] = defaultdict(int)  # columns that are not floats: rows that differ
     for a, b in zip(rows, ref, strict=True):
         for k, v in a.items():
             w = b[k]
@@ -315,9 +328,14 @@ def compare(rows: list[dict], path: Path) -> int:
                 d = abs(v - x) / max(abs(x), 1e-12) if not (math.isnan(v) or math.isnan(x)) else math.inf
                 worst[k] = max(worst.get(k, 0.0), d)
             elif str(v) != w:
-                where = f"{a['wheel']} rev {a['revolution']} {a['channel']} {k}"
-                print(f"  compare: {where}: {v!r} vs {w!r}: DIFFERENT")
-                return 1
+                other[k] += 1
+                if other[k] <= 5:
+                    where = f"{a['wheel']} rev {a['revolution']} {a['channel']} {k}"
+                    print(f"  compare: {where}: {v!r} vs {w!r}: DIFFERENT")
+    if other:
+        diff = ", ".join(f"{k} ({n} rows)" for k, n in other.items())
+        print(f"  compare: {len(rows)} rows, DIFFERENT in {diff}")
+        return 1
     bad = {k: d for k, d in worst.items() if d > 1e-9}
     top = sorted(worst.items(), key=lambda kv: -kv[1])[:4]
     print("  compare: largest relative differences: " + ", ".join(f"{k} {d:.2g}" for k, d in top))

@@ -197,7 +197,7 @@ def test_estimation_stage_takes_a_block_without_angle_as_a_gap():
     outs += _dispatch(stage, "flush", None)
     events = [o for k, o in outs if k == "event"]
     assert [e.kind for e in events] == ["no_angle"] and events[0].count == 25
-    ests = [o for k, o in outs if k == "estimate"]
+    ests = [s for k, o in outs if k == "result" for s in o.sensors]
     t_hole = rec.time_s[hole]
     before = [e for e in ests if e.t_end_s <= t_hole]
     after = [e for e in ests if e.t_start_s > t_hole]

@@ -105,10 +105,10 @@ def test_the_fit_follows_the_live_pressure_and_records_it(tmp_path):
             blk = SampleBlock("w1", chans, a, rec.time_s[a:b], rec.strain_ue[a:b], sat, rec.angle_rad[a:b],
                               pressure_pa=pressure_pa, temperature_c=41.0)  # fmt: skip
             for kind, obj in _dispatch(stage, "block", blk):
-                if kind == "estimate":
-                    sensors.append(obj)
-                    used.append(obj.pressure_pa)
-                    assert obj.temperature_c == 41.0
+                if kind == "result":
+                    sensors += obj.sensors
+                    used += [e.pressure_pa for e in obj.sensors]
+                    assert all(e.temperature_c == 41.0 for e in obj.sensors)
                 if kind == "result" and obj.fused is not None and math.isfinite(obj.fused.fz_n):
                     fz.append(obj.fused.fz_n)
                     assert obj.fused.pressure_pa == obj.smoothed.pressure_pa == used[-1]

@@ -61,10 +61,8 @@ def _rows(workers: int, wheels: int, blocks: list[SampleBlock]) -> list[dict]:
     done = threading.Event()
 
     def handle(kind: str, obj) -> None:
-        if kind == "estimate":
-            got.append(obj)
-        elif kind == "result":
-            got.extend(obj.derived())
+        if kind == "result":
+            got.extend(obj.rows())
         elif kind == "done":
             done.set()
 

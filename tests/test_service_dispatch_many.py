@@ -67,11 +67,8 @@ def drive() -> tuple[object, list[list[SampleBlock]]]:
 def _rows(outputs) -> list[tuple]:
     rows = []
     for kind, obj in outputs:
-        if kind == "estimate":
-            rows.append(obj.as_row())
-        elif kind == "result":
-            rows += [e.as_row() for e in obj.derived()]
-            rows += [("flags", e.wheel, e.channel, e.revolution, e.flags) for e in obj.flag_updates]
+        if kind == "result":
+            rows += [e.as_row() for e in obj.rows()]
     return [tuple(sorted((k, "nan" if isinstance(v, float) and math.isnan(v) else v)
                          for k, v in r.items())) if isinstance(r, dict) else r for r in rows]  # fmt: skip
 

@@ -1,8 +1,10 @@
-"""The estimation stage's output order: a sensor's estimate is handed on (and so stored) as soon
-as it is fitted, before its revolution's other sensors are in; the revolution's group follows with
-fusion's verdict on the sensors as flag updates."""
+"""The estimation stage's outputs: a wheel revolution leaves whole, as one group holding its
+sensors' estimates with their final flags (fusion's outlier verdict set in them), the fused and the
+smoothed one; r3's estimate, fitted a third of a turn earlier, waits for its group."""
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 
@@ -20,9 +22,10 @@ SCENARIO = {
 }
 
 
-def _outputs(scale_r2: tuple[float, float, float] | None = None) -> list[list[tuple[str, object]]]:
+def _outputs(scale_r2: tuple[float, float, float] | None = None, fitted: dict | None = None):
     """The stage's outputs, one list per 25 ms block (``scale_r2 = (t0, t1, factor)``: r2.circ's
-    strain multiplied by ``factor`` from t0 to t1, s)."""
+    strain multiplied by ``factor`` from t0 to t1, s); ``fitted`` collects the sensor estimates as
+    fitted, before fusion (``take_fresh``)."""
     cfg = config_from_dict(
         {"bus": {"interface": "virtual", "channel": "x"}, "wheels": [{"name": "w1", "node": 0}]},
         source="stage.yaml",
@@ -41,65 +44,68 @@ def _outputs(scale_r2: tuple[float, float, float] | None = None) -> list[list[tu
         b = min(n, a + 25)
         blk = SampleBlock("w1", tuple(chans), a, rec.time_s[a:b], strain[a:b],
                           np.zeros((b - a, len(chans)), bool), rec.angle_rad[a:b])  # fmt: skip
-        batches.append(_dispatch(stage, "block", blk))
-    batches.append(_dispatch(stage, "flush", None))
+        batches.append(_step(stage, "block", blk, fitted))
+    batches.append(_step(stage, "flush", None, fitted))
     return batches
 
 
-def test_each_sensor_estimate_is_handed_on_before_its_revolution_completes():
+def _step(stage, kind, obj, fitted):
+    if fitted is None:
+        return _dispatch(stage, kind, obj)
+    res = stage.process_block(obj) if kind == "block" else stage.flush()
+    fitted.update({(e.channel, e.revolution): e for e in stage.take_fresh()})
+    return [("result", r) for r in res]
+
+
+def test_a_wheel_revolution_leaves_the_stage_whole_with_r3_waiting_for_its_group():
     batches = _outputs()
-    first_seen: dict[tuple[str, int], int] = {}
+    seen: dict[tuple[str, int], int] = {}
+    groups: dict[int, RevolutionResult] = {}
     group_at: dict[int, int] = {}
     for i, outs in enumerate(batches):
+        assert all(kind in ("result", "event", "done") for kind, _ in outs), outs
         for kind, obj in outs:
-            if kind == "estimate":
-                assert isinstance(obj, Estimate)
-                key = (obj.channel, obj.revolution)
-                assert key not in first_seen, f"{key} handed on twice"
-                first_seen[key] = i
-            elif kind == "result":
-                assert isinstance(obj, RevolutionResult)
-                group_at[obj.revolution] = i
-                # every sensor of the group was handed on before (or in) this batch, ahead of the group
-                for s in obj.sensors:
-                    assert first_seen[(s.channel, s.revolution)] <= i
-                assert obj.fused is not None and obj.smoothed is not None
-                assert [e.channel for e in obj.derived()] == ["fused", "smoothed"]
+            if kind != "result":
+                continue
+            assert isinstance(obj, RevolutionResult)
+            groups[obj.revolution], group_at[obj.revolution] = obj, i
+            for s in obj.sensors:
+                key = (s.channel, s.revolution)
+                assert key not in seen, f"{key} handed on twice"
+                seen[key] = i
+            rows = obj.rows()
+            assert rows == [*obj.sensors, *obj.derived()]
+            assert [e.channel for e in obj.derived()] == ["fused", "smoothed"]
     assert batches[-1][-1] == ("done", None)
-    full = [k for k in group_at if all((c, k) in first_seen for c in ("r1.circ", "r2.circ", "r3.circ"))]
+    trio = ["r1.circ", "r2.circ", "r3.circ"]
+    full = [k for k, g in groups.items() if [s.channel for s in g.sensors] == trio]
     assert len(full) >= 5
-    # r3, 123.75 deg ahead of r1/r2 in the direction of rotation, passes the patch a third of a turn
-    # before them: its estimate leaves in an earlier block than the revolution's group, which
-    # comes with the last of r1/r2
-    early = [k for k in full if first_seen[("r3.circ", k)] < group_at[k]]
-    assert early == full
-    # (groups leave in revolution order: one after an incomplete one waits for it to go stale)
-    steady = [k for k in full if k - 1 in full]
-    assert len(steady) >= 4
-    assert all(max(first_seen[("r1.circ", k)], first_seen[("r2.circ", k)]) == group_at[k] for k in steady)
+    # r3, 123.75 deg ahead of r1/r2, ends its window a third of a turn (several 25 ms blocks at
+    # 15 km/h) before the pair: its estimate waited for the group, which came with the pair's block
+    for k in full:
+        r1, r2, r3 = groups[k].sensors
+        assert r3.t_end_s < min(r1.t_end_s, r2.t_end_s) - 0.1, (k, r3.t_end_s, r1.t_end_s)
+        assert group_at[k] * 0.025 >= max(r1.t_end_s, r2.t_end_s) - 0.025
 
 
-def test_fusion_outlier_verdict_comes_as_a_flag_update_of_the_sensor_already_handed_on():
-    clean = {
-        o.revolution: o
-        for outs in _outputs()
-        for kind, o in outs
-        if kind == "estimate" and o.channel == "r2.circ"
-    }
-    batches = _outputs(
-        scale_r2=(clean[4].t_start_s, clean[4].t_end_s, 1.5)
-    )  # r2 reads 50 % high in revolution 4
-    handed: dict[tuple[str, int], Estimate] = {}
-    updates: dict[tuple[str, int], Estimate] = {}
-    for outs in batches:
+def _fitted_and_grouped(scale_r2=None) -> tuple[dict, dict]:
+    """The sensor estimates as fitted (``take_fresh``, before fusion) and as their groups hold them."""
+    fitted: dict[tuple[str, int], Estimate] = {}
+    grouped: dict[tuple[str, int], Estimate] = {}
+    for outs in _outputs(scale_r2, fitted):
         for kind, obj in outs:
-            if kind == "estimate":
-                handed[(obj.channel, obj.revolution)] = obj
-            elif kind == "result":
-                for u in obj.flag_updates:
-                    updates[(u.channel, u.revolution)] = u
-    assert set(updates) == {("r2.circ", 4)}
-    u = updates[("r2.circ", 4)]
-    before = handed[("r2.circ", 4)]
-    assert not before.flags & FLAG_OUTLIER and u.flags == before.flags | FLAG_OUTLIER
-    assert (u.fz_n, u.fx_n) == (before.fz_n, before.fx_n)
+            if kind == "result":
+                grouped.update({(s.channel, s.revolution): s for s in obj.sensors})
+    return fitted, grouped
+
+
+def test_fusion_outlier_verdict_is_set_in_the_sensor_row_itself():
+    clean, _ = _fitted_and_grouped()
+    r2 = clean[("r2.circ", 4)]
+    fitted, grouped = _fitted_and_grouped(scale_r2=(r2.t_start_s, r2.t_end_s, 1.5))  # r2 50 % high in rev 4
+    assert set(grouped) == set(fitted)
+    changed = {k for k in grouped if grouped[k] != fitted[k]}
+    assert changed == {("r2.circ", 4)}
+    before, after = fitted[("r2.circ", 4)], grouped[("r2.circ", 4)]
+    assert not before.flags & FLAG_OUTLIER and after.flags == before.flags | FLAG_OUTLIER
+    assert replace(after, flags=before.flags) == before  # nothing else changed

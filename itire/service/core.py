@@ -503,13 +503,10 @@ class LoggerService:
 
     def _handle(self, kind: str, obj) -> None:
         """One output of the estimation backend (one thread: the worker, or the process reader)."""
-        if kind == "estimate":  # a sensor's estimate, stored at once (fusion follows with the group)
-            self.writer.submit(obj)
-            self._rows_waiting = True
-        elif kind == "result":
+        if kind == "result":  # a wheel revolution: its sensors', fused and smoothed rows
             self._publish(obj)
             self._rows_waiting = True
-        elif kind == "batch_end":  # the outputs of one block are in: commit their rows now
+        elif kind == "batch_end":  # the outputs of one command are in: commit their rows now (together)
             if self._rows_waiting:
                 self._rows_waiting = False
                 self.writer.wake()  # not after the writer's flush interval
@@ -522,12 +519,10 @@ class LoggerService:
                 self.writer.submit(a)
 
     def _publish(self, res: RevolutionResult) -> None:
-        from itire.storage.writer import FlagUpdate, RawStrainItem
+        from itire.storage.writer import RawStrainItem
 
-        # the sensors' rows went in as "estimate"; fusion's verdict on them follows as flag updates
-        self.writer.submit_many(res.derived())
-        updates = res.flag_updates
-        self.writer.submit_many(FlagUpdate(e.wheel, e.channel, e.revolution, e.flags) for e in updates)
+        # the revolution's rows in one transaction: the sensors with fusion's verdict in their flags
+        self.writer.submit_many(res.rows())
         if self.storage_settings.raw_strain:
             rate = self._rates[res.wheel]
             self.writer.submit_many(
@@ -708,6 +703,8 @@ class LoggerService:
                 ok = False
         if self.backend is not None:
             try:
+                if self._worker_exc is not None and not self._flush_after_crash(left() / 2):
+                    ok = False
                 if self._worker_exc is None and not self.backend.join(left() / 2):
                     ok = False
                 if getattr(self.backend, "exception", None) is not None:
@@ -754,6 +751,20 @@ class LoggerService:
         if self.engine is not None:
             self.engine.dispose()
         return ok
+
+    def _flush_after_crash(self, timeout: float) -> bool:
+        """The forwarding thread died: the stage still holds the groups pending (r3's rows wait a
+        third of a turn for theirs), so ask it for a final flush; True when it answered in time."""
+        if self._worker is not None and self._worker.is_alive():
+            return False  # hung, not dead: it may still be inside the stage
+        if self.backend.process and not self.backend.alive():
+            return False
+        try:
+            self.backend.send_many([("flush", None)])
+            return self.backend.join(timeout) if self.backend.process else True
+        except Exception as exc:
+            log_event(logging.ERROR, "flush_failed", reason=_one_line(exc))
+            return False
 
     def install_signal_handlers(self) -> None:
         """SIGTERM and SIGINT stop the service (call from the main thread).

@@ -37,12 +37,17 @@ is not corrected live (offline it is). The wheel's ``side`` (``left`` default) m
 outboard offsets into ISO y. ``estimator.lateral: false`` turns it off (one FRTM fit fewer per
 pair and revolution).
 
-Each sensor estimate is handed on as soon as it is fitted (output ``"estimate"``), so its row is
-stored without waiting for the revolution's other sensors: the rosette 123.75 deg away ends
-its revolution up to a third of a turn later. The revolution's group (output ``"result"``,
-:class:`RevolutionResult`) follows when complete, with the fused and smoothed estimates and
-``flag_updates``: the sensors whose flags fusion changed (``FLAG_OUTLIER``) after they were
-handed on.
+A wheel revolution leaves the stage whole: its group (output ``"result"``,
+:class:`RevolutionResult`) holds the sensors' estimates with their final flags (fusion's
+``FLAG_OUTLIER`` verdict set in them), the fused and the smoothed estimate, so the service
+stores the revolution's rows in one writer transaction, without an UPDATE, and the estimator
+process sends one message up for it. The cost: the rosette 123.75 deg ahead of the pair (r3)
+ends its revolution up to a third of a turn before the group completes, and its row (and any
+alert on it) appears that much later; the fused row's latency is unchanged. Nothing waits for
+ever: a group goes out when complete, when stale (a channel is two revolutions further: it lost
+that revolution to a gap), before a gap or a segmentation error (``flush_pending``) and at the
+end of the stream (``flush``), with the sensors it has. A child process whose stage raises
+hands its pending groups up before it dies (:func:`_child_main`).
 
 The ``estimator:`` section of the configuration (validated by :func:`parse_estimator_settings`)::
 
@@ -149,7 +154,11 @@ class RevolutionResult:
     fused: Estimate | None
     smoothed: Estimate | None
     revolutions: tuple[Revolution, ...] = ()  # the sensors' raw windows (for raw-strain storage)
-    flag_updates: tuple[Estimate, ...] = ()  # sensors whose flags fusion changed after they were handed on
+    flag_updates: tuple[Estimate, ...] = ()  # sensors whose flags fusion changed (already set in ``sensors``)
+
+    def rows(self) -> list[Estimate]:
+        """Every row the revolution stores, in order: the sensors (final flags), fused, smoothed."""
+        return [*self.sensors, *(e for e in (self.fused, self.smoothed) if e is not None)]
 
     def derived(self) -> list[Estimate]:
         """The fused and the smoothed estimate (those that exist)."""
@@ -430,9 +439,9 @@ class _WheelsOnly:
 
 
 def _dispatch(stage: EstimationStage, kind: str, obj) -> list[tuple[str, object]]:
-    """One command -> the ordered outputs: ("estimate", Estimate) for each sensor estimate fitted,
-    then ("result", RevolutionResult) for each complete revolution, ("event", DaqEvent),
-    ("done", None) after the final flush."""
+    """One command -> the ordered outputs: ("result", RevolutionResult) for each revolution group
+    out (its sensors' rows in it), ("event", DaqEvent), ("done", None) after the final flush. A
+    block that completes no group has no outputs (most blocks; r3's window alone is one)."""
     if kind == "block":
         results = stage.process_block(obj)
     elif kind == "flush_pending":
@@ -443,13 +452,26 @@ def _dispatch(stage: EstimationStage, kind: str, obj) -> list[tuple[str, object]
         results = stage.flush()
     else:
         raise ValueError(f"unknown stage command {kind!r}")
-    out: list[tuple[str, object]] = [("estimate", e) for e in stage.take_fresh()]
-    out += [("result", r) for r in results]
+    if stage.fresh:  # the sensors' estimates travel in their groups (RevolutionResult.sensors)
+        stage.fresh.clear()
+    out: list[tuple[str, object]] = [("result", r) for r in results]
     if stage.events:
         out += [("event", e) for e in stage.events]
         stage.events = []
     if kind == "flush":
         out.append(("done", None))
+    return out
+
+
+def _flush_all_pending(stage: EstimationStage) -> list[tuple[str, object]]:
+    """Every wheel's pending groups as outputs (a stage that failed: what it holds is stored)."""
+    out: list[tuple[str, object]] = []
+    for wheel in list(stage.wheels):
+        try:
+            out += [("result", r) for r in stage.flush_pending(wheel)]
+        except Exception:  # pragma: no cover (a stage broken beyond its pending groups)
+            continue
+    stage.fresh.clear()
     return out
 
 
@@ -527,12 +549,25 @@ class InlineBackend:
         self.send_many([(kind, obj)])
 
     def send_many(self, commands: list[tuple[str, object]]) -> None:
-        """Several commands in order (:func:`_dispatch_many`: each output list handed on at once)."""
-        for outs in _dispatch_many(self.stage, commands):
-            for out in outs:
-                self.handle(*out)
-            if outs:
-                self.handle("batch_end", None)
+        """Several commands in order (:func:`_dispatch_many`: each output list handed on at once).
+        A stage that raises hands its pending groups on first (as the child process does)."""
+        outputs = _dispatch_many(self.stage, commands)
+        while True:
+            try:
+                outs = next(outputs, None)
+            except BaseException:
+                outs = _flush_all_pending(self.stage)
+                self._hand_on(outs)
+                raise
+            if outs is None:
+                return
+            self._hand_on(outs)
+
+    def _hand_on(self, outs: list[tuple[str, object]]) -> None:
+        for out in outs:
+            self.handle(*out)
+        if outs:
+            self.handle("batch_end", None)
 
     def alive(self) -> bool:
         return True
@@ -571,11 +606,19 @@ def _child_main(
         outputs = _dispatch_many(stage, cmds)
         while True:
             t0 = cpu()
-            outs = next(outputs, None)
+            try:
+                outs = next(outputs, None)
+            except BaseException:  # the stage failed: its pending groups go up before the child dies
+                outs = _flush_all_pending(stage)
+                if outs:
+                    tx.send(("batch", outs, stage.revolutions, stage.estimate_errors, stage_cpu,
+                             t_idle, t_got, time.time(), seq))  # fmt: skip
+                raise
             stage_cpu += cpu() - t0
             if outs is None:
                 break
-            # a command's outputs go up at once (latency); one without any (most blocks) sends nothing
+            # a command's outputs go up at once (latency): one message a wheel revolution; a
+            # command without any (most blocks, and the one ending r3's window) sends nothing
             if outs:  # the flush's always holds "done"
                 counts = (stage.revolutions, stage.estimate_errors, stage_cpu)
                 tx.send(("batch", outs, *counts, t_idle, t_got, time.time(), seq))
@@ -598,7 +641,8 @@ class ProcessBackend:
     The pipes' cost is per message and wake-up, not per byte: :meth:`send_many` sends what the
     service's queue holds (the wheels' blocks of one DAQ batch) as one message a child, blocks
     travel packed (:func:`encode_block`), and a child answers only the commands that have outputs
-    (a revolution's estimates; most blocks complete none), each at once.
+    (a wheel revolution's group, its sensors' rows in it; most blocks complete none), each at
+    once: one message up a wheel revolution.
     """
 
     process = True
