@@ -616,6 +616,12 @@ def main() -> int:
               + ", ".join(f"{k} {d1[k] - drops0.get(k, 0)}" for k in d1))  # fmt: skip
     print(f"  revolutions estimated {svc.results} (fused rows {n_fused}), rows committed {ws.committed_revolutions}, "  # noqa: E501
           f"writer dropped {ws.dropped}, estimate errors {svc.backend.estimate_errors}")  # fmt: skip
+    if hasattr(svc.backend, "messages_up"):  # the pipes' and the writer's count, whole run
+        revs = max(1, n_fused)
+        print(f"  pipe messages down {svc.backend.messages_down} ({svc.backend.messages_down / wall:.1f}/s), "
+              f"up {svc.backend.messages_up} ({svc.backend.messages_up / revs:.2f} a wheel revolution); "
+              f"writer transactions {ws.committed_batches} ({ws.committed_batches / revs:.2f} a wheel "
+              "revolution)")  # fmt: skip
     total = 100.0 * (cpu1 - cpu0) / (t_last - t_start)
     if mw is not None:
         span = t_last - mw[0]

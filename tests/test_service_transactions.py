@@ -114,7 +114,7 @@ def test_each_wheel_revolution_is_one_transaction_of_its_five_rows_without_updat
 def test_a_dead_forwarding_thread_still_stores_the_groups_pending_in_the_stage(tmp_path, workers):
     svc, sim = _service(tmp_path, workers, f"itire-test-tx-crash-{workers}", fault="worker-crash@1.0")
     svc.start()
-    code = _run(svc, sim, until_extra=lambda: svc.failed.is_set())
+    code = _run(svc, sim, until_extra=lambda: False)  # ends when the main loop notices the failure
     assert code == 1 and svc._worker_exc is not None
     rows = _rows(tmp_path / "t.db")
     assert any(ch == "fused" for _, ch, _, _ in rows)

@@ -760,8 +760,9 @@ class LoggerService:
         if self.backend.process and not self.backend.alive():
             return False
         try:
-            self.backend.send_many([("flush", None)])
-            return self.backend.join(timeout) if self.backend.process else True
+            if not self.backend.try_flush(timeout / 2):
+                return False
+            return self.backend.join(timeout / 2) if self.backend.process else True
         except Exception as exc:
             log_event(logging.ERROR, "flush_failed", reason=_one_line(exc))
             return False

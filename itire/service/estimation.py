@@ -569,6 +569,11 @@ class InlineBackend:
         if outs:
             self.handle("batch_end", None)
 
+    def try_flush(self, timeout: float) -> bool:
+        """The final flush (the calling thread runs it); True when it ran."""
+        self.send_many([("flush", None)])
+        return True
+
     def alive(self) -> bool:
         return True
 
@@ -689,6 +694,8 @@ class ProcessBackend:
         #: of the child's messages (1, 2, ... in the order send_many wrote them) it answers
         self.child_times: tuple[float, float, float, int] = (math.nan, math.nan, math.nan, 0)
         self.exception: BaseException | None = None
+        self.messages_down = 0  # messages written down the children's pipes (one a child a send_many)
+        self.messages_up = 0  # answers received (one a command with outputs: a wheel revolution's)
         self._lock = threading.Lock()
         self._closed = False
         self._thread = threading.Thread(target=self._read, name="itire-estimation-out", daemon=True)
@@ -768,10 +775,28 @@ class ProcessBackend:
                         conn.send(cmds[0])
                     elif cmds:
                         conn.send(("many", cmds))
+                    self.messages_down += bool(cmds)
                 except (OSError, TypeError, ValueError):
                     if self._closed:  # closed by a stop that gave up waiting: the commands are moot
                         return
                     raise
+
+    def try_flush(self, timeout: float) -> bool:
+        """The final flush down every child's pipe without blocking on a full one (a child far
+        behind or hung: the forwarding thread is gone and nobody else writes); True when every
+        child got it within ``timeout`` (its answers come on the output thread, as ever)."""
+        import select
+        import time
+
+        deadline = time.monotonic() + timeout
+        with self._lock:
+            for conn in self._down:
+                # writable: a page of the pipe is free, room for the few bytes of ("flush", None)
+                _, ok, _ = select.select([], [conn.fileno()], [], max(0.0, deadline - time.monotonic()))
+                if not ok:
+                    return False
+                conn.send(("flush", None))
+        return True
 
     def _read(self) -> None:
         from multiprocessing.connection import wait
@@ -786,6 +811,7 @@ class ProcessBackend:
                     except EOFError:
                         code = self.procs[j].exitcode
                         raise RuntimeError(f"estimator process died (exit code {code})") from None
+                    self.messages_up += 1
                     self._counts[j] = (revs, errs, cpu)
                     self.child_times = tuple(times)
                     for out in outs:
