@@ -10,6 +10,7 @@ import textwrap
 import time
 from pathlib import Path
 
+import can
 import pytest
 
 from itire.config import config_from_dict
@@ -101,3 +102,30 @@ def test_the_schema_name_bounds_fit_the_storage_columns(tmp_path):
     for kw in ({"name": wheel + "w"}, {"rosettes": [{"name": rosette + "r", "mount_angle_deg": 0.0}]}):
         with pytest.raises(ConfigError, match="String should have at most"):
             config(tmp_path, **kw)
+
+
+def test_an_estimator_process_that_cannot_start_is_the_error_reported(tmp_path, monkeypatch):
+    """The child's start failing (no fork, a spawn refused) is the error the start raises, not a
+    later one from tearing down the threads that never started; no session is left behind."""
+    import multiprocessing.context as mpc
+
+    def refuse(self):
+        raise OSError(12, "Cannot allocate memory")
+
+    monkeypatch.setattr(mpc.SpawnProcess, "start", refuse)
+    cfg = config_from_dict(
+        {
+            "bus": {"interface": "virtual", "channel": "start-test-proc"},
+            "wheels": [{"name": "w1", "node": 0}],
+            "storage": {"database": str(tmp_path / "t.db")},
+            "estimator": {"workers": 1},
+        },
+        source="start.yaml",
+        base_dir=tmp_path,
+    )
+    kwargs = cfg.bus.bus_kwargs()
+    svc = LoggerService(cfg, bus_factory=lambda: can.Bus(**kwargs),
+                        options=ServiceOptions(status_path=tmp_path / "status.json"))  # fmt: skip
+    with pytest.raises(OSError, match="Cannot allocate memory"):
+        svc.start()
+    assert sessions(tmp_path / "t.db") == []

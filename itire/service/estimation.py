@@ -834,9 +834,13 @@ class ProcessBackend:
         return self._thread.is_alive() and all(p.is_alive() for p in self.procs)
 
     def join(self, timeout: float) -> bool:
-        self._thread.join(timeout)
+        """Wait for the output thread and the children; what never started (a failed start) is
+        not waited for."""
+        if self._thread.ident is not None:
+            self._thread.join(timeout)
         for p in self.procs:
-            p.join(max(0.1, timeout / 10))
+            if p.pid is not None:
+                p.join(max(0.1, timeout / 10))
         return not self._thread.is_alive()
 
     def close(self, timeout: float = 2.0) -> None:
