@@ -42,6 +42,7 @@ revolution it falls in: that revolution is not emitted.
 from __future__ import annotations
 
 import math
+import operator
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -167,6 +168,12 @@ def refine_peak(x: np.ndarray, i: int, half: int) -> float:
 class SampleBuffer:
     """The wheel's buffered samples, shared by the channels and read by the strategy.
 
+    The samples live in preallocated arrays (twice what is held when they fill, at least):
+    appending a block writes it after the last sample and dropping moves the start, so a block
+    costs three slice assignments instead of three concatenations of the whole buffer. The
+    attributes are views of the held samples, renewed by :meth:`append` and :meth:`drop`: valid
+    until the next of those (copy what is kept).
+
     Attributes
     ----------
     t : (N,) time, s.
@@ -175,26 +182,54 @@ class SampleBuffer:
     n0 : absolute sample index of ``t[0]`` (samples dropped so far).
     """
 
-    __slots__ = ("t", "x", "sat", "n0")
+    __slots__ = ("t", "x", "sat", "n0", "_t", "_x", "_sat", "_a", "_b")
 
-    def __init__(self, n_channels: int) -> None:
-        self.t = np.empty(0)
-        self.x = np.empty((0, n_channels))
-        self.sat = np.zeros((0, n_channels), bool)
+    def __init__(self, n_channels: int, capacity: int = 1024) -> None:
+        self._t = np.empty(capacity)
+        self._x = np.empty((capacity, n_channels))
+        self._sat = np.zeros((capacity, n_channels), bool)
+        self._a = self._b = 0  # the held samples are [_a, _b) of the arrays
         self.n0 = 0
+        self._views()
+
+    def _views(self) -> None:
+        a, b = self._a, self._b
+        self.t, self.x, self.sat = self._t[a:b], self._x[a:b], self._sat[a:b]
 
     def __len__(self) -> int:
-        return len(self.t)
+        return self._b - self._a
 
     def append(self, t: np.ndarray, x: np.ndarray, sat: np.ndarray) -> None:
-        self.t = np.concatenate([self.t, t])
-        self.x = np.concatenate([self.x, x])
-        self.sat = np.concatenate([self.sat, sat])
+        n = len(t)
+        if self._b + n > len(self._t):
+            self._make_room(n)
+        b, e = self._b, self._b + n
+        self._t[b:e] = t
+        self._x[b:e] = x
+        self._sat[b:e] = sat
+        self._b = e
+        self._views()
+
+    def _make_room(self, n: int) -> None:
+        """Move the held samples to the start of new arrays with room for ``n`` more."""
+        a, b = self._a, self._b
+        m = b - a
+        cap = len(self._t)
+        while cap < 2 * (m + n):
+            cap *= 2
+        c = self._x.shape[1]
+        t, x, sat = np.empty(cap), np.empty((cap, c)), np.zeros((cap, c), bool)
+        t[:m], x[:m], sat[:m] = self._t[a:b], self._x[a:b], self._sat[a:b]
+        self._t, self._x, self._sat = t, x, sat
+        self._a, self._b = 0, m
 
     def drop(self, k: int) -> None:
         """Forget the first ``k`` samples."""
-        self.t, self.x, self.sat = self.t[k:], self.x[k:], self.sat[k:]
+        self._a = min(self._a + k, self._b)
+        if self._a == self._b:
+            self._a = self._b = 0
         self.n0 += k
+        self._views()
 
 
 class _Channel:
@@ -354,34 +389,94 @@ class AngleStrategy(SegmentationStrategy):
     ) -> None:
         super().__init__(channels, params, wheel)
         self._alpha = params.max_decel_mps2 / params.radius_m  # rad/s^2, for close_margin
-        self._psi = np.empty(0)  # unwrapped reference angle of the buffered samples
+        # unwrapped reference angle of the buffered samples: _psi, a view of [_pa, _pb) of a
+        # preallocated array (as SampleBuffer's), aligned with the buffer
+        self._store = np.empty(1024)
+        self._pa = self._pb = 0
+        self._psi = self._store[:0]
         self._last_psi: tuple[float, float, float] | None = None  # (t, psi, rate) at buffer end
 
     def _channel(self, name: str, col: int, mount: float) -> _AngleChannel:
         return _AngleChannel(name, col, mount)
 
     def append(self, time_s: np.ndarray, angle_rad: np.ndarray | None) -> None:
-        self._psi = np.concatenate([self._psi, self._unwrap(time_s, np.asarray(angle_rad, float))])
+        angle = np.asarray(angle_rad, float)
+        n = len(angle)
+        if self._pb + n > len(self._store):
+            m = self._pb - self._pa
+            cap = len(self._store)
+            while cap < 2 * (m + n):
+                cap *= 2
+            store = np.empty(cap)
+            store[:m] = self._store[self._pa : self._pb]
+            self._store, self._pa, self._pb = store, 0, m
+        b = self._pb
+        self._unwrap(time_s, angle, self._store[b : b + n])
+        self._pb = b + n
+        self._psi = self._store[self._pa : self._pb]
 
-    def _unwrap(self, t: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    def _unwrap(self, t: np.ndarray, angle: np.ndarray, out: np.ndarray) -> None:
+        """The block's angle unwrapped and continued from the buffer's end, into ``out``."""
         # most blocks hold no wrap: np.unwrap's result is then the angle itself (its corrections
-        # are all 0), at a tenth of its cost on a 25-sample block
-        if len(angle) < 2 or float(np.abs(np.diff(angle)).max()) < math.pi:
-            psi = angle.astype(float, copy=True)
+        # are all 0), at a tenth of its cost on a 25-sample block. The test on Python floats (the
+        # same differences and comparisons as numpy's, a few us less on 25 samples); a block with
+        # a non-finite angle takes numpy's test, as before
+        a = angle.tolist()
+        n = len(a)
+        if n < 2:
+            src = angle
+        elif math.isfinite(sum(a)) and max(map(abs, map(operator.sub, a[1:], a))) < math.pi:
+            src = angle
+        elif float(np.abs(np.diff(angle)).max()) < math.pi:
+            src = angle
         else:
-            psi = np.unwrap(angle)
+            src = np.unwrap(angle)
+        first, last = (a[0], a[-1]) if src is angle else (float(src[0]), float(src[-1]))
+        t_first, t_end = float(t[0]), float(t[-1])
         if self._last_psi is not None:
             t_last, psi_last, rate = self._last_psi
-            predicted = psi_last + rate * (t[0] - t_last)
-            psi = psi + TWO_PI * round((predicted - psi[0]) / TWO_PI)
-        if len(psi) >= 2:
-            rate = float((psi[-1] - psi[0]) / (t[-1] - t[0]))
+            predicted = psi_last + rate * (t_first - t_last)
+            c = TWO_PI * round((predicted - first) / TWO_PI)
+            np.add(src, c, out=out)
+            first, last = first + c, last + c
+        else:
+            out[:] = src
+        if n >= 2:
+            rate = (last - first) / (t_end - t_first)
         elif self._last_psi is not None:
             rate = self._last_psi[2]
         else:
             rate = 0.0
-        self._last_psi = (float(t[-1]), float(psi[-1]), rate)
-        return psi
+        self._last_psi = (t_end, last, rate)
+
+    def emit(self, buf: SampleBuffer, final: bool) -> list[Revolution]:
+        """The revolutions of every channel that the buffer now completes.
+
+        A channel whose pending window cannot close yet (most blocks) is passed over on the
+        buffer's last two samples (Python floats), before anything is built for it."""
+        psi = self._psi
+        out: list[Revolution] = []
+        if final or not len(psi):
+            for st in self.channels:
+                out.extend(self._emit_channel(buf, st, final))
+            return out
+        last = float(psi[-1])
+        close_early = self.params.close_early
+        if len(psi) >= 2:
+            reach = 2.0 * last - float(psi[-2])  # the predicted successor of the last sample
+            t = buf.t
+            margin = close_margin(float(t[-1]) - float(t[-2]), self._alpha)
+        else:
+            reach, margin = -math.inf, 0.0  # no prediction from one sample
+        for st in self.channels:
+            if st.next_k is not None:
+                # the pending window is not complete (most blocks): theta_u not needed. Conservative
+                # by 1e-9 rad (psi + mount rounds differently from theta_u): window_end decides
+                end = TWO_PI * st.next_k + math.pi - st.mount - 1e-9
+                if last < end and (not close_early or reach < end + margin):
+                    continue
+            out.extend(self._emit_channel(buf, st, final))
+        return out
 
     def _emit_channel(self, buf: SampleBuffer, st: _AngleChannel, final: bool) -> list[Revolution]:
         psi = self._psi
@@ -389,17 +484,6 @@ class AngleStrategy(SegmentationStrategy):
         if st.next_k is None:
             # the first window fully inside
             st.next_k = int(math.ceil((psi[0] + st.mount + math.pi - 1e-9) / TWO_PI))
-        elif not final:
-            # the pending window is not complete (most blocks): theta_u not needed. Conservative
-            # by 1e-9 rad (psi + mount rounds differently from theta_u): window_end decides
-            end = TWO_PI * st.next_k + math.pi - st.mount - 1e-9
-            last = psi[-1]
-            if last < end:
-                if not self.params.close_early or len(psi) < 2:
-                    return []
-                dt = t[-1] - t[-2]
-                if 2.0 * last - psi[-2] < end + close_margin(dt, self._alpha):
-                    return []
         theta_u = psi + st.mount  # unwrapped gauge angle
         out = []
         n = len(theta_u)
@@ -477,7 +561,8 @@ class AngleStrategy(SegmentationStrategy):
         return _in_completion_order(self.emit(buf, final=True)) if len(buf) >= 3 else []
 
     def reset(self, buf: SampleBuffer) -> None:
-        self._psi = self._psi[:0]
+        self._pa = self._pb = 0
+        self._psi = self._store[:0]
         for st in self.channels:
             st.next_k = None
             st.closed_at = None
@@ -488,7 +573,7 @@ class AngleStrategy(SegmentationStrategy):
             if st.next_k is None:
                 return 0
             lo = TWO_PI * st.next_k - math.pi - st.mount
-            keep = min(keep, int(np.searchsorted(self._psi, lo, "left")) - 2)
+            keep = min(keep, int(self._psi.searchsorted(lo, "left")) - 2)
         return keep
 
     def abandon(self, buf: SampleBuffer, keep_from: int) -> None:
@@ -503,7 +588,8 @@ class AngleStrategy(SegmentationStrategy):
         return sum(st.outside for st in self.channels)
 
     def dropped(self, k: int) -> None:
-        self._psi = self._psi[k:]
+        self._pa = min(self._pa + k, self._pb)
+        self._psi = self._store[self._pa : self._pb]
 
 
 class _TimingChannel(_Channel):
