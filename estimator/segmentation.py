@@ -328,7 +328,7 @@ class SegmentationStrategy(ABC):
             channel=st.name,
             time_s=buf.t[i0:i1].copy(),
             strain_ue=buf.x[i0:i1, st.col].copy(),
-            theta_rad=np.asarray(theta, float).copy(),
+            theta_rad=np.array(theta, float),  # a copy
             t_peak_s=float(t_pk),
             dt_turn_s=float(dt_turn),
             angle_referenced=referenced,
@@ -395,6 +395,7 @@ class AngleStrategy(SegmentationStrategy):
         self._pa = self._pb = 0
         self._psi = self._store[:0]
         self._last_psi: tuple[float, float, float] | None = None  # (t, psi, rate) at buffer end
+        self._tail: tuple[float, float, float] | None = None  # emit's (last psi, prediction, margin)
 
     def _channel(self, name: str, col: int, mount: float) -> _AngleChannel:
         return _AngleChannel(name, col, mount)
@@ -456,27 +457,33 @@ class AngleStrategy(SegmentationStrategy):
         buffer's last two samples (Python floats), before anything is built for it."""
         psi = self._psi
         out: list[Revolution] = []
-        if final or not len(psi):
-            for st in self.channels:
-                out.extend(self._emit_channel(buf, st, final))
-            return out
-        last = float(psi[-1])
-        close_early = self.params.close_early
-        if len(psi) >= 2:
-            reach = 2.0 * last - float(psi[-2])  # the predicted successor of the last sample
-            t = buf.t
-            margin = close_margin(float(t[-1]) - float(t[-2]), self._alpha)
-        else:
-            reach, margin = -math.inf, 0.0  # no prediction from one sample
+        self._tail = None
+        if not final and len(psi):
+            last = float(psi[-1])
+            if len(psi) >= 2:
+                reach = 2.0 * last - float(psi[-2])  # the predicted successor of the last sample
+                t = buf.t
+                margin = close_margin(float(t[-1]) - float(t[-2]), self._alpha)
+            else:
+                reach, margin = -math.inf, 0.0  # no prediction from one sample
+            self._tail = (last, reach, margin)
         for st in self.channels:
-            if st.next_k is not None:
-                # the pending window is not complete (most blocks): theta_u not needed. Conservative
-                # by 1e-9 rad (psi + mount rounds differently from theta_u): window_end decides
-                end = TWO_PI * st.next_k + math.pi - st.mount - 1e-9
-                if last < end and (not close_early or reach < end + margin):
-                    continue
+            if st.next_k is not None and self._waits(st):
+                continue
             out.extend(self._emit_channel(buf, st, final))
         return out
+
+    def _waits(self, st: _AngleChannel) -> bool:
+        """Not at the end of the stream, the channel's pending window cannot close on the buffer
+        as it is (most blocks): theta_u not needed. Conservative by 1e-9 rad (psi + mount rounds
+        differently from theta_u): :meth:`window_end` decides the others. It looks at the last
+        sample only, so a window whose early end lies on an earlier sample (the angle's step
+        halved within a sample: not a rolling wheel) is emitted with a later block, cut the same."""
+        if self._tail is None:
+            return False
+        last, reach, margin = self._tail
+        end = TWO_PI * st.next_k + math.pi - st.mount - 1e-9
+        return last < end and (not self.params.close_early or reach < end + margin)
 
     def _emit_channel(self, buf: SampleBuffer, st: _AngleChannel, final: bool) -> list[Revolution]:
         psi = self._psi
@@ -489,9 +496,11 @@ class AngleStrategy(SegmentationStrategy):
         n = len(theta_u)
         step = float(theta_u[-1] - theta_u[-2]) if n >= 2 else 0.0
         while True:
+            if out and self._waits(st):  # the next window (most often incomplete)
+                break
             k = st.next_k
             lo, hi = TWO_PI * k - math.pi, TWO_PI * k + math.pi
-            i0 = int(np.searchsorted(theta_u, lo, "left"))
+            i0 = int(theta_u.searchsorted(lo, "left"))
             i1, predicted = self.window_end(theta_u, t, i0, hi)
             if i1 >= n and not predicted:
                 # at the end of the stream a window missing less than one sample step is complete
@@ -511,7 +520,7 @@ class AngleStrategy(SegmentationStrategy):
                 t_hi = float(t[j] + (hi - theta_u[j]) / (theta_u[j] - theta_u[j - 1]) * (t[j] - t[j - 1]))
             else:
                 t_hi = _cross(t, theta_u, i1, hi)
-            ic = int(np.searchsorted(theta_u, TWO_PI * k, "left"))
+            ic = int(theta_u.searchsorted(TWO_PI * k, "left"))
             t_pk = _cross(t, theta_u, ic, TWO_PI * k)
             dt_turn = t_hi - t_lo
             # reference-equivalent index: r1 passes the centre at theta_u - mount = 2 pi k' ...
@@ -543,17 +552,18 @@ class AngleStrategy(SegmentationStrategy):
         end comes from the prediction (the sample at ``end``, if any, may still lie below ``hi``:
         it then belongs to no window).
         """
-        i1 = int(np.searchsorted(theta_u, hi, "left"))
+        i1 = int(theta_u.searchsorted(hi, "left"))
         if not self.params.close_early:
             return i1, False
         a = max(i0, 1)
         if i1 <= a:
             return i1, False
-        th = theta_u[a - 1 : i1]
-        dt = np.diff(t[a - 1 : i1])
-        hit = np.flatnonzero(2.0 * th[1:] - th[:-1] >= hi + close_margin(dt, self._alpha))
-        if hit.size:
-            return a + int(hit[0]) + 1, True
+        th, tt = theta_u[a - 1 : i1], t[a - 1 : i1]
+        dt = tt[1:] - tt[:-1]  # np.diff's operation, without its wrapper
+        hit = 2.0 * th[1:] - th[:-1] >= hi + close_margin(dt, self._alpha)
+        j = int(hit.argmax())  # the first True
+        if hit[j]:
+            return a + j + 1, True
         return i1, False
 
     def close_before_gap(self, buf: SampleBuffer) -> list[Revolution]:
