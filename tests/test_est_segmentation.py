@@ -314,6 +314,22 @@ def test_a_prediction_within_the_margin_waits_for_the_next_block():
     assert [r.index for r in got] == [1] and got[0].strain_ue[-1] == 600.0
 
 
+def test_a_prediction_just_past_the_margin_closes_with_the_block():
+    """The last sample's successor would pass the window's end by 1.5 margins: the window closes
+    with this block (the quick per-block test passes over no window that can close)."""
+    from itire.estimator.segmentation import close_margin
+
+    step = 0.02
+    margin = close_margin(1e-3, 3 * 9.81 / 0.23)
+    last = 3 * math.pi - step + 1.5 * margin
+    t, theta, x = _uniform_turns(last - 600 * step, step, 1200)
+    ang = _wrapped(theta)
+    seg = _angle_segmenter()
+    assert seg.process(t[:300], x[:300], ang[:300]) == []  # window 1 pending from here on
+    got = seg.process(t[300:601], x[300:601], ang[300:601])
+    assert [r.index for r in got] == [1] and got[0].strain_ue[-1] == 600.0
+
+
 def test_a_sample_short_of_a_window_closed_early_belongs_to_no_window():
     """The window closed on its last sample's prediction, then the next sample lands short of
     the end (the angle jumped back a quarter step, as a DAQ angle point can under hard braking):
@@ -374,3 +390,134 @@ def test_live_equals_whole_record_on_the_daqs_stepped_angle(block):
         assert r.dt_turn_s == pytest.approx(by[key(r)].dt_turn_s, rel=1e-9)
         assert r.t_peak_s == pytest.approx(by[key(r)].t_peak_s, abs=1e-9)
     assert live.samples_outside == whole.samples_outside
+
+
+def test_sample_buffer_holds_what_concatenation_would():
+    """The preallocated buffer (slice writes, a moving start, arrays renewed when full) holds,
+    after any sequence of appends and drops, exactly what concatenating and slicing would."""
+    from itire.estimator.segmentation import SampleBuffer
+
+    rng = np.random.default_rng(3)
+    buf = SampleBuffer(3, capacity=16)
+    t_ref, x_ref, s_ref = np.empty(0), np.empty((0, 3)), np.zeros((0, 3), bool)
+    dropped = 0
+    for _ in range(400):
+        n = int(rng.integers(1, 40))
+        t, x, s = rng.random(n), rng.random((n, 3)), rng.random((n, 3)) < 0.1
+        buf.append(t, x, s)
+        t_ref, x_ref, s_ref = (
+            np.concatenate([t_ref, t]),
+            np.concatenate([x_ref, x]),
+            np.concatenate([s_ref, s]),
+        )
+        k = int(rng.integers(0, len(t_ref) + 1)) if rng.random() < 0.4 else 0
+        buf.drop(k)
+        t_ref, x_ref, s_ref = t_ref[k:], x_ref[k:], s_ref[k:]
+        dropped += k
+        assert len(buf) == len(t_ref) and buf.n0 == dropped
+        assert (
+            np.array_equal(buf.t, t_ref) and np.array_equal(buf.x, x_ref) and np.array_equal(buf.sat, s_ref)
+        )
+
+
+@pytest.mark.parametrize("close_early", [True, False])
+@pytest.mark.parametrize("block", [1, 7, 25, 26, "random"])
+def test_live_cut_equals_the_whole_record_whatever_the_blocks(block, close_early):
+    """Angle mode on drive-demo (speeding up, braking) with saturated samples scattered in: fed
+    in blocks of 1, 7, 25, 26 or 1-60 samples (the per-block fast path, the buffer's moving
+    start and renewals), the live revolutions are the whole record's, sample for sample, with
+    the same flags; the angles and times agree to rounding (the whole record is unwrapped at
+    once)."""
+    sc = load_scenario("drive-demo")
+    rec = simulate(sc, seed=0).record
+    n = min(len(rec.time_s), 9000)
+    t, x, ang = rec.time_s[:n], rec.strain_ue[:n], rec.angle_rad[:n]
+    sat = np.random.default_rng(5).random(x.shape) < 2e-4
+    params = SegmenterParams(mode="angle", close_early=close_early)
+    whole = RevolutionSegmenter(rec.channels, DEFAULT_LAYOUT, params)
+    ref = whole.process(t, x, ang, sat) + whole.flush()
+    live = RevolutionSegmenter(rec.channels, DEFAULT_LAYOUT, params)
+    rng = np.random.default_rng(7)
+    got, a = [], 0
+    while a < n:
+        b = min(n, a + (int(rng.integers(1, 61)) if block == "random" else block))
+        got += live.process(t[a:b], x[a:b], ang[a:b], sat[a:b])
+        a = b
+    got += live.flush()
+    assert len(ref) > 60 and any(r.flags for r in ref) and not all(r.flags for r in ref)
+    key = lambda r: (r.channel, r.index)  # noqa: E731
+    assert sorted(map(key, got)) == sorted(map(key, ref))
+    by = {key(r): r for r in ref}
+    for r in got:
+        w = by[key(r)]
+        assert np.array_equal(r.time_s, w.time_s) and np.array_equal(r.strain_ue, w.strain_ue)
+        assert r.flags == w.flags
+        assert np.allclose(r.theta_rad, w.theta_rad, rtol=0, atol=1e-9)
+        assert r.dt_turn_s == pytest.approx(w.dt_turn_s, rel=1e-9)
+        assert r.t_peak_s == pytest.approx(w.t_peak_s, abs=1e-9)
+    assert live.samples_outside == whole.samples_outside
+
+
+def test_a_block_ending_on_a_windows_end_closes_it():
+    """The block's last sample lies on window 1's end (3 pi, to rounding): the window is complete
+    with that block, with the samples before it, as in the whole record."""
+    step = 0.02
+    t, theta, x = _uniform_turns(3 * math.pi - 600 * step, step, 1200)
+    ang = _wrapped(theta)
+    for close_early in (True, False):
+        seg = _angle_segmenter(close_early=close_early)
+        got = seg.process(t[:601], x[:601], ang[:601])
+        whole = _angle_segmenter(close_early=close_early)
+        ref = [r for r in whole.process(t, x, ang) if r.index == 1]
+        if close_early or theta[600] >= 3 * math.pi:  # else sample 600 is its last: it waits
+            assert [r.index for r in got] == [1]
+            assert np.array_equal(got[0].strain_ue, ref[0].strain_ue)
+        got += seg.process(t[601:626], x[601:626], ang[601:626])
+        assert np.array_equal([r for r in got if r.index == 1][0].strain_ue, ref[0].strain_ue)
+
+
+@pytest.mark.parametrize("block", [7, 25])
+def test_a_gap_inside_a_window_cuts_as_two_records(block):
+    """A block after a gap (``gap_before``) lands inside a revolution: the live cut is that of the
+    two pieces segmented apart (what precedes the gap closed as at the end of a record, what
+    follows acquired afresh), sample for sample; nothing spans the gap."""
+    sc = load_scenario("drive-demo")
+    rec = simulate(sc, seed=0).record
+    n = min(len(rec.time_s), 8000)
+    t, x, ang = rec.time_s[:n], rec.strain_ue[:n], rec.angle_rad[:n]
+    g0, g1 = 3001, 3390  # samples lost in the gap (inside a revolution at this speed)
+    params = SegmenterParams(mode="angle")
+
+    def cut(a, b):
+        s = RevolutionSegmenter(rec.channels, DEFAULT_LAYOUT, params)
+        return s.process(t[a:b], x[a:b], ang[a:b]) + s.flush()
+
+    ref = cut(0, g0) + cut(g1, n)
+    live = RevolutionSegmenter(rec.channels, DEFAULT_LAYOUT, params)
+    got = []
+    for a, b, gap in [(k, min(k + block, g0), False) for k in range(0, g0, block)] + [
+        (k, min(k + block, n), k == g1) for k in range(g1, n, block)
+    ]:
+        got += live.process(t[a:b], x[a:b], ang[a:b], gap_before=gap)
+    got += live.flush()
+    key = lambda r: (r.channel, float(r.time_s[0]), float(r.time_s[-1]))  # noqa: E731
+    assert len(ref) > 40
+    assert sorted(map(key, got)) == sorted(map(key, ref))
+    assert not any(r.time_s[0] < t[g1] and r.time_s[-1] > t[g0 - 1] for r in got)
+
+
+def test_a_block_holding_several_window_ends_emits_them_all():
+    """One block spanning three windows' ends emits the three revolutions with it (not one a
+    block), and a later block ending short of the next end emits nothing."""
+    step = 0.02
+    t, theta, x = _uniform_turns(math.pi + 0.25 * step, step, 1600)  # sample 0 just inside window 0
+    ang = _wrapped(theta)
+    seg = _angle_segmenter()
+    got = seg.process(t[:1300], x[:1300], ang[:1300])  # windows 1-3: samples 314-1256
+    assert [r.index for r in got] == [1, 2, 3]
+    assert seg.process(t[1300:1310], x[1300:1310], ang[1300:1310]) == []
+    # window k holds the samples i with 2 pi k - pi <= -pi + step / 4 + step i < 2 pi k + pi
+    first = [math.ceil((2 * math.pi * k - 0.25 * step) / step) for k in (1, 2, 3, 4)]
+    assert [(r.strain_ue[0], len(r.strain_ue)) for r in got] == [
+        (a, b - a) for a, b in zip(first[:-1], first[1:], strict=True)
+    ]
