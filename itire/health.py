@@ -417,10 +417,24 @@ def _finite(xs: Iterable[float]) -> list[float]:
     return [float(x) for x in xs if x is not None and math.isfinite(x)]
 
 
+def _median(vals: list[float]) -> float:
+    """``np.median`` of a few finite floats, in plain Python (the same value: the middle one, or
+    the two middle ones' sum halved; numpy's fixed cost is most of a 3-value median)."""
+    s = sorted(vals)
+    h = len(s) // 2
+    return s[h] if len(s) % 2 else (s[h - 1] + s[h]) / 2.0
+
+
 def split_group(group: Sequence[Estimate]) -> tuple[Estimate | None, list[Estimate]]:
     """(the fused estimate or None, the per-sensor estimates) of one wheel's revolution."""
-    fused = next((e for e in group if e.channel == FUSED), None)
-    return fused, [e for e in group if e.channel != FUSED]
+    fused = None
+    sensors = []
+    for e in group:
+        if e.channel != FUSED:
+            sensors.append(e)
+        elif fused is None:
+            fused = e
+    return fused, sensors
 
 
 def wheel_value(group: Sequence[Estimate], attr: str) -> float | None:
@@ -431,7 +445,7 @@ def wheel_value(group: Sequence[Estimate], attr: str) -> float | None:
         if v is not None and math.isfinite(v):
             return float(v)
     vals = _finite(getattr(e, attr) for e in sensors)
-    return float(np.median(vals)) if vals else None
+    return _median(vals) if vals else None
 
 
 def observe_fz(group: Sequence[Estimate]) -> float | None:
@@ -453,6 +467,8 @@ def friction_utilisation(fx_n, fy_n, fz_n):
     revolution without a lateral estimate has a NaN Fy: its utilisation is unknown, not
     abs(Fx)/Fz).
     """
+    if type(fx_n) is float and type(fy_n) is float and type(fz_n) is float:  # one revolution's
+        return float(np.hypot(fx_n, fy_n)) / fz_n if fz_n > 0 else math.nan
     fx, fy, fz = (np.asarray(a, dtype=float) for a in (fx_n, fy_n, fz_n))
     with np.errstate(invalid="ignore", divide="ignore"):
         mu = np.where(fz > 0, np.hypot(fx, fy) / np.where(fz > 0, fz, 1.0), np.nan)
@@ -472,7 +488,7 @@ def relative_spread(values: Sequence[float]) -> float | None:
     vals = _finite(values)
     if len(vals) < 2:
         return None
-    med = abs(float(np.median(vals)))
+    med = abs(_median(vals))
     if med == 0:
         return None
     return (max(vals) - min(vals)) / med
