@@ -153,18 +153,26 @@ class ForceSmoother:
         ``fz_sd_n``, ``fx_sd_n``: the revolution's 1-sigma, N (its measurement noise; NaN: the
         parameters' ``r_*``)."""
         kf, p = self.kf, self.params
+        # around filterpy's calls, Python floats where numpy calls were (what measurement_noise and
+        # np.isfinite give, without their fixed cost: the filter runs twice a wheel revolution)
+        finite = math.isfinite(fz_n) and math.isfinite(fx_n)
+        if not finite and self.started:  # a prediction only
+            kf.predict()
+            return float(kf.x[0]), float(kf.x[1]), False
+        if not finite:
+            return float("nan"), float("nan"), False
         z = np.array([fz_n, fx_n], float)
-        R = measurement_noise(self.R, fz_sd_n, fx_sd_n)
+        R = self.R.copy()
+        if math.isfinite(fz_sd_n) and fz_sd_n > 0:
+            R[0, 0] = fz_sd_n * fz_sd_n
+        if math.isfinite(fx_sd_n) and fx_sd_n > 0:
+            R[1, 1] = fx_sd_n * fx_sd_n
         if not self.started:
-            if not np.all(np.isfinite(z)):
-                return float("nan"), float("nan"), False
-            kf.x = z.copy()
-            kf.P = R.copy()
+            kf.x = z  # (fresh arrays: nothing else holds them)
+            kf.P = R
             self.started = True
             return float(z[0]), float(z[1]), True
         kf.predict()
-        if not np.all(np.isfinite(z)):
-            return float(kf.x[0]), float(kf.x[1]), False
         kf.update(z, R=R)
         if kf.mahalanobis > p.gate:
             kf.x = z.copy()

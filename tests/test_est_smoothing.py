@@ -207,3 +207,47 @@ def test_fused_sd_is_calibrated_over_many_revolutions():
         inside += abs(fused.fz_n - 1500.0) <= 2.0 * fused.fz_sd_n
         total += 1
     assert 0.93 <= inside / total <= 0.995, inside / total
+
+
+def test_force_smoother_is_filterpys_filter_exactly():
+    """ForceSmoother.step (Python floats around filterpy's calls) gives, bit for bit, what a
+    filterpy KalmanFilter driven the plain way gives (R from measurement_noise, np.isfinite on
+    the measurement): leading NaNs, one NaN force, missing or zero sds, a restart."""
+    from filterpy.kalman import KalmanFilter
+
+    rng = np.random.default_rng(21)
+    n = 60
+    z = np.column_stack([np.r_[np.full(30, 800.0), np.full(30, 1300.0)], np.full(n, -150.0)])
+    z += rng.normal(0.0, 4.0, z.shape)
+    z[:2] = np.nan
+    z[9, 1] = np.nan
+    z[17, 0] = np.nan
+    sd = np.column_stack([rng.uniform(2.0, 6.0, n), rng.uniform(1.0, 4.0, n)])
+    sd[5, 0], sd[6, 1], sd[8] = np.nan, 0.0, np.nan
+    p = SmootherParams(q_fz_n=1.0, q_fx_n=0.5, gate=5.0)
+    Q, R = p.matrices()
+    kf = KalmanFilter(dim_x=2, dim_z=2)
+    kf.F, kf.H, kf.Q, kf.R = np.eye(2), np.eye(2), Q, R
+    started, restarts = False, []
+    sm = ForceSmoother(p)
+    for k in range(n):
+        zk, Rk = np.array(z[k], float), measurement_noise(R, *sd[k])
+        if not started:
+            want = (np.nan, np.nan, False)
+            if np.all(np.isfinite(zk)):
+                kf.x, kf.P, started = zk.copy(), Rk.copy(), True
+                want = (float(zk[0]), float(zk[1]), True)
+        else:
+            kf.predict()
+            want = (float(kf.x[0]), float(kf.x[1]), False)
+            if np.all(np.isfinite(zk)):
+                kf.update(zk, R=Rk)
+                want = (float(kf.x[0]), float(kf.x[1]), False)
+                if kf.mahalanobis > p.gate:
+                    kf.x, kf.P = zk.copy(), Rk.copy()
+                    want = (float(zk[0]), float(zk[1]), True)
+                    restarts.append(k)
+        got = sm.step(*z[k], *sd[k])
+        assert np.array_equal(got[:2], want[:2], equal_nan=True) and got[2] == want[2], k
+        assert np.array_equal(sm.kf.P, kf.P) and np.array_equal(sm.kf.x, kf.x)
+    assert 30 in restarts  # the load step

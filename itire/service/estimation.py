@@ -296,9 +296,10 @@ class EstimationStage:
             out += self._estimate(w, w.segmenter.flush(), final=True)
         return out
 
-    def _estimate_one(self, w: _Wheel, rev: Revolution) -> Estimate:
+    def _estimate_one(self, w: _Wheel, rev: Revolution, **fields) -> Estimate:
+        """The revolution's estimate with the wheel's pressure and temperature (and ``fields``)."""
         est = self._estimate_raw(w, rev)
-        return replace(est, pressure_pa=w.p0(w.pressure_pa), temperature_c=w.temperature_c)
+        return replace(est, pressure_pa=w.p0(w.pressure_pa), temperature_c=w.temperature_c, **fields)
 
     def _estimate_raw(self, w: _Wheel, rev: Revolution) -> Estimate:
         try:
@@ -341,8 +342,7 @@ class EstimationStage:
         fields = lateral_fit.lateral_fields(live.fit, live.slip_angle_rad, live.slip_angle_sd_rad)
         out = []
         for r, strain in ((ra, live.strain_a_ue), (rb, live.strain_b_ue)):
-            est = self._estimate_one(w, replace(r, strain_ue=strain))
-            out.append((r, replace(est, **fields)))
+            out.append((r, self._estimate_one(w, replace(r, strain_ue=strain), **fields)))
         return out
 
     def _pairs_first(
@@ -407,14 +407,15 @@ class EstimationStage:
                 s if math.isfinite(f) else math.nan
                 for s, f in zip(w.smoother.sd, (fused.fz_sd_n, fused.fx_sd_n), strict=True)
             )
-            smoothed = replace(
-                fused, channel=SMOOTHED, fz_n=fz, fx_n=fx, fz_sd_n=fz_sd, fx_sd_n=fx_sd,
-                flags=fused.flags | FLAG_SMOOTHED,
-            )  # fmt: skip
+            lat_smoothed = {}
             if lateral:
                 fy, mz, _ = w.lateral_smoother.step(fused.fy_n, fused.mz_nm, fused.fy_sd_n, fused.mz_sd_nm)
                 fy_sd, mz_sd = w.lateral_smoother.sd
-                smoothed = replace(smoothed, fy_n=fy, mz_nm=mz, fy_sd_n=fy_sd, mz_sd_nm=mz_sd)
+                lat_smoothed = {"fy_n": fy, "mz_nm": mz, "fy_sd_n": fy_sd, "mz_sd_nm": mz_sd}
+            smoothed = replace(
+                fused, channel=SMOOTHED, fz_n=fz, fx_n=fx, fz_sd_n=fz_sd, fx_sd_n=fx_sd,
+                flags=fused.flags | FLAG_SMOOTHED, **lat_smoothed,
+            )  # fmt: skip
         windows = tuple(w.windows.pop(k, ()))
         return RevolutionResult(w.name, k, tuple(sensors), fused, smoothed, windows, changed)
 
