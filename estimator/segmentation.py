@@ -328,7 +328,7 @@ class SegmentationStrategy(ABC):
             channel=st.name,
             time_s=buf.t[i0:i1].copy(),
             strain_ue=buf.x[i0:i1, st.col].copy(),
-            theta_rad=np.array(theta, float),  # a copy
+            theta_rad=np.asarray(theta, float),  # (every caller's is a fresh array)
             t_peak_s=float(t_pk),
             dt_turn_s=float(dt_turn),
             angle_referenced=referenced,
@@ -500,8 +500,9 @@ class AngleStrategy(SegmentationStrategy):
                 break
             k = st.next_k
             lo, hi = TWO_PI * k - math.pi, TWO_PI * k + math.pi
-            i0 = int(theta_u.searchsorted(lo, "left"))
-            i1, predicted = self.window_end(theta_u, t, i0, hi)
+            # the window's start, centre and end sample in one search
+            i0, ic, i1 = theta_u.searchsorted([lo, TWO_PI * k, hi], "left").tolist()
+            i1, predicted = self.window_end(theta_u, t, i0, hi, i1)
             if i1 >= n and not predicted:
                 # at the end of the stream a window missing less than one sample step is complete
                 if not (final and n >= 2 and step > 0 and hi - theta_u[-1] < step):
@@ -517,10 +518,10 @@ class AngleStrategy(SegmentationStrategy):
             t_lo = _cross(t, theta_u, i0, lo)
             if predicted:  # extrapolate the end crossing by one step from the last sample
                 j = i1 - 1
-                t_hi = float(t[j] + (hi - theta_u[j]) / (theta_u[j] - theta_u[j - 1]) * (t[j] - t[j - 1]))
+                tj, th_j, th_p = float(t[j]), float(theta_u[j]), float(theta_u[j - 1])
+                t_hi = tj + (hi - th_j) / (th_j - th_p) * (tj - float(t[j - 1]))
             else:
                 t_hi = _cross(t, theta_u, i1, hi)
-            ic = int(theta_u.searchsorted(TWO_PI * k, "left"))
             t_pk = _cross(t, theta_u, ic, TWO_PI * k)
             dt_turn = t_hi - t_lo
             # reference-equivalent index: r1 passes the centre at theta_u - mount = 2 pi k' ...
@@ -530,7 +531,9 @@ class AngleStrategy(SegmentationStrategy):
             )
         return out
 
-    def window_end(self, theta_u: np.ndarray, t: np.ndarray, i0: int, hi: float) -> tuple[int, bool]:
+    def window_end(
+        self, theta_u: np.ndarray, t: np.ndarray, i0: int, hi: float, i1: int | None = None
+    ) -> tuple[int, bool]:
         """Where the window from ``i0`` ending at the gauge angle ``hi`` ends.
 
         The end (exclusive) is the first sample at or past ``hi`` or, before it, the sample after
@@ -545,6 +548,7 @@ class AngleStrategy(SegmentationStrategy):
         t : (N,) time, s.
         i0 : the window's first sample.
         hi : the window's end, rad.
+        i1 : the first sample at or past ``hi`` when the caller has it (else searched).
 
         Returns
         -------
@@ -552,7 +556,8 @@ class AngleStrategy(SegmentationStrategy):
         end comes from the prediction (the sample at ``end``, if any, may still lie below ``hi``:
         it then belongs to no window).
         """
-        i1 = int(theta_u.searchsorted(hi, "left"))
+        if i1 is None:
+            i1 = int(theta_u.searchsorted(hi, "left"))
         if not self.params.close_early:
             return i1, False
         a = max(i0, 1)
@@ -1082,9 +1087,10 @@ def _cross(t: np.ndarray, theta: np.ndarray, i: int, level: float) -> float:
         return float(t[0])
     if i >= len(t):
         return float(t[-1])
-    th0, th1 = theta[i - 1], theta[i]
+    th0, th1 = float(theta[i - 1]), float(theta[i])  # Python floats: numpy's scalar arithmetic is
+    t0 = float(t[i - 1])  # slower, with the same IEEE results
     f = (level - th0) / (th1 - th0) if th1 != th0 else 0.0
-    return float(t[i - 1] + f * (t[i] - t[i - 1]))
+    return t0 + f * (float(t[i]) - t0)
 
 
 def segment_record(
