@@ -401,7 +401,7 @@ class AngleStrategy(SegmentationStrategy):
         return _AngleChannel(name, col, mount)
 
     def append(self, time_s: np.ndarray, angle_rad: np.ndarray | None) -> None:
-        angle = np.asarray(angle_rad, float)
+        angle = _as_array(angle_rad, _F64)
         n = len(angle)
         if self._pb + n > len(self._store):
             m = self._pb - self._pa
@@ -879,6 +879,17 @@ class TimingStrategy(SegmentationStrategy):
         return self._revolution(buf, st, k, i0, i1, theta, t_pk, dt_turn, False)
 
 
+_F64, _BOOL = np.dtype(float), np.dtype(bool)
+
+
+def _as_array(a, dtype: np.dtype) -> np.ndarray:
+    """``np.asarray(a, dtype)``, returning a block's own arrays without a numpy call (each costs
+    microseconds when the process wakes up for a block)."""
+    if type(a) is np.ndarray and a.dtype is dtype:
+        return a
+    return np.asarray(a, dtype)
+
+
 def _in_completion_order(revs: list[Revolution]) -> list[Revolution]:
     revs.sort(key=lambda r: (r.t_end_s, r.channel))
     return revs
@@ -973,8 +984,11 @@ class RevolutionSegmenter:
         gap_before: bool = False,
     ) -> list[Revolution]:
         """Append samples ``(N,)`` times and ``(N, C)`` strain; return completed revolutions."""
-        time_s = np.asarray(time_s, float)
-        strain_ue = np.asarray(strain_ue, float).reshape(len(time_s), len(self.channels))
+        time_s = _as_array(time_s, _F64)
+        shape = (len(time_s), len(self.channels))
+        strain_ue = _as_array(strain_ue, _F64)
+        if strain_ue.shape != shape:
+            strain_ue = strain_ue.reshape(shape)
         if self.strategy is None:
             mode = "angle" if angle_rad is not None else "timing"
             self.strategy = make_strategy(mode, self._selected, self.params, self.wheel)
@@ -986,7 +1000,7 @@ class RevolutionSegmenter:
             closed = self._close_before_gap() if len(buf) else []
             self._drop_buffer()
             return closed
-        sat = np.zeros(strain_ue.shape, bool) if saturated is None else np.asarray(saturated, bool)
+        sat = np.zeros(strain_ue.shape, bool) if saturated is None else _as_array(saturated, _BOOL)
         closed: list[Revolution] = []
         if gap_before and len(buf):
             closed = self._close_before_gap()
