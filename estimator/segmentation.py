@@ -168,9 +168,10 @@ def refine_peak(x: np.ndarray, i: int, half: int) -> float:
 class SampleBuffer:
     """The wheel's buffered samples, shared by the channels and read by the strategy.
 
-    The samples live in preallocated arrays (twice what is held when they fill, at least):
-    appending a block writes it after the last sample and dropping moves the start, so a block
-    costs three slice assignments instead of three concatenations of the whole buffer. The
+    The samples live in preallocated arrays (renewed when full, with room for as many samples
+    again as are held): appending a block writes it after the last sample and dropping moves the
+    start, so a block costs three slice assignments instead of three concatenations of the whole
+    buffer; a whole record in one block takes arrays of its own size. The
     attributes are views of the held samples, renewed by :meth:`append` and :meth:`drop`: valid
     until the next of those (copy what is kept).
 
@@ -214,9 +215,7 @@ class SampleBuffer:
         """Move the held samples to the start of new arrays with room for ``n`` more."""
         a, b = self._a, self._b
         m = b - a
-        cap = len(self._t)
-        while cap < 2 * (m + n):
-            cap *= 2
+        cap = max(len(self._t), 2 * m + n)  # room for as many again as held (a record: no more)
         c = self._x.shape[1]
         t, x, sat = np.empty(cap), np.empty((cap, c)), np.zeros((cap, c), bool)
         t[:m], x[:m], sat[:m] = self._t[a:b], self._x[a:b], self._sat[a:b]
@@ -405,10 +404,7 @@ class AngleStrategy(SegmentationStrategy):
         n = len(angle)
         if self._pb + n > len(self._store):
             m = self._pb - self._pa
-            cap = len(self._store)
-            while cap < 2 * (m + n):
-                cap *= 2
-            store = np.empty(cap)
+            store = np.empty(max(len(self._store), 2 * m + n))  # as SampleBuffer._make_room
             store[:m] = self._store[self._pa : self._pb]
             self._store, self._pa, self._pb = store, 0, m
         b = self._pb
