@@ -46,6 +46,7 @@ import operator
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -377,6 +378,23 @@ def close_margin(dt_s: np.ndarray | float, alpha_rad_s2: float) -> np.ndarray | 
     return alpha_rad_s2 * dt_s * dt_s + 2.0 * ANGLE_RESOLUTION_RAD
 
 
+class _AngleBlock(NamedTuple):
+    """A block's unwrapped angle, ready to store (``src + c``; ``c`` None: ``src`` as it is), with
+    its first, second-to-last and last angle (rad) and time (s) as Python floats (NaN for the
+    second-to-last of a 1-sample block) and whether both are non-decreasing within it."""
+
+    src: np.ndarray
+    c: float | None
+    n: int
+    psi_first: float
+    psi_prev: float
+    psi_last: float
+    t_first: float
+    t_prev: float
+    t_last: float
+    mono: bool
+
+
 class AngleStrategy(SegmentationStrategy):
     """``angle``: revolutions cut at exact turns of the reference angle (``angle_rad``)."""
 
@@ -400,20 +418,12 @@ class AngleStrategy(SegmentationStrategy):
         return _AngleChannel(name, col, mount)
 
     def append(self, time_s: np.ndarray, angle_rad: np.ndarray | None) -> None:
-        angle = _as_array(angle_rad, _F64)
-        n = len(angle)
-        if self._pb + n > len(self._store):
-            m = self._pb - self._pa
-            store = np.empty(max(len(self._store), 2 * m + n))  # as SampleBuffer._make_room
-            store[:m] = self._store[self._pa : self._pb]
-            self._store, self._pa, self._pb = store, 0, m
-        b = self._pb
-        self._unwrap(time_s, angle, self._store[b : b + n])
-        self._pb = b + n
-        self._psi = self._store[self._pa : self._pb]
+        self.write(self.prepare(time_s, angle_rad))
 
-    def _unwrap(self, t: np.ndarray, angle: np.ndarray, out: np.ndarray) -> None:
-        """The block's angle unwrapped and continued from the buffer's end, into ``out``."""
+    def prepare(self, time_s: np.ndarray, angle_rad: np.ndarray | None) -> _AngleBlock:
+        """The block's angle unwrapped and continued from the buffer's end (the continuation's
+        state moves on: call once a block, in order); :meth:`write` stores it."""
+        angle = _as_array(angle_rad, _F64)
         # most blocks hold no wrap: np.unwrap's result is then the angle itself (its corrections
         # are all 0), at a tenth of its cost on a 25-sample block. The test on Python floats (the
         # same differences and comparisons as numpy's, a few us less on 25 samples); a block with
@@ -428,16 +438,18 @@ class AngleStrategy(SegmentationStrategy):
             src = angle
         else:
             src = np.unwrap(angle)
-        first, last = (a[0], a[-1]) if src is angle else (float(src[0]), float(src[-1]))
-        t_first, t_end = float(t[0]), float(t[-1])
+        if src is angle:
+            first, prev, last = a[0], (a[-2] if n >= 2 else math.nan), a[-1]
+        else:
+            first, prev, last = float(src[0]), float(src[-2]), float(src[-1])
+        t = time_s.tolist()
+        t_first, t_end = t[0], t[-1]
+        c = None
         if self._last_psi is not None:
             t_last, psi_last, rate = self._last_psi
             predicted = psi_last + rate * (t_first - t_last)
             c = TWO_PI * round((predicted - first) / TWO_PI)
-            np.add(src, c, out=out)
-            first, last = first + c, last + c
-        else:
-            out[:] = src
+            first, prev, last = first + c, prev + c, last + c
         if n >= 2:
             rate = (last - first) / (t_end - t_first)
         elif self._last_psi is not None:
@@ -445,6 +457,41 @@ class AngleStrategy(SegmentationStrategy):
         else:
             rate = 0.0
         self._last_psi = (t_end, last, rate)
+        # non-decreasing angle and time within the block (adding c keeps the order)
+        u = a if src is angle else src.tolist()
+        mono = all(map(operator.le, u, u[1:])) and all(map(operator.le, t, t[1:]))
+        return _AngleBlock(src, c, n, first, prev, last, t_first, t[-2] if n >= 2 else math.nan, t_end, mono)
+
+    def write(self, blk: _AngleBlock) -> None:
+        """Store a prepared block's angle after the buffered ones."""
+        n = blk.n
+        if self._pb + n > len(self._store):
+            m = self._pb - self._pa
+            store = np.empty(max(len(self._store), 2 * m + n))  # as SampleBuffer._make_room
+            store[:m] = self._store[self._pa : self._pb]
+            self._store, self._pa, self._pb = store, 0, m
+        b = self._pb
+        out = self._store[b : b + n]
+        if blk.c is None:
+            out[:] = blk.src
+        else:
+            np.add(blk.src, blk.c, out=out)
+        self._pb = b + n
+        self._psi = self._store[self._pa : self._pb]
+
+    def all_wait(self, last: float, prev: float, t_last: float, t_prev: float) -> bool:
+        """Every channel's pending window cannot close on a buffer ending with these two samples
+        (angle, time): what :meth:`emit` would find without building anything."""
+        reach = 2.0 * last - prev
+        margin = close_margin(t_last - t_prev, self._alpha)
+        early = self.params.close_early
+        for st in self.channels:
+            if st.next_k is None:
+                return False
+            end = TWO_PI * st.next_k + math.pi - st.mount - 1e-9
+            if not (last < end and (not early or reach < end + margin)):
+                return False
+        return True
 
     def emit(self, buf: SampleBuffer, final: bool) -> list[Revolution]:
         """The revolutions of every channel that the buffer now completes.
@@ -496,9 +543,8 @@ class AngleStrategy(SegmentationStrategy):
                 break
             k = st.next_k
             lo, hi = TWO_PI * k - math.pi, TWO_PI * k + math.pi
-            # the window's start, centre and end sample in one search
-            i0, ic, i1 = theta_u.searchsorted([lo, TWO_PI * k, hi], "left").tolist()
-            i1, predicted = self.window_end(theta_u, t, i0, hi, i1)
+            i0 = int(theta_u.searchsorted(lo, "left"))
+            i1, predicted = self.window_end(theta_u, t, i0, hi)
             if i1 >= n and not predicted:
                 # at the end of the stream a window missing less than one sample step is complete
                 if not (final and n >= 2 and step > 0 and hi - theta_u[-1] < step):
@@ -518,6 +564,7 @@ class AngleStrategy(SegmentationStrategy):
                 t_hi = tj + (hi - th_j) / (th_j - th_p) * (tj - float(t[j - 1]))
             else:
                 t_hi = _cross(t, theta_u, i1, hi)
+            ic = int(theta_u.searchsorted(TWO_PI * k, "left"))
             t_pk = _cross(t, theta_u, ic, TWO_PI * k)
             dt_turn = t_hi - t_lo
             # reference-equivalent index: r1 passes the centre at theta_u - mount = 2 pi k' ...
@@ -527,9 +574,7 @@ class AngleStrategy(SegmentationStrategy):
             )
         return out
 
-    def window_end(
-        self, theta_u: np.ndarray, t: np.ndarray, i0: int, hi: float, i1: int | None = None
-    ) -> tuple[int, bool]:
+    def window_end(self, theta_u: np.ndarray, t: np.ndarray, i0: int, hi: float) -> tuple[int, bool]:
         """Where the window from ``i0`` ending at the gauge angle ``hi`` ends.
 
         The end (exclusive) is the first sample at or past ``hi`` or, before it, the sample after
@@ -544,7 +589,6 @@ class AngleStrategy(SegmentationStrategy):
         t : (N,) time, s.
         i0 : the window's first sample.
         hi : the window's end, rad.
-        i1 : the first sample at or past ``hi`` when the caller has it (else searched).
 
         Returns
         -------
@@ -552,8 +596,7 @@ class AngleStrategy(SegmentationStrategy):
         end comes from the prediction (the sample at ``end``, if any, may still lie below ``hi``:
         it then belongs to no window).
         """
-        if i1 is None:
-            i1 = int(theta_u.searchsorted(hi, "left"))
+        i1 = int(theta_u.searchsorted(hi, "left"))
         if not self.params.close_early:
             return i1, False
         a = max(i0, 1)
@@ -926,6 +969,10 @@ class RevolutionSegmenter:
     select : the channels to segment (default: all).
     """
 
+    #: angle mode: a block that closes no window waits outside the buffer (:meth:`_defer`); the
+    #: cut is the same either way (False: every block written at once, as before)
+    defer_quiet = True
+
     def __init__(
         self,
         channels: Sequence[str],
@@ -950,6 +997,13 @@ class RevolutionSegmenter:
             self.strategy = make_strategy(self.params.mode, self._selected, self.params, wheel)
         self.buffer = SampleBuffer(len(self.channels))
         self.blocks_without_angle = 0  # angle mode: blocks that came without the angle (skipped)
+        # angle mode: quiet blocks not yet in the buffer (see _defer), and what is known of the
+        # held + deferred samples: both non-decreasing, the first time, the last two (psi, t)
+        self._deferred: list[tuple[np.ndarray, np.ndarray, np.ndarray, _AngleBlock]] = []
+        self._n_deferred = 0
+        self._mono = True
+        self._t_start = math.nan
+        self._end: tuple[float, float, float, float] | None = None  # (psi_prev, psi, t_prev, t)
 
     @property
     def mode(self) -> str | None:
@@ -958,8 +1012,8 @@ class RevolutionSegmenter:
 
     @property
     def buffered(self) -> int:
-        """Samples held now."""
-        return len(self.buffer)
+        """Samples held now (in :attr:`buffer` or in blocks not yet written into it)."""
+        return len(self.buffer) + self._n_deferred
 
     @property
     def samples_outside(self) -> int:
@@ -979,7 +1033,10 @@ class RevolutionSegmenter:
         saturated: np.ndarray | None = None,
         gap_before: bool = False,
     ) -> list[Revolution]:
-        """Append samples ``(N,)`` times and ``(N, C)`` strain; return completed revolutions."""
+        """Append samples ``(N,)`` times and ``(N, C)`` strain; return completed revolutions.
+
+        The arrays may be kept as they are until a later call (a quiet block, see
+        :attr:`defer_quiet`): do not modify them afterwards."""
         time_s = _as_array(time_s, _F64)
         shape = (len(time_s), len(self.channels))
         strain_ue = _as_array(strain_ue, _F64)
@@ -993,20 +1050,34 @@ class RevolutionSegmenter:
             # a live block without the angle (e.g. just after a node restart): like a gap, the
             # buffered revolutions are closed and the block is not segmented (counted)
             self.blocks_without_angle += 1
+            self._write_deferred()
             closed = self._close_before_gap() if len(buf) else []
             self._drop_buffer()
             return closed
         sat = np.zeros(strain_ue.shape, bool) if saturated is None else _as_array(saturated, _BOOL)
         closed: list[Revolution] = []
-        if gap_before and len(buf):
+        if gap_before and (len(buf) or self._deferred):
+            self._write_deferred()
             closed = self._close_before_gap()
             self._drop_buffer()
-        strategy.append(time_s, angle_rad)
+        if isinstance(strategy, AngleStrategy):
+            blk = strategy.prepare(time_s, angle_rad)
+            if self.defer_quiet and not gap_before and self._defer(blk):
+                self._deferred.append((time_s, strain_ue, sat, blk))
+                self._n_deferred += blk.n
+                self._held(blk)
+                return []
+            self._write_deferred()
+            strategy.write(blk)
+            self._held(blk)
+        else:
+            strategy.append(time_s, angle_rad)
         buf.append(time_s, strain_ue, sat)
         return closed + self._emit(final=False)
 
     def flush(self) -> list[Revolution]:
         """End of stream: emit what the buffered data still complete."""
+        self._write_deferred()
         return self._emit(final=True)
 
     # ------------------------------------------------------------------ internals
@@ -1019,6 +1090,56 @@ class RevolutionSegmenter:
         buf.drop(n)
         self.strategy.dropped(n)
         self.strategy.reset(buf)
+        self._mono, self._t_start, self._end = True, math.nan, None
+
+    def _held(self, blk: _AngleBlock) -> None:
+        """A block joined the held samples (buffer or deferred): the monotony, start and end."""
+        end = self._end
+        if end is None:
+            self._mono, self._t_start = blk.mono, blk.t_first
+        else:
+            self._mono = self._mono and blk.mono and blk.psi_first >= end[1] and blk.t_first >= end[3]
+        if blk.n >= 2:
+            self._end = (blk.psi_prev, blk.psi_last, blk.t_prev, blk.t_last)
+        else:
+            self._end = (end[1] if end else math.nan, blk.psi_last, end[3] if end else math.nan, blk.t_last)
+
+    def _defer(self, blk: _AngleBlock) -> bool:
+        """A block that closes no window can wait outside the buffer (angle mode, most blocks).
+
+        Written into the buffer later (:meth:`_write_deferred`, with the one trim the blocks
+        in between would have made), it gives the same cuts: only while the held samples and the
+        block are non-decreasing in angle and time (the searches then find the same samples
+        whatever the buffer holds before them, and the trims in between would have dropped only
+        samples no window needs, up to the last one's keep point), while every channel's window
+        is pending and cannot close on the block's last samples (the test :meth:`emit` makes
+        first), and while the held samples span at most ``max_buffer_s`` (so the trims in between
+        would not have abandoned anything)."""
+        end = self._end
+        if end is None or not (self._mono and blk.mono):
+            return False
+        if blk.psi_first < end[1] or blk.t_first < end[3] or len(self.buffer) + self._n_deferred < 2:
+            return False
+        if not blk.t_last - self._t_start <= self.params.max_buffer_s:
+            return False
+        if blk.n >= 2:
+            prev, t_prev = blk.psi_prev, blk.t_prev
+        else:
+            prev, t_prev = end[1], end[3]
+        return self.strategy.all_wait(blk.psi_last, prev, blk.t_last, t_prev)
+
+    def _write_deferred(self) -> None:
+        """Write the deferred blocks into the buffer and make the trim their processing would have
+        made (see :meth:`_defer`)."""
+        if not self._deferred:
+            return
+        strategy, buf, held = self.strategy, self.buffer, self._deferred
+        for time_s, strain_ue, sat, blk in held:
+            strategy.write(blk)
+            buf.append(time_s, strain_ue, sat)
+        self._deferred = []
+        self._n_deferred = 0
+        self._trim()
 
     def _emit(self, final: bool) -> list[Revolution]:
         if self.strategy is None or len(self.buffer) < 3:
@@ -1040,6 +1161,10 @@ class RevolutionSegmenter:
         if keep_from > 0:
             buf.drop(keep_from)
             strategy.dropped(keep_from)
+            if len(buf):
+                self._t_start = float(buf.t[0])
+            else:
+                self._mono, self._t_start, self._end = True, math.nan, None
 
 
 def _angle_model(t_prev: float, t0: float, t1: float) -> tuple[float, float]:

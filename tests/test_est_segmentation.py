@@ -521,3 +521,58 @@ def test_a_block_holding_several_window_ends_emits_them_all():
     assert [(r.strain_ue[0], len(r.strain_ue)) for r in got] == [
         (a, b - a) for a, b in zip(first[:-1], first[1:], strict=True)
     ]
+
+
+def _angle_cut_keys(revs):
+    return [
+        (
+            r.index,
+            r.channel,
+            r.time_s.tobytes(),
+            r.strain_ue.tobytes(),
+            r.theta_rad.tobytes(),
+            r.t_peak_s,
+            r.dt_turn_s,
+            r.flags,
+        )
+        for r in revs
+    ]
+
+
+@pytest.mark.parametrize("jitter", [False, True])
+@pytest.mark.parametrize("block", [1, 7, 25, "random"])
+def test_quiet_blocks_held_outside_the_buffer_change_nothing(block, jitter):
+    """Angle mode holds a block that closes no window outside the buffer (written with the next
+    block that may close one): bit for bit the cut of writing every block at once, on drive-demo
+    with what breaks the deferral's conditions — the angle stepping back, a standstill longer
+    than max_buffer_s (the pending windows abandoned), a gap, blocks without the angle, and an
+    angle jittered everywhere."""
+    sc = load_scenario("drive-demo")
+    rec = simulate(sc, seed=0).record
+    n = min(len(rec.time_s), 9000)
+    t, x, ang = rec.time_s[:n].copy(), rec.strain_ue[:n], rec.angle_rad[:n].copy()
+    ang[2000:2040] -= 1.0  # a step back (across a window bound of some channel)
+    if jitter:  # an angle that is nowhere monotonic
+        ang = _wrapped(ang + np.random.default_rng(2).normal(0.0, 0.02, n))
+    ang[5000:] = _wrapped(np.r_[ang[5000:5600], np.full(n - 5600, ang[5599])])  # still from 5.6 s on
+    params = SegmenterParams(mode="angle", max_buffer_s=1.5)
+    sat = np.random.default_rng(9).random(x.shape) < 2e-4
+    out = []
+    for defer in (True, False):
+        seg = RevolutionSegmenter(rec.channels, DEFAULT_LAYOUT, params)
+        seg.defer_quiet = defer
+        rng = np.random.default_rng(4)
+        got, a, k, sizes = [], 0, 0, []
+        while a < n:
+            b = min(n, a + (int(rng.integers(1, 61)) if block == "random" else block))
+            no_angle = 3300 <= a < 3330
+            got += seg.process(
+                t[a:b], x[a:b], None if no_angle else ang[a:b], sat[a:b], gap_before=a == 7000 or k == 0
+            )
+            sizes.append(seg.buffered)
+            a, k = b, k + 1
+        got += seg.flush()
+        out.append((_angle_cut_keys(got), seg.samples_outside, seg.blocks_without_angle, seg.buffered))
+        assert max(sizes) <= 1.5 * 1000 + 100  # bounded by max_buffer_s either way
+    assert len(out[0][0]) > 40
+    assert out[0] == out[1]
