@@ -42,9 +42,11 @@ revolution it falls in: that revolution is not emitted.
 from __future__ import annotations
 
 import math
+import operator
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -167,6 +169,13 @@ def refine_peak(x: np.ndarray, i: int, half: int) -> float:
 class SampleBuffer:
     """The wheel's buffered samples, shared by the channels and read by the strategy.
 
+    The samples live in preallocated arrays (renewed when full, with room for as many samples
+    again as are held): appending a block writes it after the last sample and dropping moves the
+    start, so a block costs three slice assignments instead of three concatenations of the whole
+    buffer; a whole record in one block takes arrays of its own size. The
+    attributes are views of the held samples, renewed by :meth:`append` and :meth:`drop`: valid
+    until the next of those (copy what is kept).
+
     Attributes
     ----------
     t : (N,) time, s.
@@ -175,26 +184,52 @@ class SampleBuffer:
     n0 : absolute sample index of ``t[0]`` (samples dropped so far).
     """
 
-    __slots__ = ("t", "x", "sat", "n0")
+    __slots__ = ("t", "x", "sat", "n0", "_t", "_x", "_sat", "_a", "_b")
 
-    def __init__(self, n_channels: int) -> None:
-        self.t = np.empty(0)
-        self.x = np.empty((0, n_channels))
-        self.sat = np.zeros((0, n_channels), bool)
+    def __init__(self, n_channels: int, capacity: int = 1024) -> None:
+        self._t = np.empty(capacity)
+        self._x = np.empty((capacity, n_channels))
+        self._sat = np.zeros((capacity, n_channels), bool)
+        self._a = self._b = 0  # the held samples are [_a, _b) of the arrays
         self.n0 = 0
+        self._views()
+
+    def _views(self) -> None:
+        a, b = self._a, self._b
+        self.t, self.x, self.sat = self._t[a:b], self._x[a:b], self._sat[a:b]
 
     def __len__(self) -> int:
-        return len(self.t)
+        return self._b - self._a
 
     def append(self, t: np.ndarray, x: np.ndarray, sat: np.ndarray) -> None:
-        self.t = np.concatenate([self.t, t])
-        self.x = np.concatenate([self.x, x])
-        self.sat = np.concatenate([self.sat, sat])
+        n = len(t)
+        if self._b + n > len(self._t):
+            self._make_room(n)
+        b, e = self._b, self._b + n
+        self._t[b:e] = t
+        self._x[b:e] = x
+        self._sat[b:e] = sat
+        self._b = e
+        self._views()
+
+    def _make_room(self, n: int) -> None:
+        """Move the held samples to the start of new arrays with room for ``n`` more."""
+        a, b = self._a, self._b
+        m = b - a
+        cap = max(len(self._t), 2 * m + n)  # room for as many again as held (a record: no more)
+        c = self._x.shape[1]
+        t, x, sat = np.empty(cap), np.empty((cap, c)), np.zeros((cap, c), bool)
+        t[:m], x[:m], sat[:m] = self._t[a:b], self._x[a:b], self._sat[a:b]
+        self._t, self._x, self._sat = t, x, sat
+        self._a, self._b = 0, m
 
     def drop(self, k: int) -> None:
         """Forget the first ``k`` samples."""
-        self.t, self.x, self.sat = self.t[k:], self.x[k:], self.sat[k:]
+        self._a = min(self._a + k, self._b)
+        if self._a == self._b:
+            self._a = self._b = 0
         self.n0 += k
+        self._views()
 
 
 class _Channel:
@@ -293,7 +328,7 @@ class SegmentationStrategy(ABC):
             channel=st.name,
             time_s=buf.t[i0:i1].copy(),
             strain_ue=buf.x[i0:i1, st.col].copy(),
-            theta_rad=np.asarray(theta, float).copy(),
+            theta_rad=np.asarray(theta, float),  # (every caller's is a fresh array)
             t_peak_s=float(t_pk),
             dt_turn_s=float(dt_turn),
             angle_referenced=referenced,
@@ -343,6 +378,23 @@ def close_margin(dt_s: np.ndarray | float, alpha_rad_s2: float) -> np.ndarray | 
     return alpha_rad_s2 * dt_s * dt_s + 2.0 * ANGLE_RESOLUTION_RAD
 
 
+class _AngleBlock(NamedTuple):
+    """A block's unwrapped angle, ready to store (``src + c``; ``c`` None: ``src`` as it is), with
+    its first, second-to-last and last angle (rad) and time (s) as Python floats (NaN for the
+    second-to-last of a 1-sample block) and whether both are non-decreasing within it."""
+
+    src: np.ndarray
+    c: float | None
+    n: int
+    psi_first: float
+    psi_prev: float
+    psi_last: float
+    t_first: float
+    t_prev: float
+    t_last: float
+    mono: bool
+
+
 class AngleStrategy(SegmentationStrategy):
     """``angle``: revolutions cut at exact turns of the reference angle (``angle_rad``)."""
 
@@ -354,34 +406,127 @@ class AngleStrategy(SegmentationStrategy):
     ) -> None:
         super().__init__(channels, params, wheel)
         self._alpha = params.max_decel_mps2 / params.radius_m  # rad/s^2, for close_margin
-        self._psi = np.empty(0)  # unwrapped reference angle of the buffered samples
+        # unwrapped reference angle of the buffered samples: _psi, a view of [_pa, _pb) of a
+        # preallocated array (as SampleBuffer's), aligned with the buffer
+        self._store = np.empty(1024)
+        self._pa = self._pb = 0
+        self._psi = self._store[:0]
         self._last_psi: tuple[float, float, float] | None = None  # (t, psi, rate) at buffer end
+        self._tail: tuple[float, float, float] | None = None  # emit's (last psi, prediction, margin)
 
     def _channel(self, name: str, col: int, mount: float) -> _AngleChannel:
         return _AngleChannel(name, col, mount)
 
     def append(self, time_s: np.ndarray, angle_rad: np.ndarray | None) -> None:
-        self._psi = np.concatenate([self._psi, self._unwrap(time_s, np.asarray(angle_rad, float))])
+        self.write(self.prepare(time_s, angle_rad))
 
-    def _unwrap(self, t: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    def prepare(self, time_s: np.ndarray, angle_rad: np.ndarray | None) -> _AngleBlock:
+        """The block's angle unwrapped and continued from the buffer's end (the continuation's
+        state moves on: call once a block, in order); :meth:`write` stores it."""
+        angle = _as_array(angle_rad, _F64)
         # most blocks hold no wrap: np.unwrap's result is then the angle itself (its corrections
-        # are all 0), at a tenth of its cost on a 25-sample block
-        if len(angle) < 2 or float(np.abs(np.diff(angle)).max()) < math.pi:
-            psi = angle.astype(float, copy=True)
+        # are all 0), at a tenth of its cost on a 25-sample block. The test on Python floats (the
+        # same differences and comparisons as numpy's, a few us less on 25 samples); a block with
+        # a non-finite angle takes numpy's test, as before
+        a = angle.tolist()
+        n = len(a)
+        if n < 2:
+            src = angle
+        elif math.isfinite(sum(a)) and max(map(abs, map(operator.sub, a[1:], a))) < math.pi:
+            src = angle
+        elif float(np.abs(np.diff(angle)).max()) < math.pi:
+            src = angle
         else:
-            psi = np.unwrap(angle)
+            src = np.unwrap(angle)
+        if src is angle:
+            first, prev, last = a[0], (a[-2] if n >= 2 else math.nan), a[-1]
+        else:
+            first, prev, last = float(src[0]), float(src[-2]), float(src[-1])
+        t = time_s.tolist()
+        t_first, t_end = t[0], t[-1]
+        c = None
         if self._last_psi is not None:
             t_last, psi_last, rate = self._last_psi
-            predicted = psi_last + rate * (t[0] - t_last)
-            psi = psi + TWO_PI * round((predicted - psi[0]) / TWO_PI)
-        if len(psi) >= 2:
-            rate = float((psi[-1] - psi[0]) / (t[-1] - t[0]))
+            predicted = psi_last + rate * (t_first - t_last)
+            c = TWO_PI * round((predicted - first) / TWO_PI)
+            first, prev, last = first + c, prev + c, last + c
+        if n >= 2:
+            rate = (last - first) / (t_end - t_first)
         elif self._last_psi is not None:
             rate = self._last_psi[2]
         else:
             rate = 0.0
-        self._last_psi = (float(t[-1]), float(psi[-1]), rate)
-        return psi
+        self._last_psi = (t_end, last, rate)
+        # non-decreasing angle and time within the block (adding c keeps the order)
+        u = a if src is angle else src.tolist()
+        mono = all(map(operator.le, u, u[1:])) and all(map(operator.le, t, t[1:]))
+        return _AngleBlock(src, c, n, first, prev, last, t_first, t[-2] if n >= 2 else math.nan, t_end, mono)
+
+    def write(self, blk: _AngleBlock) -> None:
+        """Store a prepared block's angle after the buffered ones."""
+        n = blk.n
+        if self._pb + n > len(self._store):
+            m = self._pb - self._pa
+            store = np.empty(max(len(self._store), 2 * m + n))  # as SampleBuffer._make_room
+            store[:m] = self._store[self._pa : self._pb]
+            self._store, self._pa, self._pb = store, 0, m
+        b = self._pb
+        out = self._store[b : b + n]
+        if blk.c is None:
+            out[:] = blk.src
+        else:
+            np.add(blk.src, blk.c, out=out)
+        self._pb = b + n
+        self._psi = self._store[self._pa : self._pb]
+
+    def all_wait(self, last: float, prev: float, t_last: float, t_prev: float) -> bool:
+        """Every channel's pending window cannot close on a buffer ending with these two samples
+        (angle, time): what :meth:`emit` would find without building anything."""
+        reach = 2.0 * last - prev
+        margin = close_margin(t_last - t_prev, self._alpha)
+        early = self.params.close_early
+        for st in self.channels:
+            if st.next_k is None:
+                return False
+            end = TWO_PI * st.next_k + math.pi - st.mount - 1e-9
+            if not (last < end and (not early or reach < end + margin)):
+                return False
+        return True
+
+    def emit(self, buf: SampleBuffer, final: bool) -> list[Revolution]:
+        """The revolutions of every channel that the buffer now completes.
+
+        A channel whose pending window cannot close yet (most blocks) is passed over on the
+        buffer's last two samples (Python floats), before anything is built for it."""
+        psi = self._psi
+        out: list[Revolution] = []
+        self._tail = None
+        if not final and len(psi):
+            last = float(psi[-1])
+            if len(psi) >= 2:
+                reach = 2.0 * last - float(psi[-2])  # the predicted successor of the last sample
+                t = buf.t
+                margin = close_margin(float(t[-1]) - float(t[-2]), self._alpha)
+            else:
+                reach, margin = -math.inf, 0.0  # no prediction from one sample
+            self._tail = (last, reach, margin)
+        for st in self.channels:
+            if st.next_k is not None and self._waits(st):
+                continue
+            out.extend(self._emit_channel(buf, st, final))
+        return out
+
+    def _waits(self, st: _AngleChannel) -> bool:
+        """Not at the end of the stream, the channel's pending window cannot close on the buffer
+        as it is (most blocks): theta_u not needed. Conservative by 1e-9 rad (psi + mount rounds
+        differently from theta_u): :meth:`window_end` decides the others. It looks at the last
+        sample only, so a window whose early end lies on an earlier sample (the angle's step
+        halved within a sample: not a rolling wheel) is emitted with a later block, cut the same."""
+        if self._tail is None:
+            return False
+        last, reach, margin = self._tail
+        end = TWO_PI * st.next_k + math.pi - st.mount - 1e-9
+        return last < end and (not self.params.close_early or reach < end + margin)
 
     def _emit_channel(self, buf: SampleBuffer, st: _AngleChannel, final: bool) -> list[Revolution]:
         psi = self._psi
@@ -389,25 +534,16 @@ class AngleStrategy(SegmentationStrategy):
         if st.next_k is None:
             # the first window fully inside
             st.next_k = int(math.ceil((psi[0] + st.mount + math.pi - 1e-9) / TWO_PI))
-        elif not final:
-            # the pending window is not complete (most blocks): theta_u not needed. Conservative
-            # by 1e-9 rad (psi + mount rounds differently from theta_u): window_end decides
-            end = TWO_PI * st.next_k + math.pi - st.mount - 1e-9
-            last = psi[-1]
-            if last < end:
-                if not self.params.close_early or len(psi) < 2:
-                    return []
-                dt = t[-1] - t[-2]
-                if 2.0 * last - psi[-2] < end + close_margin(dt, self._alpha):
-                    return []
         theta_u = psi + st.mount  # unwrapped gauge angle
         out = []
         n = len(theta_u)
         step = float(theta_u[-1] - theta_u[-2]) if n >= 2 else 0.0
         while True:
+            if out and self._waits(st):  # the next window (most often incomplete)
+                break
             k = st.next_k
             lo, hi = TWO_PI * k - math.pi, TWO_PI * k + math.pi
-            i0 = int(np.searchsorted(theta_u, lo, "left"))
+            i0 = int(theta_u.searchsorted(lo, "left"))
             i1, predicted = self.window_end(theta_u, t, i0, hi)
             if i1 >= n and not predicted:
                 # at the end of the stream a window missing less than one sample step is complete
@@ -424,10 +560,11 @@ class AngleStrategy(SegmentationStrategy):
             t_lo = _cross(t, theta_u, i0, lo)
             if predicted:  # extrapolate the end crossing by one step from the last sample
                 j = i1 - 1
-                t_hi = float(t[j] + (hi - theta_u[j]) / (theta_u[j] - theta_u[j - 1]) * (t[j] - t[j - 1]))
+                tj, th_j, th_p = float(t[j]), float(theta_u[j]), float(theta_u[j - 1])
+                t_hi = tj + (hi - th_j) / (th_j - th_p) * (tj - float(t[j - 1]))
             else:
                 t_hi = _cross(t, theta_u, i1, hi)
-            ic = int(np.searchsorted(theta_u, TWO_PI * k, "left"))
+            ic = int(theta_u.searchsorted(TWO_PI * k, "left"))
             t_pk = _cross(t, theta_u, ic, TWO_PI * k)
             dt_turn = t_hi - t_lo
             # reference-equivalent index: r1 passes the centre at theta_u - mount = 2 pi k' ...
@@ -459,17 +596,18 @@ class AngleStrategy(SegmentationStrategy):
         end comes from the prediction (the sample at ``end``, if any, may still lie below ``hi``:
         it then belongs to no window).
         """
-        i1 = int(np.searchsorted(theta_u, hi, "left"))
+        i1 = int(theta_u.searchsorted(hi, "left"))
         if not self.params.close_early:
             return i1, False
         a = max(i0, 1)
         if i1 <= a:
             return i1, False
-        th = theta_u[a - 1 : i1]
-        dt = np.diff(t[a - 1 : i1])
-        hit = np.flatnonzero(2.0 * th[1:] - th[:-1] >= hi + close_margin(dt, self._alpha))
-        if hit.size:
-            return a + int(hit[0]) + 1, True
+        th, tt = theta_u[a - 1 : i1], t[a - 1 : i1]
+        dt = tt[1:] - tt[:-1]  # np.diff's operation, without its wrapper
+        hit = 2.0 * th[1:] - th[:-1] >= hi + close_margin(dt, self._alpha)
+        j = int(hit.argmax())  # the first True
+        if hit[j]:
+            return a + j + 1, True
         return i1, False
 
     def close_before_gap(self, buf: SampleBuffer) -> list[Revolution]:
@@ -477,7 +615,8 @@ class AngleStrategy(SegmentationStrategy):
         return _in_completion_order(self.emit(buf, final=True)) if len(buf) >= 3 else []
 
     def reset(self, buf: SampleBuffer) -> None:
-        self._psi = self._psi[:0]
+        self._pa = self._pb = 0
+        self._psi = self._store[:0]
         for st in self.channels:
             st.next_k = None
             st.closed_at = None
@@ -488,7 +627,7 @@ class AngleStrategy(SegmentationStrategy):
             if st.next_k is None:
                 return 0
             lo = TWO_PI * st.next_k - math.pi - st.mount
-            keep = min(keep, int(np.searchsorted(self._psi, lo, "left")) - 2)
+            keep = min(keep, int(self._psi.searchsorted(lo, "left")) - 2)
         return keep
 
     def abandon(self, buf: SampleBuffer, keep_from: int) -> None:
@@ -503,7 +642,8 @@ class AngleStrategy(SegmentationStrategy):
         return sum(st.outside for st in self.channels)
 
     def dropped(self, k: int) -> None:
-        self._psi = self._psi[k:]
+        self._pa = min(self._pa + k, self._pb)
+        self._psi = self._store[self._pa : self._pb]
 
 
 class _TimingChannel(_Channel):
@@ -778,6 +918,17 @@ class TimingStrategy(SegmentationStrategy):
         return self._revolution(buf, st, k, i0, i1, theta, t_pk, dt_turn, False)
 
 
+_F64, _BOOL = np.dtype(float), np.dtype(bool)
+
+
+def _as_array(a, dtype: np.dtype) -> np.ndarray:
+    """``np.asarray(a, dtype)``, returning a block's own arrays without a numpy call (each costs
+    microseconds when the process wakes up for a block)."""
+    if type(a) is np.ndarray and a.dtype is dtype:
+        return a
+    return np.asarray(a, dtype)
+
+
 def _in_completion_order(revs: list[Revolution]) -> list[Revolution]:
     revs.sort(key=lambda r: (r.t_end_s, r.channel))
     return revs
@@ -818,6 +969,10 @@ class RevolutionSegmenter:
     select : the channels to segment (default: all).
     """
 
+    #: angle mode: a block that closes no window waits outside the buffer (:meth:`_defer`); the
+    #: cut is the same either way (False: every block written at once, as before)
+    defer_quiet = True
+
     def __init__(
         self,
         channels: Sequence[str],
@@ -842,6 +997,13 @@ class RevolutionSegmenter:
             self.strategy = make_strategy(self.params.mode, self._selected, self.params, wheel)
         self.buffer = SampleBuffer(len(self.channels))
         self.blocks_without_angle = 0  # angle mode: blocks that came without the angle (skipped)
+        # angle mode: quiet blocks not yet in the buffer (see _defer), and what is known of the
+        # held + deferred samples: both non-decreasing, the first time, the last two (psi, t)
+        self._deferred: list[tuple[np.ndarray, np.ndarray, np.ndarray, _AngleBlock]] = []
+        self._n_deferred = 0
+        self._mono = True
+        self._t_start = math.nan
+        self._end: tuple[float, float, float, float] | None = None  # (psi_prev, psi, t_prev, t)
 
     @property
     def mode(self) -> str | None:
@@ -850,8 +1012,8 @@ class RevolutionSegmenter:
 
     @property
     def buffered(self) -> int:
-        """Samples held now."""
-        return len(self.buffer)
+        """Samples held now (in :attr:`buffer` or in blocks not yet written into it)."""
+        return len(self.buffer) + self._n_deferred
 
     @property
     def samples_outside(self) -> int:
@@ -871,9 +1033,15 @@ class RevolutionSegmenter:
         saturated: np.ndarray | None = None,
         gap_before: bool = False,
     ) -> list[Revolution]:
-        """Append samples ``(N,)`` times and ``(N, C)`` strain; return completed revolutions."""
-        time_s = np.asarray(time_s, float)
-        strain_ue = np.asarray(strain_ue, float).reshape(len(time_s), len(self.channels))
+        """Append samples ``(N,)`` times and ``(N, C)`` strain; return completed revolutions.
+
+        The arrays may be kept as they are until a later call (a quiet block, see
+        :attr:`defer_quiet`): do not modify them afterwards."""
+        time_s = _as_array(time_s, _F64)
+        shape = (len(time_s), len(self.channels))
+        strain_ue = _as_array(strain_ue, _F64)
+        if strain_ue.shape != shape:
+            strain_ue = strain_ue.reshape(shape)
         if self.strategy is None:
             mode = "angle" if angle_rad is not None else "timing"
             self.strategy = make_strategy(mode, self._selected, self.params, self.wheel)
@@ -882,20 +1050,34 @@ class RevolutionSegmenter:
             # a live block without the angle (e.g. just after a node restart): like a gap, the
             # buffered revolutions are closed and the block is not segmented (counted)
             self.blocks_without_angle += 1
+            self._write_deferred()
             closed = self._close_before_gap() if len(buf) else []
             self._drop_buffer()
             return closed
-        sat = np.zeros(strain_ue.shape, bool) if saturated is None else np.asarray(saturated, bool)
+        sat = np.zeros(strain_ue.shape, bool) if saturated is None else _as_array(saturated, _BOOL)
         closed: list[Revolution] = []
-        if gap_before and len(buf):
+        if gap_before and (len(buf) or self._deferred):
+            self._write_deferred()
             closed = self._close_before_gap()
             self._drop_buffer()
-        strategy.append(time_s, angle_rad)
+        if isinstance(strategy, AngleStrategy):
+            blk = strategy.prepare(time_s, angle_rad)
+            if self.defer_quiet and not gap_before and self._defer(blk):
+                self._deferred.append((time_s, strain_ue, sat, blk))
+                self._n_deferred += blk.n
+                self._held(blk)
+                return []
+            self._write_deferred()
+            strategy.write(blk)
+            self._held(blk)
+        else:
+            strategy.append(time_s, angle_rad)
         buf.append(time_s, strain_ue, sat)
         return closed + self._emit(final=False)
 
     def flush(self) -> list[Revolution]:
         """End of stream: emit what the buffered data still complete."""
+        self._write_deferred()
         return self._emit(final=True)
 
     # ------------------------------------------------------------------ internals
@@ -908,6 +1090,56 @@ class RevolutionSegmenter:
         buf.drop(n)
         self.strategy.dropped(n)
         self.strategy.reset(buf)
+        self._mono, self._t_start, self._end = True, math.nan, None
+
+    def _held(self, blk: _AngleBlock) -> None:
+        """A block joined the held samples (buffer or deferred): the monotony, start and end."""
+        end = self._end
+        if end is None:
+            self._mono, self._t_start = blk.mono, blk.t_first
+        else:
+            self._mono = self._mono and blk.mono and blk.psi_first >= end[1] and blk.t_first >= end[3]
+        if blk.n >= 2:
+            self._end = (blk.psi_prev, blk.psi_last, blk.t_prev, blk.t_last)
+        else:
+            self._end = (end[1] if end else math.nan, blk.psi_last, end[3] if end else math.nan, blk.t_last)
+
+    def _defer(self, blk: _AngleBlock) -> bool:
+        """A block that closes no window can wait outside the buffer (angle mode, most blocks).
+
+        Written into the buffer later (:meth:`_write_deferred`, with the one trim the blocks
+        in between would have made), it gives the same cuts: only while the held samples and the
+        block are non-decreasing in angle and time (the searches then find the same samples
+        whatever the buffer holds before them, and the trims in between would have dropped only
+        samples no window needs, up to the last one's keep point), while every channel's window
+        is pending and cannot close on the block's last samples (the test :meth:`emit` makes
+        first), and while the held samples span at most ``max_buffer_s`` (so the trims in between
+        would not have abandoned anything)."""
+        end = self._end
+        if end is None or not (self._mono and blk.mono):
+            return False
+        if blk.psi_first < end[1] or blk.t_first < end[3] or len(self.buffer) + self._n_deferred < 2:
+            return False
+        if not blk.t_last - self._t_start <= self.params.max_buffer_s:
+            return False
+        if blk.n >= 2:
+            prev, t_prev = blk.psi_prev, blk.t_prev
+        else:
+            prev, t_prev = end[1], end[3]
+        return self.strategy.all_wait(blk.psi_last, prev, blk.t_last, t_prev)
+
+    def _write_deferred(self) -> None:
+        """Write the deferred blocks into the buffer and make the trim their processing would have
+        made (see :meth:`_defer`)."""
+        if not self._deferred:
+            return
+        strategy, buf, held = self.strategy, self.buffer, self._deferred
+        for time_s, strain_ue, sat, blk in held:
+            strategy.write(blk)
+            buf.append(time_s, strain_ue, sat)
+        self._deferred = []
+        self._n_deferred = 0
+        self._trim()
 
     def _emit(self, final: bool) -> list[Revolution]:
         if self.strategy is None or len(self.buffer) < 3:
@@ -929,6 +1161,10 @@ class RevolutionSegmenter:
         if keep_from > 0:
             buf.drop(keep_from)
             strategy.dropped(keep_from)
+            if len(buf):
+                self._t_start = float(buf.t[0])
+            else:
+                self._mono, self._t_start, self._end = True, math.nan, None
 
 
 def _angle_model(t_prev: float, t0: float, t1: float) -> tuple[float, float]:
@@ -986,9 +1222,10 @@ def _cross(t: np.ndarray, theta: np.ndarray, i: int, level: float) -> float:
         return float(t[0])
     if i >= len(t):
         return float(t[-1])
-    th0, th1 = theta[i - 1], theta[i]
+    th0, th1 = float(theta[i - 1]), float(theta[i])  # Python floats: numpy's scalar arithmetic is
+    t0 = float(t[i - 1])  # slower, with the same IEEE results
     f = (level - th0) / (th1 - th0) if th1 != th0 else 0.0
-    return float(t[i - 1] + f * (t[i] - t[i - 1]))
+    return t0 + f * (float(t[i]) - t0)
 
 
 def segment_record(
