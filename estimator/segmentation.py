@@ -215,13 +215,8 @@ class SampleBuffer:
     def _make_room(self, n: int) -> None:
         """Move the held samples to the start of new arrays with room for ``n`` more."""
         a, b = self._a, self._b
-        m = b - a
-        cap = max(len(self._t), 2 * m + n)  # room for as many again as held (a record: no more)
-        c = self._x.shape[1]
-        t, x, sat = np.empty(cap), np.empty((cap, c)), np.zeros((cap, c), bool)
-        t[:m], x[:m], sat[:m] = self._t[a:b], self._x[a:b], self._sat[a:b]
-        self._t, self._x, self._sat = t, x, sat
-        self._a, self._b = 0, m
+        self._t, self._x, self._sat = (_moved(arr, a, b, n) for arr in (self._t, self._x, self._sat))
+        self._a, self._b = 0, b - a
 
     def drop(self, k: int) -> None:
         """Forget the first ``k`` samples."""
@@ -466,10 +461,8 @@ class AngleStrategy(SegmentationStrategy):
         """Store a prepared block's angle after the buffered ones."""
         n = blk.n
         if self._pb + n > len(self._store):
-            m = self._pb - self._pa
-            store = np.empty(max(len(self._store), 2 * m + n))  # as SampleBuffer._make_room
-            store[:m] = self._store[self._pa : self._pb]
-            self._store, self._pa, self._pb = store, 0, m
+            self._store = _moved(self._store, self._pa, self._pb, n)
+            self._pa, self._pb = 0, self._pb - self._pa
         b = self._pb
         out = self._store[b : b + n]
         if blk.c is None:
@@ -482,16 +475,8 @@ class AngleStrategy(SegmentationStrategy):
     def all_wait(self, last: float, prev: float, t_last: float, t_prev: float) -> bool:
         """Every channel's pending window cannot close on a buffer ending with these two samples
         (angle, time): what :meth:`emit` would find without building anything."""
-        reach = 2.0 * last - prev
-        margin = close_margin(t_last - t_prev, self._alpha)
-        early = self.params.close_early
-        for st in self.channels:
-            if st.next_k is None:
-                return False
-            end = TWO_PI * st.next_k + math.pi - st.mount - 1e-9
-            if not (last < end and (not early or reach < end + margin)):
-                return False
-        return True
+        tail = (last, 2.0 * last - prev, close_margin(t_last - t_prev, self._alpha))
+        return all(st.next_k is not None and self._cannot_close(st, tail) for st in self.channels)
 
     def emit(self, buf: SampleBuffer, final: bool) -> list[Revolution]:
         """The revolutions of every channel that the buffer now completes.
@@ -522,9 +507,13 @@ class AngleStrategy(SegmentationStrategy):
         differently from theta_u): :meth:`window_end` decides the others. It looks at the last
         sample only, so a window whose early end lies on an earlier sample (the angle's step
         halved within a sample: not a rolling wheel) is emitted with a later block, cut the same."""
-        if self._tail is None:
-            return False
-        last, reach, margin = self._tail
+        return self._tail is not None and self._cannot_close(st, self._tail)
+
+    def _cannot_close(self, st: _AngleChannel, tail: tuple[float, float, float]) -> bool:
+        """The channel's pending window cannot close on a buffer whose last sample is at angle
+        ``last`` with the predicted successor ``reach`` and the close margin ``margin`` (``tail``):
+        the one rule :meth:`_waits` and :meth:`all_wait` apply."""
+        last, reach, margin = tail
         end = TWO_PI * st.next_k + math.pi - st.mount - 1e-9
         return last < end and (not self.params.close_early or reach < end + margin)
 
@@ -919,6 +908,15 @@ class TimingStrategy(SegmentationStrategy):
 
 
 _F64, _BOOL = np.dtype(float), np.dtype(bool)
+
+
+def _moved(arr: np.ndarray, a: int, b: int, n: int) -> np.ndarray:
+    """A new array (``arr``'s dtype and trailing shape) holding ``arr[a:b]`` at its start, with room
+    for ``n`` more rows and for as many again as it holds (a whole record in one block: no more)."""
+    m = b - a
+    out = np.empty((max(len(arr), 2 * m + n), *arr.shape[1:]), arr.dtype)
+    out[:m] = arr[a:b]
+    return out
 
 
 def _as_array(a, dtype: np.dtype) -> np.ndarray:
