@@ -1246,6 +1246,11 @@ def misfit_limit(dof: int, noise_dof: int, alpha: float = MISFIT_ALPHA) -> float
     return float(fdtri(max(dof, 1), max(noise_dof / 1.944, 1.0), 1.0 - alpha))
 
 
+def _jumped(res: FitResult, warm: tuple) -> bool:
+    """The fit's residual exceeds :data:`WARM_JUMP` times its warm start's (+1 microstrain)."""
+    return res.residual_ue > WARM_JUMP * warm[2] + 1.0
+
+
 class FrtmFitter:
     """Fits revolutions one after the other, warm-starting each from the last (per channel).
 
@@ -1312,7 +1317,7 @@ class FrtmFitter:
             polish_offset=None if key is None else self._polish_offset(self._offsets.get(key), search),
             fz_terms=fz_terms if fz_terms > terms else None,
         )  # fmt: skip
-        if warm is not None and (not res.converged or res.residual_ue > WARM_JUMP * warm[2] + 1.0):
+        if warm is not None and (not res.converged or _jumped(res, warm)):
             cold = fit_revolution(
                 self.model, rev.theta_rad, rev.strain_ue, start, omega, n_terms=terms, centres=(start[1],),
                 search_terms=search, centre_prior=prior,
@@ -1374,7 +1379,7 @@ class FrtmFitter:
             return False
         _, warm, pool = undo
         runs = self._rejected.get(channel, 0)
-        if runs >= WARM_REJECT_MAX or not res.residual_ue > WARM_JUMP * warm[2] + 1.0:
+        if runs >= WARM_REJECT_MAX or not _jumped(res, warm):
             return False
         self._warm[channel] = warm
         if pool:
@@ -1596,7 +1601,8 @@ class FrtmFitter:
         tol = MODEL_TOL * float(np.ptp(rev.strain_ue))
         if not res.rss / res.dof <= misfit_limit(res.dof, noise_dof) * ref**2 + tol**2:
             flags |= FLAG_POOR_FIT
-        if not (flags & (FLAG_POOR_FIT | FLAG_NOT_CONVERGED) and self._reject_start(rev.channel, res)):
+        rejected = bool(flags & (FLAG_POOR_FIT | FLAG_NOT_CONVERGED)) and self._reject_start(rev.channel, res)
+        if not rejected:
             self._rejected.pop(rev.channel, None)
         mz, mx = self.model_sd(rev, res)
         if rev.flags & FLAG_SATURATED:

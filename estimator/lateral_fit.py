@@ -337,8 +337,7 @@ def fit_lateral(
     if len(d) <= p + 2 or not (0 < phi_r < math.pi / 2):
         raise EstimationError(f"lateral fit: {len(d)} samples, phi_r {phi_r!r}: nothing to fit")
     # one design with the next two Legendre terms: its first K columns (and the offset) are the fit's
-    g = model.unit_curvature(phi, phi_r)  # once: the fit's design and the gauges' lateral strain
-    G1 = model.columns(phi, phi_r, n_terms + 2, unit=g)
+    G1 = model.columns(phi, phi_r, n_terms + 2)
     A1, w_fy1, w_mz1, w_u1 = model.design(phi, phi_r, dz_m, n_terms + 2, columns=G1)
     if math.isfinite(fx_n):
         w_mz1 = w_mz1 - fx_n * w_u1

@@ -79,7 +79,8 @@ class SmootherParams:
 
 def measurement_noise(R: np.ndarray, fz_sd_n: float = math.nan, fx_sd_n: float = math.nan) -> np.ndarray:
     """``R_k``: the revolution's own variances where finite and > 0, else the fallback ``R`` (2 x 2, N^2)."""
-    out = np.array(R, float, copy=True)
+    # a float array's own copy: np.array's argument handling is most of the cost of a 2 x 2
+    out = R.copy() if type(R) is np.ndarray and R.dtype == np.float64 else np.array(R, float)
     for i, sd in enumerate((fz_sd_n, fx_sd_n)):
         if math.isfinite(sd) and sd > 0:
             out[i, i] = sd * sd
@@ -153,8 +154,8 @@ class ForceSmoother:
         ``fz_sd_n``, ``fx_sd_n``: the revolution's 1-sigma, N (its measurement noise; NaN: the
         parameters' ``r_*``)."""
         kf, p = self.kf, self.params
-        # around filterpy's calls, Python floats where numpy calls were (what measurement_noise and
-        # np.isfinite give, without their fixed cost: the filter runs twice a wheel revolution)
+        # around filterpy's calls, Python floats where numpy calls were (what np.isfinite gives,
+        # without its fixed cost: the filter runs twice a wheel revolution)
         finite = math.isfinite(fz_n) and math.isfinite(fx_n)
         if not finite and self.started:  # a prediction only
             kf.predict()
@@ -162,11 +163,7 @@ class ForceSmoother:
         if not finite:
             return float("nan"), float("nan"), False
         z = np.array([fz_n, fx_n], float)
-        R = self.R.copy()
-        if math.isfinite(fz_sd_n) and fz_sd_n > 0:
-            R[0, 0] = fz_sd_n * fz_sd_n
-        if math.isfinite(fx_sd_n) and fx_sd_n > 0:
-            R[1, 1] = fx_sd_n * fx_sd_n
+        R = measurement_noise(self.R, fz_sd_n, fx_sd_n)
         if not self.started:
             kf.x = z  # (fresh arrays: nothing else holds them)
             kf.P = R

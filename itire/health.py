@@ -67,6 +67,7 @@ import math
 from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from statistics import median  # np.median's value on a few floats, without its fixed cost
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -417,14 +418,6 @@ def _finite(xs: Iterable[float]) -> list[float]:
     return [float(x) for x in xs if x is not None and math.isfinite(x)]
 
 
-def _median(vals: list[float]) -> float:
-    """``np.median`` of a few finite floats, in plain Python (the same value: the middle one, or
-    the two middle ones' sum halved; numpy's fixed cost is most of a 3-value median)."""
-    s = sorted(vals)
-    h = len(s) // 2
-    return s[h] if len(s) % 2 else (s[h - 1] + s[h]) / 2.0
-
-
 def split_group(group: Sequence[Estimate]) -> tuple[Estimate | None, list[Estimate]]:
     """(the fused estimate or None, the per-sensor estimates) of one wheel's revolution."""
     fused = None
@@ -445,7 +438,7 @@ def wheel_value(group: Sequence[Estimate], attr: str) -> float | None:
         if v is not None and math.isfinite(v):
             return float(v)
     vals = _finite(getattr(e, attr) for e in sensors)
-    return _median(vals) if vals else None
+    return median(vals) if vals else None
 
 
 def observe_fz(group: Sequence[Estimate]) -> float | None:
@@ -488,7 +481,7 @@ def relative_spread(values: Sequence[float]) -> float | None:
     vals = _finite(values)
     if len(vals) < 2:
         return None
-    med = abs(_median(vals))
+    med = abs(median(vals))
     if med == 0:
         return None
     return (max(vals) - min(vals)) / med

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from itire.health import _median, friction_utilisation, relative_spread, split_group, wheel_value
+from itire.health import friction_utilisation, median, relative_spread, split_group, wheel_value
 from itire.records import Estimate
 
 
@@ -19,7 +19,7 @@ def test_median_is_numpys_median():
             vals = [float(v) for v in rng.normal(500.0, 300.0, n)]
             if rng.random() < 0.3:  # ties
                 vals[-1] = vals[0]
-            assert _median(vals) == float(np.median(vals))
+            assert median(vals) == float(np.median(vals))
 
 
 def test_friction_utilisation_of_floats_is_the_array_formula():

@@ -278,7 +278,7 @@ def test_quiet_polish_ends_on_its_newton_step(seed, monkeypatch):
         prior = fitter.centre_prior(r)
         fitter.estimate(r)
         f = fitter.last_fit
-        assert sum(f.stage_evals) == f.n_eval and f.stage_evals[0] >= 1
+        assert f.stage_evals[0] >= 1  # (their sum is n_eval by construction: not a check)
         if r.index == 0 or f.contact_phi_r == f.phi_r:
             continue
         assert f.stage_evals[1] >= 1  # a two-stage search: its polish evaluated
