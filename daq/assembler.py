@@ -182,7 +182,6 @@ class EventLog(deque):
 #: the ufuncs' reductions called directly (``ndarray.sum``/``any``/``min``/``max`` go through a
 #: Python wrapper each: a microsecond per call on the arrays of tens of elements of a batch)
 _sum, _any, _min, _max = np.add.reduce, np.logical_or.reduce, np.minimum.reduce, np.maximum.reduce
-_all = np.logical_and.reduce
 
 
 def _rep(values: list, counts: list) -> np.ndarray:
@@ -201,6 +200,12 @@ def _unwrap(raw: np.ndarray, ref: int) -> np.ndarray:
     """16-bit values -> int64 nearest to ``ref`` (each within [ref - 32768, ref + 32767])."""
     d = (raw.astype(np.int64) - (ref & 0xFFFF) + 32768) % 65536 - 32768
     return ref + d
+
+
+def _unwrap_list(raw: list[int], ref: int) -> list[int]:
+    """:func:`_unwrap` of Python ints (a few values a wheel and batch: no numpy call)."""
+    m = (ref & 0xFFFF) - 32768
+    return [ref + (c - m) % 65536 - 32768 for c in raw]
 
 
 def _ranges(starts: np.ndarray, lengths: np.ndarray) -> np.ndarray:
@@ -1327,9 +1332,7 @@ class FrameProcessor:
         if has_a:
             ctr = a_ctr.tolist()
             for i in rng:
-                h = high[i]
-                hm = (h & 0xFFFF) - 32768
-                ua += [h + (c - hm) % 65536 - 32768 for c in ctr[a_lo[i] : a_lo[i + 1]]]
+                ua += _unwrap_list(ctr[a_lo[i] : a_lo[i + 1]], high[i])
             exact = []  # wheels whose points are not all within [last strain row - window, high + window]
             for i in has_a:
                 u_i = ua[a_lo[i] : a_lo[i + 1]]
@@ -1427,8 +1430,7 @@ class FrameProcessor:
                     om_l += a.a_om.tolist()
                 if k1 > k0:
                     ir = a_index[i] if a_index[i] is not None else ic[k0]
-                    im = (ir & 0xFFFF) - 32768
-                    ui = [ir + (c - im) % 65536 - 32768 for c in ic[k0:k1]]
+                    ui = _unwrap_list(ic[k0:k1], ir)
                     a_index[i] = ui[-1]
                     u_l += ua[k0:k1]
                     th_l += [TWO_PI * u + t for u, t in zip(ui, ang[k0:k1], strict=True)]

@@ -175,23 +175,23 @@ class Contract:
         self.group_unknown, self.group_malformed = GROUPS * mx, GROUPS * mx + 1
         self.group_codes = GROUPS * mx + 2
         dtype = np.uint8 if self.group_codes <= 256 else np.uint16
-        self._code_by_id = np.full(hi + 1, self.group_unknown, dtype)
+        code_by_id = np.full(hi + 1, self.group_unknown, dtype)
         self._rosette_by_id = np.zeros(hi + 1, np.int64)
-        self._length_by_id = np.full(hi + 1, -1, np.int64)
+        length_by_id = np.full(hi + 1, -1, np.int64)
         group_of = {0: GROUP_STRAIN, 1: GROUP_STRAIN, 2: GROUP_STRAIN, KIND_ANGLE: GROUP_ANGLE,
                     KIND_STATUS: GROUP_STATUS, KIND_FD: GROUP_FD}  # fmt: skip
         for off, kind in enumerate(self.kind_table.tolist()):
             if kind == KIND_UNKNOWN:
                 continue
             ids = self.base_id + off + self.node_stride * np.arange(mx)
-            self._code_by_id[ids] = group_of[kind] * mx + np.arange(mx)
+            code_by_id[ids] = group_of[kind] * mx + np.arange(mx)
             self._rosette_by_id[ids] = kind if kind <= 2 else 0
-            self._length_by_id[ids] = self.length_table[off]
+            length_by_id[ids] = self.length_table[off]
         # the group code by ID and payload length in one table (a known ID with another length:
         # malformed): one lookup a frame at ``id * LENGTHS + length``
-        by_len = np.repeat(self._code_by_id[:, None], LENGTHS, axis=1)
-        known = self._code_by_id != self.group_unknown
-        wrong = known[:, None] & (np.arange(LENGTHS)[None, :] != self._length_by_id[:, None])
+        by_len = np.repeat(code_by_id[:, None], LENGTHS, axis=1)
+        known = code_by_id != self.group_unknown
+        wrong = known[:, None] & (np.arange(LENGTHS)[None, :] != length_by_id[:, None])
         by_len[wrong] = self.group_malformed
         self._code_by_id_length = by_len.reshape(-1)
         #: every classical layout is one 8-byte word (the DBC's): :meth:`group_classical` applies
@@ -326,7 +326,8 @@ class Contract:
     # ------------------------------------------------------------------ decode
     def group_classical(self, ids: np.ndarray, data: np.ndarray, lengths: np.ndarray) -> Grouped | None:
         """Group a batch of classical frames (``data`` (M, 8)) by kind and node: one table lookup per
-        frame for its group code and expected length (tables fixed per contract), one stable sort of
+        frame for its group code, the payload length included (a known ID at another length is
+        malformed; the table fixed per contract), one stable sort of
         the codes (a radix sort: they are small integers), one gather of the payloads as 8-byte
         words. None for a wider batch (CAN FD frames: :meth:`decode_batch`).
 

@@ -93,8 +93,9 @@ def stream(seed: int, fd: bool, faults: bool):
     return [(t, i, len(b), b, False) for t, i, b in frames]
 
 
-def run(frames, cuts, batch: bool, clean: bool, zero_mode: str = "none"):
+def run(frames, cuts, batch: bool, clean: bool, zero_mode: str = "none", window: int = 8):
     d = config()
+    d["daq"]["reorder_window"] = window
     d["wheels"][0]["zero"] = {"mode": zero_mode, "samples": 200}
     cfg = config_from_dict(d, source="test", base_dir=EXAMPLE.parent)
     proc = FrameProcessor(cfg.wheels, cfg.contract(), cfg.daq.reorder_window)
@@ -210,3 +211,26 @@ def test_batch_equals_each_wheel_alone_with_angle_frames_moved(seed):
     batched = run(moved, cuts, True, True)
     same(batched, run(moved, cuts, False, True))
     same(batched, run(moved, cuts, False, False))
+
+
+@pytest.mark.parametrize("behind", [False, True])
+def test_angle_points_swapped_within_a_wide_reorder_window(behind):
+    """With a reorder window wider than the angle frames' spacing (24 samples against 10), two of
+    a wheel's angle points can swap without leaving the window: the batch's order tests (within the
+    batch, and against the previous batch's last point when a cut falls between the two) must send
+    that wheel its own way, with the same result as the wheel alone."""
+    frames = stream(7, False, False)
+    aid = C.node_ids(0)["angle"]
+    where = [k for k, f in enumerate(frames) if f[1] == aid]
+    moved = list(frames)
+    cuts = {0, len(frames)}
+    for j in range(5, len(where) - 1, 12):  # pairs of consecutive angle points, 10 samples apart
+        a, b = where[j], where[j + 1]
+        moved[a], moved[b] = moved[b], moved[a]
+        cuts.add((a + b) // 2 if behind else a - 3)  # the pair split over two batches, or in one
+    times = [f[0] for f in frames]  # the arrival times stay increasing
+    moved = [(t, *f[1:]) for t, f in zip(times, moved, strict=True)]
+    cuts = sorted(cuts | set(range(0, len(moved), 97)))
+    batched = run(moved, cuts, True, True, window=24)
+    same(batched, run(moved, cuts, False, True, window=24))
+    same(batched, run(moved, cuts, False, False, window=24))
