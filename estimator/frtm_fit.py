@@ -184,6 +184,8 @@ NOISE_POOL = 32  # revolutions pooled per channel for the misfit test's noise le
 CENTRE_PRIOR_SD_RAD = math.radians(0.5)  # width of the patch-centre prior (FrtmFitter.centre_prior)
 CENTRE_PRIOR_MIN = 5  # angle-referenced revolutions of a channel before its centre prior is used
 GATHER_BLEND_SAMPLES = 300  # up to this many samples a revolution blends speed nodes per gather
+END_BASES = 6  # search stages' ends kept per model and thread for the next fits (_EndBasis: the pair's
+# mean, r1 and r2, each with its first stage's and its polish's)
 TABLE_DTYPE = np.float32  # the unit-response tables (docs/estimator.md: float32 against float64)
 
 
@@ -622,7 +624,9 @@ class FitResult:
         return self.rss / max(self.dof, 1) / self.noise_ue**2 if self.noise_ue > 0 else math.nan
 
 
-def _solve(At: np.ndarray, y: np.ndarray, scale: list | None = None) -> tuple[np.ndarray, np.ndarray, tuple]:
+def _solve(
+    At: np.ndarray, y: np.ndarray, scale: list | None = None, M: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, tuple]:
     """Linear least squares ``A c = y`` by column-scaled normal equations, from ``A^T``
     ((k, n), k small: the columns as contiguous rows).
 
@@ -631,8 +635,9 @@ def _solve(At: np.ndarray, y: np.ndarray, scale: list | None = None) -> tuple[np
     evaluation, where ``np.linalg.solve``'s call overhead was a fifth of the fit). ``scale``: a
     list the column scaling ``s = diag(A^T A)^-1/2`` (and ``s s^T``) is kept in after its first
     use, for the next solves of the same columns (a search: any nearby scaling conditions as well,
-    and the solution does not depend on it)."""
-    M = At @ At.T
+    and the solution does not depend on it). ``M``: ``A.T @ A`` when known (the same columns'
+    product from an earlier evaluation)."""
+    M = At @ At.T if M is None else M
     if scale:
         s, ss = scale
     else:
@@ -735,6 +740,30 @@ class CentrePrior:
     def weight(self) -> float:
         """``noise_ue^2 / sd_rad^2``, microstrain^2 per rad^2."""
         return self.noise_ue**2 / self.sd_rad**2
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class _EndBasis:
+    """Where a fit's search stage ended and the basis there, kept per model and thread
+    (``FitModel._local``, the last :data:`END_BASES`) for the next :func:`fit_revolution`: what an
+    evaluation at that point computes before the strain enters (the gathered rows, ``A^T`` with its
+    DC row, ``A^T A``) and its derivatives. The live pair fits its rosettes' strain on the samples
+    of their mean's fit, starting where that fit's first stage ended
+    (:meth:`FrtmFitter.warm_from`): their first evaluation is at this point, on the same samples
+    and speed, and only the strain differs. Reused only at the same speed, the same sample angles
+    (``np.array_equal`` with a copy of the fit's), the same point (``==``) and the same unit loads:
+    the numbers the evaluation would compute."""
+
+    omega: float
+    n: int
+    theta: np.ndarray
+    phi_r: float
+    theta_c: float
+    cnb: int
+    At: np.ndarray
+    AtA: np.ndarray
+    rows: tuple
+    D: np.ndarray | None
 
 
 def fit_revolution(
@@ -846,14 +875,33 @@ def fit_revolution(
     nfz = 0 if fz_terms is None else max(0, min(int(fz_terms), model.n_legendre) - nl)  # Fz fit's added terms
     scales = {k: [] for k in (snb, nb, nb + nfz)}  # the column scaling of each search stage's solves (_solve)
 
+    # the last fits' ends in this thread (_EndBasis): a fit of other strain on the same samples (the
+    # live pair's rosettes after their mean) that evaluates at such a point reuses its basis
+    ends = getattr(model._local, "end_bases", ())
+    memos = [e for e in ends if e.omega == float(omega_rad_s) and e.n == n]
+    memo_hit = None  # the memo that served an evaluation (derivatives reuse its D)
+
     def evaluate(p, prev: np.ndarray | None = None) -> list:
         """The projected fit at ``p = (phi_r, theta_c)``: [cost, r, coef, A^T (B + 1, n), A^T A,
         factor, gathered rows, theta_c, the gradient's products (None until :func:`gradient`)]; the
         cost is the RSS plus the centre prior's penalty. ``prev``: the gathered rows of an evaluation
         at the same point with fewer unit loads (the Fz fit's start): only the added ones are gathered."""
-        nonlocal n_eval
+        nonlocal n_eval, memo_hit
         n_eval += 1
         phi_r, theta_c = float(p[0]), float(p[1])
+        for memo in memos:
+            if phi_r == memo.phi_r and theta_c == memo.theta_c and cur[0] == memo.cnb and prev is None:
+                if not np.array_equal(memo.theta, theta):
+                    memos.remove(memo)  # other samples
+                    break
+                memo_hit = memo
+                At = memo.At
+                coef, AtA, fac = _solve(At, y, scales[cur[0]], memo.AtA)
+                r = y - coef @ At
+                cost = float(r @ r)
+                if prior_w:
+                    cost += prior_w * _wrap(theta_c - prior_c) ** 2
+                return [cost, r, coef, At, AtA, fac, memo.rows, theta_c, None, phi_r]
         if blender is not None:
             blender.ensure(_cell(grid, phi_r), cur[0])
         cnb = cur[0]
@@ -886,6 +934,8 @@ def fit_revolution(
         """(4, B, n): d(basis)/d(phi_r), d(basis)/d(theta_c), d2(basis)/d(phi_r)^2 and
         d2(basis)/d(phi_r)d(theta_c) at an evaluated point, from its gathered rows (per rad,
         rad^2; ``d/dtheta_c = -d/dtheta``: the basis is sampled at ``theta - theta_c``)."""
+        if memo_hit is not None and pt[6] is memo_hit.rows and memo_hit.D is not None:
+            return memo_hit.D
         w32, rows, da, f, cnb = pt[6]
         d2 = (w32[1:] @ rows).reshape(2, cnb, 2, n)  # (order, B, cell side, n)
         dd = d2[:, :, 1] - d2[:, :, 0]
@@ -1077,6 +1127,11 @@ def fit_revolution(
     newton_stop = SEARCH_NEWTON if nb > snb > 1 + CONTACT_TERMS else 0.0
     p, pt, D, converged = lm(p, max_iter, pt0, SEARCH_STOP if snb < nb else STOP_FRACTION, newton_stop)
     contact_phi_r, contact_theta_c = p
+    # the stages' ends for the next fits in this thread (_EndBasis; D only when it is the point's
+    # own: not after lm's newton_end, whose point was not differentiated)
+    theta_kept = theta.copy()
+    omega_kept = float(omega_rad_s)
+    new_ends = [_EndBasis(omega_kept, n, theta_kept, pt[9], pt[7], pt[6][4], pt[3], pt[4], pt[6], D)]
     e_first = n_eval
     if snb < nb:  # the patch found with few terms (identifiable); all terms polish from there
         cur[0] = nb
@@ -1094,6 +1149,10 @@ def fit_revolution(
         p, pt, D, converged = lm(p, max_iter, None, POLISH_STOP, 0.0, step_max, newton_end)
     phi_r, theta_c = p
     e_polish = n_eval - e_first
+    if snb < nb:
+        D_end = D if len(pt) == 10 else None
+        new_ends.append(_EndBasis(omega_kept, n, theta_kept, pt[9], pt[7], nb, pt[3], pt[4], pt[6], D_end))
+    model._local.end_bases = (*ends[len(new_ends) - END_BASES :], *new_ends)
     r, coef, fac = pt[1], pt[2], pt[5]
     cost = float(r @ r)  # the data's RSS (without the centre prior's penalty)
     if not (lo < phi_r < hi) or (theta_c_bound is not None and abs(theta_c) >= theta_c_bound):
