@@ -642,7 +642,7 @@ def _solve(
         s, ss = scale
     else:
         s = 1.0 / np.sqrt(M.diagonal() + 1e-300)
-        ss = np.outer(s, s)
+        ss = s[:, None] * s  # np.outer's own product, without its call
         if scale is not None:
             scale[:] = (s, ss)
     Ms = M * ss
@@ -697,8 +697,19 @@ def residual_noise(theta: np.ndarray, r: np.ndarray, theta_c: float, phi_r: floa
     n = len(r)
     if n > 8 and theta[0] <= theta_c - w and theta_c + w <= theta[-1] and theta[-1] > theta[0]:
         # the usual window (increasing theta, the patch inside): two contiguous far ranges
-        i_a, i_b = np.searchsorted(theta, [theta_c - w, theta_c + w])
-        parts = [r[: int(i_a)], r[int(i_b) :]]
+        i_a, i_b = theta.searchsorted([theta_c - w, theta_c + w]).tolist()
+        # the second differences of the whole residual once; each far range's are a slice of
+        # them (the same three-term sums, element by element)
+        d2 = r[2:] - 2.0 * r[1:-1] + r[:-2]
+        parts = [d2[: max(i_a - 2, 0)], d2[i_b:]]
+        ss, count = 0.0, 0
+        for part in parts:
+            if len(part) >= 1:
+                ss += float(part @ part)
+                count += len(part)
+        if count < 4:  # too few far samples: all of them
+            ss, count = float(d2 @ d2), len(d2)
+        return math.sqrt(ss / (6.0 * count)), count
     else:
         far = np.abs((theta - theta_c + math.pi) % TWO_PI - math.pi) > w
         ok = far[2:] & far[1:-1] & far[:-2]
@@ -1657,7 +1668,8 @@ class FrtmFitter:
         noise, noise_dof = self.pooled_noise(rev.channel)
         ref = max(noise, NOISE_FLOOR_UE) if math.isfinite(noise) else NOISE_FLOOR_UE
         misfit = res.rss / res.dof / ref**2
-        tol = MODEL_TOL * float(np.ptp(rev.strain_ue))
+        x = rev.strain_ue
+        tol = MODEL_TOL * float(x.max() - x.min())  # np.ptp's own two reductions
         if not res.rss / res.dof <= misfit_limit(res.dof, noise_dof) * ref**2 + tol**2:
             flags |= FLAG_POOR_FIT
         rejected = bool(flags & (FLAG_POOR_FIT | FLAG_NOT_CONVERGED)) and self._reject_start(rev.channel, res)

@@ -73,6 +73,7 @@ import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
+from statistics import median
 
 import numpy as np
 from numpy.polynomial import legendre as npleg
@@ -572,8 +573,10 @@ def centre_sd(theta_c_sd: float, pool: Sequence[float]) -> float:
     successive differences, ``median(|d theta|) / (0.6745 sqrt 2)``, measures it and is robust
     to a step of the true centre (a load change moving the pressure centroid)."""
     if len(pool) >= CENTRE_POOL_MIN:
-        d = np.abs(np.diff(np.asarray(pool, float)))
-        scatter = float(np.median(d)) / (0.6745 * math.sqrt(2.0))
+        # np.median(np.abs(np.diff(pool))) in Python floats: the same differences, the middle one
+        # (or the mean of the two middle ones) of at most CENTRE_POOL - 1; ~10 times cheaper
+        d = [abs(float(b) - float(a)) for a, b in zip(pool[:-1], pool[1:], strict=True)]
+        scatter = median(d) / (0.6745 * math.sqrt(2.0))
     else:
         scatter = theta_c_sd
     return math.hypot(scatter, CENTRE_MODEL_RAD)
