@@ -1506,7 +1506,8 @@ class FrtmFitter:
         prior = self._prior.get(rev.channel)
         if prior is None:
             last = hist[-1][0]
-            centre = last + median([_wrap(tc - last) for tc, _ in hist])
+            pi = math.pi  # _wrap(tc - last) inline: the same arithmetic without 32 calls
+            centre = last + median([(tc - last + pi) % TWO_PI - pi for tc, _ in hist])
             noise = max(median([nz for _, nz in hist]), NOISE_FLOOR_UE)
             prior = self._prior[rev.channel] = CentrePrior(_wrap(centre), CENTRE_PRIOR_SD_RAD, noise)
         return prior
