@@ -210,6 +210,9 @@ class Reader:
         for reconnecting (the reader then owns and shuts down the buses it made).
     on_block : callable receiving each SampleBlock on the worker thread (instead of the queue).
     on_event : callable receiving each DaqEvent (worker thread).
+    on_batch_end : callable (no arguments) called on the worker thread after each wake-up's
+        blocks and events have been handed on (and once after the final flush): where a caller
+        that collects them sends a batch on at once.
     recv_timeout : seconds of ``bus.recv`` per loop (how fast ``stop`` is noticed); tests shrink it.
     """
 
@@ -222,6 +225,7 @@ class Reader:
         on_event: Callable[[DaqEvent], Any] | None = None,
         recv_timeout: float = 0.05,
         record: bool = True,
+        on_batch_end: Callable[[], Any] | None = None,
     ) -> None:
         if bus is None and bus_factory is None:
             raise ValueError("Reader needs a bus or a bus_factory")
@@ -235,6 +239,7 @@ class Reader:
         self._factory = bus_factory
         self.on_block = on_block
         self.on_event = on_event
+        self.on_batch_end = on_batch_end
         self.recv_timeout = recv_timeout
         self.drain_s = 0.5  # longest drain of the bus on stop (svc: a live node keeps sending)
         self.frames: queue.SimpleQueue = queue.SimpleQueue()  # chunks: lists of Messages / RawChunks
@@ -533,6 +538,7 @@ class Reader:
         starved_at = last_iter = last_batch  # this thread's last late turn (starved of CPU), its last turn
         late = 2 * (interval + idle_wait)  # a turn of the loop later than this: the process was starved
         behind_max = SILENCE_BEHIND_MAX * silence
+        batch_end = self.on_batch_end
         while True:
             stopping = self._stop.is_set() and not self._rx.is_alive()
             # the receive thread paces the batches (a turn per batch): wake on its chunk, not on a timer
@@ -586,10 +592,14 @@ class Reader:
                 behind = min(max(0.0, mono - seen_upto), silence if stuck else behind_max)
                 self._deliver(proc.check_silence(now - behind, silence))
                 next_check = now + min(0.1, silence / 4)
+            if batch_end is not None:
+                batch_end()
             if stopping and not chunks:
                 break
         self._deliver(proc.flush())
         self._drain_rx_events()
+        if batch_end is not None:
+            batch_end()
         if self._recording is not None:
             self._recording.stop()
 

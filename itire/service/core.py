@@ -11,6 +11,12 @@ Threads
       which only enqueue into a bounded queue (``estimation_queue`` items; when full the item
       is dropped and counted, and the wheel's next block is marked ``gap_before`` so the
       segmenter never joins samples across the hole).
+      With the estimator in child processes (``workers >= 1``) the DAQ worker instead collects a
+      batch's blocks and events and, at the batch's end (the reader's ``on_batch_end``), writes
+      them down the children's pipes itself, one message a child, when that cannot block (every
+      pipe has room for its message: :meth:`~itire.service.estimation.ProcessBackend.try_send_many`)
+      and nothing is queued before them; otherwise the batch goes into the queue, in order, under
+      the rule above (``ServiceOptions.direct_send: False``: always the queue).
     * ``itire-estimation``: forwards the queued blocks and events, in order, to the estimation
       backend: by default a child process (``itire-estimator``, ``estimator.workers: 1``, so the
       FRTM fits run on another core than CAN reception, without the GIL; ``workers: N`` shares the
@@ -149,6 +155,7 @@ class ServiceOptions:
     stop_timeout_s: float = 30.0  # the whole stop, every step together (< TimeoutStopSec)
     recv_timeout_s: float = 0.05
     fault: str | None = None  # see the module docstring (ITIRE_FAULT)
+    direct_send: bool = True  # estimator processes: the DAQ worker sends each batch down their pipes itself
 
 
 def describe_bus(config) -> str:
@@ -208,6 +215,19 @@ class _WheelStatus:
         self.revs_prev = 0
         self.fps = 0.0
         self.rps = 0.0
+
+
+def _commands(items) -> list[tuple[str, object]]:
+    """The estimation backend's commands for queued blocks and events, in order."""
+    cmds: list[tuple[str, object]] = []
+    for item in items:
+        if isinstance(item, SampleBlock):
+            cmds.append(("block", item))
+        elif isinstance(item, DaqEvent):
+            if item.wheel is not None and item.kind in FLUSH_EVENTS:
+                cmds.append(("flush_pending", item.wheel))  # what came before the gap, first
+            cmds.append(("event", item))
+    return cmds
 
 
 # --------------------------------------------------------------------------- the service
@@ -294,6 +314,13 @@ class LoggerService:
         self._queue: queue.Queue = queue.Queue(maxsize=self.options.estimation_queue)
         self._stopping = False
         self._gap_pending: set[str] = set()
+        # the direct send (estimator processes): the DAQ batch being collected, and how many items
+        # the queue holds or the forwarding thread is sending (a batch goes direct only at 0: order)
+        self._direct = False
+        self._batch: list = []
+        self._queued = 0
+        self._batch_lock = threading.Lock()  # _batch, _queued
+        self._batch_end_lock = threading.Lock()  # one _on_batch_end at a time (the DAQ worker, the stop)
         self._lock = threading.Lock()
         self._open_alerts: dict[tuple[str, str], Alert] = {}
         self._wheels = {w.name: _WheelStatus() for w in config.wheels}
@@ -384,6 +411,7 @@ class LoggerService:
             on_alert=self._on_storage_alert,
         ).start()
         self.backend.start()
+        self._direct = self.options.direct_send and self.backend.process
         self._worker = threading.Thread(target=self._work, name="itire-estimation", daemon=True)
         self._worker.start()
         self.reader = Reader(
@@ -393,6 +421,7 @@ class LoggerService:
             on_block=self._on_block,
             on_event=self._on_event,
             recv_timeout=self.options.recv_timeout_s,
+            on_batch_end=self._on_batch_end if self._direct else None,
         )
         try:
             self.reader.start()  # opens the bus (through the factory)
@@ -439,20 +468,74 @@ class LoggerService:
             return False
 
     def _on_block(self, block: SampleBlock) -> None:
+        if self._direct:  # sent or queued at the batch's end (_on_batch_end)
+            with self._batch_lock:
+                self._batch.append(block)
+            return
+        self._queue_block(block)
+
+    def _queue_block(self, block: SampleBlock) -> bool:
+        """Into the queue; full: dropped, counted, and the wheel's next block marked ``gap_before``."""
         if block.wheel in self._gap_pending:
             block = replace(block, gap_before=True)
         if self._put(block, block.wheel):
             self._gap_pending.discard(block.wheel)
-        else:
-            self.blocks_dropped += 1
-            self._gap_pending.add(block.wheel)
+            return True
+        self.blocks_dropped += 1
+        self._gap_pending.add(block.wheel)
+        return False
 
     def _on_event(self, ev: DaqEvent) -> None:
         if ev.kind != "gap":
             log_event(logging.INFO, "daq", kind=ev.kind, wheel=ev.wheel or "-", count=ev.count,
                       detail=ev.detail)  # fmt: skip
-        if not self._put(ev, ev.wheel):
-            self.events_dropped += 1
+        if self._direct:
+            with self._batch_lock:
+                self._batch.append(ev)
+            return
+        self._queue_event(ev)
+
+    def _queue_event(self, ev: DaqEvent) -> bool:
+        if self._put(ev, ev.wheel):
+            return True
+        self.events_dropped += 1
+        return False
+
+    def _on_batch_end(self) -> None:
+        """The DAQ worker after a batch (and the stop, for what a failed one left): the batch's
+        blocks and events down the estimator processes' pipes, one message a child, when that
+        cannot block (``try_send_many``) and nothing is queued before them (not while stopping:
+        the stop's flush goes through the queue); else into the queue, in order, for the
+        forwarding thread (a full queue drops and marks the next block ``gap_before``, as ever)."""
+        if not self._batch:
+            return
+        with self._batch_end_lock:
+            with self._batch_lock:
+                items, self._batch = self._batch, []
+                direct = not self._stopping and self._queued == 0
+                if not direct:
+                    self._queued += len(items)
+            if direct:
+                gaps, marked = self._gap_pending, items
+                if gaps:  # the first block of a wheel after a dropped one
+                    marked, seen = [], set()
+                    for x in items:
+                        if isinstance(x, SampleBlock) and x.wheel in gaps and x.wheel not in seen:
+                            seen.add(x.wheel)
+                            x = replace(x, gap_before=True)
+                        marked.append(x)
+                if self.backend.try_send_many(_commands(marked)):
+                    if gaps:
+                        gaps -= seen
+                    return
+                with self._batch_lock:
+                    self._queued += len(items)
+            dropped = 0
+            for x in items:
+                dropped += not (self._queue_block(x) if isinstance(x, SampleBlock) else self._queue_event(x))
+            if dropped:
+                with self._batch_lock:
+                    self._queued -= dropped
 
     def _on_storage_alert(self, a: Alert) -> None:
         self._track_alert(a)
@@ -471,6 +554,7 @@ class LoggerService:
         crash_at = self.faults.worker_crash_s
         get, get_nowait = self._queue.get, self._queue.get_nowait
         send_many = self.backend.send_many
+        direct = self._direct
         stop = False
         while not stop:
             ready = self._t_ready
@@ -486,19 +570,17 @@ class LoggerService:
                     items.append(get_nowait())
                 except queue.Empty:
                     break
-            cmds: list[tuple[str, object]] = []
-            for item in items:
+            for k, item in enumerate(items):
                 if item is _STOP:
                     stop = True
+                    del items[k:]
                     break
-                if isinstance(item, SampleBlock):
-                    cmds.append(("block", item))
-                elif isinstance(item, DaqEvent):
-                    if item.wheel is not None and item.kind in FLUSH_EVENTS:
-                        cmds.append(("flush_pending", item.wheel))  # what came before the gap, first
-                    cmds.append(("event", item))
+            cmds = _commands(items)
             if cmds:
                 send_many(cmds)
+            if direct and items:  # sent: a batch may go direct again once nothing is queued
+                with self._batch_lock:
+                    self._queued -= len(items)
         send_many([("flush", None)])  # estimate what is complete; the backend answers "done" last
 
     def _handle(self, kind: str, obj) -> None:
@@ -693,6 +775,7 @@ class LoggerService:
                 ok = False
             if self.reader.exception is not None:
                 ok = False
+            self._on_batch_end()  # what a failed DAQ worker collected: into the queue (stopping)
         if self._worker is not None and self._worker.is_alive():
             try:
                 self._queue.put(_STOP, timeout=left() / 3)

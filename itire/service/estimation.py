@@ -64,9 +64,15 @@ The ``estimator:`` section of the configuration (validated by :func:`parse_estim
 
 from __future__ import annotations
 
+import fcntl
 import math
+import mmap
+import sys
+import termios
+from collections import deque
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, replace
+from multiprocessing.reduction import ForkingPickler
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -635,6 +641,40 @@ def _child_main(
             return
 
 
+#: the bytes a pipe down to a child is enlarged to (Linux ``F_SETPIPE_SZ``; ~2.5 s of this drive's
+#: batches, 16 pages of the default 64 KB): the DAQ worker's batches go straight in while the
+#: child is busy (:meth:`ProcessBackend.try_send_many`); refused (``/proc/sys/fs/pipe-max-size``),
+#: the pipe keeps its size and fewer batches go direct
+PIPE_BYTES = 1 << 20
+_PAGE = mmap.PAGESIZE  # a pipe holds its bytes in page-sized buffers, one a slot
+
+
+def _pickled(cmds: list[tuple[str, object]]):
+    """One message down to a child: the bytes ``Connection.send`` would write (the child's
+    ``recv`` reads either)."""
+    return ForkingPickler.dumps(cmds[0] if len(cmds) == 1 else ("many", cmds))
+
+
+def _pages(nbytes: int) -> int:
+    """The pipe slots a message of ``nbytes`` may take at most: its bytes and 4-byte header from
+    the middle of a partly filled page, the header written apart when it is large (above 16 KB)."""
+    return -(-(nbytes + 4) // _PAGE) + 2
+
+
+def _enlarge_pipe(fd: int, size: int = PIPE_BYTES) -> int:
+    """The pipe's size in bytes after asking for ``size`` (its old size when refused), 0 when
+    ``fd`` is no pipe."""
+    setsz, getsz = getattr(fcntl, "F_SETPIPE_SZ", 1031), getattr(fcntl, "F_GETPIPE_SZ", 1032)
+    try:
+        fcntl.fcntl(fd, setsz, size)
+    except OSError:
+        pass
+    try:
+        return int(fcntl.fcntl(fd, getsz))
+    except OSError:
+        return 0  # (multiprocessing's Pipe(duplex=False) is os.pipe: never) no room: never direct
+
+
 class ProcessBackend:
     """The stage in child processes (``spawn``), so FRTM fits run on other cores than CAN reception.
 
@@ -652,6 +692,11 @@ class ProcessBackend:
     travel packed (:func:`encode_block`), and a child answers only the commands that have outputs
     (a wheel revolution's group, its sensors' rows in it; most blocks complete none), each at
     once: one message up a wheel revolution.
+
+    :meth:`try_send_many` is :meth:`send_many` for the DAQ worker, which must never wait for a
+    child: it writes only when every child's message fits the room its pipe has (the pipes
+    enlarged to :data:`PIPE_BYTES`), else it writes nothing and returns False (the caller then
+    queues the batch for the forwarding thread's blocking :meth:`send_many`).
     """
 
     process = True
@@ -699,6 +744,14 @@ class ProcessBackend:
         self.child_times: tuple[float, float, float, int] = (math.nan, math.nan, math.nan, 0)
         self.exception: BaseException | None = None
         self.messages_down = 0  # messages written down the children's pipes (one a child a send_many)
+        self.messages_direct = 0  # of which by try_send_many (the DAQ worker's own sends)
+        # the room of each pipe down: its slots (pages), the wire sizes of the messages written and
+        # not known to be read whole (oldest first), their bytes and their slots at most (_pages)
+        self._slots = [0] * n
+        self._sent: list[deque[int]] = [deque() for _ in range(n)]
+        self._sent_bytes = [0] * n
+        self._sent_pages = [0] * n
+        self._unread = bytearray(4)
         self.messages_up = 0  # answers received (one a command with outputs: a wheel revolution's)
         self._lock = threading.Lock()
         self._closed = False
@@ -741,6 +794,7 @@ class ProcessBackend:
         atexit.register(self.close)
         for c in self._child_ends:
             c.close()
+        self._slots = [_enlarge_pipe(c.fileno()) // _PAGE for c in self._down]
         deadline = time.monotonic() + self.start_timeout_s
         for up in self._up:
             if not up.poll(max(0.0, deadline - time.monotonic())):
@@ -765,21 +819,70 @@ class ProcessBackend:
     def send(self, kind: str, obj=None) -> None:
         self.send_many([(kind, obj)])
 
-    def send_many(self, commands: list[tuple[str, object]]) -> None:
-        """Several commands in order, as one message a child."""
+    def _per_child(self, commands: list[tuple[str, object]]) -> list[list[tuple[str, object]]]:
+        """Each child's commands, in order (blocks packed)."""
         per: list[list[tuple[str, object]]] = [[] for _ in self._down]
         for kind, obj in commands:
             j = self._child_of(kind, obj)
             for k in range(len(per)) if j is None else (j,):
                 per[k].append(_encode_command(kind, obj))
+        return per
+
+    def _write(self, j: int, msg) -> None:
+        """One message down child ``j``'s pipe, its size noted (under the lock)."""
+        self._down[j].send_bytes(msg)
+        n = len(msg) + 4
+        self._sent[j].append(n)
+        self._sent_bytes[j] += n
+        self._sent_pages[j] += _pages(len(msg))
+        self.messages_down += 1
+
+    def _room(self, j: int) -> int:
+        """The slots of child ``j``'s pipe free for certain (under the lock): the unread bytes
+        (``FIONREAD``) are the tail of the messages written, so those before it were read whole."""
+        fcntl.ioctl(self._down[j].fileno(), termios.FIONREAD, self._unread)
+        unread = int.from_bytes(self._unread, sys.byteorder)
+        sent = self._sent[j]
+        while sent and self._sent_bytes[j] - sent[0] >= unread:
+            n = sent.popleft()
+            self._sent_bytes[j] -= n
+            self._sent_pages[j] -= _pages(n - 4)
+        return self._slots[j] - self._sent_pages[j]
+
+    def try_send_many(self, commands: list[tuple[str, object]]) -> bool:
+        """:meth:`send_many` when it cannot block: every child's message fits the room its pipe
+        has now, else nothing is written and False. Only this object writes the pipes (under its
+        lock) and the children only read them, so the room can only grow between the check and
+        the write. A child gone (its pipe broken) before anything was written: False (the
+        caller's blocking path then raises); after another child's message was written: True (a
+        second send would duplicate that; the death is the output thread's failure)."""
+        msgs = [_pickled(c) if c else None for c in self._per_child(commands)]
         with self._lock:
-            for conn, cmds in zip(self._down, per, strict=True):
+            if self._closed:
+                return False
+            written = False
+            try:
+                for j, msg in enumerate(msgs):
+                    if msg is not None and _pages(len(msg)) > self._room(j):
+                        return False
+                for j, msg in enumerate(msgs):
+                    if msg is not None:
+                        self._write(j, msg)
+                        written = True
+            except (OSError, ValueError):
+                return written
+            self.messages_direct += written
+        return True
+
+    def send_many(self, commands: list[tuple[str, object]]) -> None:
+        """Several commands in order, as one message a child (blocking while a pipe is full)."""
+        per = self._per_child(commands)
+        with self._lock:
+            for j, cmds in enumerate(per):
                 try:
-                    if len(cmds) == 1:
-                        conn.send(cmds[0])
-                    elif cmds:
-                        conn.send(("many", cmds))
-                    self.messages_down += bool(cmds)
+                    if cmds:
+                        self._room(j)  # forget the messages read (the sizes kept stay few)
+                        self._write(j, _pickled(cmds))
                 except (OSError, TypeError, ValueError):
                     if self._closed:  # closed by a stop that gave up waiting: the commands are moot
                         return
@@ -794,12 +897,12 @@ class ProcessBackend:
 
         deadline = time.monotonic() + timeout
         with self._lock:
-            for conn in self._down:
+            for j, conn in enumerate(self._down):
                 # writable: a page of the pipe is free, room for the few bytes of ("flush", None)
                 _, ok, _ = select.select([], [conn.fileno()], [], max(0.0, deadline - time.monotonic()))
                 if not ok:
                     return False
-                conn.send(("flush", None))
+                self._write(j, _pickled([("flush", None)]))
         return True
 
     def _read(self) -> None:
