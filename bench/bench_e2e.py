@@ -130,6 +130,9 @@ def merged_frames(
     )
 
 
+DIRECT_SENDS = "(the DAQ worker's direct sends)"  # not a thread: its CPU inside try_send_many
+
+
 def thread_cpu_s(tid: int) -> float:
     try:
         f = Path(f"/proc/self/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
@@ -347,6 +350,9 @@ def main() -> int:
     ap.add_argument(
         "--workers", type=int, default=1, choices=(0, 1, 2, 3, 4), help="estimator.workers (default 1)"
     )
+    ap.add_argument("--forwarding-thread", action="store_true",
+                    help="every batch via the service's queue and the forwarding thread (no direct send "
+                    "by the DAQ worker)")  # fmt: skip
     ap.add_argument("--bus", choices=("virtual", "udp_multicast"), default="virtual",
                     help="virtual: the nodes and can.logger are threads of this process (default); "
                     "udp_multicast: each in a process of its own (a clean measurement)")  # fmt: skip
@@ -387,8 +393,8 @@ def main() -> int:
     kwargs = cfg.bus.bus_kwargs()
     rcvbuf = cfg.daq.socket_rcvbuf_bytes
     factory = (lambda: udp_bus(rcvbuf)) if udp else (lambda: can.Bus(**kwargs))
-    svc = LoggerService(cfg, bus_factory=factory,
-                        options=ServiceOptions(status_path=Path(tmp) / "status.json"))  # fmt: skip
+    opts = ServiceOptions(status_path=Path(tmp) / "status.json", direct_send=not args.forwarding_thread)
+    svc = LoggerService(cfg, bus_factory=factory, options=opts)
     # latency decomposition: when each block was queued for the estimator (DAQ worker thread) and
     # when each revolution's group came back from it (output thread); instance attributes set
     # before start(), which hands these bound methods to the reader and the backend. The records
@@ -438,23 +444,41 @@ def main() -> int:
     svc._queue = TimedQueue(maxsize=svc._queue.maxsize)
     backend_cls = ProcessBackend if cfg.estimator.get("workers", 1) else None
     send_many0 = backend_cls.send_many if backend_cls is not None else None
+    try_send0 = backend_cls.try_send_many if backend_cls is not None else None
+    send_cpu = [0.0]
 
-    def timed_send_many(self, commands) -> None:
-        t0 = time.time()
-        send_many0(self, commands)
-        t1 = time.time()
+    def note_sent(self, commands, t0: float, t1: float, direct: bool) -> None:
         to = [self._child_of(kind, obj) for kind, obj in commands]
         for j in range(len(self._down)) if None in to else set(to):
-            msgs[j] += 1  # the message send_many wrote to child j
+            msgs[j] += 1  # the message send_many / try_send_many wrote to child j
         for (kind, obj), j in zip(commands, to, strict=True):
             if kind == "block" and obj.wheel in sent:
                 a, n = sent[obj.wheel]
                 if n[0] < len(a):
                     a[n[0]] = (t0, t1, msgs[j])
                     n[0] += 1
+                if direct:  # the DAQ worker's own send at its batch's end: "taken" as it began
+                    a, n = took[obj.wheel]
+                    if n[0] < len(a):
+                        a[n[0]] = t0
+                        n[0] += 1
+
+    def timed_send_many(self, commands) -> None:
+        t0 = time.time()
+        send_many0(self, commands)
+        note_sent(self, commands, t0, time.time(), False)
+
+    def timed_try_send(self, commands) -> bool:
+        t0, c0 = time.time(), time.thread_time()
+        ok = try_send0(self, commands)
+        send_cpu[0] += time.thread_time() - c0  # the DAQ worker's CPU in its sends (refused ones too)
+        if ok:
+            note_sent(self, commands, t0, time.time(), True)
+        return ok
 
     if backend_cls is not None:
         backend_cls.send_many = timed_send_many
+        backend_cls.try_send_many = timed_try_send
 
     def on_commit(seq: int, _n: int) -> None:
         if 0 <= seq < len(commit_at):
@@ -504,6 +528,7 @@ def main() -> int:
                        time.time(), getattr(svc.backend, "stage_cpu_s", 0.0),
                        pid_cpu_s(lproc.pid) if lproc is not None else 0.0)  # fmt: skip
         threads_at[name] = threads_cpu_s()
+        threads_at[name][DIRECT_SENDS] = send_cpu[0]
         child_rss[0] = rss_child
 
     def until() -> bool:
@@ -618,7 +643,8 @@ def main() -> int:
           f"writer dropped {ws.dropped}, estimate errors {svc.backend.estimate_errors}")  # fmt: skip
     if hasattr(svc.backend, "messages_up"):  # the pipes' and the writer's count, whole run
         revs = max(1, n_fused)
-        print(f"  pipe messages down {svc.backend.messages_down} ({svc.backend.messages_down / wall:.1f}/s), "
+        print(f"  pipe messages down {svc.backend.messages_down} ({svc.backend.messages_down / wall:.1f}/s; "
+              f"{svc.backend.messages_direct} sent by the DAQ worker, the rest by the forwarding thread), "
               f"up {svc.backend.messages_up} ({svc.backend.messages_up / revs:.2f} a wheel revolution); "
               f"writer transactions {ws.committed_batches} ({ws.committed_batches / revs:.2f} a wheel "
               "revolution)")  # fmt: skip
@@ -642,19 +668,20 @@ def main() -> int:
         if lthread is not None or lproc is not None:
             print(f"  python-can can.logger on the same stream: {cl_w:.1f} % of a core ({lcount[0]} frames); "
                   f"logger / can.logger = {logger / cl_w:.2f}x (goal <= 1.5x)")  # fmt: skip
-        per = sorted(
-            ((100.0 * (t1s[k] - t0s.get(k, 0.0)) / span, k) for k in t1s if k != pub.name), reverse=True
-        )
+        threads = [k for k in t1s if k not in (pub.name, DIRECT_SENDS)]
+        per = sorted(((100.0 * (t1s[k] - t0s.get(k, 0.0)) / span, k) for k in threads), reverse=True)
         print("  main process by thread: " + ", ".join(f"{k} {v:.1f} %" for v, k in per if v >= 0.05))
         th = {k: 100.0 * (t1s[k] - t0s.get(k, 0.0)) / span for k in t1s}
         daq = sum(v for k, v in th.items() if k.startswith("itire-daq"))
+        direct = th.get(DIRECT_SENDS, 0.0)
         fwd = th.get("itire-estimation", 0.0) + th.get("itire-estimation-out", 0.0)
         store = sum(v for k, v in th.items() if k.startswith("storage-writer"))
         rest = main_w - daq - fwd - store
         stage_w = 100.0 * (stage1 - mw[6]) / span
         per_rev = 1000.0 * (ccpu1 - mw[4]) / max(1, rev_in_window)
         est_w = child_w + fwd
-        print(f"  logger by stage: DAQ (rx + worker) {daq:.1f} %; estimation {est_w:.1f} % (estimator "
+        print(f"  logger by stage: DAQ (rx + worker) {daq:.1f} % (of which the worker's direct sends "
+              f"{direct:.1f} %); estimation {est_w:.1f} % (estimator "
               f"process {child_w:.1f} %: in the stage {stage_w:.1f} %, pipes/wake-ups/interpreter "
               f"{child_w - stage_w:.1f} %; forwarding + output threads {fwd:.1f} %); storage writer "
               f"{store:.1f} %; service main thread and the rest {rest:.1f} %")  # fmt: skip
@@ -685,13 +712,13 @@ def main() -> int:
                             "storage (wake-up, transaction)"))  # fmt: skip
             print(f"  fused latency by part, after warm-up: {q}")
             if np.isfinite(pct[:, 3:]).all():
-                q = by_part(3, ("down (queue, forwarding thread, pipe)",
+                q = by_part(3, ("down (the DAQ worker's send or the queue and forwarding thread, pipe)",
                                 "in the estimator process (fits, the batch's other work)",
                                 "up (pipe, output thread)"))  # fmt: skip
                 print(f"  the estimation part: {q}")
             if np.isfinite(pct[:, 6:]).all():
-                q = by_part(6, ("queued -> taken by the forwarding thread", "taken -> send_many",
-                                "send_many (pickle, pipe write)",
+                q = by_part(6, ("handed on -> taken (forwarding thread, or the DAQ worker's batch end)",
+                                "taken -> send", "send (pickle, pipe write)",
                                 "the next block (the end crossing's sample in it)",
                                 "the child busy with the message before",
                                 "the child's wake-up (pipe, recv, unpickle)"))  # fmt: skip
