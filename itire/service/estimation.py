@@ -49,6 +49,20 @@ that revolution to a gap), before a gap or a segmentation error (``flush_pending
 end of the stream (``flush``), with the sensors it has. A child process whose stage raises
 hands its pending groups up before it dies (:func:`_child_main`).
 
+In child processes (``estimator.workers >= 1``, :class:`ProcessBackend`) each child reads its
+commands from a pipe, one message per DAQ batch (its wheels' blocks packed, :func:`encode_block`).
+The DAQ worker writes a batch's message itself at the batch's end
+(:meth:`ProcessBackend.try_send_many`, called by the service's ``_on_batch_end``): the pipes are
+enlarged to :data:`PIPE_BYTES` (1 MB), and a message is written only when it fits the room its
+pipe has for certain, counted in the kernel's page-sized pipe buffers from the unread bytes
+(``FIONREAD``; a four-wheel batch of ~9.6 kB is counted as 5 pages, so ~50 batches, 1.3 s, fit),
+so the DAQ worker never waits for a child and no message is ever written in part. A batch that
+does not fit (a child seconds behind), or that comes while an earlier one is still queued, goes
+through the service's queue and its forwarding thread (``itire-estimation``,
+:meth:`ProcessBackend.send_many`, which blocks), in order; the stop's flush goes that way too.
+``ServiceOptions.direct_send: False`` sends everything through the queue. The thread backend
+(``workers: 0``) has no pipes: the forwarding thread runs the stage.
+
 The ``estimator:`` section of the configuration (validated by :func:`parse_estimator_settings`)::
 
     estimator:
@@ -641,10 +655,10 @@ def _child_main(
             return
 
 
-#: the bytes a pipe down to a child is enlarged to (Linux ``F_SETPIPE_SZ``; ~2.5 s of this drive's
-#: batches, 16 pages of the default 64 KB): the DAQ worker's batches go straight in while the
-#: child is busy (:meth:`ProcessBackend.try_send_many`); refused (``/proc/sys/fs/pipe-max-size``),
-#: the pipe keeps its size and fewer batches go direct
+#: the bytes a pipe down to a child is enlarged to (Linux ``F_SETPIPE_SZ``; ~1.3 s of four wheels'
+#: batches by try_send_many's count, against 16 pages in the default 64 KB): the DAQ worker's
+#: batches go straight in while the child is busy (:meth:`ProcessBackend.try_send_many`); refused
+#: (``/proc/sys/fs/pipe-max-size``), the pipe keeps its size and fewer batches go direct
 PIPE_BYTES = 1 << 20
 _PAGE = mmap.PAGESIZE  # a pipe holds its bytes in page-sized buffers, one a slot
 
