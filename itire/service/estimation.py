@@ -81,12 +81,12 @@ from __future__ import annotations
 import fcntl
 import math
 import mmap
+import pickle
 import sys
 import termios
 from collections import deque
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, replace
-from multiprocessing.reduction import ForkingPickler
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -663,10 +663,12 @@ PIPE_BYTES = 1 << 20
 _PAGE = mmap.PAGESIZE  # a pipe holds its bytes in page-sized buffers, one a slot
 
 
-def _pickled(cmds: list[tuple[str, object]]):
-    """One message down to a child: the bytes ``Connection.send`` would write (the child's
-    ``recv`` reads either)."""
-    return ForkingPickler.dumps(cmds[0] if len(cmds) == 1 else ("many", cmds))
+def _pickled(cmds: list[tuple[str, object]]) -> bytes:
+    """One message down to a child, for its ``Connection.recv`` (``pickle.loads``): plain
+    ``pickle.dumps``, not multiprocessing's ``ForkingPickler.dumps``, which copies the copyreg
+    dispatch table for every message for reducers of sockets and connections that the commands
+    never hold (~2 us a message hot, ~20 us after a sleep)."""
+    return pickle.dumps(cmds[0] if len(cmds) == 1 else ("many", cmds), pickle.HIGHEST_PROTOCOL)
 
 
 def _pages(nbytes: int) -> int:
@@ -835,6 +837,8 @@ class ProcessBackend:
 
     def _per_child(self, commands: list[tuple[str, object]]) -> list[list[tuple[str, object]]]:
         """Each child's commands, in order (blocks packed)."""
+        if len(self._down) == 1:
+            return [[_encode_command(kind, obj) for kind, obj in commands]]
         per: list[list[tuple[str, object]]] = [[] for _ in self._down]
         for kind, obj in commands:
             j = self._child_of(kind, obj)
@@ -877,7 +881,12 @@ class ProcessBackend:
             written = False
             try:
                 for j, msg in enumerate(msgs):
-                    if msg is not None and _pages(len(msg)) > self._room(j):
+                    if msg is None:
+                        continue
+                    need = _pages(len(msg))
+                    # the messages not known to be read whole bound what the pipe holds: when
+                    # they leave room, no FIONREAD (one in ~50 four-wheel batches)
+                    if need > self._slots[j] - self._sent_pages[j] and need > self._room(j):
                         return False
                 for j, msg in enumerate(msgs):
                     if msg is not None:
@@ -895,7 +904,8 @@ class ProcessBackend:
             for j, cmds in enumerate(per):
                 try:
                     if cmds:
-                        self._room(j)  # forget the messages read (the sizes kept stay few)
+                        if 2 * self._sent_pages[j] > self._slots[j]:
+                            self._room(j)  # forget the messages read (the sizes kept stay few)
                         self._write(j, _pickled(cmds))
                 except (OSError, TypeError, ValueError):
                     if self._closed:  # closed by a stop that gave up waiting: the commands are moot
