@@ -695,40 +695,24 @@ def residual_noise(theta: np.ndarray, r: np.ndarray, theta_c: float, phi_r: floa
     """
     w = phi_r + NOISE_MARGIN_RAD
     n = len(r)
+    d2 = r[2:] - 2.0 * r[1:-1] + r[:-2]  # every consecutive triple's second difference
     if n > 8 and theta[0] <= theta_c - w and theta_c + w <= theta[-1] and theta[-1] > theta[0]:
-        # the usual window (increasing theta, the patch inside): two contiguous far ranges
+        # the usual window (increasing theta, the patch inside): two contiguous far ranges, whose
+        # second differences are slices of the whole residual's
         i_a, i_b = theta.searchsorted([theta_c - w, theta_c + w]).tolist()
-        # the second differences of the whole residual once; each far range's are a slice of
-        # them (the same three-term sums, element by element)
-        d2 = r[2:] - 2.0 * r[1:-1] + r[:-2]
-        parts = [d2[: max(i_a - 2, 0)], d2[i_b:]]
-        ss, count = 0.0, 0
-        for part in parts:
-            if len(part) >= 1:
-                ss += float(part @ part)
-                count += len(part)
-        if count < 4:  # too few far samples: all of them
-            ss, count = float(d2 @ d2), len(d2)
-        return math.sqrt(ss / (6.0 * count)), count
+        parts = [p for p in (d2[: max(i_a - 2, 0)], d2[i_b:]) if len(p)]
+        count = sum(len(p) for p in parts)
+        if count >= 4:
+            return math.sqrt(sum(float(p @ p) for p in parts) / (6.0 * count)), count
     else:
         far = np.abs((theta - theta_c + math.pi) % TWO_PI - math.pi) > w
         ok = far[2:] & far[1:-1] & far[:-2]
-        parts = [] if np.count_nonzero(ok) < 4 else [(r[2:] - 2.0 * r[1:-1] + r[:-2])[ok]]
-        if parts:
-            d2 = parts[0]
-            return math.sqrt(float(d2 @ d2) / (6.0 * len(d2))), len(d2)
-    ss, count = 0.0, 0
-    for part in parts:
-        if len(part) >= 3:
-            d2 = part[2:] - 2.0 * part[1:-1] + part[:-2]
-            ss += float(d2 @ d2)
-            count += len(d2)
-    if count < 4:  # too few far samples: all of them
-        d2 = r[2:] - 2.0 * r[1:-1] + r[:-2]
-        ss, count = float(d2 @ d2), len(d2)
-    if count == 0:
+        if np.count_nonzero(ok) >= 4:
+            far_d2 = d2[ok]
+            return math.sqrt(float(far_d2 @ far_d2) / (6.0 * len(far_d2))), len(far_d2)
+    if len(d2) == 0:  # too few far samples: all of them (none: no noise level)
         return math.nan, 0
-    return math.sqrt(ss / (6.0 * count)), count
+    return math.sqrt(float(d2 @ d2) / (6.0 * len(d2))), len(d2)
 
 
 @dataclass(frozen=True, slots=True)
