@@ -100,11 +100,11 @@ def test_each_wheel_revolution_is_one_transaction_of_its_five_rows_without_updat
     assert len(full) >= 8, by_rev
     for k in full:  # r3's row in its group's transaction, not one a third of a turn earlier
         assert len(set(by_rev[k].values())) == 1, (k, by_rev[k])
-    # while the drive ran (the stop's flush may commit several groups at once), one revolution a batch
-    per_batch: dict[int, set[int]] = defaultdict(set)
-    for rev, _, batch, _ in rows:
-        per_batch[batch].add(rev)
-    assert sum(1 for revs in per_batch.values() if len(revs) == 1) >= len(full) - 2, per_batch
+    # never more transactions holding rows than wheel revolutions (two a revolution before: r3's
+    # row, then the group). Fewer is allowed: a writer that falls behind (a slow commit on a busy
+    # disk) takes every group queued meanwhile into its next transaction, by design
+    batches = {batch for _, _, batch, _ in rows}
+    assert len(batches) <= len(by_rev), (len(batches), len(by_rev))
     assert not [s for s in statements if s.lstrip().upper().startswith("UPDATE REVOLUTIONS")]
     # every sensor revolution the stage estimated was stored (r3's last too, pending at the stop)
     assert svc.backend.revolutions == sum(1 for _, ch, _, _ in rows if ch in SENSORS)
